@@ -1,0 +1,25 @@
+# Entry points. Both work on a fresh clone: they fetch onnxruntime's shared
+# library from PyPI (pinned, checksummed) into .cache/ first.
+#
+#   make run    serve the shipped default model on 0.0.0.0:50051
+#   make test   the whole test suite (what CI runs after fmt and clippy)
+
+ORT_LIB := .cache/onnxruntime/1.31.1/cpu/libonnxruntime.so.1.31.1
+export ORT_DYLIB_PATH := $(abspath $(ORT_LIB))
+
+.PHONY: run test setup lint
+
+setup: $(ORT_LIB)
+
+$(ORT_LIB): scripts/setup-onnxruntime.sh
+	bash scripts/setup-onnxruntime.sh cpu
+
+run: setup
+	cargo run --release --bin dronedar-server -- --model models/dronedar-default.onnx
+
+test: setup
+	cargo test --workspace
+
+lint:
+	cargo fmt --all --check
+	cargo clippy --workspace --all-targets -- -D warnings

@@ -1,0 +1,440 @@
+//! The model contract: what an ONNX file must look like for the server to
+//! serve it, written once here so the trainer's exporter and the server's
+//! loader cannot disagree.
+//!
+//! Inputs: `crop` f32 `[N, 3, S, S]` (normalised crops, see [`crate::crop`])
+//! and `bbox` f32 `[N, F]` (box features, see [`crate::features`]).
+//! Outputs: `range_ft` f32 `[N, 1]` and optionally `log_var` f32 `[N, 1]`
+//! (log of the range variance in ft²). `N` may be dynamic.
+//! Metadata: the `dronedar.*` keys in [`keys`].
+
+use std::collections::BTreeMap;
+
+use crate::error::{Error, Result};
+use crate::features::BoxFeatureSet;
+use crate::units::RangeUnit;
+
+/// Name of the crop input.
+pub const INPUT_CROP: &str = "crop";
+/// Name of the box feature input.
+pub const INPUT_BBOX: &str = "bbox";
+/// Name of the range output.
+pub const OUTPUT_RANGE: &str = "range_ft";
+/// Name of the optional log-variance output.
+pub const OUTPUT_LOG_VAR: &str = "log_var";
+
+/// Version of this contract, stored in `dronedar.contract`.
+pub const CONTRACT_VERSION: u32 = 1;
+
+/// Identifies the preprocessing of [`crate::crop`] (Pillow-style rounded
+/// crop clamped to the frame, antialiased bilinear stretch, ImageNet
+/// normalisation). A model trained with other preprocessing must say so
+/// with another id and will be refused rather than served wrongly.
+pub const PREPROCESSING: &str = "pillow-crop-clamp/bilinear-aa/imagenet";
+
+/// Smallest crop size accepted (ResNet's five stride-2 stages need ≥ 32;
+/// the trainer's smallest supported size is 64).
+pub const MIN_INPUT_SIZE: u32 = 32;
+/// Largest crop size accepted.
+pub const MAX_INPUT_SIZE: u32 = 2048;
+
+/// Metadata keys (ONNX `metadata_props`).
+pub mod keys {
+    pub const CONTRACT: &str = "dronedar.contract";
+    pub const NAME: &str = "dronedar.name";
+    pub const VERSION: &str = "dronedar.version";
+    pub const ARCHITECTURE: &str = "dronedar.architecture";
+    pub const INPUT_SIZE: &str = "dronedar.input_size";
+    pub const BOX_FEATURES: &str = "dronedar.box_features";
+    pub const OUTPUT_UNIT: &str = "dronedar.output_unit";
+    pub const PREPROCESSING: &str = "dronedar.preprocessing";
+    /// JSON training summary; optional.
+    pub const TRAINING: &str = "dronedar.training";
+}
+
+/// What a model declares about itself.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelContract {
+    pub name: String,
+    pub version: String,
+    pub architecture: String,
+    pub input_size: u32,
+    pub box_features: BoxFeatureSet,
+    pub output_unit: RangeUnit,
+    /// JSON text; `None` when the file has no summary.
+    pub training: Option<String>,
+}
+
+/// Element type of a tensor as far as the contract cares.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ElemType {
+    F32,
+    /// Any other type, by name, for the error message.
+    Other(String),
+}
+
+/// A graph input or output: name, element type, and dims (`None` = dynamic).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TensorInfo {
+    pub name: String,
+    pub elem: ElemType,
+    pub dims: Vec<Option<i64>>,
+}
+
+/// What the signature check learned about the outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Signature {
+    pub has_log_var: bool,
+}
+
+fn required<'a>(meta: &'a BTreeMap<String, String>, key: &'static str) -> Result<&'a str> {
+    meta.get(key)
+        .map(String::as_str)
+        .ok_or(Error::MissingMetadata { key })
+}
+
+fn invalid(key: &'static str, value: &str, reason: impl Into<String>) -> Error {
+    Error::InvalidMetadata {
+        key,
+        value: value.to_owned(),
+        reason: reason.into(),
+    }
+}
+
+impl ModelContract {
+    /// Parses and validates the `dronedar.*` metadata; errors name the key.
+    pub fn from_metadata(meta: &BTreeMap<String, String>) -> Result<Self> {
+        let contract = required(meta, keys::CONTRACT)?;
+        if contract != CONTRACT_VERSION.to_string() {
+            return Err(invalid(
+                keys::CONTRACT,
+                contract,
+                format!("this build serves contract version {CONTRACT_VERSION}"),
+            ));
+        }
+        let pre = required(meta, keys::PREPROCESSING)?;
+        if pre != PREPROCESSING {
+            return Err(invalid(
+                keys::PREPROCESSING,
+                pre,
+                format!("this build implements {PREPROCESSING:?}"),
+            ));
+        }
+        let non_empty = |key: &'static str| -> Result<String> {
+            let v = required(meta, key)?;
+            if v.trim().is_empty() {
+                return Err(invalid(key, v, "must not be empty"));
+            }
+            Ok(v.to_owned())
+        };
+        let size_text = required(meta, keys::INPUT_SIZE)?;
+        let input_size: u32 = size_text
+            .parse()
+            .map_err(|_| invalid(keys::INPUT_SIZE, size_text, "not a whole number"))?;
+        if !(MIN_INPUT_SIZE..=MAX_INPUT_SIZE).contains(&input_size) {
+            return Err(invalid(
+                keys::INPUT_SIZE,
+                size_text,
+                format!("must be within {MIN_INPUT_SIZE}..={MAX_INPUT_SIZE}"),
+            ));
+        }
+        let set_name = required(meta, keys::BOX_FEATURES)?;
+        let box_features = BoxFeatureSet::from_name(set_name)
+            .map_err(|e| invalid(keys::BOX_FEATURES, set_name, e.to_string()))?;
+        let unit_name = required(meta, keys::OUTPUT_UNIT)?;
+        let output_unit = RangeUnit::from_name(unit_name)
+            .ok_or_else(|| invalid(keys::OUTPUT_UNIT, unit_name, "expected \"ft\""))?;
+        let training = match meta.get(keys::TRAINING) {
+            None => None,
+            Some(text) => {
+                serde_json::from_str::<serde_json::Value>(text)
+                    .map_err(|e| invalid(keys::TRAINING, text, format!("not JSON: {e}")))?;
+                Some(text.clone())
+            }
+        };
+        Ok(Self {
+            name: non_empty(keys::NAME)?,
+            version: non_empty(keys::VERSION)?,
+            architecture: non_empty(keys::ARCHITECTURE)?,
+            input_size,
+            box_features,
+            output_unit,
+            training,
+        })
+    }
+
+    /// The metadata entries that declare this contract (for the exporter).
+    pub fn to_metadata(&self) -> BTreeMap<String, String> {
+        let mut m = BTreeMap::new();
+        let mut put = |k: &str, v: String| {
+            m.insert(k.to_owned(), v);
+        };
+        put(keys::CONTRACT, CONTRACT_VERSION.to_string());
+        put(keys::PREPROCESSING, PREPROCESSING.to_owned());
+        put(keys::NAME, self.name.clone());
+        put(keys::VERSION, self.version.clone());
+        put(keys::ARCHITECTURE, self.architecture.clone());
+        put(keys::INPUT_SIZE, self.input_size.to_string());
+        put(keys::BOX_FEATURES, self.box_features.name().to_owned());
+        put(keys::OUTPUT_UNIT, self.output_unit.name().to_owned());
+        if let Some(t) = &self.training {
+            put(keys::TRAINING, t.clone());
+        }
+        m
+    }
+
+    /// The input signature this contract requires.
+    pub fn expected_inputs(&self) -> [TensorInfo; 2] {
+        let s = i64::from(self.input_size);
+        [
+            TensorInfo {
+                name: INPUT_CROP.into(),
+                elem: ElemType::F32,
+                dims: vec![None, Some(3), Some(s), Some(s)],
+            },
+            TensorInfo {
+                name: INPUT_BBOX.into(),
+                elem: ElemType::F32,
+                dims: vec![None, Some(self.box_features.dim() as i64)],
+            },
+        ]
+    }
+
+    /// Checks a model's graph inputs and outputs against the contract.
+    pub fn validate_signature(
+        &self,
+        inputs: &[TensorInfo],
+        outputs: &[TensorInfo],
+    ) -> Result<Signature> {
+        let expected = self.expected_inputs();
+        for want in &expected {
+            let got = inputs
+                .iter()
+                .find(|t| t.name == want.name)
+                .ok_or_else(|| Error::Signature(format!("input {:?} is missing", want.name)))?;
+            check_tensor("input", got, &want.dims)?;
+        }
+        if let Some(extra) = inputs
+            .iter()
+            .find(|t| t.name != INPUT_CROP && t.name != INPUT_BBOX)
+        {
+            return Err(Error::Signature(format!(
+                "unexpected input {:?}; only {INPUT_CROP:?} and {INPUT_BBOX:?} are fed",
+                extra.name
+            )));
+        }
+        let per_sample = [None, Some(1)];
+        let range = outputs
+            .iter()
+            .find(|t| t.name == OUTPUT_RANGE)
+            .ok_or_else(|| Error::Signature(format!("output {OUTPUT_RANGE:?} is missing")))?;
+        check_tensor("output", range, &per_sample)?;
+        let log_var = outputs.iter().find(|t| t.name == OUTPUT_LOG_VAR);
+        if let Some(lv) = log_var {
+            check_tensor("output", lv, &per_sample)?;
+        }
+        if let Some(extra) = outputs
+            .iter()
+            .find(|t| t.name != OUTPUT_RANGE && t.name != OUTPUT_LOG_VAR)
+        {
+            return Err(Error::Signature(format!(
+                "unexpected output {:?}; outputs are {OUTPUT_RANGE:?} and optionally {OUTPUT_LOG_VAR:?}",
+                extra.name
+            )));
+        }
+        Ok(Signature {
+            has_log_var: log_var.is_some(),
+        })
+    }
+}
+
+/// `want` dims: `None` = any (dynamic allowed), `Some(n)` = must be `n` or dynamic.
+fn check_tensor(kind: &str, got: &TensorInfo, want: &[Option<i64>]) -> Result<()> {
+    if got.elem != ElemType::F32 {
+        return Err(Error::Signature(format!(
+            "{kind} {:?} has element type {:?}, expected f32",
+            got.name, got.elem
+        )));
+    }
+    let shape_ok = got.dims.len() == want.len()
+        && got.dims.iter().zip(want).all(|(g, w)| match (g, w) {
+            (Some(g), Some(w)) => g == w,
+            _ => true,
+        });
+    if !shape_ok {
+        return Err(Error::Signature(format!(
+            "{kind} {:?} has shape {}, expected {}",
+            got.name,
+            fmt_dims(&got.dims),
+            fmt_dims(want)
+        )));
+    }
+    Ok(())
+}
+
+fn fmt_dims(dims: &[Option<i64>]) -> String {
+    let parts: Vec<String> = dims
+        .iter()
+        .map(|d| d.map_or_else(|| "N".to_owned(), |v| v.to_string()))
+        .collect();
+    format!("[{}]", parts.join(", "))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn contract() -> ModelContract {
+        ModelContract {
+            name: "dronedar-test".into(),
+            version: "0.1.0".into(),
+            architecture: "dronedar-resnet18".into(),
+            input_size: 220,
+            box_features: BoxFeatureSet::WhAreaAspect,
+            output_unit: RangeUnit::Feet,
+            training: Some(r#"{"dataset":"synthetic"}"#.into()),
+        }
+    }
+
+    fn t(name: &str, dims: &[Option<i64>]) -> TensorInfo {
+        TensorInfo {
+            name: name.into(),
+            elem: ElemType::F32,
+            dims: dims.to_vec(),
+        }
+    }
+
+    #[test]
+    fn metadata_round_trips() {
+        let c = contract();
+        assert_eq!(ModelContract::from_metadata(&c.to_metadata()), Ok(c));
+    }
+
+    #[test]
+    fn every_required_key_is_named_when_missing() {
+        let full = contract().to_metadata();
+        for key in [
+            keys::CONTRACT,
+            keys::PREPROCESSING,
+            keys::NAME,
+            keys::VERSION,
+            keys::ARCHITECTURE,
+            keys::INPUT_SIZE,
+            keys::BOX_FEATURES,
+            keys::OUTPUT_UNIT,
+        ] {
+            let mut m = full.clone();
+            m.remove(key);
+            let err = ModelContract::from_metadata(&m).unwrap_err();
+            assert_eq!(err, Error::MissingMetadata { key });
+            assert!(err.to_string().contains(key));
+        }
+        let mut m = full;
+        m.remove(keys::TRAINING);
+        assert_eq!(ModelContract::from_metadata(&m).unwrap().training, None);
+    }
+
+    #[test]
+    fn invalid_values_name_the_key() {
+        for (key, value) in [
+            (keys::CONTRACT, "2"),
+            (keys::PREPROCESSING, "letterbox"),
+            (keys::INPUT_SIZE, "big"),
+            (keys::INPUT_SIZE, "8"),
+            (keys::BOX_FEATURES, "xywh"),
+            (keys::OUTPUT_UNIT, "m"),
+            (keys::TRAINING, "{not json"),
+            (keys::NAME, " "),
+        ] {
+            let mut m = contract().to_metadata();
+            m.insert(key.into(), value.into());
+            match ModelContract::from_metadata(&m) {
+                Err(Error::InvalidMetadata { key: k, .. }) => assert_eq!(k, key),
+                other => panic!("{key}={value}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn signature_accepts_dynamic_and_fixed_batch() {
+        let c = contract();
+        let ins = [
+            t(INPUT_CROP, &[None, Some(3), Some(220), Some(220)]),
+            t(INPUT_BBOX, &[Some(8), Some(4)]),
+        ];
+        let outs = [t(OUTPUT_RANGE, &[None, Some(1)])];
+        assert_eq!(
+            c.validate_signature(&ins, &outs),
+            Ok(Signature { has_log_var: false })
+        );
+        let outs = [
+            t(OUTPUT_RANGE, &[None, Some(1)]),
+            t(OUTPUT_LOG_VAR, &[None, Some(1)]),
+        ];
+        assert_eq!(
+            c.validate_signature(&ins, &outs),
+            Ok(Signature { has_log_var: true })
+        );
+    }
+
+    #[test]
+    fn signature_violations_are_described() {
+        let c = contract();
+        let good_in = [
+            t(INPUT_CROP, &[None, Some(3), Some(220), Some(220)]),
+            t(INPUT_BBOX, &[None, Some(4)]),
+        ];
+        let good_out = [t(OUTPUT_RANGE, &[None, Some(1)])];
+        let cases: Vec<(Vec<TensorInfo>, Vec<TensorInfo>, &str)> = vec![
+            (
+                vec![good_in[0].clone()],
+                good_out.to_vec(),
+                "\"bbox\" is missing",
+            ),
+            (
+                vec![
+                    t(INPUT_CROP, &[None, Some(3), Some(112), Some(112)]),
+                    good_in[1].clone(),
+                ],
+                good_out.to_vec(),
+                "expected [N, 3, 220, 220]",
+            ),
+            (
+                vec![good_in[0].clone(), t(INPUT_BBOX, &[None, Some(6)])],
+                good_out.to_vec(),
+                "expected [N, 4]",
+            ),
+            (
+                vec![
+                    good_in[0].clone(),
+                    TensorInfo {
+                        elem: ElemType::Other("f16".into()),
+                        ..good_in[1].clone()
+                    },
+                ],
+                good_out.to_vec(),
+                "expected f32",
+            ),
+            (good_in.to_vec(), vec![], "\"range_ft\" is missing"),
+            (
+                good_in.to_vec(),
+                vec![t(OUTPUT_RANGE, &[None])],
+                "expected [N, 1]",
+            ),
+            (
+                good_in.to_vec(),
+                vec![good_out[0].clone(), t("extra", &[None, Some(1)])],
+                "unexpected output",
+            ),
+            (
+                vec![good_in[0].clone(), good_in[1].clone(), t("mask", &[None])],
+                good_out.to_vec(),
+                "unexpected input",
+            ),
+        ];
+        for (ins, outs, needle) in cases {
+            let err = c.validate_signature(&ins, &outs).unwrap_err().to_string();
+            assert!(err.contains(needle), "{err:?} should contain {needle:?}");
+        }
+    }
+}

@@ -1,0 +1,144 @@
+//! JPEG/PNG decoding to RGB8. Trainer and server decode through here so that
+//! a frame becomes the same pixels in both.
+
+use std::io::Cursor;
+
+use image::{ImageFormat, ImageReader};
+
+use crate::error::{Error, Result};
+use crate::frame::RgbImage;
+
+/// Encoded formats we accept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EncodedFormat {
+    Jpeg,
+    Png,
+}
+
+/// Recognises JPEG and PNG by their signatures; anything else is `None`.
+pub fn sniff(bytes: &[u8]) -> Option<EncodedFormat> {
+    const PNG: &[u8] = b"\x89PNG\r\n\x1a\n";
+    if bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
+        Some(EncodedFormat::Jpeg)
+    } else if bytes.starts_with(PNG) {
+        Some(EncodedFormat::Png)
+    } else {
+        None
+    }
+}
+
+fn reader(bytes: &[u8]) -> Result<ImageReader<Cursor<&[u8]>>> {
+    let format = match sniff(bytes) {
+        Some(EncodedFormat::Jpeg) => ImageFormat::Jpeg,
+        Some(EncodedFormat::Png) => ImageFormat::Png,
+        None => return Err(Error::UnsupportedFormat(bytes.len())),
+    };
+    Ok(ImageReader::with_format(Cursor::new(bytes), format))
+}
+
+/// Width and height from the header alone, without decoding pixels.
+pub fn dimensions(bytes: &[u8]) -> Result<(u32, u32)> {
+    reader(bytes)?
+        .into_dimensions()
+        .map_err(|e| Error::Decode(e.to_string()))
+}
+
+/// Decodes to tightly packed RGB8. The header is read first and an image of
+/// more than `max_pixels` pixels is refused before any pixel buffer exists,
+/// so a hostile header cannot make us allocate gigabytes.
+pub fn decode_rgb8(bytes: &[u8], max_pixels: u64) -> Result<RgbImage> {
+    let (width, height) = dimensions(bytes)?;
+    if width == 0 || height == 0 {
+        return Err(Error::Decode(format!(
+            "image declares {width}×{height} pixels"
+        )));
+    }
+    if u64::from(width) * u64::from(height) > max_pixels {
+        return Err(Error::TooManyPixels {
+            width,
+            height,
+            limit: max_pixels,
+        });
+    }
+    let mut r = reader(bytes)?;
+    let mut limits = image::Limits::default();
+    // Decoder-internal buffers are bounded too (16-bit RGBA is the worst case).
+    limits.max_alloc = Some(max_pixels.saturating_mul(8).max(1 << 20));
+    r.limits(limits);
+    let img = r.decode().map_err(|e| Error::Decode(e.to_string()))?;
+    let rgb = img.into_rgb8();
+    let (width, height) = rgb.dimensions();
+    Ok(RgbImage {
+        width,
+        height,
+        data: rgb.into_raw(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn png_bytes(w: u32, h: u32) -> Vec<u8> {
+        let img = image::RgbImage::from_fn(w, h, |x, y| image::Rgb([x as u8, y as u8, 7]));
+        let mut out = Vec::new();
+        img.write_to(&mut Cursor::new(&mut out), ImageFormat::Png)
+            .unwrap();
+        out
+    }
+
+    fn jpeg_bytes(w: u32, h: u32) -> Vec<u8> {
+        let img = image::RgbImage::from_fn(w, h, |_, _| image::Rgb([200, 100, 50]));
+        let mut out = Vec::new();
+        img.write_to(&mut Cursor::new(&mut out), ImageFormat::Jpeg)
+            .unwrap();
+        out
+    }
+
+    #[test]
+    fn png_round_trips_exactly() {
+        let bytes = png_bytes(5, 3);
+        assert_eq!(sniff(&bytes), Some(EncodedFormat::Png));
+        assert_eq!(dimensions(&bytes).unwrap(), (5, 3));
+        let img = decode_rgb8(&bytes, 1000).unwrap();
+        assert_eq!((img.width, img.height), (5, 3));
+        assert_eq!(&img.data[..6], &[0, 0, 7, 1, 0, 7]);
+    }
+
+    #[test]
+    fn jpeg_decodes_close_to_source() {
+        let bytes = jpeg_bytes(16, 16);
+        assert_eq!(sniff(&bytes), Some(EncodedFormat::Jpeg));
+        let img = decode_rgb8(&bytes, 1000).unwrap();
+        assert_eq!(img.data.len(), 16 * 16 * 3);
+        for px in img.data.chunks(3) {
+            assert!((i32::from(px[0]) - 200).abs() <= 3, "{px:?}");
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_typed_errors() {
+        assert_eq!(decode_rgb8(&[], 10), Err(Error::UnsupportedFormat(0)));
+        assert_eq!(decode_rgb8(b"GIF89a", 10), Err(Error::UnsupportedFormat(6)));
+        let mut truncated = png_bytes(8, 8);
+        truncated.truncate(40);
+        assert!(matches!(
+            decode_rgb8(&truncated, 1000),
+            Err(Error::Decode(_))
+        ));
+        let big = png_bytes(40, 30);
+        assert_eq!(
+            decode_rgb8(&big, 1000),
+            Err(Error::TooManyPixels {
+                width: 40,
+                height: 30,
+                limit: 1000
+            })
+        );
+        // A JPEG signature followed by garbage.
+        assert!(matches!(
+            decode_rgb8(&[0xFF, 0xD8, 0xFF, 0, 1, 2, 3], 1000),
+            Err(Error::Decode(_))
+        ));
+    }
+}
