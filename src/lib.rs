@@ -1,10 +1,41 @@
 //! # dronedar-server
 //!
 //! The ranging service: gRPC in, one range estimate per detection out.
+//! Every stage of the request path is one module, and data flows one way:
 //!
-//! * [`proto`]: the generated `dronedar.v1` API, the contract with callers.
+//! 1. [`service`]: the gRPC handler, which runs the stages below in order.
+//! 2. [`validate`]: limits, frame layout and boxes checked; typed errors.
+//! 3. [`decode`]: JPEG/PNG frames and crops to pixels (blocking pool).
+//! 4. [`preprocess`]: crops and box features through `dronedar-core`.
+//! 5. [`queue`]: admission (semaphore) and a oneshot per crop.
+//! 6. [`batcher`]: dynamic batching with Triton's semantics.
+//! 7. [`worker`] and [`backend`]: model threads behind one trait.
+//! 8. [`response`]: results back in request order, with timings.
+//!
+//! Around them: [`config`] (typed, validated), [`model`] (loading and
+//! contract check), [`server`] (`run(config, listeners, shutdown)`),
+//! [`metrics`] (Prometheus), [`error`] (one enum, mapped to gRPC statuses in
+//! one place) and [`proto`] (the generated `dronedar.v1` API).
 //!
 //! Crops, box features, units and the model contract are not implemented
 //! here but in `dronedar-core`, which the trainer uses too.
 
+pub mod backend;
+pub mod batcher;
+pub mod config;
+pub mod decode;
+pub mod error;
+pub mod metrics;
+pub mod model;
+pub mod preprocess;
 pub mod proto;
+pub mod queue;
+pub mod response;
+pub mod server;
+pub mod service;
+pub mod validate;
+pub mod worker;
+
+pub use config::Config;
+pub use error::ServerError;
+pub use server::{Listeners, run};

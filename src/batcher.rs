@@ -1,0 +1,277 @@
+//! Stage 4b: the batcher, one task that owns the queue. It forms batches
+//! with Triton's dynamic-batching semantics: take up to `max_batch_size`
+//! crops; when the batch is not full, wait at most `max_queue_delay` after
+//! its oldest crop arrived for more (0 = send whatever is there). Crops of
+//! one request may span batches and crops of many requests share one.
+//! Crops whose caller went away or whose deadline passed are dropped here,
+//! before inference. The batch-to-model channel holds one batch, so the next
+//! batch is assembled (prefetched) while the model runs the current one.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use tokio::sync::mpsc;
+use tokio::time::{Instant, sleep_until};
+
+use crate::error::ServerError;
+use crate::queue::{Entry, Reply};
+
+/// How batches are formed.
+#[derive(Debug, Clone, Copy)]
+pub struct Policy {
+    pub max_batch_size: usize,
+    pub max_queue_delay: Duration,
+    pub crop_len: usize,
+    pub feature_len: usize,
+}
+
+/// One crop's place in a batch.
+#[derive(Debug)]
+pub struct Member {
+    pub reply: Reply,
+    pub enqueued: Instant,
+}
+
+/// A batch ready for the model: row `i` of `crops`/`features` is `members[i]`.
+#[derive(Debug)]
+pub struct Batch {
+    pub id: u64,
+    pub members: Vec<Member>,
+    pub crops: Vec<f32>,
+    pub features: Vec<f32>,
+}
+
+impl Batch {
+    pub fn len(&self) -> usize {
+        self.members.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.members.is_empty()
+    }
+}
+
+/// Counters of crops dropped before inference.
+#[derive(Debug, Default)]
+pub struct Drops {
+    pub cancelled: AtomicU64,
+    pub expired: AtomicU64,
+}
+
+/// Runs until the queue's senders are all gone, then returns (after
+/// handing every batch it formed to the model).
+pub async fn run(
+    mut queue: mpsc::UnboundedReceiver<Entry>,
+    model: mpsc::Sender<Batch>,
+    policy: Policy,
+    drops: Arc<Drops>,
+) {
+    let mut next_id = 0u64;
+    while let Some(first) = queue.recv().await {
+        let mut entries = Vec::with_capacity(policy.max_batch_size);
+        let until = first.enqueued + policy.max_queue_delay;
+        entries.push(first);
+        let mut open = true;
+        while entries.len() < policy.max_batch_size && open {
+            match queue.try_recv() {
+                Ok(e) => {
+                    entries.push(e);
+                    continue;
+                }
+                Err(mpsc::error::TryRecvError::Disconnected) => break,
+                Err(mpsc::error::TryRecvError::Empty) => {}
+            }
+            if policy.max_queue_delay.is_zero() || Instant::now() >= until {
+                break;
+            }
+            tokio::select! {
+                e = queue.recv() => match e {
+                    Some(e) => entries.push(e),
+                    None => open = false,
+                },
+                _ = sleep_until(until) => break,
+            }
+        }
+        let now = Instant::now();
+        entries.retain_mut(|e| live(e, now, &drops));
+        if entries.is_empty() {
+            continue;
+        }
+        let batch = assemble(next_id, entries, &policy);
+        next_id += 1;
+        if model.send(batch).await.is_err() {
+            // The model workers are gone (shutdown after a fatal error);
+            // dropping the batch answers its callers with a closed channel.
+            return;
+        }
+    }
+}
+
+/// Keeps an entry whose caller still waits and whose deadline has not
+/// passed; answers or counts the others.
+fn live(e: &mut Entry, now: Instant, drops: &Drops) -> bool {
+    if e.reply.is_closed() {
+        drops.cancelled.fetch_add(1, Ordering::Relaxed);
+        metrics::counter!(crate::metrics::DROPPED, "reason" => "cancelled").increment(1);
+        return false;
+    }
+    if e.deadline.is_some_and(|d| d <= now) {
+        drops.expired.fetch_add(1, Ordering::Relaxed);
+        metrics::counter!(crate::metrics::DROPPED, "reason" => "deadline").increment(1);
+        let (tx, _) = tokio::sync::oneshot::channel();
+        let reply = std::mem::replace(&mut e.reply, tx);
+        let _ = reply.send(Err(ServerError::DeadlineExceeded));
+        return false;
+    }
+    true
+}
+
+fn assemble(id: u64, entries: Vec<Entry>, policy: &Policy) -> Batch {
+    let n = entries.len();
+    let mut crops = Vec::with_capacity(n * policy.crop_len);
+    let mut features = Vec::with_capacity(n * policy.feature_len);
+    let mut members = Vec::with_capacity(n);
+    for e in entries {
+        crops.extend_from_slice(&e.sample.crop);
+        features.extend_from_slice(&e.sample.features);
+        members.push(Member {
+            reply: e.reply,
+            enqueued: e.enqueued,
+        });
+    }
+    Batch {
+        id,
+        members,
+        crops,
+        features,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::preprocess::Sample;
+    use crate::queue::{Inference, Queue};
+    use tokio::sync::oneshot;
+
+    type Rx = oneshot::Receiver<Result<Inference, ServerError>>;
+
+    fn sample(v: f32) -> Sample {
+        Sample {
+            crop: vec![v; 2],
+            features: vec![v],
+        }
+    }
+
+    fn start(max_batch_size: usize, delay_ms: u64) -> (Queue, mpsc::Receiver<Batch>, Arc<Drops>) {
+        let (queue, rx) = Queue::new(1024);
+        let (tx, batches) = mpsc::channel(1);
+        let drops = Arc::new(Drops::default());
+        let policy = Policy {
+            max_batch_size,
+            max_queue_delay: Duration::from_millis(delay_ms),
+            crop_len: 2,
+            feature_len: 1,
+        };
+        tokio::spawn(run(rx, tx, policy, drops.clone()));
+        (queue, batches, drops)
+    }
+
+    fn push(q: &Queue, v: f32) -> Rx {
+        q.enqueue(sample(v), None).unwrap()
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn full_batch_goes_without_waiting() {
+        let (q, mut batches, _) = start(3, 1000);
+        let _r: Vec<Rx> = (0..3).map(|i| push(&q, i as f32)).collect();
+        let t = Instant::now();
+        let b = batches.recv().await.unwrap();
+        assert_eq!(b.len(), 3);
+        assert_eq!(
+            t.elapsed(),
+            Duration::ZERO,
+            "a full batch must not wait for the delay"
+        );
+        assert_eq!(b.crops, vec![0.0, 0.0, 1.0, 1.0, 2.0, 2.0]);
+        assert_eq!(b.features, vec![0.0, 1.0, 2.0]);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn partial_batch_waits_exactly_the_delay_for_more() {
+        let (q, mut batches, _) = start(8, 10);
+        let t = Instant::now();
+        let _a = push(&q, 1.0);
+        // A second crop arriving within the window joins the same batch.
+        tokio::time::sleep(Duration::from_millis(4)).await;
+        let _b = push(&q, 2.0);
+        let batch = batches.recv().await.unwrap();
+        assert_eq!(batch.len(), 2);
+        assert_eq!(
+            t.elapsed(),
+            Duration::from_millis(10),
+            "delay counts from the oldest crop"
+        );
+        // One arriving after the window starts a new batch.
+        tokio::time::sleep(Duration::from_millis(1)).await;
+        let _c = push(&q, 3.0);
+        let batch = batches.recv().await.unwrap();
+        assert_eq!(batch.len(), 1);
+        assert_eq!(batch.id, 1);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn zero_delay_is_greedy() {
+        let (q, mut batches, _) = start(8, 0);
+        let _a = push(&q, 1.0);
+        let t = Instant::now();
+        let b = batches.recv().await.unwrap();
+        assert_eq!(b.len(), 1);
+        assert_eq!(t.elapsed(), Duration::ZERO);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn large_backlog_splits_into_full_batches() {
+        let (q, mut batches, _) = start(4, 5);
+        let _r: Vec<Rx> = (0..10).map(|i| push(&q, i as f32)).collect();
+        let sizes = [
+            batches.recv().await.unwrap().len(),
+            batches.recv().await.unwrap().len(),
+            batches.recv().await.unwrap().len(),
+        ];
+        assert_eq!(sizes, [4, 4, 2]);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn cancelled_and_expired_crops_are_dropped_before_the_model() {
+        let (q, mut batches, drops) = start(8, 10);
+        let gone = push(&q, 1.0);
+        drop(gone); // caller went away
+        let soon = Instant::now() + Duration::from_millis(5);
+        let expired = q.enqueue(sample(2.0), Some(soon)).unwrap();
+        let _kept = push(&q, 3.0);
+        let b = batches.recv().await.unwrap();
+        assert_eq!(b.len(), 1);
+        assert_eq!(b.features, vec![3.0]);
+        assert_eq!(drops.cancelled.load(Ordering::Relaxed), 1);
+        assert_eq!(drops.expired.load(Ordering::Relaxed), 1);
+        assert!(matches!(
+            expired.await,
+            Ok(Err(ServerError::DeadlineExceeded))
+        ));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn next_batch_is_prefetched_while_the_model_is_busy() {
+        let (q, mut batches, _) = start(2, 0);
+        let _r: Vec<Rx> = (0..6).map(|i| push(&q, i as f32)).collect();
+        // Nobody reads: the channel (capacity 1) holds one ready batch and
+        // the batcher waits with the next one assembled.
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        let first = batches.recv().await.unwrap();
+        tokio::task::yield_now().await;
+        let second = batches.try_recv().expect("second batch already formed");
+        assert_eq!((first.id, second.id), (0, 1));
+    }
+}

@@ -1,0 +1,322 @@
+//! The server's one typed configuration: defaults, then an optional TOML
+//! file, then `DRONEDAR_*` environment variables (`DRONEDAR_MODEL__PATH`,
+//! double underscore between section and key), then command-line flags.
+//! [`Config::validate`] runs at start-up and names the bad key.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::Deserialize;
+
+use crate::error::ServerError;
+
+/// Everything the server can be told.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub server: ServerConfig,
+    pub model: ModelConfig,
+    pub batching: BatchingConfig,
+    pub limits: Limits,
+    pub log: LogConfig,
+    pub tls: Option<TlsConfig>,
+}
+
+/// Network endpoints.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerConfig {
+    /// gRPC listen address.
+    pub listen: String,
+    /// Prometheus `/metrics` listen address; empty disables it.
+    pub metrics_listen: String,
+    /// Requests a stream works on at once (answers stay in request order).
+    pub stream_pipeline_depth: usize,
+    /// Longest time shutdown waits for admitted work, seconds.
+    pub drain_timeout_s: u64,
+}
+
+/// Where execution happens.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum ExecutionProvider {
+    Cpu,
+    Cuda,
+    /// CUDA when the loaded onnxruntime has it, else CPU.
+    Auto,
+}
+
+/// The model and how it runs.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// ONNX file satisfying the dronedar-core contract.
+    pub path: PathBuf,
+    pub execution_provider: ExecutionProvider,
+    /// onnxruntime sessions, each on its own thread (Triton's instance group).
+    pub instances: usize,
+    /// Intra-op threads per session; 0 lets onnxruntime choose.
+    pub intra_threads: usize,
+    /// Run one batch through every session before reporting SERVING.
+    pub warmup: bool,
+}
+
+/// Dynamic batching (Triton's semantics).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct BatchingConfig {
+    /// Largest batch sent to the model.
+    pub max_batch_size: usize,
+    /// How long a non-full batch waits for more crops, µs; 0 = greedy.
+    pub max_queue_delay_us: u64,
+    /// Crops admitted at once across all requests; beyond it RESOURCE_EXHAUSTED.
+    pub max_in_flight_crops: usize,
+}
+
+/// Request limits, checked before work is done.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Limits {
+    /// Largest accepted gRPC message, bytes.
+    pub max_message_bytes: usize,
+    /// Most detections in one request.
+    pub max_detections: usize,
+    /// Most pixels an image (frame or crop) may declare.
+    pub max_pixels: u64,
+}
+
+/// Logging.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct LogConfig {
+    /// `human` or `json`.
+    pub format: LogFormat,
+    /// A tracing filter such as `info` or `dronedar_server=debug`.
+    pub filter: String,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    Human,
+    Json,
+}
+
+/// TLS with optional client-certificate authentication.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TlsConfig {
+    pub cert: PathBuf,
+    pub key: PathBuf,
+    /// When set, clients must present a certificate signed by this CA.
+    pub client_ca: Option<PathBuf>,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            listen: "0.0.0.0:50051".into(),
+            metrics_listen: "0.0.0.0:9090".into(),
+            stream_pipeline_depth: 4,
+            drain_timeout_s: 30,
+        }
+    }
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            path: PathBuf::from("models/dronedar-default.onnx"),
+            execution_provider: ExecutionProvider::Auto,
+            instances: 1,
+            intra_threads: 0,
+            warmup: true,
+        }
+    }
+}
+
+impl Default for BatchingConfig {
+    fn default() -> Self {
+        Self {
+            max_batch_size: 16,
+            max_queue_delay_us: 2_000,
+            max_in_flight_crops: 512,
+        }
+    }
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_message_bytes: 16 * 1024 * 1024,
+            max_detections: 64,
+            // Two 4K frames' worth: room for 4K plus odd sensor sizes.
+            max_pixels: 2 * 3840 * 2160,
+        }
+    }
+}
+
+impl Default for LogConfig {
+    fn default() -> Self {
+        Self {
+            format: LogFormat::Human,
+            filter: "info".into(),
+        }
+    }
+}
+
+fn bad(key: &str, reason: impl Into<String>) -> ServerError {
+    ServerError::Config {
+        key: key.to_owned(),
+        reason: reason.into(),
+    }
+}
+
+impl Config {
+    /// Defaults ← `file` (if given) ← `DRONEDAR_*` environment.
+    pub fn load(file: Option<&Path>) -> Result<Self, ServerError> {
+        let mut b = config::Config::builder();
+        if let Some(f) = file {
+            if !f.exists() {
+                return Err(bad("--config", format!("{} does not exist", f.display())));
+            }
+            b = b.add_source(config::File::from(f).format(config::FileFormat::Toml));
+        }
+        b = b.add_source(
+            config::Environment::with_prefix("DRONEDAR")
+                .prefix_separator("_")
+                .separator("__")
+                .try_parsing(true),
+        );
+        let cfg: Config = b
+            .build()
+            .and_then(config::Config::try_deserialize)
+            .map_err(|e| bad("config", e.to_string()))?;
+        Ok(cfg)
+    }
+
+    /// Checks values that parse but cannot work, naming the key.
+    pub fn validate(&self) -> Result<(), ServerError> {
+        self.server
+            .listen
+            .parse::<SocketAddr>()
+            .map_err(|e| bad("server.listen", format!("{:?}: {e}", self.server.listen)))?;
+        if !self.server.metrics_listen.is_empty() {
+            self.server
+                .metrics_listen
+                .parse::<SocketAddr>()
+                .map_err(|e| {
+                    bad(
+                        "server.metrics_listen",
+                        format!("{:?}: {e}", self.server.metrics_listen),
+                    )
+                })?;
+        }
+        if self.server.stream_pipeline_depth == 0 {
+            return Err(bad("server.stream_pipeline_depth", "must be ≥ 1"));
+        }
+        if self.model.instances == 0 || self.model.instances > 64 {
+            return Err(bad("model.instances", "must be within 1..=64"));
+        }
+        if self.batching.max_batch_size == 0 || self.batching.max_batch_size > 1024 {
+            return Err(bad("batching.max_batch_size", "must be within 1..=1024"));
+        }
+        if self.batching.max_queue_delay_us > 1_000_000 {
+            return Err(bad(
+                "batching.max_queue_delay_us",
+                "must be ≤ 1 s (1000000)",
+            ));
+        }
+        if self.limits.max_detections == 0 {
+            return Err(bad("limits.max_detections", "must be ≥ 1"));
+        }
+        if self.batching.max_in_flight_crops < self.limits.max_detections {
+            return Err(bad(
+                "batching.max_in_flight_crops",
+                format!(
+                    "must be ≥ limits.max_detections ({}) or a full request could never be admitted",
+                    self.limits.max_detections
+                ),
+            ));
+        }
+        if self.limits.max_message_bytes < 1024 {
+            return Err(bad("limits.max_message_bytes", "must be ≥ 1024"));
+        }
+        if self.limits.max_pixels == 0 {
+            return Err(bad("limits.max_pixels", "must be ≥ 1"));
+        }
+        tracing_subscriber::EnvFilter::try_new(&self.log.filter)
+            .map_err(|e| bad("log.filter", e.to_string()))?;
+        Ok(())
+    }
+
+    pub fn max_queue_delay(&self) -> Duration {
+        Duration::from_micros(self.batching.max_queue_delay_us)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid() {
+        Config::default().validate().unwrap();
+    }
+
+    #[test]
+    fn file_overrides_defaults_and_unknown_keys_are_named() {
+        let dir = std::env::temp_dir().join(format!("dronedar-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("a.toml");
+        std::fs::write(
+            &f,
+            "[batching]\nmax_batch_size = 8\n[model]\ninstances = 2\n",
+        )
+        .unwrap();
+        let c = Config::load(Some(&f)).unwrap();
+        assert_eq!(c.batching.max_batch_size, 8);
+        assert_eq!(c.model.instances, 2);
+        assert_eq!(c.limits, Limits::default());
+
+        std::fs::write(&f, "[batching]\nmax_batch_sise = 8\n").unwrap();
+        let e = Config::load(Some(&f)).unwrap_err().to_string();
+        assert!(e.contains("max_batch_sise"), "{e}");
+
+        std::fs::write(&f, "[model]\nexecution_provider = \"tpu\"\n").unwrap();
+        let e = Config::load(Some(&f)).unwrap_err().to_string();
+        assert!(e.contains("tpu"), "{e}");
+        assert!(Config::load(Some(&dir.join("missing.toml"))).is_err());
+    }
+
+    #[test]
+    fn validation_names_the_key() {
+        type Mutation = fn(&mut Config);
+        let cases: Vec<(Mutation, &str)> = vec![
+            (|c| c.server.listen = "nowhere".into(), "server.listen"),
+            (
+                |c| c.server.metrics_listen = "x:y".into(),
+                "server.metrics_listen",
+            ),
+            (|c| c.model.instances = 0, "model.instances"),
+            (|c| c.batching.max_batch_size = 0, "batching.max_batch_size"),
+            (
+                |c| c.batching.max_queue_delay_us = 5_000_000,
+                "batching.max_queue_delay_us",
+            ),
+            (
+                |c| c.batching.max_in_flight_crops = 1,
+                "batching.max_in_flight_crops",
+            ),
+            (|c| c.limits.max_detections = 0, "limits.max_detections"),
+            (|c| c.log.filter = "=[".into(), "log.filter"),
+        ];
+        for (mutate, key) in cases {
+            let mut c = Config::default();
+            mutate(&mut c);
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(key), "{e} should name {key}");
+        }
+    }
+}

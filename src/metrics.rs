@@ -1,0 +1,86 @@
+//! Metric names and the Prometheus endpoint. Names are constants so the code
+//! that records and the docs that explain them cannot drift.
+
+use std::sync::OnceLock;
+
+use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle};
+
+use crate::error::ServerError;
+
+/// Requests by `method` and gRPC `code`.
+pub const REQUESTS: &str = "dronedar_requests_total";
+/// Request wall time by `method`, seconds.
+pub const REQUEST_SECONDS: &str = "dronedar_request_duration_seconds";
+/// Crops sent to the model.
+pub const CROPS: &str = "dronedar_crops_total";
+/// Detections skipped by `status`.
+pub const SKIPPED: &str = "dronedar_detections_skipped_total";
+/// Crops per model batch.
+pub const BATCH_SIZE: &str = "dronedar_batch_size";
+/// Time a crop waited in the queue, seconds.
+pub const QUEUE_SECONDS: &str = "dronedar_queue_wait_seconds";
+/// Model execution time per batch, seconds.
+pub const INFERENCE_SECONDS: &str = "dronedar_inference_seconds";
+/// Crops dropped before inference by `reason` (`cancelled`, `deadline`).
+pub const DROPPED: &str = "dronedar_dropped_total";
+/// Crops admitted and not yet answered.
+pub const IN_FLIGHT: &str = "dronedar_in_flight_crops";
+/// 1 while the model is loaded and warm.
+pub const READY: &str = "dronedar_model_ready";
+
+static HANDLE: OnceLock<PrometheusHandle> = OnceLock::new();
+
+/// Installs the process-wide recorder once (tests start several servers in
+/// one process; they share it) and returns the handle that renders it.
+pub fn handle() -> Result<PrometheusHandle, ServerError> {
+    if let Some(h) = HANDLE.get() {
+        return Ok(h.clone());
+    }
+    let seconds = [
+        0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5,
+        5.0, 10.0,
+    ];
+    let sizes = [1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0];
+    let recorder = PrometheusBuilder::new()
+        .set_buckets(&seconds)
+        .and_then(|b| {
+            b.set_buckets_for_metric(
+                metrics_exporter_prometheus::Matcher::Full(BATCH_SIZE.into()),
+                &sizes,
+            )
+        })
+        .map_err(|e| ServerError::Internal(format!("metrics: {e}")))?
+        .build_recorder();
+    let h = recorder.handle();
+    match metrics::set_global_recorder(recorder) {
+        Ok(()) => {
+            let _ = HANDLE.set(h.clone());
+            Ok(h)
+        }
+        // Lost a race with another thread that installed it first.
+        Err(_) => HANDLE
+            .get()
+            .cloned()
+            .ok_or_else(|| ServerError::Internal("a foreign metrics recorder is installed".into())),
+    }
+}
+
+/// Serves `GET /metrics` until `shutdown` resolves.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    handle: PrometheusHandle,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<(), ServerError> {
+    use axum::routing::get;
+    let app = axum::Router::new().route(
+        "/metrics",
+        get(move || {
+            let h = handle.clone();
+            async move { h.render() }
+        }),
+    );
+    axum::serve(listener, app)
+        .with_graceful_shutdown(shutdown)
+        .await
+        .map_err(|e| ServerError::Transport(format!("metrics endpoint: {e}")))
+}

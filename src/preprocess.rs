@@ -1,0 +1,108 @@
+//! Stage 3: crop and box features, through `dronedar-core`'s one
+//! implementation, into per-detection sample buffers. Runs on the blocking
+//! pool right after decoding, so requests preprocess in parallel; the batcher
+//! later packs the samples into the model's batch tensors.
+
+use std::cell::RefCell;
+use std::time::Instant;
+
+use dronedar_core::sample::{CropSource, InputSpec, Preprocessor};
+
+use crate::decode::DecodedRequest;
+use crate::proto;
+use crate::validate::{RequestMeta, Skip};
+
+/// One model input row: `crop` is `3·S·S` normalised values, `features` the
+/// box feature vector.
+#[derive(Debug, Clone)]
+pub struct Sample {
+    pub crop: Vec<f32>,
+    pub features: Vec<f32>,
+}
+
+/// What happens to one detection.
+#[derive(Debug)]
+pub enum Slot {
+    Ready(Sample),
+    Skipped(Skip),
+}
+
+/// Echo data of one detection.
+#[derive(Debug, Clone)]
+pub struct DetectionIds {
+    pub detection_id: String,
+    pub track_id: String,
+}
+
+/// A request ready to enqueue.
+#[derive(Debug)]
+pub struct PreparedRequest {
+    pub meta: RequestMeta,
+    pub ids: Vec<DetectionIds>,
+    pub slots: Vec<Slot>,
+    pub decode_us: u64,
+    pub preprocess_us: u64,
+}
+
+thread_local! {
+    // One set of resampler buffers per blocking-pool thread.
+    static PREPROCESSOR: RefCell<Preprocessor> = RefCell::new(Preprocessor::new());
+}
+
+/// Crops and featurises every detection that is still in the running.
+pub fn request(decoded: DecodedRequest, spec: &InputSpec) -> PreparedRequest {
+    let t = Instant::now();
+    let mut ids = Vec::with_capacity(decoded.detections.len());
+    let mut slots = Vec::with_capacity(decoded.detections.len());
+    PREPROCESSOR.with_borrow_mut(|pre| {
+        for d in decoded.detections {
+            ids.push(DetectionIds {
+                detection_id: d.detection_id,
+                track_id: d.track_id,
+            });
+            if let Some(skip) = d.skip {
+                slots.push(Slot::Skipped(skip));
+                continue;
+            }
+            let view = match (&d.crop, &decoded.frame) {
+                (Some(c), _) => c.view().map(CropSource::PreCut),
+                (None, Some(f)) => f.view().map(CropSource::Frame),
+                (None, None) => Err(dronedar_core::Error::Decode(
+                    "no pixels for this detection".into(),
+                )),
+            };
+            let mut sample = Sample {
+                crop: vec![0.0; spec.crop_len()],
+                features: vec![0.0; spec.feature_len()],
+            };
+            let result = view.and_then(|source| {
+                pre.prepare(
+                    spec,
+                    source,
+                    &d.bx,
+                    &decoded.ctx,
+                    &mut sample.crop,
+                    &mut sample.features,
+                )
+            });
+            slots.push(match result {
+                Ok(()) => Slot::Ready(sample),
+                Err(e) => Slot::Skipped(Skip {
+                    status: if d.crop.is_some() {
+                        proto::DetectionStatus::InvalidCrop
+                    } else {
+                        proto::DetectionStatus::DegenerateBox
+                    },
+                    message: e.to_string(),
+                }),
+            });
+        }
+    });
+    PreparedRequest {
+        meta: decoded.meta,
+        ids,
+        slots,
+        decode_us: decoded.decode_us,
+        preprocess_us: t.elapsed().as_micros() as u64,
+    }
+}

@@ -1,0 +1,187 @@
+//! Stage 6: the answer. Puts each detection's result back in request order
+//! with the echoed ids, units converted in `dronedar-core`, and timings.
+
+use dronedar_core::units::{ft_to_m, variance_ft2_to_m2};
+
+use crate::error::ServerError;
+use crate::preprocess::DetectionIds;
+use crate::proto;
+use crate::queue::Inference;
+use crate::validate::{RequestMeta, Skip};
+
+/// What became of one detection.
+#[derive(Debug)]
+pub enum Outcome {
+    Ranged(Inference),
+    Skipped(Skip),
+}
+
+/// Request-level timings gathered along the way.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StageTimes {
+    pub decode_us: u64,
+    pub preprocess_us: u64,
+    pub total_us: u64,
+}
+
+/// The model's identity, echoed in every response.
+#[derive(Debug, Clone, Default)]
+pub struct ModelIdentity {
+    pub name: String,
+    pub version: String,
+}
+
+fn estimate(ids: DetectionIds, outcome: Outcome) -> proto::RangeEstimate {
+    match outcome {
+        Outcome::Ranged(inf) => proto::RangeEstimate {
+            detection_id: ids.detection_id,
+            track_id: ids.track_id,
+            status: proto::DetectionStatus::Ok as i32,
+            status_message: String::new(),
+            range_m: ft_to_m(inf.range_ft),
+            range_ft: inf.range_ft,
+            // log_var is the log of the range variance in ft² (contract).
+            range_variance_m2: inf
+                .log_var
+                .map(|lv| variance_ft2_to_m2(lv.clamp(-80.0, 80.0).exp())),
+        },
+        Outcome::Skipped(skip) => {
+            metrics::counter!(crate::metrics::SKIPPED, "status" => skip.status.as_str_name())
+                .increment(1);
+            proto::RangeEstimate {
+                detection_id: ids.detection_id,
+                track_id: ids.track_id,
+                status: skip.status as i32,
+                status_message: skip.message,
+                ..Default::default()
+            }
+        }
+    }
+}
+
+/// Builds the response. Queue and inference times are the longest queue
+/// wait of the request's crops and the summed run time of the distinct
+/// batches that held them.
+pub fn build(
+    meta: RequestMeta,
+    model: &ModelIdentity,
+    ids: Vec<DetectionIds>,
+    outcomes: Vec<Outcome>,
+    times: StageTimes,
+) -> proto::EstimateResponse {
+    let mut queue_us = 0;
+    let mut batches: Vec<(u64, u64)> = Vec::new();
+    for o in &outcomes {
+        if let Outcome::Ranged(inf) = o {
+            queue_us = queue_us.max(inf.queue_us);
+            if !batches.iter().any(|(id, _)| *id == inf.batch_id) {
+                batches.push((inf.batch_id, inf.inference_us));
+            }
+        }
+    }
+    proto::EstimateResponse {
+        camera_id: meta.camera_id,
+        frame_id: meta.frame_id,
+        capture_time: meta.capture_time,
+        estimates: ids
+            .into_iter()
+            .zip(outcomes)
+            .map(|(i, o)| estimate(i, o))
+            .collect(),
+        model_name: model.name.clone(),
+        model_version: model.version.clone(),
+        timings: Some(proto::Timings {
+            decode_us: times.decode_us,
+            preprocess_us: times.preprocess_us,
+            queue_us,
+            inference_us: batches.iter().map(|(_, us)| us).sum(),
+            total_us: times.total_us,
+        }),
+        error: None,
+    }
+}
+
+/// A stream's answer to a request that failed as a whole.
+pub fn failed(
+    meta: RequestMeta,
+    model: &ModelIdentity,
+    err: &ServerError,
+) -> proto::EstimateResponse {
+    proto::EstimateResponse {
+        camera_id: meta.camera_id,
+        frame_id: meta.frame_id,
+        capture_time: meta.capture_time,
+        model_name: model.name.clone(),
+        model_version: model.version.clone(),
+        error: Some(proto::RequestError {
+            code: err.code() as i32,
+            message: err.to_string(),
+        }),
+        ..Default::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ids(d: &str) -> DetectionIds {
+        DetectionIds {
+            detection_id: d.into(),
+            track_id: format!("t-{d}"),
+        }
+    }
+
+    fn inf(range_ft: f32, batch_id: u64, queue_us: u64) -> Inference {
+        Inference {
+            range_ft,
+            log_var: Some(0.0),
+            queue_us,
+            inference_us: 100,
+            batch_id,
+            batch_size: 2,
+        }
+    }
+
+    #[test]
+    fn order_units_and_timings() {
+        let r = build(
+            RequestMeta {
+                camera_id: "cam".into(),
+                frame_id: 7,
+                capture_time: None,
+            },
+            &ModelIdentity {
+                name: "m".into(),
+                version: "1".into(),
+            },
+            vec![ids("a"), ids("b"), ids("c")],
+            vec![
+                Outcome::Ranged(inf(100.0, 3, 50)),
+                Outcome::Skipped(Skip {
+                    status: proto::DetectionStatus::BoxOutsideFrame,
+                    message: "outside".into(),
+                }),
+                Outcome::Ranged(inf(200.0, 4, 80)),
+            ],
+            StageTimes {
+                decode_us: 1,
+                preprocess_us: 2,
+                total_us: 9,
+            },
+        );
+        assert_eq!((r.camera_id.as_str(), r.frame_id), ("cam", 7));
+        let e = &r.estimates;
+        assert_eq!(e[0].detection_id, "a");
+        assert_eq!(e[0].track_id, "t-a");
+        assert_eq!(e[0].range_ft, 100.0);
+        assert_eq!(e[0].range_m, 30.48);
+        // exp(0) = 1 ft² = 0.09290304 m².
+        assert!((e[0].range_variance_m2.unwrap() - 0.092_903_04).abs() < 1e-7);
+        assert_eq!(e[1].status, proto::DetectionStatus::BoxOutsideFrame as i32);
+        assert_eq!(e[1].range_variance_m2, None);
+        assert_eq!(e[2].range_ft, 200.0);
+        let t = r.timings.unwrap();
+        assert_eq!((t.queue_us, t.inference_us), (80, 200));
+    }
+}

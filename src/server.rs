@@ -1,0 +1,289 @@
+//! Assembling and running the server: `run(config, listeners, shutdown)`
+//! so tests can bind port 0 and stop it at will.
+//!
+//! Start-up order: the model file is checked first (a bad file fails before
+//! anything listens); then the server listens with health NOT_SERVING while
+//! sessions are created and warmed up; then health flips to SERVING. On
+//! shutdown health flips back to NOT_SERVING, no new connections are
+//! accepted, streams stop reading, everything admitted is answered, and the
+//! batcher and model workers wind down.
+
+use std::future::Future;
+use std::sync::{Arc, OnceLock};
+
+use tokio::net::TcpListener;
+use tokio::sync::{mpsc, oneshot, watch};
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
+use tonic_health::ServingStatus;
+use tonic_health::server::HealthReporter;
+
+use crate::batcher::{self, Drops, Policy};
+use crate::config::Config;
+use crate::error::ServerError;
+use crate::model::{self, CheckedModel};
+use crate::proto::{self, ranging_server::RangingServer};
+use crate::queue::Queue;
+use crate::response::ModelIdentity;
+use crate::service::{Engine, RangingService, Shared};
+
+/// The sockets the server answers on.
+#[derive(Debug)]
+pub struct Listeners {
+    pub grpc: TcpListener,
+    /// Prometheus endpoint; `None` disables it.
+    pub metrics: Option<TcpListener>,
+}
+
+impl Listeners {
+    /// Binds the addresses in the config.
+    pub async fn bind(config: &Config) -> Result<Self, ServerError> {
+        let grpc = TcpListener::bind(&config.server.listen)
+            .await
+            .map_err(|e| {
+                ServerError::Transport(format!("binding {}: {e}", config.server.listen))
+            })?;
+        let metrics = if config.server.metrics_listen.is_empty() {
+            None
+        } else {
+            Some(
+                TcpListener::bind(&config.server.metrics_listen)
+                    .await
+                    .map_err(|e| {
+                        ServerError::Transport(format!(
+                            "binding {}: {e}",
+                            config.server.metrics_listen
+                        ))
+                    })?,
+            )
+        };
+        Ok(Self { grpc, metrics })
+    }
+}
+
+type RangingSvc = RangingServer<RangingService>;
+
+async fn set_health(reporter: &HealthReporter, status: ServingStatus) {
+    reporter.set_service_status("", status).await;
+    reporter
+        .set_service_status(<RangingSvc as tonic::server::NamedService>::NAME, status)
+        .await;
+}
+
+fn tls(config: &Config) -> Result<Option<ServerTlsConfig>, ServerError> {
+    let Some(t) = &config.tls else {
+        return Ok(None);
+    };
+    let read = |key: &str, p: &std::path::Path| {
+        std::fs::read(p).map_err(|e| ServerError::Config {
+            key: key.into(),
+            reason: format!("{}: {e}", p.display()),
+        })
+    };
+    let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(
+        read("tls.cert", &t.cert)?,
+        read("tls.key", &t.key)?,
+    ));
+    if let Some(ca) = &t.client_ca {
+        tls = tls.client_ca_root(Certificate::from_pem(read("tls.client_ca", ca)?));
+    }
+    Ok(Some(tls))
+}
+
+fn model_info(m: &CheckedModel, provider: &str, max_batch_size: usize) -> proto::ModelInfo {
+    let c = &m.contract;
+    proto::ModelInfo {
+        name: c.name.clone(),
+        version: c.version.clone(),
+        architecture: c.architecture.clone(),
+        input_size: c.input_size,
+        box_features: c.box_features.name().into(),
+        box_feature_dim: c.box_features.dim() as u32,
+        output_unit: c.output_unit.name().into(),
+        has_uncertainty: m.signature.has_log_var,
+        execution_provider: provider.into(),
+        max_batch_size: max_batch_size as u32,
+        training_summary: c.training.clone().unwrap_or_default(),
+    }
+}
+
+/// Loads sessions and starts the batcher and model workers.
+async fn start_engine(
+    config: &Config,
+    checked: CheckedModel,
+) -> Result<(Engine, Vec<std::thread::JoinHandle<()>>), ServerError> {
+    let model_cfg = config.model.clone();
+    let (loaded, checked) = tokio::task::spawn_blocking(move || {
+        model::load(&model_cfg, &checked).map(|l| (l, checked))
+    })
+    .await
+    .map_err(|e| ServerError::Internal(format!("model loading task failed: {e}")))??;
+    let spec = dronedar_core::sample::InputSpec::from(&checked.contract);
+    let (queue, entries) = Queue::new(config.batching.max_in_flight_crops);
+    // Capacity 1: one batch waits, fully assembled, while the model runs.
+    let (batch_tx, batch_rx) = mpsc::channel(1);
+    let policy = Policy {
+        max_batch_size: config.batching.max_batch_size,
+        max_queue_delay: config.max_queue_delay(),
+        crop_len: spec.crop_len(),
+        feature_len: spec.feature_len(),
+    };
+    tokio::spawn(batcher::run(
+        entries,
+        batch_tx,
+        policy,
+        Arc::new(Drops::default()),
+    ));
+    let workers = crate::worker::spawn(loaded.backends, batch_rx)?;
+    let info = model_info(&checked, loaded.provider, config.batching.max_batch_size);
+    tracing::info!(
+        model = %checked.path.display(),
+        name = %info.name,
+        version = %info.version,
+        provider = loaded.provider,
+        instances = config.model.instances,
+        "model ready"
+    );
+    let engine = Engine {
+        queue,
+        spec,
+        identity: ModelIdentity {
+            name: info.name.clone(),
+            version: info.version.clone(),
+        },
+        info,
+    };
+    Ok((engine, workers))
+}
+
+/// Runs the server until `shutdown` resolves (or the model fails to load),
+/// then drains. Returns an error if start-up failed.
+pub async fn run(
+    config: Config,
+    listeners: Listeners,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServerError> {
+    config.validate()?;
+    let checked = model::check(&config.model.path)?;
+    let tls = tls(&config)?;
+    let prometheus = crate::metrics::handle()?;
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    set_health(&health, ServingStatus::NotServing).await;
+    let reflection = |b: tonic_reflection::server::Builder<'static>| {
+        b.register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_v1 = reflection(tonic_reflection::server::Builder::configure())
+        .build_v1()
+        .map_err(|e| ServerError::Internal(format!("reflection: {e}")))?;
+    let reflection_v1alpha = reflection(tonic_reflection::server::Builder::configure())
+        .build_v1alpha()
+        .map_err(|e| ServerError::Internal(format!("reflection: {e}")))?;
+
+    let (draining_tx, draining_rx) = watch::channel(false);
+    let shared = Arc::new(Shared {
+        engine: OnceLock::new(),
+        limits: config.limits.clone(),
+        stream_depth: config.server.stream_pipeline_depth,
+        draining: draining_rx.clone(),
+    });
+
+    if let Some(l) = listeners.metrics {
+        let mut d = draining_rx.clone();
+        tokio::spawn(crate::metrics::serve(l, prometheus, async move {
+            let _ = d.wait_for(|v| *v).await;
+        }));
+    }
+
+    // Load in the background so probes can see NOT_SERVING meanwhile.
+    let (fatal_tx, fatal_rx) = oneshot::channel::<ServerError>();
+    let loader = {
+        let shared = shared.clone();
+        let health = health.clone();
+        let config = config.clone();
+        tokio::spawn(async move {
+            match start_engine(&config, checked).await {
+                Ok((engine, workers)) => {
+                    let _ = shared.engine.set(engine);
+                    metrics::gauge!(crate::metrics::READY).set(1.0);
+                    set_health(&health, ServingStatus::Serving).await;
+                    workers
+                }
+                Err(e) => {
+                    let _ = fatal_tx.send(e);
+                    Vec::new()
+                }
+            }
+        })
+    };
+
+    let fatal: Arc<std::sync::Mutex<Option<ServerError>>> = Arc::default();
+    let signal = {
+        let fatal = fatal.clone();
+        let health = health.clone();
+        async move {
+            tokio::select! {
+                () = shutdown => tracing::info!("shutdown requested: draining"),
+                Ok(e) = fatal_rx => {
+                    tracing::error!(error = %e, "model failed to load");
+                    if let Ok(mut f) = fatal.lock() {
+                        *f = Some(e);
+                    }
+                }
+            }
+            set_health(&health, ServingStatus::NotServing).await;
+            metrics::gauge!(crate::metrics::READY).set(0.0);
+            let _ = draining_tx.send(true);
+        }
+    };
+
+    let mut builder = Server::builder();
+    if let Some(tls) = tls {
+        builder = builder.tls_config(tls).map_err(|e| ServerError::Config {
+            key: "tls".into(),
+            reason: e.to_string(),
+        })?;
+    }
+    let ranging = RangingServer::new(RangingService::new(shared.clone()))
+        .max_decoding_message_size(config.limits.max_message_bytes)
+        .max_encoding_message_size(config.limits.max_message_bytes);
+    let serve = builder
+        .add_service(health_service)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(ranging)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listeners.grpc), signal);
+
+    // Drain with a bound: past drain_timeout_s, stop waiting for stragglers.
+    let drain_timeout = std::time::Duration::from_secs(config.server.drain_timeout_s);
+    let mut d = draining_rx.clone();
+    let bounded = async move {
+        let _ = d.wait_for(|v| *v).await;
+        tokio::time::sleep(drain_timeout).await;
+    };
+    tokio::select! {
+        r = serve => r.map_err(|e| ServerError::Transport(e.to_string()))?,
+        () = bounded => tracing::warn!("drain timeout passed; closing with requests still open"),
+    }
+
+    // Every handler is done: dropping the last queue handle ends the batcher,
+    // which ends the workers.
+    drop(shared);
+    let workers = loader.await.unwrap_or_default();
+    tokio::task::spawn_blocking(move || {
+        for w in workers {
+            let _ = w.join();
+        }
+    })
+    .await
+    .map_err(|e| ServerError::Internal(format!("joining model workers: {e}")))?;
+    let failed = fatal.lock().ok().and_then(|mut f| f.take());
+    match failed {
+        Some(e) => Err(e),
+        None => {
+            tracing::info!("drained; bye");
+            Ok(())
+        }
+    }
+}

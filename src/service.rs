@@ -1,0 +1,232 @@
+//! The gRPC handler: runs each request through the stages in order —
+//! validate → decode + preprocess (blocking pool) → queue → (batcher, model)
+//! → response — and maps failures to statuses through `ServerError`.
+
+use std::pin::Pin;
+use std::sync::{Arc, OnceLock};
+use std::time::Duration;
+
+use dronedar_core::sample::InputSpec;
+use futures::{Stream, StreamExt};
+use tokio::sync::watch;
+use tokio::time::Instant;
+use tonic::{Request, Response, Status, Streaming};
+use tracing::Instrument;
+
+use crate::config::Limits;
+use crate::error::ServerError;
+use crate::preprocess::{PreparedRequest, Slot};
+use crate::proto::{self, ranging_server::Ranging};
+use crate::queue::Queue;
+use crate::response::{self, ModelIdentity, Outcome, StageTimes};
+use crate::validate::{self, RequestMeta};
+use crate::{decode, preprocess};
+
+/// What exists once the model is loaded and warm.
+#[derive(Debug)]
+pub struct Engine {
+    pub queue: Queue,
+    pub spec: InputSpec,
+    pub identity: ModelIdentity,
+    pub info: proto::ModelInfo,
+}
+
+/// State shared by every handler.
+#[derive(Debug)]
+pub struct Shared {
+    pub engine: OnceLock<Engine>,
+    pub limits: Limits,
+    pub stream_depth: usize,
+    /// Flips to true when shutdown starts.
+    pub draining: watch::Receiver<bool>,
+}
+
+/// The `dronedar.v1.Ranging` implementation.
+#[derive(Debug, Clone)]
+pub struct RangingService {
+    shared: Arc<Shared>,
+}
+
+impl RangingService {
+    pub fn new(shared: Arc<Shared>) -> Self {
+        Self { shared }
+    }
+}
+
+impl Shared {
+    fn engine(&self) -> Result<&Engine, ServerError> {
+        if *self.draining.borrow() {
+            return Err(ServerError::Unavailable(
+                "the server is shutting down".into(),
+            ));
+        }
+        self.engine
+            .get()
+            .ok_or_else(|| ServerError::Unavailable("the model is still loading".into()))
+    }
+
+    /// One request through every stage.
+    pub async fn estimate(
+        &self,
+        req: proto::EstimateRequest,
+        deadline: Option<Instant>,
+    ) -> Result<proto::EstimateResponse, ServerError> {
+        let started = std::time::Instant::now();
+        let engine = self.engine()?;
+        let valid = validate::request(req, &self.limits, &engine.spec)?;
+        let admission = engine.queue.admit(valid.crops_needed())?;
+        let (spec, max_pixels) = (engine.spec, self.limits.max_pixels);
+        let prepared = tokio::task::spawn_blocking(move || {
+            decode::request(valid, max_pixels).map(|d| preprocess::request(d, &spec))
+        })
+        .await
+        .map_err(|e| ServerError::Internal(format!("preprocessing task failed: {e}")))??;
+        let PreparedRequest {
+            meta,
+            ids,
+            slots,
+            decode_us,
+            preprocess_us,
+        } = prepared;
+
+        // Enqueue every crop first so they can share batches, then wait.
+        let mut pending = Vec::with_capacity(slots.len());
+        for slot in slots {
+            pending.push(match slot {
+                Slot::Ready(sample) => Ok(engine.queue.enqueue(sample, deadline)?),
+                Slot::Skipped(skip) => Err(skip),
+            });
+        }
+        let mut outcomes = Vec::with_capacity(pending.len());
+        for p in pending {
+            outcomes.push(match p {
+                Ok(rx) => Outcome::Ranged(rx.await.map_err(|_| {
+                    ServerError::Internal("the model worker dropped the request".into())
+                })??),
+                Err(skip) => Outcome::Skipped(skip),
+            });
+        }
+        drop(admission);
+        Ok(response::build(
+            meta,
+            &engine.identity,
+            ids,
+            outcomes,
+            StageTimes {
+                decode_us,
+                preprocess_us,
+                total_us: started.elapsed().as_micros() as u64,
+            },
+        ))
+    }
+}
+
+/// The caller's deadline from the `grpc-timeout` header ("100m" = 100 ms).
+fn deadline<T>(req: &Request<T>) -> Option<Instant> {
+    let v = req.metadata().get("grpc-timeout")?.to_str().ok()?;
+    if v.len() < 2 {
+        return None;
+    }
+    let (digits, unit) = v.split_at(v.len() - 1);
+    let n: u64 = digits.parse().ok()?;
+    let d = match unit {
+        "H" => Duration::from_secs(n.checked_mul(3600)?),
+        "M" => Duration::from_secs(n.checked_mul(60)?),
+        "S" => Duration::from_secs(n),
+        "m" => Duration::from_millis(n),
+        "u" => Duration::from_micros(n),
+        "n" => Duration::from_nanos(n),
+        _ => return None,
+    };
+    Instant::now().checked_add(d)
+}
+
+fn record(method: &'static str, code: tonic::Code, started: std::time::Instant) {
+    metrics::counter!(crate::metrics::REQUESTS, "method" => method, "code" => format!("{code:?}"))
+        .increment(1);
+    metrics::histogram!(crate::metrics::REQUEST_SECONDS, "method" => method)
+        .record(started.elapsed().as_secs_f64());
+}
+
+type ResponseStream = Pin<Box<dyn Stream<Item = Result<proto::EstimateResponse, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl Ranging for RangingService {
+    async fn estimate(
+        &self,
+        request: Request<proto::EstimateRequest>,
+    ) -> Result<Response<proto::EstimateResponse>, Status> {
+        let started = std::time::Instant::now();
+        let deadline = deadline(&request);
+        let req = request.into_inner();
+        let span =
+            tracing::info_span!("estimate", camera_id = %req.camera_id, frame_id = req.frame_id);
+        let result = self.shared.estimate(req, deadline).instrument(span).await;
+        if let Err(e) = &result {
+            tracing::debug!(error = %e, "estimate failed");
+        }
+        let code = result
+            .as_ref()
+            .map_or_else(ServerError::code, |_| tonic::Code::Ok);
+        record("Estimate", code, started);
+        result.map(Response::new).map_err(Status::from)
+    }
+
+    type EstimateStreamStream = ResponseStream;
+
+    async fn estimate_stream(
+        &self,
+        request: Request<Streaming<proto::EstimateRequest>>,
+    ) -> Result<Response<Self::EstimateStreamStream>, Status> {
+        let shared = self.shared.clone();
+        let mut draining = shared.draining.clone();
+        // On shutdown, stop reading; requests already read are still answered.
+        let stop = async move {
+            let _ = draining.wait_for(|d| *d).await;
+        };
+        let depth = shared.stream_depth;
+        let out = request
+            .into_inner()
+            .take_until(stop)
+            .map(move |item| {
+                let shared = shared.clone();
+                async move {
+                    let started = std::time::Instant::now();
+                    let req = item?;
+                    let meta = RequestMeta {
+                        camera_id: req.camera_id.clone(),
+                        frame_id: req.frame_id,
+                        capture_time: req.capture_time,
+                    };
+                    let span = tracing::info_span!("estimate_stream", camera_id = %meta.camera_id, frame_id = meta.frame_id);
+                    let result = shared.estimate(req, None).instrument(span).await;
+                    let code = result.as_ref().map_or_else(ServerError::code, |_| tonic::Code::Ok);
+                    record("EstimateStream", code, started);
+                    // A bad request fails only its own response; the stream goes on.
+                    Ok(result.unwrap_or_else(|e| {
+                        let identity = shared
+                            .engine
+                            .get()
+                            .map(|e| e.identity.clone())
+                            .unwrap_or_default();
+                        response::failed(meta, &identity, &e)
+                    }))
+                }
+            })
+            .buffered(depth);
+        Ok(Response::new(Box::pin(out)))
+    }
+
+    async fn get_model_info(
+        &self,
+        _request: Request<proto::GetModelInfoRequest>,
+    ) -> Result<Response<proto::ModelInfo>, Status> {
+        let started = std::time::Instant::now();
+        let result = self.shared.engine().map(|e| e.info.clone());
+        let code = result
+            .as_ref()
+            .map_or_else(ServerError::code, |_| tonic::Code::Ok);
+        record("GetModelInfo", code, started);
+        result.map(Response::new).map_err(Status::from)
+    }
+}

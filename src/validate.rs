@@ -1,0 +1,299 @@
+//! Stage 1: validation. Turns a decoded protobuf request into typed, checked
+//! inputs before any expensive work: limits first (nothing is allocated for
+//! an oversize declaration), then the frame's layout, then each box. Errors
+//! that spoil the whole request are returned; problems with one detection
+//! become that detection's status.
+
+use dronedar_core::features::BoxContext;
+use dronedar_core::frame::{FrameView, PixelFormat};
+use dronedar_core::geometry::{BoxPx, FrameSize, Intrinsics};
+use dronedar_core::sample::InputSpec;
+
+use crate::config::Limits;
+use crate::error::ServerError;
+use crate::proto;
+
+/// An image as received: compressed bytes, or raw pixels whose layout has
+/// been checked.
+#[derive(Debug)]
+pub enum ImageInput {
+    Encoded(Vec<u8>),
+    Raw {
+        data: Vec<u8>,
+        width: u32,
+        height: u32,
+        format: PixelFormat,
+        stride: usize,
+    },
+}
+
+impl ImageInput {
+    /// A view of raw pixels (None for encoded images, which need decoding).
+    pub fn raw_view(&self) -> Option<Result<FrameView<'_>, dronedar_core::Error>> {
+        match self {
+            ImageInput::Encoded(_) => None,
+            ImageInput::Raw {
+                data,
+                width,
+                height,
+                format,
+                stride,
+            } => Some(FrameView::new(data, *width, *height, *format, *stride)),
+        }
+    }
+}
+
+/// Why one detection is not ranged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Skip {
+    pub status: proto::DetectionStatus,
+    pub message: String,
+}
+
+/// One detection after validation.
+#[derive(Debug)]
+pub struct DetectionInput {
+    pub detection_id: String,
+    pub track_id: String,
+    pub bx: BoxPx,
+    pub crop: Option<ImageInput>,
+    /// Set when the box itself is unusable; the detection is then skipped.
+    pub skip: Option<Skip>,
+}
+
+/// Echoed request identity.
+#[derive(Debug, Clone, Default)]
+pub struct RequestMeta {
+    pub camera_id: String,
+    pub frame_id: u64,
+    pub capture_time: Option<prost_types::Timestamp>,
+}
+
+/// A request whose every field has been checked.
+#[derive(Debug)]
+pub struct ValidRequest {
+    pub meta: RequestMeta,
+    pub frame: Option<ImageInput>,
+    pub ctx: BoxContext,
+    pub detections: Vec<DetectionInput>,
+}
+
+impl ValidRequest {
+    /// Detections that go to the model.
+    pub fn crops_needed(&self) -> usize {
+        self.detections.iter().filter(|d| d.skip.is_none()).count()
+    }
+}
+
+fn invalid(msg: impl Into<String>) -> ServerError {
+    ServerError::InvalidArgument(msg.into())
+}
+
+fn check_pixels(what: &str, width: u32, height: u32, limits: &Limits) -> Result<(), ServerError> {
+    let pixels = u64::from(width) * u64::from(height);
+    if pixels > limits.max_pixels {
+        return Err(ServerError::ResourceExhausted(format!(
+            "{what} declares {width}×{height} = {pixels} pixels, above the limit of {}",
+            limits.max_pixels
+        )));
+    }
+    Ok(())
+}
+
+/// Checks an image and returns it with its size. `what` names the field.
+fn image(
+    what: &str,
+    encoded: Option<proto::EncodedImage>,
+    raw: Option<proto::RawImage>,
+    limits: &Limits,
+) -> Result<(ImageInput, FrameSize), ServerError> {
+    if let Some(e) = encoded {
+        if e.data.is_empty() {
+            return Err(invalid(format!("{what}.encoded.data is empty")));
+        }
+        let (w, h) = dronedar_core::decode::dimensions(&e.data)
+            .map_err(|err| invalid(format!("{what}.encoded: {err}")))?;
+        check_pixels(what, w, h, limits)?;
+        let size = FrameSize::new(w, h).map_err(|err| invalid(format!("{what}: {err}")))?;
+        return Ok((ImageInput::Encoded(e.data), size));
+    }
+    let Some(r) = raw else {
+        return Err(invalid(format!("{what} has no image")));
+    };
+    let format = match proto::PixelFormat::try_from(r.format) {
+        Ok(proto::PixelFormat::Rgb8) => PixelFormat::Rgb8,
+        Ok(proto::PixelFormat::Bgr8) => PixelFormat::Bgr8,
+        Ok(proto::PixelFormat::Gray8) => PixelFormat::Gray8,
+        _ => {
+            return Err(invalid(format!(
+                "{what}.raw.format must be RGB8, BGR8 or GRAY8 (got {})",
+                r.format
+            )));
+        }
+    };
+    if r.width == 0 || r.height == 0 || r.width > 65_535 || r.height > 65_535 {
+        return Err(invalid(format!(
+            "{what}.raw size {}×{} is outside 1..=65535",
+            r.width, r.height
+        )));
+    }
+    check_pixels(what, r.width, r.height, limits)?;
+    FrameView::new(&r.data, r.width, r.height, format, r.row_stride as usize)
+        .map_err(|err| invalid(format!("{what}.{err}")))?;
+    let size =
+        FrameSize::new(r.width, r.height).map_err(|err| invalid(format!("{what}: {err}")))?;
+    Ok((
+        ImageInput::Raw {
+            data: r.data,
+            width: r.width,
+            height: r.height,
+            format,
+            stride: r.row_stride as usize,
+        },
+        size,
+    ))
+}
+
+fn intrinsics(i: Option<proto::CameraIntrinsics>) -> Result<Option<Intrinsics>, ServerError> {
+    let Some(i) = i else { return Ok(None) };
+    let ok = [i.fx, i.fy, i.cx, i.cy].iter().all(|v| v.is_finite()) && i.fx > 0.0 && i.fy > 0.0;
+    if !ok {
+        return Err(invalid(format!(
+            "intrinsics must be finite with fx, fy > 0 (got fx {}, fy {}, cx {}, cy {})",
+            i.fx, i.fy, i.cx, i.cy
+        )));
+    }
+    Ok(Some(Intrinsics {
+        fx: i.fx,
+        fy: i.fy,
+        cx: i.cx,
+        cy: i.cy,
+    }))
+}
+
+fn box_skip(bx: &BoxPx, frame: FrameSize) -> Option<Skip> {
+    use dronedar_core::Error as E;
+    let status = match bx.crop_rect(frame) {
+        Ok(_) => return None,
+        Err(e @ E::NonFiniteBox { .. }) => (proto::DetectionStatus::InvalidBox, e),
+        Err(e @ E::DegenerateBox { .. }) => (proto::DetectionStatus::DegenerateBox, e),
+        Err(e) => (proto::DetectionStatus::BoxOutsideFrame, e),
+    };
+    Some(Skip {
+        status: status.0,
+        message: status.1.to_string(),
+    })
+}
+
+/// Validates a request against the limits and the model's input spec.
+pub fn request(
+    req: proto::EstimateRequest,
+    limits: &Limits,
+    spec: &InputSpec,
+) -> Result<ValidRequest, ServerError> {
+    if req.detections.len() > limits.max_detections {
+        return Err(ServerError::ResourceExhausted(format!(
+            "{} detections in one request, above the limit of {}",
+            req.detections.len(),
+            limits.max_detections
+        )));
+    }
+    let meta = RequestMeta {
+        camera_id: req.camera_id,
+        frame_id: req.frame_id,
+        capture_time: req.capture_time,
+    };
+    let (frame, frame_size) = match req.image {
+        Some(proto::estimate_request::Image::Encoded(e)) => {
+            let (img, size) = image("frame", Some(e), None, limits)?;
+            (Some(img), size)
+        }
+        Some(proto::estimate_request::Image::Raw(r)) => {
+            let (img, size) = image("frame", None, Some(r), limits)?;
+            (Some(img), size)
+        }
+        None => {
+            if let Some(i) = req.detections.iter().position(|d| d.crop.is_none()) {
+                return Err(invalid(format!(
+                    "no frame was sent and detections[{i}] has no crop: send a frame or a crop for every detection"
+                )));
+            }
+            let size = FrameSize::new(req.frame_width, req.frame_height).map_err(|_| {
+                invalid(format!(
+                    "frame_width and frame_height must be > 0 when no frame is sent (got {}×{})",
+                    req.frame_width, req.frame_height
+                ))
+            })?;
+            (None, size)
+        }
+    };
+    if frame.is_some()
+        && (req.frame_width != 0 || req.frame_height != 0)
+        && (req.frame_width != frame_size.width || req.frame_height != frame_size.height)
+    {
+        return Err(invalid(format!(
+            "frame_width×frame_height {}×{} does not match the frame's {}×{}",
+            req.frame_width, req.frame_height, frame_size.width, frame_size.height
+        )));
+    }
+    let intrinsics = intrinsics(req.intrinsics)?;
+    if spec.box_features.needs_intrinsics() && intrinsics.is_none() {
+        return Err(invalid(format!(
+            "the model's box feature set {} needs camera intrinsics",
+            spec.box_features.name()
+        )));
+    }
+    let mut detections = Vec::with_capacity(req.detections.len());
+    for d in req.detections {
+        let bx = BoxPx {
+            x_min: d.x_min,
+            y_min: d.y_min,
+            width: d.width,
+            height: d.height,
+        };
+        let mut skip = box_skip(&bx, frame_size);
+        // A crop is only looked at for detections that reach the model; a
+        // bad crop spoils its own detection, never the request.
+        let crop = match (d.crop.and_then(|c| c.kind), &skip) {
+            (Some(kind), None) => {
+                let (enc, raw) = match kind {
+                    proto::image::Kind::Encoded(e) => (Some(e), None),
+                    proto::image::Kind::Raw(r) => (None, Some(r)),
+                };
+                match image("crop", enc, raw, limits) {
+                    Ok((img, _)) => Some(img),
+                    Err(e) => {
+                        skip = Some(Skip {
+                            status: proto::DetectionStatus::InvalidCrop,
+                            message: e.to_string(),
+                        });
+                        None
+                    }
+                }
+            }
+            _ => None,
+        };
+        if frame.is_none() && crop.is_none() && skip.is_none() {
+            skip = Some(Skip {
+                status: proto::DetectionStatus::InvalidCrop,
+                message: "the crop has no image and no frame was sent".into(),
+            });
+        }
+        detections.push(DetectionInput {
+            detection_id: d.detection_id,
+            track_id: d.track_id,
+            bx,
+            crop,
+            skip,
+        });
+    }
+    Ok(ValidRequest {
+        meta,
+        frame,
+        ctx: BoxContext {
+            frame: frame_size,
+            intrinsics,
+        },
+        detections,
+    })
+}

@@ -1,0 +1,258 @@
+//! Test harness: a real server on 127.0.0.1:0 serving a small model written
+//! by the project's own ONNX writer, and a real tonic client.
+
+#![allow(dead_code)]
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use dronedar_core::contract::ModelContract;
+use dronedar_core::features::BoxFeatureSet;
+use dronedar_core::units::RangeUnit;
+use dronedar_server::proto::ranging_client::RangingClient;
+use dronedar_server::{Config, Listeners, ServerError};
+use tokio::sync::oneshot;
+use tonic::transport::Channel;
+
+/// Crop side of the test model.
+pub const SIZE: u32 = 32;
+/// range_ft = BIAS + Σ WEIGHTS · [mean_r, mean_g, mean_b, f0, f1, f2, f3].
+pub const WEIGHTS: [f32; 7] = [10.0, 20.0, 30.0, 1000.0, 500.0, 100.0, 1.0];
+pub const BIAS: f32 = 300.0;
+pub const LOG_VAR: f32 = 2.0;
+
+pub fn contract() -> ModelContract {
+    ModelContract {
+        name: "test-linear".into(),
+        version: "0.0.1".into(),
+        architecture: "linear-probe".into(),
+        input_size: SIZE,
+        box_features: BoxFeatureSet::WhAreaAspect,
+        output_unit: RangeUnit::Feet,
+        training: Some(r#"{"dataset":"none","note":"test model"}"#.into()),
+    }
+}
+
+/// A fresh directory under the system temp dir.
+pub fn temp_dir(tag: &str) -> PathBuf {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static N: AtomicU32 = AtomicU32::new(0);
+    let d = std::env::temp_dir().join(format!(
+        "dronedar-{tag}-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Writes the test model and returns its path.
+pub fn write_model(with_log_var: bool) -> PathBuf {
+    let bytes = dronedar_core::onnx::tiny_range_model(
+        &contract(),
+        &WEIGHTS,
+        BIAS,
+        with_log_var.then_some(LOG_VAR),
+    )
+    .unwrap();
+    let p = temp_dir("model").join("model.onnx");
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+/// A test configuration: loopback, small limits.
+pub fn config(model: PathBuf) -> Config {
+    let mut c = Config::default();
+    c.model.path = model;
+    c.model.intra_threads = 1;
+    c.server.listen = "127.0.0.1:0".into();
+    c.server.metrics_listen = "127.0.0.1:0".into();
+    c.server.drain_timeout_s = 10;
+    c.batching.max_queue_delay_us = 1000;
+    c.limits.max_detections = 16;
+    c.batching.max_in_flight_crops = 64;
+    c.limits.max_pixels = 1 << 20;
+    c.limits.max_message_bytes = 4 << 20;
+    c
+}
+
+pub struct TestServer {
+    pub addr: SocketAddr,
+    pub metrics_addr: SocketAddr,
+    shutdown: Option<oneshot::Sender<()>>,
+    pub handle: tokio::task::JoinHandle<Result<(), ServerError>>,
+}
+
+impl TestServer {
+    /// Starts the server and waits until its health says SERVING.
+    pub async fn start(config: Config) -> Self {
+        let server = Self::spawn(config).await;
+        server.wait_serving().await;
+        server
+    }
+
+    /// Starts the server without waiting for the model.
+    pub async fn spawn(config: Config) -> Self {
+        let listeners = Listeners::bind(&config).await.unwrap();
+        let addr = listeners.grpc.local_addr().unwrap();
+        let metrics_addr = listeners.metrics.as_ref().unwrap().local_addr().unwrap();
+        let (tx, rx) = oneshot::channel();
+        let handle = tokio::spawn(dronedar_server::run(config, listeners, async {
+            let _ = rx.await;
+        }));
+        Self {
+            addr,
+            metrics_addr,
+            shutdown: Some(tx),
+            handle,
+        }
+    }
+
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    pub async fn channel(&self) -> Channel {
+        Channel::from_shared(self.url())
+            .unwrap()
+            .connect()
+            .await
+            .unwrap()
+    }
+
+    pub async fn client(&self) -> RangingClient<Channel> {
+        RangingClient::new(self.channel().await).max_decoding_message_size(64 << 20)
+    }
+
+    pub async fn health(&self, service: &str) -> i32 {
+        use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+        HealthClient::new(self.channel().await)
+            .check(HealthCheckRequest {
+                service: service.into(),
+            })
+            .await
+            .map(|r| r.into_inner().status)
+            .unwrap_or(-1)
+    }
+
+    pub async fn wait_serving(&self) {
+        for _ in 0..400 {
+            if self.health("").await == 1 {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(25)).await;
+        }
+        panic!("server never became SERVING");
+    }
+
+    /// Sends the shutdown signal.
+    pub fn signal_shutdown(&mut self) {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+    }
+
+    /// Signals shutdown and waits for `run` to return.
+    pub async fn stop(mut self) -> Result<(), ServerError> {
+        self.signal_shutdown();
+        tokio::time::timeout(Duration::from_secs(20), self.handle)
+            .await
+            .expect("server stops within 20 s")
+            .expect("server task did not panic")
+    }
+
+    /// The Prometheus text exposition.
+    pub async fn metrics(&self) -> String {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let mut s = tokio::net::TcpStream::connect(self.metrics_addr)
+            .await
+            .unwrap();
+        s.write_all(b"GET /metrics HTTP/1.0\r\nHost: x\r\n\r\n")
+            .await
+            .unwrap();
+        let mut out = String::new();
+        s.read_to_string(&mut out).await.unwrap();
+        out
+    }
+}
+
+/// Sum of all samples of a metric whose line starts with `prefix`.
+pub fn metric_sum(text: &str, prefix: &str) -> f64 {
+    text.lines()
+        .filter(|l| l.starts_with(prefix))
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
+}
+
+/// A PNG frame whose pixel (x, y) is (x, y, 128) mod 256.
+pub fn png_frame(w: u32, h: u32) -> Vec<u8> {
+    let img = image::RgbImage::from_fn(w, h, |x, y| {
+        image::Rgb([(x % 256) as u8, (y % 256) as u8, 128])
+    });
+    let mut out = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .unwrap();
+    out
+}
+
+/// The raw RGB bytes of `png_frame`.
+pub fn raw_frame(w: u32, h: u32) -> Vec<u8> {
+    image::RgbImage::from_fn(w, h, |x, y| {
+        image::Rgb([(x % 256) as u8, (y % 256) as u8, 128])
+    })
+    .into_raw()
+}
+
+pub fn detection(id: &str, x: f32, y: f32, w: f32, h: f32) -> dronedar_server::proto::Detection {
+    dronedar_server::proto::Detection {
+        detection_id: id.into(),
+        track_id: format!("track-{id}"),
+        x_min: x,
+        y_min: y,
+        width: w,
+        height: h,
+        class_id: 0,
+        confidence: 0.9,
+        crop: None,
+    }
+}
+
+pub fn encoded(bytes: Vec<u8>) -> dronedar_server::proto::EncodedImage {
+    dronedar_server::proto::EncodedImage { data: bytes }
+}
+
+/// What the test model answers for `bx` on the test frame, computed with
+/// the core's preprocessing and the model's linear formula.
+pub fn expected_range(frame_rgb: &[u8], w: u32, h: u32, bx: dronedar_core::geometry::BoxPx) -> f32 {
+    use dronedar_core::features::BoxContext;
+    use dronedar_core::frame::FrameView;
+    use dronedar_core::geometry::FrameSize;
+    use dronedar_core::sample::{CropSource, InputSpec, Preprocessor};
+    let spec = InputSpec {
+        size: SIZE,
+        box_features: BoxFeatureSet::WhAreaAspect,
+    };
+    let ctx = BoxContext {
+        frame: FrameSize::new(w, h).unwrap(),
+        intrinsics: None,
+    };
+    let mut crop = vec![0.0; spec.crop_len()];
+    let mut feats = vec![0.0; 4];
+    Preprocessor::new()
+        .prepare(
+            &spec,
+            CropSource::Frame(FrameView::rgb8(frame_rgb, w, h).unwrap()),
+            &bx,
+            &ctx,
+            &mut crop,
+            &mut feats,
+        )
+        .unwrap();
+    let plane = (SIZE * SIZE) as usize;
+    let means: Vec<f32> = (0..3)
+        .map(|c| crop[c * plane..(c + 1) * plane].iter().sum::<f32>() / plane as f32)
+        .collect();
+    let x: Vec<f32> = means.into_iter().chain(feats).collect();
+    BIAS + x.iter().zip(WEIGHTS).map(|(a, b)| a * b).sum::<f32>()
+}
