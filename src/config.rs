@@ -174,8 +174,21 @@ fn bad(key: &str, reason: impl Into<String>) -> ServerError {
 }
 
 impl Config {
-    /// Defaults ← `file` (if given) ← `DRONEDAR_*` environment.
+    /// Defaults ← `file` (if given) ← `DRONEDAR_*` process environment.
     pub fn load(file: Option<&Path>) -> Result<Self, ServerError> {
+        Self::load_from(file, std::env::vars())
+    }
+
+    /// [`Config::load`] with an explicit environment (tests pass their own).
+    /// `DRONEDAR_CONFIG` names the file itself and is not a key.
+    pub fn load_from(
+        file: Option<&Path>,
+        env: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Self, ServerError> {
+        let env: config::Map<String, String> = env
+            .into_iter()
+            .filter(|(k, _)| k.starts_with("DRONEDAR_") && k != "DRONEDAR_CONFIG")
+            .collect();
         let mut b = config::Config::builder();
         if let Some(f) = file {
             if !f.exists() {
@@ -187,7 +200,8 @@ impl Config {
             config::Environment::with_prefix("DRONEDAR")
                 .prefix_separator("_")
                 .separator("__")
-                .try_parsing(true),
+                .try_parsing(true)
+                .source(Some(env)),
         );
         let cfg: Config = b
             .build()
@@ -288,6 +302,32 @@ mod tests {
         let e = Config::load(Some(&f)).unwrap_err().to_string();
         assert!(e.contains("tpu"), "{e}");
         assert!(Config::load(Some(&dir.join("missing.toml"))).is_err());
+    }
+
+    #[test]
+    fn environment_overrides_the_file() {
+        let dir = std::env::temp_dir().join(format!("dronedar-cfg-env-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("a.toml");
+        std::fs::write(&f, "[batching]\nmax_batch_size = 8\n").unwrap();
+        let env = [
+            ("DRONEDAR_BATCHING__MAX_BATCH_SIZE", "32"),
+            ("DRONEDAR_MODEL__PATH", "/m/x.onnx"),
+            ("DRONEDAR_MODEL__EXECUTION_PROVIDER", "cpu"),
+            ("DRONEDAR_CONFIG", "/ignored/as/a/key.toml"),
+            ("UNRELATED", "1"),
+        ]
+        .map(|(k, v)| (k.to_owned(), v.to_owned()));
+        let c = Config::load_from(Some(&f), env).unwrap();
+        assert_eq!(c.batching.max_batch_size, 32);
+        assert_eq!(c.model.path, PathBuf::from("/m/x.onnx"));
+        assert_eq!(c.model.execution_provider, ExecutionProvider::Cpu);
+        let bad = [(
+            "DRONEDAR_BATCHING__MAX_BATCH_SIZE".to_owned(),
+            "many".to_owned(),
+        )];
+        let e = Config::load_from(None, bad).unwrap_err().to_string();
+        assert!(e.contains("max_batch_size"), "{e}");
     }
 
     #[test]

@@ -92,3 +92,101 @@ pub fn run_batch(backend: &mut dyn Backend, batch: Batch) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::BatchOutput;
+    use crate::batcher::Member;
+    use tokio::sync::oneshot;
+
+    /// range = 1000 · first feature; fails on request.
+    struct Fake {
+        fail: bool,
+        short: bool,
+    }
+
+    impl Backend for Fake {
+        fn infer(
+            &mut self,
+            n: usize,
+            _crops: &[f32],
+            features: &[f32],
+        ) -> Result<BatchOutput, ServerError> {
+            if self.fail {
+                return Err(ServerError::Runtime("boom".into()));
+            }
+            let k = if self.short { n - 1 } else { n };
+            Ok(BatchOutput {
+                range_ft: features.iter().take(k).map(|f| f * 1000.0).collect(),
+                log_var: None,
+            })
+        }
+    }
+
+    fn batch(
+        n: usize,
+    ) -> (
+        Batch,
+        Vec<oneshot::Receiver<Result<Inference, ServerError>>>,
+    ) {
+        let mut members = Vec::new();
+        let mut rxs = Vec::new();
+        for _ in 0..n {
+            let (tx, rx) = oneshot::channel();
+            members.push(Member {
+                reply: tx,
+                enqueued: tokio::time::Instant::now(),
+            });
+            rxs.push(rx);
+        }
+        let b = Batch {
+            id: 9,
+            members,
+            crops: vec![0.0; n],
+            features: (0..n).map(|i| i as f32).collect(),
+        };
+        (b, rxs)
+    }
+
+    #[test]
+    fn results_go_back_to_their_own_callers() {
+        let (b, rxs) = batch(3);
+        run_batch(
+            &mut Fake {
+                fail: false,
+                short: false,
+            },
+            b,
+        );
+        for (i, mut rx) in rxs.into_iter().enumerate() {
+            let inf = rx.try_recv().unwrap().unwrap();
+            assert_eq!(inf.range_ft, i as f32 * 1000.0);
+            assert_eq!((inf.batch_id, inf.batch_size), (9, 3));
+        }
+    }
+
+    #[test]
+    fn backend_failures_and_short_outputs_are_errors_not_panics() {
+        for fake in [
+            Fake {
+                fail: true,
+                short: false,
+            },
+            Fake {
+                fail: false,
+                short: true,
+            },
+        ] {
+            let mut fake = fake;
+            let (b, rxs) = batch(2);
+            run_batch(&mut fake, b);
+            for mut rx in rxs {
+                assert!(matches!(
+                    rx.try_recv().unwrap(),
+                    Err(ServerError::Internal(_))
+                ));
+            }
+        }
+    }
+}

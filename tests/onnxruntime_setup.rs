@@ -12,10 +12,14 @@ use dronedar_core::units::RangeUnit;
 use ort::session::Session;
 use ort::value::Tensor;
 
-fn dylib() -> String {
-    std::env::var("ORT_DYLIB_PATH").expect(
-        "ORT_DYLIB_PATH is not set: run the tests through `make test`, which runs scripts/setup-onnxruntime.sh",
-    )
+/// The process's one environment (the server's loader, which reads
+/// ORT_DYLIB_PATH; `make test` sets it after running the setup script).
+fn environment() -> &'static ort::environment::Environment {
+    assert!(
+        std::env::var_os("ORT_DYLIB_PATH").is_some(),
+        "ORT_DYLIB_PATH is not set: run the tests through `make test`, which runs scripts/setup-onnxruntime.sh"
+    );
+    dronedar_server::model::environment().expect("libonnxruntime loads")
 }
 
 #[test]
@@ -35,12 +39,8 @@ fn written_model_runs_in_onnxruntime_with_expected_values() {
     let summary = inspect(&bytes).unwrap();
     assert_eq!(summary.contract().unwrap().0, contract);
 
-    let env = ort::init_from(dylib())
-        .expect("libonnxruntime loads")
-        .with_name("dronedar-test")
-        .build()
-        .expect("environment");
-    let mut session = Session::builder(&env)
+    let env = environment();
+    let mut session = Session::builder(env)
         .unwrap()
         .with_intra_threads(1)
         .unwrap()
@@ -75,4 +75,36 @@ fn written_model_runs_in_onnxruntime_with_expected_values() {
     assert!((range[1] - want1).abs() < 1e-4, "{range:?}");
     let (_, log_var) = outputs["log_var"].try_extract_tensor::<f32>().unwrap();
     assert_eq!(log_var, &[-1.5, -1.5]);
+}
+
+#[test]
+fn pinhole_model_runs_in_onnxruntime() {
+    let contract = ModelContract {
+        name: "pinhole".into(),
+        version: "1".into(),
+        architecture: "pinhole".into(),
+        input_size: 32,
+        box_features: BoxFeatureSet::WhAreaAspect,
+        output_unit: RangeUnit::Feet,
+        training: None,
+    };
+    let bytes = dronedar_core::onnx::pinhole_range_model(&contract, 2.0).unwrap();
+    let mut session = Session::builder(environment())
+        .unwrap()
+        .commit_from_memory(&bytes)
+        .expect("onnxruntime accepts the pinhole model");
+    let crop = vec![0.0f32; 2 * 3 * 32 * 32];
+    // w = 0.01 → 200 ft; w = 0.5 → 4 ft.
+    let bbox = vec![0.01f32, 0.01, 0.0001, 1.0, 0.5, 0.2, 0.1, 2.5];
+    let out = session
+        .run(ort::inputs![
+            "crop" => Tensor::<f32>::from_array(([2usize, 3, 32, 32], crop)).unwrap(),
+            "bbox" => Tensor::<f32>::from_array(([2usize, 4], bbox)).unwrap(),
+        ])
+        .unwrap();
+    let (_, r) = out["range_ft"].try_extract_tensor::<f32>().unwrap();
+    assert!(
+        (r[0] - 200.0).abs() < 1e-3 && (r[1] - 4.0).abs() < 1e-5,
+        "{r:?}"
+    );
 }

@@ -359,6 +359,49 @@ pub fn tiny_range_model(
     ))
 }
 
+/// The pinhole-camera range model as a contract-conforming graph:
+/// `range_ft = k / w`, where `w` is the `wh_area_aspect` box width feature
+/// (box width ÷ frame width) and `k = span_ft · f_px / frame_width_px =
+/// span_ft / (2·tan(hfov/2))`. It ignores the crop: it is the geometric
+/// reference that learned models must beat, and a servable stand-in while
+/// no trained model is shipped.
+pub fn pinhole_range_model(contract: &ModelContract, k_ft: f32) -> Result<Vec<u8>> {
+    if contract.box_features != crate::features::BoxFeatureSet::WhAreaAspect {
+        return Err(Error::Signature(
+            "the pinhole model reads the wh_area_aspect width feature".into(),
+        ));
+    }
+    if !(k_ft.is_finite() && k_ft > 0.0) {
+        return Err(Error::Signature(format!(
+            "pinhole constant must be > 0, got {k_ft}"
+        )));
+    }
+    let s = i64::from(contract.input_size);
+    let n = || Dim::Dynamic("N".into());
+    let mut g = GraphBuilder::new("pinhole_range_model");
+    g.input(
+        crate::contract::INPUT_CROP,
+        &[n(), Dim::Fixed(3), Dim::Fixed(s), Dim::Fixed(s)],
+    );
+    g.input(crate::contract::INPUT_BBOX, &[n(), Dim::Fixed(4)]);
+    g.output(crate::contract::OUTPUT_RANGE, &[n(), Dim::Fixed(1)]);
+    let idx = g.weight_i64("width_index", &[1], &[0]);
+    g.node("Gather", &["bbox", &idx], &["w"], vec![attr_int("axis", 1)]);
+    // The epsilon only guards a zero width, which validation already rejects.
+    let eps = g.weight("eps", &[1], &[1e-9]);
+    g.node("Add", &["w", &eps], &["w_safe"], vec![]);
+    let k = g.weight("k_ft", &[1], &[k_ft]);
+    g.node(
+        "Div",
+        &[&k, "w_safe"],
+        &[crate::contract::OUTPUT_RANGE],
+        vec![],
+    );
+    Ok(to_bytes(
+        &g.finish("dronedar-core", &contract.to_metadata()),
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -388,6 +431,15 @@ mod tests {
         assert!(sig.has_log_var);
         assert_eq!(s.inputs.len(), 2);
         assert_eq!(s.inputs[0].dims, vec![None, Some(3), Some(64), Some(64)]);
+    }
+
+    #[test]
+    fn pinhole_model_satisfies_the_contract() {
+        let bytes = pinhole_range_model(&contract(), 1.5).unwrap();
+        let (c, sig) = inspect(&bytes).unwrap().contract().unwrap();
+        assert_eq!(c, contract());
+        assert!(!sig.has_log_var);
+        assert!(pinhole_range_model(&contract(), 0.0).is_err());
     }
 
     #[test]

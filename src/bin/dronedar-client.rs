@@ -1,0 +1,136 @@
+//! `dronedar-client`: send one image file and its boxes to a DroneDAR server
+//! and print the ranges. A worked example of the API as much as a tool.
+//!
+//!     dronedar-client --image frame.jpg --box 1800,1000,40,22 --box 10,10,30,20
+
+use std::process::ExitCode;
+
+use clap::Parser;
+use dronedar_server::proto::{
+    Detection, DetectionStatus, EncodedImage, EstimateRequest, GetModelInfoRequest,
+    estimate_request::Image, ranging_client::RangingClient,
+};
+
+#[derive(Parser, Debug)]
+#[command(
+    version,
+    about = "Ask a DroneDAR server for the range of boxes in an image"
+)]
+struct Args {
+    /// Server address.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    addr: String,
+    /// JPEG or PNG frame.
+    #[arg(long)]
+    image: std::path::PathBuf,
+    /// A box as x_min,y_min,width,height in frame pixels; repeat for more.
+    #[arg(long = "box", value_parser = parse_box, required = true)]
+    boxes: Vec<[f32; 4]>,
+    /// Camera id to send.
+    #[arg(long, default_value = "cli")]
+    camera_id: String,
+    /// Also print the model's description.
+    #[arg(long)]
+    info: bool,
+}
+
+fn parse_box(s: &str) -> Result<[f32; 4], String> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f32>().map_err(|e| format!("{p:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    <[f32; 4]>::try_from(v).map_err(|v| format!("expected 4 numbers x,y,w,h, got {}", v.len()))
+}
+
+async fn run(args: Args) -> Result<(), String> {
+    let data = std::fs::read(&args.image).map_err(|e| format!("{}: {e}", args.image.display()))?;
+    let mut client = RangingClient::connect(args.addr.clone())
+        .await
+        .map_err(|e| format!("cannot connect to {}: {e}", args.addr))?
+        .max_decoding_message_size(64 << 20)
+        .max_encoding_message_size(64 << 20);
+    if args.info {
+        let info = client
+            .get_model_info(GetModelInfoRequest {})
+            .await
+            .map_err(|s| format!("GetModelInfo: {}", s.message()))?
+            .into_inner();
+        println!(
+            "model {} {} ({}, {}px, {}, {})",
+            info.name,
+            info.version,
+            info.architecture,
+            info.input_size,
+            info.box_features,
+            info.execution_provider
+        );
+    }
+    let detections = args
+        .boxes
+        .iter()
+        .enumerate()
+        .map(|(i, b)| Detection {
+            detection_id: i.to_string(),
+            x_min: b[0],
+            y_min: b[1],
+            width: b[2],
+            height: b[3],
+            ..Default::default()
+        })
+        .collect();
+    let resp = client
+        .estimate(EstimateRequest {
+            camera_id: args.camera_id,
+            image: Some(Image::Encoded(EncodedImage { data })),
+            detections,
+            ..Default::default()
+        })
+        .await
+        .map_err(|s| format!("{:?}: {}", s.code(), s.message()))?
+        .into_inner();
+    println!("detection  range_m   range_ft  sigma_m  status");
+    for e in resp.estimates {
+        if e.status == DetectionStatus::Ok as i32 {
+            let sigma = e
+                .range_variance_m2
+                .map_or_else(|| "-".to_owned(), |v| format!("{:.2}", v.sqrt()));
+            println!(
+                "{:<10} {:<9.2} {:<9.2} {:<8} OK",
+                e.detection_id, e.range_m, e.range_ft, sigma
+            );
+        } else {
+            println!(
+                "{:<10} -         -         -        {}",
+                e.detection_id, e.status_message
+            );
+        }
+    }
+    if let Some(t) = resp.timings {
+        println!(
+            "timings µs: decode {} preprocess {} queue {} inference {} total {}",
+            t.decode_us, t.preprocess_us, t.queue_us, t.inference_us, t.total_us
+        );
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let rt = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("dronedar-client: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match rt.block_on(run(args)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("dronedar-client: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
