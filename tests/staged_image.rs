@@ -90,11 +90,10 @@ async fn staged_image_serves_with_only_the_image_environment() {
     for _ in 0..400 {
         if let Ok(mut c) =
             dronedar_server::proto::ranging_client::RangingClient::connect(url.clone()).await
+            && let Ok(r) = c.estimate(req()).await
         {
-            if let Ok(r) = c.estimate(req()).await {
-                answer = Some(r.into_inner());
-                break;
-            }
+            answer = Some(r.into_inner());
+            break;
         }
         if let Ok(Some(status)) = child.try_wait() {
             let mut err = String::new();
