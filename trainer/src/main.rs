@@ -1,16 +1,208 @@
-//! `dronedar-train`: trains, evaluates and exports DroneDAR range models.
-//! The subcommands arrive with the Datasets and Trainer work; until then the
-//! binary only reports what the shared core provides.
+//! `dronedar-train`: the command-line layer over the `dronedar_trainer`
+//! library. Every subcommand parses its arguments, calls one library
+//! function and prints what it returns.
 
-use dronedar_core::contract::PREPROCESSING;
-use dronedar_core::features::BoxFeatureSet;
+use std::path::PathBuf;
+use std::process::ExitCode;
 
-fn main() {
-    let sets: Vec<&str> = BoxFeatureSet::ALL.iter().map(|s| s.name()).collect();
-    eprintln!(
-        "dronedar-train {}: no subcommands yet. Preprocessing {PREPROCESSING}; box feature sets: {}",
-        env!("CARGO_PKG_VERSION"),
-        sets.join(", ")
-    );
-    std::process::exit(2);
+use clap::{Args, Parser, Subcommand};
+use dronedar_trainer::contact_sheet;
+use dronedar_trainer::dataset::{self, ReadOptions, stats};
+use dronedar_trainer::synth::{self, SynthConfig};
+use dronedar_trainer::{Error, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+
+#[derive(Parser)]
+#[command(
+    name = "dronedar-train",
+    version,
+    about = "Datasets, training, evaluation and export of DroneDAR range models"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Generate a synthetic long-range drone dataset in the LRDDv3 layout.
+    Synth(SynthArgs),
+    /// Look at a dataset.
+    #[command(subcommand)]
+    Data(DataCommand),
+}
+
+#[derive(Args)]
+struct SynthArgs {
+    /// Output dataset root.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 40)]
+    flights: u32,
+    #[arg(long, default_value_t = 50)]
+    frames_per_flight: u32,
+    #[arg(long, default_value_t = 1920)]
+    width: u32,
+    #[arg(long, default_value_t = 1080)]
+    height: u32,
+    /// Horizontal field of view in degrees: one value for a fixed camera, or
+    /// MIN,MAX to draw one per flight.
+    #[arg(long, default_value = "50", value_delimiter = ',', num_args = 1..=2)]
+    hfov_deg: Vec<f64>,
+    /// Label-edge jitter (standard deviation as a fraction of box size).
+    #[arg(long, default_value_t = 0.0)]
+    box_noise: f64,
+    /// Fraction of metadata rows written with a NaN distance.
+    #[arg(long, default_value_t = 0.01)]
+    nan_rate: f64,
+}
+
+#[derive(Args)]
+struct ReadArgs {
+    /// Dataset root (the directory holding train/, val/, test/, metadata/).
+    root: PathBuf,
+    /// YOLO class that is a drone.
+    #[arg(long, default_value_t = 0)]
+    drone_class: u32,
+    /// Skip and count malformed label/CSV lines instead of failing.
+    #[arg(long)]
+    lenient: bool,
+}
+
+impl ReadArgs {
+    fn options(&self) -> ReadOptions {
+        ReadOptions {
+            drone_class: self.drone_class,
+            lenient: self.lenient,
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum DataCommand {
+    /// Per split: samples, drops per reason, range histogram, box sizes.
+    Inspect {
+        #[command(flatten)]
+        read: ReadArgs,
+        /// Directory to save the summary in (summary.txt, summary.json).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// A PNG of crops across the range spectrum (context and model crop).
+    ContactSheet {
+        #[command(flatten)]
+        read: ReadArgs,
+        /// Output PNG path.
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of crops.
+        #[arg(long, default_value_t = 16)]
+        count: usize,
+        /// Side of each panel in pixels.
+        #[arg(long, default_value_t = 112)]
+        tile: u32,
+    },
+}
+
+fn progress(len: u64, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    if let Ok(style) = ProgressStyle::with_template(
+        "{msg} [{elapsed_precise}] {wide_bar} {pos}/{len} ({per_sec}, eta {eta})",
+    ) {
+        bar.set_style(style);
+    }
+    bar.set_message(what.to_owned());
+    bar
+}
+
+fn save(dir: &std::path::Path, name: &str, text: &str) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let path = dir.join(name);
+    std::fs::write(&path, text).map_err(|e| Error::io(&path, e))
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Synth(a) => {
+            let hfov = match a.hfov_deg[..] {
+                [x] => (x, x),
+                [lo, hi] => (lo, hi),
+                _ => return Err(Error::Argument("--hfov-deg takes one or two values".into())),
+            };
+            let cfg = SynthConfig {
+                seed: a.seed,
+                flights: a.flights,
+                frames_per_flight: a.frames_per_flight,
+                width: a.width,
+                height: a.height,
+                hfov_deg: hfov,
+                box_noise: a.box_noise,
+                nan_rate: a.nan_rate,
+                ..SynthConfig::default()
+            };
+            let bar = progress(
+                u64::from(a.flights) * u64::from(a.frames_per_flight),
+                "synth",
+            );
+            let report = synth::generate(&a.out, &cfg, Some(&bar))?;
+            bar.finish_and_clear();
+            println!(
+                "synth: {} frames ({}×{}, {} flights, {} NaN-distance rows) in {:.1} s = {:.2} frames/s → {}",
+                report.frames,
+                a.width,
+                a.height,
+                a.flights,
+                report.nan_rows,
+                report.seconds,
+                report.frames_per_second(),
+                a.out.display()
+            );
+        }
+        Command::Data(DataCommand::Inspect { read, out }) => {
+            let ds = dataset::read_dataset(&read.root, &read.options())?;
+            let st = stats::dataset_stats(&ds);
+            let text = stats::render(&st);
+            print!("{text}");
+            if let Some(dir) = out {
+                save(&dir, "summary.txt", &text)?;
+                let json = serde_json::to_string_pretty(&st)
+                    .map_err(|e| Error::Argument(e.to_string()))?;
+                save(&dir, "summary.json", &json)?;
+            }
+        }
+        Command::Data(DataCommand::ContactSheet {
+            read,
+            out,
+            count,
+            tile,
+        }) => {
+            let ds = dataset::read_dataset(&read.root, &read.options())?;
+            let all: Vec<_> = ds.samples().cloned().collect();
+            let picked = contact_sheet::pick_across_ranges(&all, count);
+            contact_sheet::render(&picked, tile, 4, &out)?;
+            let ranges: Vec<String> = picked
+                .iter()
+                .map(|s| format!("{:.0}", s.range_ft))
+                .collect();
+            println!(
+                "contact sheet of {} crops (ranges ft: {}) → {}",
+                picked.len(),
+                ranges.join(", "),
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("dronedar-train: {e}");
+            ExitCode::FAILURE
+        }
+    }
 }

@@ -1,0 +1,170 @@
+//! Per-flight metadata CSVs: one row per image, with the measured range in
+//! `distance_3d_ft` and, for synthetic data, the generator's truths.
+
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// Column naming the image a row describes.
+pub const IMG_NAME: &str = "img_name";
+/// Column with the camera-to-drone distance in feet.
+pub const DISTANCE: &str = "distance_3d_ft";
+/// Optional truth column: the drone's span in metres.
+pub const SPAN_M: &str = "span_m";
+/// Optional truth column: the camera's focal length in pixels.
+pub const FOCAL_PX: &str = "focal_px";
+
+/// A row's distance, or why it has none.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Distance {
+    Feet(f64),
+    Nan,
+    NonNumeric,
+    Negative,
+}
+
+impl Distance {
+    fn parse(text: &str) -> Self {
+        match text.trim().parse::<f64>() {
+            Ok(x) if x.is_nan() => Distance::Nan,
+            Ok(x) if !x.is_finite() => Distance::NonNumeric,
+            Ok(x) if x < 0.0 => Distance::Negative,
+            Ok(x) => Distance::Feet(x),
+            // Pandas writes missing values as an empty field.
+            Err(_) if text.trim().is_empty() => Distance::Nan,
+            Err(_) => Distance::NonNumeric,
+        }
+    }
+}
+
+/// One metadata row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MetaRow {
+    /// 1-based line in the CSV, for messages.
+    pub line: u64,
+    pub img_name: String,
+    pub distance: Distance,
+    pub span_m: Option<f64>,
+    pub focal_px: Option<f64>,
+}
+
+/// The rows of one file, with the lines skipped in lenient mode.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MetadataFile {
+    pub rows: Vec<MetaRow>,
+    pub malformed_lines: u64,
+}
+
+/// Reads a metadata CSV. A missing required column is always an error; a
+/// line with the wrong number of fields or an empty image name is an error
+/// naming file and line, or a counted skip when `lenient`.
+pub fn read_metadata(path: &Path, lenient: bool) -> Result<MetadataFile> {
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let csv_err = |line: u64, reason: String| Error::Csv {
+        path: path.to_owned(),
+        line,
+        reason,
+    };
+    let mut reader = csv::ReaderBuilder::new().flexible(true).from_reader(file);
+    let headers = reader
+        .headers()
+        .map_err(|e| csv_err(1, e.to_string()))?
+        .clone();
+    let col = |name: &str| headers.iter().position(|h| h.trim() == name);
+    let need =
+        |name: &'static str| col(name).ok_or_else(|| csv_err(1, format!("no `{name}` column")));
+    let (img_col, dist_col) = (need(IMG_NAME)?, need(DISTANCE)?);
+    let (span_col, focal_col) = (col(SPAN_M), col(FOCAL_PX));
+    let optional = |rec: &csv::StringRecord, c: Option<usize>| {
+        c.and_then(|c| rec.get(c))
+            .and_then(|s| s.trim().parse::<f64>().ok())
+            .filter(|x| x.is_finite())
+    };
+    let mut out = MetadataFile::default();
+    for rec in reader.records() {
+        let rec = match rec {
+            Ok(r) => r,
+            Err(e) => {
+                let line = e.position().map_or(0, |p| p.line());
+                if lenient {
+                    out.malformed_lines += 1;
+                    continue;
+                }
+                return Err(csv_err(line, e.to_string()));
+            }
+        };
+        let line = rec.position().map_or(0, |p| p.line());
+        let problem = if rec.len() != headers.len() {
+            Some(format!(
+                "{} fields, header has {}",
+                rec.len(),
+                headers.len()
+            ))
+        } else if rec.get(img_col).is_none_or(|s| s.trim().is_empty()) {
+            Some(format!("empty `{IMG_NAME}`"))
+        } else {
+            None
+        };
+        if let Some(reason) = problem {
+            if lenient {
+                out.malformed_lines += 1;
+                continue;
+            }
+            return Err(csv_err(line, reason));
+        }
+        out.rows.push(MetaRow {
+            line,
+            img_name: rec.get(img_col).unwrap_or_default().trim().to_owned(),
+            distance: Distance::parse(rec.get(dist_col).unwrap_or_default()),
+            span_m: optional(&rec, span_col),
+            focal_px: optional(&rec, focal_col),
+        });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distances_are_classified() {
+        assert_eq!(Distance::parse("12.5"), Distance::Feet(12.5));
+        assert_eq!(Distance::parse(" 0 "), Distance::Feet(0.0));
+        assert_eq!(Distance::parse("nan"), Distance::Nan);
+        assert_eq!(Distance::parse("NaN"), Distance::Nan);
+        assert_eq!(Distance::parse(""), Distance::Nan);
+        assert_eq!(Distance::parse("far"), Distance::NonNumeric);
+        assert_eq!(Distance::parse("inf"), Distance::NonNumeric);
+        assert_eq!(Distance::parse("-3"), Distance::Negative);
+    }
+
+    #[test]
+    fn rows_columns_and_malformed_lines() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("d_f_metadata.csv");
+        std::fs::write(
+            &p,
+            "frame,img_name,distance_3d_ft,span_m\n1,a.jpg,100.5,0.35\n2,b.jpg,nan,0.35\n3,c.jpg\n4,,5,0.3\n",
+        )
+        .unwrap();
+        let err = read_metadata(&p, false).unwrap_err().to_string();
+        assert!(err.contains("d_f_metadata.csv:4:"), "{err}");
+        let m = read_metadata(&p, true).unwrap();
+        assert_eq!(m.malformed_lines, 2);
+        assert_eq!(m.rows.len(), 2);
+        assert_eq!(m.rows[0].img_name, "a.jpg");
+        assert_eq!(m.rows[0].distance, Distance::Feet(100.5));
+        assert_eq!(m.rows[0].span_m, Some(0.35));
+        assert_eq!(m.rows[0].focal_px, None);
+        assert_eq!(m.rows[1].line, 3);
+        assert_eq!(m.rows[1].distance, Distance::Nan);
+
+        std::fs::write(&p, "img_name,range\na.jpg,3\n").unwrap();
+        let err = read_metadata(&p, true).unwrap_err().to_string();
+        assert!(
+            err.contains(":1:") && err.contains("distance_3d_ft"),
+            "{err}"
+        );
+    }
+}

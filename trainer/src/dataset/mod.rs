@@ -1,0 +1,204 @@
+//! The LRDDv3 dataset layout, read into samples (one per labelled drone).
+//!
+//! ```text
+//! root/{train,val,test}/<date>/<flight>/images/*.{jpg,png}
+//! root/{train,val,test}/<date>/<flight>/labels/*.txt        (or final_labels/)
+//! root/metadata/<split>/<date>_<flight>_metadata.csv        (img_name, distance_3d_ft, …)
+//! ```
+//!
+//! The synthetic generator writes this same layout, so everything
+//! downstream runs the code path a real user's data takes. Rows that cannot
+//! become a sample are dropped and counted per [`DropReason`]; lines that
+//! cannot be parsed are errors that name file and line unless the reader is
+//! lenient, in which case they too are counted.
+
+pub mod labels;
+pub mod layout;
+pub mod metadata;
+mod reader;
+pub mod stats;
+
+use std::path::PathBuf;
+
+use dronedar_core::geometry::{BoxPx, FrameSize};
+use serde::Serialize;
+
+pub use reader::read_dataset;
+
+/// The official benchmark splits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Val,
+    Test,
+}
+
+impl Split {
+    pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
+
+    /// The directory name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Val => "val",
+            Split::Test => "test",
+        }
+    }
+
+    /// The byte stored in the crop cache.
+    pub const fn code(self) -> u8 {
+        self as u8
+    }
+
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.get(usize::from(code)).copied()
+    }
+}
+
+/// Where a sample came from, enough to find the frame and label again.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
+pub struct Provenance {
+    pub date: String,
+    pub flight: String,
+    pub img_name: String,
+    /// Index of the drone among the label file's drone lines.
+    pub box_index: u32,
+}
+
+/// One labelled drone in one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    pub split: Split,
+    pub image: PathBuf,
+    pub frame: FrameSize,
+    pub bbox: BoxPx,
+    pub range_ft: f32,
+    pub provenance: Provenance,
+    /// Generator truths, present in synthetic metadata only.
+    pub span_m: Option<f64>,
+    pub focal_px: Option<f64>,
+}
+
+/// Why a metadata row (or one box of it) did not become a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DropReason {
+    /// The row names an image that is not in `images/`.
+    MissingImage,
+    /// No label file beside the image.
+    MissingLabel,
+    /// A label file without any drone line.
+    EmptyLabel,
+    /// `distance_3d_ft` is NaN or empty.
+    NanDistance,
+    /// `distance_3d_ft` is not a number (or infinite).
+    NonNumericDistance,
+    /// `distance_3d_ft` is below zero.
+    NegativeDistance,
+    /// The image header cannot be read.
+    UnreadableImage,
+    /// A drone box the core refuses (outside the frame, degenerate).
+    BadBox,
+    /// An image with no metadata row at all.
+    NoMetadataRow,
+    /// A label line skipped under `--lenient`.
+    MalformedLabelLine,
+    /// A CSV line skipped under `--lenient`.
+    MalformedCsvLine,
+}
+
+impl DropReason {
+    pub const ALL: [DropReason; 11] = [
+        DropReason::MissingImage,
+        DropReason::MissingLabel,
+        DropReason::EmptyLabel,
+        DropReason::NanDistance,
+        DropReason::NonNumericDistance,
+        DropReason::NegativeDistance,
+        DropReason::UnreadableImage,
+        DropReason::BadBox,
+        DropReason::NoMetadataRow,
+        DropReason::MalformedLabelLine,
+        DropReason::MalformedCsvLine,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            DropReason::MissingImage => "missing_image",
+            DropReason::MissingLabel => "missing_label",
+            DropReason::EmptyLabel => "empty_label",
+            DropReason::NanDistance => "nan_distance",
+            DropReason::NonNumericDistance => "non_numeric_distance",
+            DropReason::NegativeDistance => "negative_distance",
+            DropReason::UnreadableImage => "unreadable_image",
+            DropReason::BadBox => "bad_box",
+            DropReason::NoMetadataRow => "no_metadata_row",
+            DropReason::MalformedLabelLine => "malformed_label_line",
+            DropReason::MalformedCsvLine => "malformed_csv_line",
+        }
+    }
+}
+
+/// Drop counts per reason.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct DropCounts(pub std::collections::BTreeMap<DropReason, u64>);
+
+impl DropCounts {
+    pub fn add(&mut self, reason: DropReason, n: u64) {
+        if n > 0 {
+            *self.0.entry(reason).or_default() += n;
+        }
+    }
+
+    pub fn get(&self, reason: DropReason) -> u64 {
+        self.0.get(&reason).copied().unwrap_or(0)
+    }
+
+    pub fn total(&self) -> u64 {
+        self.0.values().sum()
+    }
+
+    pub fn merge(&mut self, other: &DropCounts) {
+        for (&r, &n) in &other.0 {
+            self.add(r, n);
+        }
+    }
+}
+
+/// Everything read from one split.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SplitData {
+    pub split: Split,
+    /// Flights found (those with an `images/` directory).
+    pub flights: usize,
+    pub samples: Vec<Sample>,
+    pub drops: DropCounts,
+}
+
+/// A whole dataset root.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    pub root: PathBuf,
+    pub splits: Vec<SplitData>,
+}
+
+impl Dataset {
+    pub fn split(&self, split: Split) -> Option<&SplitData> {
+        self.splits.iter().find(|s| s.split == split)
+    }
+
+    /// All samples, train then val then test, in file order.
+    pub fn samples(&self) -> impl Iterator<Item = &Sample> {
+        self.splits.iter().flat_map(|s| s.samples.iter())
+    }
+}
+
+/// How to read a dataset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ReadOptions {
+    /// The YOLO class that is a drone; other classes are ignored.
+    pub drone_class: u32,
+    /// Skip and count malformed label/CSV lines instead of failing.
+    pub lenient: bool,
+}

@@ -1,0 +1,78 @@
+//! The trainer's one error type. Variants carry the file (and line, where a
+//! line is to blame) so that a user with a 100k-image dataset can go straight
+//! to the offending entry.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong in the trainer.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A file or directory could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+
+    /// A YOLO label line that is not `cls cx cy w h` with sane values.
+    #[error("{}:{line}: malformed label: {reason}", path.display())]
+    Label {
+        path: PathBuf,
+        line: u64,
+        reason: String,
+    },
+
+    /// A metadata CSV that lacks a column, or a line that cannot be read.
+    #[error("{}:{line}: malformed metadata: {reason}", path.display())]
+    Csv {
+        path: PathBuf,
+        line: u64,
+        reason: String,
+    },
+
+    /// The shared core refused an image, box or buffer.
+    #[error("{}: {source}", path.display())]
+    Core {
+        path: PathBuf,
+        #[source]
+        source: dronedar_core::Error,
+    },
+
+    /// An image could not be encoded (synthetic frames, contact sheets).
+    #[error("{}: encoding failed: {reason}", path.display())]
+    Encode { path: PathBuf, reason: String },
+
+    /// A crop cache that is not one, or was written by another version.
+    #[error("{}: not a usable crop cache: {reason}", path.display())]
+    Cache { path: PathBuf, reason: String },
+
+    /// A dataset root that does not have the expected layout.
+    #[error("{}: {reason}", path.display())]
+    Layout { path: PathBuf, reason: String },
+
+    /// A command-line value outside what the command can do.
+    #[error("invalid argument: {0}")]
+    Argument(String),
+}
+
+/// Result with the trainer's error.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    /// Wraps an I/O error with the path it concerns.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// Wraps a core error with the file it concerns.
+    pub fn core(path: impl Into<PathBuf>, source: dronedar_core::Error) -> Self {
+        Error::Core {
+            path: path.into(),
+            source,
+        }
+    }
+}

@@ -1,0 +1,291 @@
+//! One synthetic flight: its plan (camera, airframe, trajectory, scenery)
+//! and the frames, labels and metadata rows it becomes.
+
+use std::path::Path;
+
+use dronedar_core::geometry::FrameSize;
+use indicatif::ProgressBar;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use super::airframe::{AIRFRAMES, Airframe, Tri};
+use super::camera::Camera;
+use super::raster::{self, Extent, Look};
+use super::scene::{self, Scene};
+use super::sensor::{SensorNoise, encode_jpeg};
+use super::{SynthConfig, flight_names, flight_split};
+use crate::dataset::labels::YoloBox;
+use crate::dataset::layout;
+use crate::error::{Error, Result};
+
+const FT_PER_M: f64 = 1.0 / dronedar_core::units::METRES_PER_FOOT;
+const MIN_RANGE_FT: f64 = 15.0;
+const MAX_RANGE_FT: f64 = 660.0;
+
+/// A smooth periodic signal: a sinusoid plus a weaker second harmonic.
+#[derive(Debug, Clone, Copy)]
+struct Wave {
+    amp: f64,
+    omega: f64,
+    phase: f64,
+}
+
+impl Wave {
+    fn random(rng: &mut impl Rng, amp: std::ops::Range<f64>, scale: f64, duration_s: f64) -> Self {
+        let cycles = rng.random_range(0.3..1.5);
+        Self {
+            amp: rng.random_range(amp) * scale,
+            omega: std::f64::consts::TAU * cycles / duration_s.max(1.0),
+            phase: rng.random_range(0.0..std::f64::consts::TAU),
+        }
+    }
+
+    fn at(&self, t: f64) -> f64 {
+        self.amp
+            * ((self.omega * t + self.phase).sin()
+                + 0.3 * (2.3 * self.omega * t + 1.7 * self.phase).sin())
+            / 1.3
+    }
+}
+
+/// Everything about a flight drawn before its first frame.
+#[derive(Debug, Clone)]
+pub struct FlightPlan {
+    pub camera: Camera,
+    pub airframe: Airframe,
+    mesh: Vec<Tri>,
+    scene: Scene,
+    noise: SensorNoise,
+    noise_sigma: f32,
+    centre: (f64, f64),
+    wander: (Wave, Wave),
+    range_ft: f64,
+    range_wave: Wave,
+    yaw0: f64,
+    yaw_rate: f64,
+    tilt: (Wave, Wave),
+    exposure_s: f64,
+}
+
+/// Base range of a flight: most under 200 ft, a tail to about 650 ft.
+fn draw_range_ft(rng: &mut impl Rng) -> f64 {
+    match rng.random_range(0.0..1.0) {
+        p if p < 0.5 => rng.random_range(25.0..110.0),
+        p if p < 0.8 => rng.random_range(110.0..220.0),
+        p if p < 0.95 => rng.random_range(220.0..420.0),
+        _ => rng.random_range(420.0..620.0),
+    }
+}
+
+impl FlightPlan {
+    pub fn new(cfg: &SynthConfig, rng: &mut impl Rng) -> Self {
+        let (lo, hi) = cfg.hfov_deg;
+        let hfov = if hi > lo {
+            rng.random_range(lo..=hi)
+        } else {
+            lo
+        };
+        let camera = Camera::from_hfov(
+            cfg.width,
+            cfg.height,
+            hfov,
+            rng.random_range(3f64..25.0).to_radians(),
+        );
+        let airframe = AIRFRAMES[rng.random_range(0..AIRFRAMES.len())];
+        let duration = f64::from(cfg.frames_per_flight) / cfg.fps;
+        let scene = scene::build(&camera, rng);
+        let noise = SensorNoise::new(rng);
+        let (w, h) = (f64::from(cfg.width), f64::from(cfg.height));
+        Self {
+            camera,
+            airframe,
+            mesh: airframe.mesh(),
+            noise_sigma: rng.random_range(1.0..5.0),
+            centre: (
+                rng.random_range(0.3..0.7) * w,
+                rng.random_range(0.25..0.6) * h,
+            ),
+            wander: (
+                Wave::random(rng, 0.0..0.25, w, duration),
+                Wave::random(rng, 0.0..0.2, h, duration),
+            ),
+            range_ft: draw_range_ft(rng),
+            range_wave: Wave::random(rng, 0.05..0.35, 1.0, duration),
+            yaw0: rng.random_range(0.0..std::f64::consts::TAU),
+            yaw_rate: rng.random_range(-0.3..0.3),
+            tilt: (
+                Wave::random(rng, 0.0..0.25, 1.0, duration),
+                Wave::random(rng, 0.0..0.2, 1.0, duration),
+            ),
+            exposure_s: 1.0 / rng.random_range(30.0..500.0),
+            scene,
+            noise,
+        }
+    }
+
+    /// Image position and range (ft) at time `t`, kept inside the frame and
+    /// above the horizon so that the drone is always wholly visible in the sky.
+    fn track(&self, t: f64) -> (f64, f64, f64) {
+        let range_ft =
+            (self.range_ft * self.range_wave.at(t).exp()).clamp(MIN_RANGE_FT, MAX_RANGE_FT);
+        let half =
+            self.camera.focal_px * self.airframe.span_m() / (range_ft / FT_PER_M) * 0.6 + 4.0;
+        let (w, h) = (f64::from(self.camera.width), f64::from(self.camera.height));
+        let sky_floor = (self.camera.horizon_row() - self.camera.focal_px * 0.01).min(h);
+        let u = (self.centre.0 + self.wander.0.at(t)).clamp(half, (w - half).max(half));
+        let v = (self.centre.1 + self.wander.1.at(t)).clamp(half, (sky_floor - half).max(half));
+        (u, v, range_ft)
+    }
+}
+
+/// What one rendered frame is.
+#[derive(Debug, Clone)]
+pub struct RenderedFrame {
+    pub rgb: Vec<u8>,
+    pub range_ft: f64,
+    /// Silhouette box (`None` if the drone left the frame).
+    pub extent: Option<Extent>,
+    pub yaw_deg: f64,
+}
+
+/// Renders frame `i` of a flight (before sensor noise and JPEG).
+pub fn render_frame(plan: &FlightPlan, i: u32, fps: f64) -> RenderedFrame {
+    let t = f64::from(i) / fps;
+    let (u, v, range_ft) = plan.track(t);
+    let cam = &plan.camera;
+    let pos = cam.to_world(cam.unproject(u, v, range_ft / FT_PER_M));
+    let (u2, v2, r2) = plan.track(t + plan.exposure_s);
+    let pos2 = cam.to_world(cam.unproject(u2, v2, r2 / FT_PER_M));
+    let blur = match (
+        cam.project(cam.to_camera(pos)),
+        cam.project(cam.to_camera(pos2)),
+    ) {
+        (Some(a), Some(b)) => (b.0 - a.0, b.1 - a.1),
+        _ => (0.0, 0.0),
+    };
+    let yaw = plan.yaw0 + plan.yaw_rate * t;
+    let rot = raster::attitude(yaw, plan.tilt.0.at(t), plan.tilt.1.at(t));
+    let look = Look {
+        sun: plan.scene.sun,
+        haze_colour: plan.scene.haze_colour,
+        haze: (1.0 - (-(range_ft / FT_PER_M) / plan.scene.visibility_m).exp()) as f32,
+        blur,
+    };
+    let mut rgb = plan.scene.background.clone();
+    scene::draw_birds(
+        &mut rgb,
+        cam.width,
+        cam.height,
+        &plan.scene.birds,
+        f64::from(i),
+    );
+    let extent = raster::draw(&mut rgb, cam, &plan.mesh, pos, &rot, &look);
+    RenderedFrame {
+        rgb,
+        range_ft,
+        extent,
+        yaw_deg: yaw.to_degrees().rem_euclid(360.0),
+    }
+}
+
+/// Writes flight `k`; returns how many rows got a NaN distance.
+pub(super) fn write_flight(
+    out: &Path,
+    cfg: &SynthConfig,
+    k: u32,
+    progress: Option<&ProgressBar>,
+) -> Result<u64> {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    rng.set_stream(u64::from(k));
+    let plan = FlightPlan::new(cfg, &mut rng);
+    let split = flight_split(k);
+    let (date, flight) = flight_names(k);
+    let dir = layout::flight_dir(out, split, &date, &flight);
+    let (images, labels) = (dir.join("images"), dir.join("labels"));
+    let meta_path = layout::metadata_path(out, split, &date, &flight);
+    for d in [
+        &images,
+        &labels,
+        &meta_path.parent().unwrap_or(out).to_path_buf(),
+    ] {
+        std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
+    }
+    let csv_err = |e: csv::Error| Error::Csv {
+        path: meta_path.clone(),
+        line: 0,
+        reason: e.to_string(),
+    };
+    let mut csv = csv::Writer::from_path(&meta_path).map_err(csv_err)?;
+    csv.write_record([
+        "img_name",
+        "distance_3d_ft",
+        "span_m",
+        "focal_px",
+        "airframe",
+        "yaw_deg",
+        "weather",
+        "true_x_min",
+        "true_y_min",
+        "true_width",
+        "true_height",
+        "jpeg_quality",
+    ])
+    .map_err(csv_err)?;
+    let frame = FrameSize::new(cfg.width, cfg.height).map_err(|e| Error::core(&dir, e))?;
+    let jitter = Normal::new(0.0, 1.0).map_err(|e| Error::Argument(e.to_string()))?;
+    let mut nan_rows = 0;
+    for i in 0..cfg.frames_per_flight {
+        let mut f = render_frame(&plan, i, cfg.fps);
+        plan.noise.apply(&mut f.rgb, plan.noise_sigma, &mut rng);
+        let quality = rng.random_range(cfg.jpeg_quality.0..=cfg.jpeg_quality.1);
+        let name = format!("frame_{i:05}.jpg");
+        let img_path = images.join(&name);
+        let jpeg = encode_jpeg(&f.rgb, cfg.width, cfg.height, quality).map_err(|reason| {
+            Error::Encode {
+                path: img_path.clone(),
+                reason,
+            }
+        })?;
+        std::fs::write(&img_path, jpeg).map_err(|e| Error::io(&img_path, e))?;
+        let label_path = labels.join(format!("frame_{i:05}.txt"));
+        let mut label = String::new();
+        let truth = f.extent.unwrap_or([0.0; 4]);
+        if let Some([x0, y0, x1, y1]) = f.extent {
+            let (w, h) = (x1 - x0, y1 - y0);
+            let size = w.max(h);
+            let mut e = |v: f64| v + cfg.box_noise * size * jitter.sample(&mut rng);
+            let (nx0, ny0, nx1, ny1) = (e(x0), e(y0), e(x1), e(y1));
+            let (nx0, nx1) = (nx0.min(nx1 - 1.0), nx1.max(nx0 + 1.0));
+            let (ny0, ny1) = (ny0.min(ny1 - 1.0), ny1.max(ny0 + 1.0));
+            label = YoloBox::from_px(0, nx0, ny0, nx1 - nx0, ny1 - ny0, frame).to_line() + "\n";
+        }
+        std::fs::write(&label_path, label).map_err(|e| Error::io(&label_path, e))?;
+        let distance = if rng.random_bool(cfg.nan_rate) {
+            nan_rows += 1;
+            "nan".to_owned()
+        } else {
+            format!("{:.3}", f.range_ft)
+        };
+        csv.write_record([
+            name,
+            distance,
+            format!("{:.4}", plan.airframe.span_m()),
+            format!("{:.3}", plan.camera.focal_px),
+            plan.airframe.name.to_owned(),
+            format!("{:.1}", f.yaw_deg),
+            plan.scene.weather.to_owned(),
+            format!("{:.3}", truth[0]),
+            format!("{:.3}", truth[1]),
+            format!("{:.3}", truth[2] - truth[0]),
+            format!("{:.3}", truth[3] - truth[1]),
+            quality.to_string(),
+        ])
+        .map_err(csv_err)?;
+        if let Some(p) = progress {
+            p.inc(1);
+        }
+    }
+    csv.flush().map_err(|e| Error::io(&meta_path, e))?;
+    Ok(nan_rows)
+}

@@ -1,0 +1,153 @@
+//! The synthetic long-range drone generator. It writes exactly the LRDDv3
+//! layout (see [`crate::dataset`]), so reader, cache and trainer run the
+//! same code on it as on a real user's data.
+//!
+//! Each flight has one static camera and background and one airframe on a
+//! smooth trajectory sampled at 5 frames/s; ranges follow an LRDDv3-like
+//! distribution (most under 200 ft, a tail to about 650 ft). A flight is
+//! generated from its own ChaCha stream of the seed, so output is the same
+//! for a seed whatever the thread count.
+
+pub mod airframe;
+pub mod camera;
+mod flight;
+pub mod raster;
+pub mod scene;
+pub mod sensor;
+
+use std::path::Path;
+use std::time::Instant;
+
+use indicatif::ProgressBar;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::dataset::Split;
+use crate::error::{Error, Result};
+
+pub use flight::{FlightPlan, render_frame};
+
+/// Generator settings; `Default` is what `dronedar-train synth` uses.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SynthConfig {
+    pub seed: u64,
+    pub flights: u32,
+    pub frames_per_flight: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Horizontal field of view, degrees; drawn per flight from
+    /// `hfov_deg.0..=hfov_deg.1` (equal ends: one camera for the whole set).
+    pub hfov_deg: (f64, f64),
+    /// Standard deviation of label-edge jitter, as a fraction of box size.
+    pub box_noise: f64,
+    /// Fraction of metadata rows written with a NaN distance.
+    pub nan_rate: f64,
+    /// JPEG quality drawn per frame from this inclusive range.
+    pub jpeg_quality: (u8, u8),
+    pub fps: f64,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            flights: 40,
+            frames_per_flight: 50,
+            width: 1920,
+            height: 1080,
+            hfov_deg: (50.0, 50.0),
+            box_noise: 0.0,
+            nan_rate: 0.01,
+            jpeg_quality: (60, 95),
+            fps: 5.0,
+        }
+    }
+}
+
+impl SynthConfig {
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: &str| Err(Error::Argument(m.to_owned()));
+        if self.flights == 0 || self.frames_per_flight == 0 {
+            return bad("--flights and --frames-per-flight must be ≥ 1");
+        }
+        if self.width < 64 || self.height < 64 || self.width > 8192 || self.height > 8192 {
+            return bad("--width and --height must be within 64..=8192");
+        }
+        let (lo, hi) = self.hfov_deg;
+        if !(lo > 1.0 && hi < 170.0 && lo <= hi) {
+            return bad("--hfov-deg must lie within (1, 170) with min ≤ max");
+        }
+        if !(0.0..=0.5).contains(&self.box_noise) || !(0.0..=1.0).contains(&self.nan_rate) {
+            return bad("--box-noise must be in [0, 0.5] and --nan-rate in [0, 1]");
+        }
+        let (qlo, qhi) = self.jpeg_quality;
+        if qlo == 0 || qhi > 100 || qlo > qhi {
+            return bad("JPEG quality must be within 1..=100 with min ≤ max");
+        }
+        if self.fps.is_nan() || self.fps <= 0.0 {
+            return bad("--fps must be > 0");
+        }
+        Ok(())
+    }
+}
+
+/// Split of flight `k`: a fixed 20-flight pattern, 14 train / 3 val / 3
+/// test, with val and test among the first three so small sets have all
+/// three splits.
+pub fn flight_split(k: u32) -> Split {
+    const V: Split = Split::Val;
+    const T: Split = Split::Test;
+    const R: Split = Split::Train;
+    const PATTERN: [Split; 20] = [R, V, T, R, R, R, R, V, R, T, R, R, R, V, R, R, T, R, R, R];
+    PATTERN[(k % 20) as usize]
+}
+
+/// Date and flight directory names of flight `k` (eight flights a day).
+pub fn flight_names(k: u32) -> (String, String) {
+    (format!("2025{:04}", 601 + k / 8), format!("flight{k:03}"))
+}
+
+/// What a run produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SynthReport {
+    pub frames: u64,
+    pub nan_rows: u64,
+    pub seconds: f64,
+}
+
+impl SynthReport {
+    pub fn frames_per_second(&self) -> f64 {
+        self.frames as f64 / self.seconds.max(1e-9)
+    }
+}
+
+/// Generates the whole set under `out`, flights in parallel.
+pub fn generate(
+    out: &Path,
+    cfg: &SynthConfig,
+    progress: Option<&ProgressBar>,
+) -> Result<SynthReport> {
+    cfg.validate()?;
+    let start = Instant::now();
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let info = serde_json::json!({
+        "generator": "dronedar-train synth",
+        "version": env!("CARGO_PKG_VERSION"),
+        "config": cfg,
+        "airframes": airframe::AIRFRAMES.iter().map(|a| serde_json::json!({
+            "name": a.name, "span_m": a.span_m()
+        })).collect::<Vec<_>>(),
+    });
+    let info_path = out.join("synth.json");
+    let text = serde_json::to_string_pretty(&info).map_err(|e| Error::Argument(e.to_string()))?;
+    std::fs::write(&info_path, text).map_err(|e| Error::io(&info_path, e))?;
+    let nan_rows: Vec<u64> = (0..cfg.flights)
+        .into_par_iter()
+        .map(|k| flight::write_flight(out, cfg, k, progress))
+        .collect::<Result<_>>()?;
+    Ok(SynthReport {
+        frames: u64::from(cfg.flights) * u64::from(cfg.frames_per_flight),
+        nan_rows: nan_rows.iter().sum(),
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
