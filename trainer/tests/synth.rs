@@ -1,0 +1,109 @@
+//! The generator: determinism by seed and projection geometry.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::Path;
+
+use dronedar_trainer::synth::airframe::AIRFRAMES;
+use dronedar_trainer::synth::camera::Camera;
+use dronedar_trainer::synth::raster::{self, Look};
+
+fn all_files(root: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_owned()];
+    while let Some(dir) = stack.pop() {
+        for e in fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(root).unwrap().display().to_string();
+                out.insert(rel, fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn same_seed_same_bytes_other_seed_other_data() {
+    let (a, b, c) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    let cfg = common::tiny_config(11, 3);
+    common::generate(a.path(), &cfg);
+    // A different thread count must not change the output.
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| common::generate(b.path(), &cfg));
+    common::generate(c.path(), &common::tiny_config(12, 3));
+    let (fa, fb, fc) = (
+        all_files(a.path()),
+        all_files(b.path()),
+        all_files(c.path()),
+    );
+    // 3 flights × (3 images + 3 labels + 1 CSV) + synth.json.
+    assert_eq!(fa.len(), 22);
+    assert_eq!(fa, fb);
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fc.keys().collect::<Vec<_>>());
+    let differing = fa.iter().filter(|(k, v)| fc[*k] != **v).count();
+    assert!(
+        differing >= 18,
+        "only {differing} files differ between seeds"
+    );
+}
+
+#[test]
+fn box_width_times_range_is_constant_for_a_fixed_drone() {
+    let cam = Camera::from_hfov(1920, 1080, 50.0, 0.1);
+    let look = Look {
+        sun: [0.0, 0.0, 1.0],
+        haze_colour: [0.8; 3],
+        haze: 0.0,
+        blur: (0.0, 0.0),
+    };
+    for frame in [AIRFRAMES[1], AIRFRAMES[4]] {
+        let mesh = frame.mesh();
+        let rot = raster::attitude(0.3, 0.05, -0.04);
+        let mut products = Vec::new();
+        for range_m in [8.0, 20.0, 45.0, 90.0, 190.0] {
+            let mut rgb = vec![128u8; 1920 * 1080 * 3];
+            let pos = cam.to_world(cam.unproject(900.0, 500.0, range_m));
+            let [x0, y0, x1, y1] = raster::draw(&mut rgb, &cam, &mesh, pos, &rot, &look).unwrap();
+            assert!(x1 > x0 && y1 > y0);
+            // The drone changed pixels, and only inside its box.
+            let changed: Vec<(usize, usize)> = rgb
+                .chunks_exact(3)
+                .enumerate()
+                .filter(|(_, p)| p != &[128, 128, 128])
+                .map(|(i, _)| (i % 1920, i / 1920))
+                .collect();
+            assert!(!changed.is_empty());
+            assert!(changed.iter().all(|&(x, y)| x as f64 >= x0.floor() - 1.0
+                && x as f64 <= x1.ceil()
+                && y as f64 >= y0.floor() - 1.0
+                && y as f64 <= y1.ceil()));
+            products.push((x1 - x0) * range_m);
+        }
+        let mean = products.iter().sum::<f64>() / products.len() as f64;
+        for p in &products {
+            assert!(
+                (p / mean - 1.0).abs() < 0.03,
+                "{}: {products:?}",
+                frame.name
+            );
+        }
+        // And the constant is the pinhole one: span-scale width × focal length.
+        assert!(
+            mean / (cam.focal_px * frame.span_m()) > 0.6
+                && mean / (cam.focal_px * frame.span_m()) <= 1.0 + 1e-6,
+            "{mean}"
+        );
+    }
+}
