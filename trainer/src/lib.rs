@@ -14,9 +14,11 @@
 //! All crops and box features come from `dronedar-core`, the code the
 //! server runs, so there is no train/serve skew to debug.
 
+pub mod cache;
 pub mod contact_sheet;
 pub mod dataset;
 mod error;
+pub mod prepare;
 pub mod synth;
 
 pub use error::{Error, Result};

@@ -6,10 +6,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
-use dronedar_trainer::contact_sheet;
+use dronedar_core::features::BoxFeatureSet;
 use dronedar_trainer::dataset::{self, ReadOptions, stats};
 use dronedar_trainer::synth::{self, SynthConfig};
 use dronedar_trainer::{Error, Result};
+use dronedar_trainer::{contact_sheet, prepare};
 use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(Parser)]
@@ -30,6 +31,23 @@ enum Command {
     /// Look at a dataset.
     #[command(subcommand)]
     Data(DataCommand),
+    /// Decode every frame once and write the memory-mapped crop cache(s).
+    Prepare(PrepareArgs),
+}
+
+#[derive(Args)]
+struct PrepareArgs {
+    #[command(flatten)]
+    read: ReadArgs,
+    /// Run directory: crops_<size>.ddc per size, plus the read summary.
+    #[arg(long)]
+    out: PathBuf,
+    /// Crop side(s) in pixels; repeat or comma-separate for several.
+    #[arg(long = "size", default_value = "220", value_delimiter = ',')]
+    sizes: Vec<u32>,
+    /// Box feature set to compute (as named in model metadata).
+    #[arg(long, default_value = "wh_area_aspect")]
+    box_features: String,
 }
 
 #[derive(Args)]
@@ -171,6 +189,32 @@ fn run(cli: Cli) -> Result<()> {
                     .map_err(|e| Error::Argument(e.to_string()))?;
                 save(&dir, "summary.json", &json)?;
             }
+        }
+        Command::Prepare(a) => {
+            let set = BoxFeatureSet::from_name(&a.box_features)
+                .map_err(|e| Error::Argument(e.to_string()))?;
+            let ds = dataset::read_dataset(&a.read.root, &a.read.options())?;
+            let st = stats::dataset_stats(&ds);
+            let text = stats::render(&st);
+            print!("{text}");
+            save(&a.out, "summary.txt", &text)?;
+            let json =
+                serde_json::to_string_pretty(&st).map_err(|e| Error::Argument(e.to_string()))?;
+            save(&a.out, "summary.json", &json)?;
+            let bar = progress(prepare::frame_count(&ds) as u64, "prepare");
+            let report = prepare::prepare(&ds, &a.out, &a.sizes, set, Some(&bar))?;
+            bar.finish_and_clear();
+            for f in &report.files {
+                println!("wrote {}", f.display());
+            }
+            println!(
+                "prepare: {} frames, {} samples, sizes {:?} in {:.1} s = {:.2} frames/s",
+                report.frames,
+                report.samples,
+                a.sizes,
+                report.seconds,
+                report.frames_per_second()
+            );
         }
         Command::Data(DataCommand::ContactSheet {
             read,

@@ -1,0 +1,176 @@
+//! `prepare`: decode every frame once, cut its drones' crops through
+//! `dronedar-core` at each training size, and write one [`crate::cache`]
+//! file per size. Frames are decoded in parallel; crops are written with
+//! positioned writes straight into their slots, so memory stays at a few
+//! frames per thread whatever the dataset size.
+
+use std::fs::File;
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use dronedar_core::contract::PREPROCESSING;
+use dronedar_core::features::{BoxContext, BoxFeatureSet};
+use dronedar_core::sample::Preprocessor;
+use indicatif::ProgressBar;
+use rayon::prelude::*;
+
+use crate::cache::{BOX_VALUES, Layout, Trailer};
+use crate::contact_sheet::MAX_PIXELS;
+use crate::dataset::{Dataset, Sample};
+use crate::error::{Error, Result};
+
+/// What a run wrote and how fast.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrepareReport {
+    pub files: Vec<PathBuf>,
+    pub frames: usize,
+    pub samples: usize,
+    pub seconds: f64,
+}
+
+impl PrepareReport {
+    pub fn frames_per_second(&self) -> f64 {
+        self.frames as f64 / self.seconds.max(1e-9)
+    }
+}
+
+/// The cache file name for a crop size.
+pub fn cache_file_name(size: u32) -> String {
+    format!("crops_{size}.ddc")
+}
+
+/// Runs of consecutive samples from the same image (the reader emits a
+/// frame's drones together), so each frame is decoded once.
+fn frames_of(samples: &[&Sample]) -> Vec<std::ops::Range<usize>> {
+    let mut out: Vec<std::ops::Range<usize>> = Vec::new();
+    for (i, s) in samples.iter().enumerate() {
+        match out.last_mut() {
+            Some(r) if samples[r.start].image == s.image => r.end = i + 1,
+            _ => out.push(i..i + 1),
+        }
+    }
+    out
+}
+
+/// Writes `out_dir/crops_<size>.ddc` for each of `sizes`.
+pub fn prepare(
+    ds: &Dataset,
+    out_dir: &Path,
+    sizes: &[u32],
+    feature_set: BoxFeatureSet,
+    progress: Option<&ProgressBar>,
+) -> Result<PrepareReport> {
+    if sizes.is_empty()
+        || sizes
+            .iter()
+            .any(|&s| s == 0 || s > dronedar_core::contract::MAX_INPUT_SIZE)
+    {
+        return Err(Error::Argument("crop sizes must be within 1..=2048".into()));
+    }
+    if feature_set.needs_intrinsics() {
+        return Err(Error::Argument(format!(
+            "feature set {} needs intrinsics, which LRDDv3 lacks",
+            feature_set.name()
+        )));
+    }
+    let start = Instant::now();
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+    let samples: Vec<&Sample> = ds.samples().collect();
+    let count = samples.len() as u64;
+    let dim = feature_set.dim();
+
+    // Features, ranges, boxes and splits are small: computed here, in order.
+    let mut features = vec![0f32; samples.len() * dim];
+    let mut boxes = Vec::with_capacity(samples.len() * BOX_VALUES);
+    for (s, slot) in samples.iter().zip(features.chunks_exact_mut(dim.max(1))) {
+        let ctx = BoxContext {
+            frame: s.frame,
+            intrinsics: None,
+        };
+        feature_set
+            .compute_into(&s.bbox, &ctx, slot)
+            .map_err(|e| Error::core(&s.image, e))?;
+        let b = s.bbox;
+        boxes.extend_from_slice(&[
+            b.x_min,
+            b.y_min,
+            b.width,
+            b.height,
+            s.frame.width as f32,
+            s.frame.height as f32,
+        ]);
+    }
+    let ranges: Vec<f32> = samples.iter().map(|s| s.range_ft).collect();
+    let splits: Vec<u8> = samples.iter().map(|s| s.split.code()).collect();
+    let trailer = Trailer {
+        feature_set: feature_set.name().to_owned(),
+        preprocessing: PREPROCESSING.to_owned(),
+        source_root: ds.root.clone(),
+        provenance: samples.iter().map(|s| s.provenance.clone()).collect(),
+    };
+    let trailer = serde_json::to_vec(&trailer).map_err(|e| Error::Argument(e.to_string()))?;
+
+    let mut outputs = Vec::new();
+    for &size in sizes {
+        let path = out_dir.join(cache_file_name(size));
+        let layout = Layout::new(size, dim as u32, count);
+        let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
+        let write = |bytes: &[u8], at: u64| {
+            file.write_all_at(bytes, at)
+                .map_err(|e| Error::io(&path, e))
+        };
+        write(&layout.header(), 0)?;
+        write(bytemuck::cast_slice(&features), layout.features)?;
+        write(bytemuck::cast_slice(&ranges), layout.ranges)?;
+        write(bytemuck::cast_slice(&boxes), layout.boxes)?;
+        write(&splits, layout.splits)?;
+        write(&trailer, layout.trailer)?;
+        outputs.push((path, layout, file));
+    }
+
+    let frames = frames_of(&samples);
+    frames.par_iter().try_for_each_init(
+        || (Preprocessor::new(), Vec::new()),
+        |(pre, buf), range| -> Result<()> {
+            let first = samples[range.start];
+            let bytes = std::fs::read(&first.image).map_err(|e| Error::io(&first.image, e))?;
+            let img = dronedar_core::decode::decode_rgb8(&bytes, MAX_PIXELS)
+                .map_err(|e| Error::core(&first.image, e))?;
+            let view = img.view();
+            for i in range.clone() {
+                let s = samples[i];
+                let ctx = BoxContext {
+                    frame: s.frame,
+                    intrinsics: None,
+                };
+                for (path, layout, file) in &outputs {
+                    buf.resize(layout.crop_len(), 0);
+                    pre.crop_u8(layout.input_size, &view, &s.bbox, &ctx, buf)
+                        .map_err(|e| Error::core(&s.image, e))?;
+                    let at = layout.crops + i as u64 * layout.crop_len() as u64;
+                    file.write_all_at(buf, at).map_err(|e| Error::io(path, e))?;
+                }
+            }
+            if let Some(p) = progress {
+                p.inc(1);
+            }
+            Ok(())
+        },
+    )?;
+    for (path, _, file) in &outputs {
+        file.sync_all().map_err(|e| Error::io(path, e))?;
+    }
+    Ok(PrepareReport {
+        files: outputs.into_iter().map(|(p, _, _)| p).collect(),
+        frames: frames.len(),
+        samples: samples.len(),
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// Frames (distinct images) among a dataset's samples, for progress bars.
+pub fn frame_count(ds: &Dataset) -> usize {
+    let samples: Vec<&Sample> = ds.samples().collect();
+    frames_of(&samples).len()
+}

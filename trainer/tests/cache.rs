@@ -1,0 +1,105 @@
+//! The crop cache: what `prepare` writes is, bit for bit, what the core cuts
+//! from the decoded frames directly.
+
+mod common;
+
+use dronedar_core::decode::decode_rgb8;
+use dronedar_core::features::{BoxContext, BoxFeatureSet};
+use dronedar_core::sample::Preprocessor;
+use dronedar_trainer::cache::CropCache;
+use dronedar_trainer::dataset::{ReadOptions, Split, read_dataset};
+use dronedar_trainer::prepare::{cache_file_name, prepare};
+
+#[test]
+fn cache_round_trip_equals_direct_crops_bit_for_bit() {
+    let data = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(21, 4);
+    cfg.nan_rate = 0.2;
+    common::generate(data.path(), &cfg);
+    let ds = read_dataset(data.path(), &ReadOptions::default()).unwrap();
+    let n = ds.samples().count();
+    assert!(
+        n > 0 && n < 12,
+        "NaN rows should have dropped some of 12: {n}"
+    );
+    let report = prepare(
+        &ds,
+        out.path(),
+        &[32, 48],
+        BoxFeatureSet::WhAreaAspect,
+        None,
+    )
+    .unwrap();
+    assert_eq!(report.samples, n);
+    assert_eq!(report.frames, n, "one drone per synthetic frame");
+    for size in [32u32, 48] {
+        let cache = CropCache::open(&out.path().join(cache_file_name(size))).unwrap();
+        assert_eq!(cache.len(), n);
+        assert_eq!(cache.input_size(), size);
+        assert_eq!(cache.feature_dim(), 4);
+        assert_eq!(
+            cache.preprocessing(),
+            dronedar_core::contract::PREPROCESSING
+        );
+        let mut pre = Preprocessor::new();
+        let mut direct = vec![0u8; (size * size * 3) as usize];
+        for (i, s) in ds.samples().enumerate() {
+            let c = cache.get(i);
+            let img = decode_rgb8(&std::fs::read(&s.image).unwrap(), 1 << 26).unwrap();
+            let ctx = BoxContext {
+                frame: s.frame,
+                intrinsics: None,
+            };
+            pre.crop_u8(size, &img.view(), &s.bbox, &ctx, &mut direct)
+                .unwrap();
+            assert_eq!(c.crop_u8, &direct[..], "sample {i}");
+            assert_eq!(
+                c.features,
+                &BoxFeatureSet::WhAreaAspect.compute(&s.bbox, &ctx).unwrap()[..]
+            );
+            assert_eq!(c.range_ft, s.range_ft);
+            assert_eq!(c.split, s.split);
+            assert_eq!(c.bbox, s.bbox);
+            assert_eq!(c.frame, s.frame);
+            assert_eq!(c.provenance, &s.provenance);
+            // The crop is not a constant: the drone is in it.
+            assert!(c.crop_u8.iter().max() != c.crop_u8.iter().min());
+            let mut nchw = vec![0f32; (3 * size * size) as usize];
+            cache.normalize_into(i, &mut nchw).unwrap();
+            assert!((nchw[0] - (f32::from(c.crop_u8[0]) / 255.0 - 0.485) / 0.229).abs() < 1e-5);
+        }
+        let per_split: usize = Split::ALL.iter().map(|&s| cache.indices(s).len()).sum();
+        assert_eq!(per_split, n);
+        assert_eq!(
+            cache.indices(Split::Val),
+            (0..n)
+                .filter(|&i| cache.split(i) == Split::Val)
+                .collect::<Vec<_>>()
+        );
+    }
+}
+
+#[test]
+fn damaged_caches_are_refused_with_the_path() {
+    let data = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    common::generate(data.path(), &common::tiny_config(2, 2));
+    let ds = read_dataset(data.path(), &ReadOptions::default()).unwrap();
+    prepare(&ds, out.path(), &[32], BoxFeatureSet::WhAreaAspect, None).unwrap();
+    let path = out.path().join(cache_file_name(32));
+    let bytes = std::fs::read(&path).unwrap();
+    let bad = out.path().join("bad.ddc");
+    for (what, damaged) in [
+        ("magic", [b"XXXXXXXX".as_slice(), &bytes[8..]].concat()),
+        ("offsets", bytes[..bytes.len() / 2].to_vec()),
+        ("trailer", bytes[..bytes.len() - 5].to_vec()),
+    ] {
+        std::fs::write(&bad, damaged).unwrap();
+        let err = CropCache::open(&bad).unwrap_err().to_string();
+        assert!(
+            err.contains("bad.ddc") && err.contains("not a usable crop cache"),
+            "{what}: {err}"
+        );
+    }
+}
