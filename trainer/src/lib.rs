@@ -18,6 +18,8 @@ pub mod cache;
 pub mod contact_sheet;
 pub mod dataset;
 mod error;
+pub mod metrics;
+pub mod pinhole;
 pub mod prepare;
 pub mod synth;
 

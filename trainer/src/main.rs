@@ -7,10 +7,12 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use dronedar_core::features::BoxFeatureSet;
+use dronedar_trainer::dataset::Split;
 use dronedar_trainer::dataset::{self, ReadOptions, stats};
+use dronedar_trainer::pinhole::{self, Pinhole};
 use dronedar_trainer::synth::{self, SynthConfig};
 use dronedar_trainer::{Error, Result};
-use dronedar_trainer::{contact_sheet, prepare};
+use dronedar_trainer::{contact_sheet, metrics, prepare};
 use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(Parser)]
@@ -33,6 +35,23 @@ enum Command {
     Data(DataCommand),
     /// Decode every frame once and write the memory-mapped crop cache(s).
     Prepare(PrepareArgs),
+    /// The pinhole baseline (f_px × mean span / box width) per range regime.
+    Pinhole(PinholeArgs),
+}
+
+#[derive(Args)]
+struct PinholeArgs {
+    #[command(flatten)]
+    read: ReadArgs,
+    /// Prior drone span in metres (default: mean `span_m` of the train split).
+    #[arg(long)]
+    span_m: Option<f64>,
+    /// Focal length in pixels for rows without `focal_px`.
+    #[arg(long, conflicts_with = "hfov_deg")]
+    focal_px: Option<f64>,
+    /// Horizontal field of view, for rows without `focal_px`.
+    #[arg(long)]
+    hfov_deg: Option<f64>,
 }
 
 #[derive(Args)]
@@ -215,6 +234,42 @@ fn run(cli: Cli) -> Result<()> {
                 report.seconds,
                 report.frames_per_second()
             );
+        }
+        Command::Pinhole(a) => {
+            let ds = dataset::read_dataset(&a.read.root, &a.read.options())?;
+            let train = ds
+                .split(Split::Train)
+                .map(|s| &s.samples[..])
+                .unwrap_or_default();
+            let span = a
+                .span_m
+                .or_else(|| Pinhole::mean_span_of(train))
+                .ok_or_else(|| {
+                    Error::Argument("no span_m in the train metadata; pass --span-m".into())
+                })?;
+            let mut rows = Vec::new();
+            for split in [Split::Train, Split::Val, Split::Test] {
+                let Some(data) = ds.split(split) else {
+                    continue;
+                };
+                let focal = a.focal_px.or_else(|| {
+                    let w = data.samples.first()?.frame.width;
+                    a.hfov_deg.map(|h| pinhole::focal_from_hfov(w, h))
+                });
+                let model = Pinhole {
+                    mean_span_m: span,
+                    focal_px: focal,
+                };
+                rows.push((
+                    format!("pinhole ({})", split.name()),
+                    model.evaluate(&data.samples)?,
+                ));
+            }
+            let title = format!(
+                "Pinhole baseline, mean span {span:.4} m, {}",
+                a.read.root.display()
+            );
+            print!("{}", metrics::render_table(&title, &rows));
         }
         Command::Data(DataCommand::ContactSheet {
             read,

@@ -1,0 +1,130 @@
+//! The pinhole baseline: range = focal length (px) × mean drone span / box
+//! width (px). It knows the camera and the average drone size and nothing
+//! else, so it is the geometric reference a learned model must beat: the
+//! gap measures what appearance adds over box size.
+
+use dronedar_core::units::METRES_PER_FOOT;
+
+use crate::dataset::Sample;
+use crate::error::{Error, Result};
+use crate::metrics::{self, RegimeMetrics};
+
+/// What the baseline assumes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pinhole {
+    /// The prior drone span, metres.
+    pub mean_span_m: f64,
+    /// Focal length in pixels for samples whose metadata lacks one.
+    pub focal_px: Option<f64>,
+}
+
+impl Pinhole {
+    /// Fits the span prior as the mean `span_m` truth over `train`; `None`
+    /// when no training sample records a span (real data: pass one in).
+    pub fn mean_span_of(train: &[Sample]) -> Option<f64> {
+        let spans: Vec<f64> = train.iter().filter_map(|s| s.span_m).collect();
+        (!spans.is_empty()).then(|| spans.iter().sum::<f64>() / spans.len() as f64)
+    }
+
+    /// The range in feet, or an error naming the image when the focal length
+    /// is unknown.
+    pub fn predict_ft(&self, s: &Sample) -> Result<f32> {
+        let f = s.focal_px.or(self.focal_px).ok_or_else(|| {
+            Error::Argument(format!(
+                "{}: no focal_px in metadata; pass --focal-px or --hfov-deg",
+                s.image.display()
+            ))
+        })?;
+        let range_m = f * self.mean_span_m / f64::from(s.bbox.width);
+        Ok((range_m / METRES_PER_FOOT) as f32)
+    }
+
+    /// MAE/RMSE per regime over `samples`.
+    pub fn evaluate(&self, samples: &[Sample]) -> Result<Vec<RegimeMetrics>> {
+        let truth: Vec<f32> = samples.iter().map(|s| s.range_ft).collect();
+        let pred = samples
+            .iter()
+            .map(|s| self.predict_ft(s))
+            .collect::<Result<Vec<_>>>()?;
+        metrics::evaluate(&truth, &pred)
+    }
+}
+
+/// Focal length in pixels from a horizontal field of view.
+pub fn focal_from_hfov(frame_width: u32, hfov_deg: f64) -> f64 {
+    f64::from(frame_width) / 2.0 / (hfov_deg.to_radians() / 2.0).tan()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::{Provenance, Split};
+    use dronedar_core::geometry::{BoxPx, FrameSize};
+
+    fn sample(range_ft: f32, width_px: f32, span: Option<f64>, focal: Option<f64>) -> Sample {
+        Sample {
+            split: Split::Test,
+            image: "img.jpg".into(),
+            frame: FrameSize::new(1920, 1080).unwrap(),
+            bbox: BoxPx {
+                x_min: 10.0,
+                y_min: 10.0,
+                width: width_px,
+                height: width_px / 2.0,
+            },
+            range_ft,
+            provenance: Provenance {
+                date: "d".into(),
+                flight: "f".into(),
+                img_name: "img.jpg".into(),
+                box_index: 0,
+            },
+            span_m: span,
+            focal_px: focal,
+        }
+    }
+
+    #[test]
+    fn hand_computed_prediction_and_metrics() {
+        // f = 1000 px, span 0.3048 m (1 ft), width 10 px → 30.48 m = 100 ft.
+        let p = Pinhole {
+            mean_span_m: 0.3048,
+            focal_px: None,
+        };
+        let s = sample(90.0, 10.0, None, Some(1000.0));
+        assert!((p.predict_ft(&s).unwrap() - 100.0).abs() < 1e-4);
+        // Width 4 px → 250 ft, truth 250: no error in any regime it is in.
+        let m = p
+            .evaluate(&[s, sample(250.0, 4.0, None, Some(1000.0))])
+            .unwrap();
+        assert_eq!(m[0].count, 2);
+        assert!((m[0].mae_ft.unwrap() - 5.0).abs() < 1e-3);
+        assert!((m[3].mae_ft.unwrap() - 10.0).abs() < 1e-3);
+        assert_eq!(m[3].count, 1);
+    }
+
+    #[test]
+    fn span_prior_and_missing_focal() {
+        let train = [
+            sample(1.0, 5.0, Some(0.3), None),
+            sample(1.0, 5.0, Some(0.5), None),
+        ];
+        assert!((Pinhole::mean_span_of(&train).unwrap() - 0.4).abs() < 1e-12);
+        assert_eq!(Pinhole::mean_span_of(&[sample(1.0, 5.0, None, None)]), None);
+        let p = Pinhole {
+            mean_span_m: 0.4,
+            focal_px: None,
+        };
+        let err = p.predict_ft(&train[0]).unwrap_err().to_string();
+        assert!(
+            err.contains("img.jpg") && err.contains("--focal-px"),
+            "{err}"
+        );
+        let p = Pinhole {
+            focal_px: Some(focal_from_hfov(1920, 90.0)),
+            ..p
+        };
+        // 960 px × 0.4 m / 5 px = 76.8 m.
+        assert!((p.predict_ft(&train[0]).unwrap() - (76.8 / 0.3048) as f32).abs() < 1e-3);
+    }
+}
