@@ -181,7 +181,19 @@ impl CropCache {
                 u32_at(8)
             )));
         }
-        let layout = Layout::new(u32_at(12), u32_at(16), u64_at(24));
+        let (size, dim, count) = (u32_at(12), u32_at(16), u64_at(24));
+        // Bound the header's sizes before any arithmetic on them, so a
+        // corrupt header is an error rather than an overflow.
+        if size == 0
+            || size > dronedar_core::contract::MAX_INPUT_SIZE
+            || dim > 4096
+            || count > map.len() as u64
+        {
+            return Err(bad(format!(
+                "implausible header: size {size}, feature dim {dim}, count {count}"
+            )));
+        }
+        let layout = Layout::new(size, dim, count);
         let stored = [
             u64_at(32),
             u64_at(40),

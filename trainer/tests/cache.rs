@@ -94,6 +94,14 @@ fn damaged_caches_are_refused_with_the_path() {
         ("magic", [b"XXXXXXXX".as_slice(), &bytes[8..]].concat()),
         ("offsets", bytes[..bytes.len() / 2].to_vec()),
         ("trailer", bytes[..bytes.len() - 5].to_vec()),
+        (
+            "size",
+            [&bytes[..12], &u32::MAX.to_ne_bytes()[..], &bytes[16..]].concat(),
+        ),
+        (
+            "count",
+            [&bytes[..24], &u64::MAX.to_le_bytes()[..], &bytes[32..]].concat(),
+        ),
     ] {
         std::fs::write(&bad, damaged).unwrap();
         let err = CropCache::open(&bad).unwrap_err().to_string();
