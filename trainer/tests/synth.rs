@@ -107,3 +107,38 @@ fn box_width_times_range_is_constant_for_a_fixed_drone() {
         );
     }
 }
+
+#[test]
+fn annotation_noise_moves_label_edges_by_about_the_asked_fraction() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(9, 8);
+    cfg.box_noise = 0.1;
+    common::generate(dir.path(), &cfg);
+    let ds = dronedar_trainer::dataset::read_dataset(dir.path(), &Default::default()).unwrap();
+    let mut rel = Vec::new();
+    for s in ds.samples() {
+        let (date, flight) = (&s.provenance.date, &s.provenance.flight);
+        let meta = dir
+            .path()
+            .join("metadata")
+            .join(s.split.name())
+            .join(format!("{date}_{flight}_metadata.csv"));
+        let csv = fs::read_to_string(meta).unwrap();
+        let row = csv
+            .lines()
+            .find(|l| l.starts_with(&s.provenance.img_name))
+            .unwrap();
+        let f: Vec<f64> = row
+            .split(',')
+            .skip(7)
+            .take(4)
+            .map(|v| v.parse().unwrap())
+            .collect();
+        let size = f[2].max(f[3]);
+        rel.push((f64::from(s.bbox.x_min) - f[0]) / size);
+        rel.push((f64::from(s.bbox.y_min) - f[1]) / size);
+    }
+    let rms = (rel.iter().map(|r| r * r).sum::<f64>() / rel.len() as f64).sqrt();
+    // 48 draws of N(0, 0.1): the RMS lies well within 0.05..0.15.
+    assert!((0.05..0.15).contains(&rms), "{rms}");
+}
