@@ -88,6 +88,10 @@ struct SynthArgs {
     /// MIN,MAX to draw one per flight.
     #[arg(long, default_value = "50", value_delimiter = ',', num_args = 1..=2)]
     hfov_deg: Vec<f64>,
+    /// Frame sizes to draw one per flight from, e.g. 1920x1080,3840x2160
+    /// (overrides --width/--height).
+    #[arg(long, value_delimiter = ',', value_parser = parse_size)]
+    sizes: Vec<(u32, u32)>,
     /// Label-edge jitter (standard deviation as a fraction of box size).
     #[arg(long, default_value_t = 0.0)]
     box_noise: f64,
@@ -143,6 +147,17 @@ enum DataCommand {
     },
 }
 
+fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once('x')
+        .ok_or_else(|| format!("{s:?} is not WIDTHxHEIGHT"))?;
+    let side = |v: &str| {
+        v.parse::<u32>()
+            .map_err(|_| format!("{v:?} in {s:?} is not a pixel count"))
+    };
+    Ok((side(w)?, side(h)?))
+}
+
 fn progress(len: u64, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(len);
     if let Ok(style) = ProgressStyle::with_template(
@@ -175,6 +190,7 @@ fn run(cli: Cli) -> Result<()> {
                 width: a.width,
                 height: a.height,
                 hfov_deg: hfov,
+                frame_sizes: a.sizes.clone(),
                 box_noise: a.box_noise,
                 nan_rate: a.nan_rate,
                 ..SynthConfig::default()
@@ -185,11 +201,15 @@ fn run(cli: Cli) -> Result<()> {
             );
             let report = synth::generate(&a.out, &cfg, Some(&bar))?;
             bar.finish_and_clear();
+            let sizes: Vec<String> = if a.sizes.is_empty() {
+                vec![format!("{}×{}", a.width, a.height)]
+            } else {
+                a.sizes.iter().map(|(w, h)| format!("{w}×{h}")).collect()
+            };
             println!(
-                "synth: {} frames ({}×{}, {} flights, {} NaN-distance rows) in {:.1} s = {:.2} frames/s → {}",
+                "synth: {} frames ({}, {} flights, {} NaN-distance rows) in {:.1} s = {:.2} frames/s → {}",
                 report.frames,
-                a.width,
-                a.height,
+                sizes.join(" or "),
                 a.flights,
                 report.nan_rows,
                 report.seconds,

@@ -142,3 +142,30 @@ fn annotation_noise_moves_label_edges_by_about_the_asked_fraction() {
     // 48 draws of N(0, 0.1): the RMS lies well within 0.05..0.15.
     assert!((0.05..0.15).contains(&rms), "{rms}");
 }
+
+#[test]
+fn per_flight_cameras_are_drawn_and_recorded_when_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(13, 2);
+    cfg.flights = 6;
+    cfg.frame_sizes = vec![(256, 192), (320, 240)];
+    cfg.hfov_deg = (40.0, 60.0);
+    common::generate(dir.path(), &cfg);
+    let ds = dronedar_trainer::dataset::read_dataset(dir.path(), &Default::default()).unwrap();
+    let mut widths = std::collections::BTreeSet::new();
+    let mut focals = std::collections::BTreeSet::new();
+    for s in ds.samples() {
+        assert!([(256, 192), (320, 240)].contains(&(s.frame.width, s.frame.height)));
+        widths.insert(s.frame.width);
+        let f = s.focal_px.unwrap();
+        // The recorded focal length belongs to an HFOV within the asked range.
+        let hfov = 2.0 * (f64::from(s.frame.width) / 2.0 / f).atan().to_degrees();
+        assert!((40.0 - 0.01..=60.0 + 0.01).contains(&hfov), "{hfov}");
+        focals.insert((f * 1000.0) as u64);
+    }
+    assert_eq!(widths.len(), 2, "both sizes drawn over 6 flights");
+    assert!(
+        focals.len() >= 3,
+        "focal lengths vary per flight: {focals:?}"
+    );
+}

@@ -86,9 +86,16 @@ impl FlightPlan {
         } else {
             lo
         };
+        // Only a list of sizes costs a draw, so single-size sets stay
+        // identical to what earlier versions made from the same seed.
+        let (width, height) = if cfg.frame_sizes.is_empty() {
+            (cfg.width, cfg.height)
+        } else {
+            cfg.frame_sizes[rng.random_range(0..cfg.frame_sizes.len())]
+        };
         let camera = Camera::from_hfov(
-            cfg.width,
-            cfg.height,
+            width,
+            height,
             hfov,
             rng.random_range(3f64..25.0).to_radians(),
         );
@@ -96,7 +103,7 @@ impl FlightPlan {
         let duration = f64::from(cfg.frames_per_flight) / cfg.fps;
         let scene = scene::build(&camera, rng);
         let noise = SensorNoise::new(rng);
-        let (w, h) = (f64::from(cfg.width), f64::from(cfg.height));
+        let (w, h) = (f64::from(width), f64::from(height));
         Self {
             camera,
             airframe,
@@ -232,7 +239,8 @@ pub(super) fn write_flight(
         "jpeg_quality",
     ])
     .map_err(csv_err)?;
-    let frame = FrameSize::new(cfg.width, cfg.height).map_err(|e| Error::core(&dir, e))?;
+    let (width, height) = (plan.camera.width, plan.camera.height);
+    let frame = FrameSize::new(width, height).map_err(|e| Error::core(&dir, e))?;
     let jitter = Normal::new(0.0, 1.0).map_err(|e| Error::Argument(e.to_string()))?;
     let mut nan_rows = 0;
     for i in 0..cfg.frames_per_flight {
@@ -241,11 +249,9 @@ pub(super) fn write_flight(
         let quality = rng.random_range(cfg.jpeg_quality.0..=cfg.jpeg_quality.1);
         let name = format!("frame_{i:05}.jpg");
         let img_path = images.join(&name);
-        let jpeg = encode_jpeg(&f.rgb, cfg.width, cfg.height, quality).map_err(|reason| {
-            Error::Encode {
-                path: img_path.clone(),
-                reason,
-            }
+        let jpeg = encode_jpeg(&f.rgb, width, height, quality).map_err(|reason| Error::Encode {
+            path: img_path.clone(),
+            reason,
         })?;
         std::fs::write(&img_path, jpeg).map_err(|e| Error::io(&img_path, e))?;
         let label_path = labels.join(format!("frame_{i:05}.txt"));

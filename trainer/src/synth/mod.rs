@@ -35,6 +35,9 @@ pub struct SynthConfig {
     pub frames_per_flight: u32,
     pub width: u32,
     pub height: u32,
+    /// When not empty, each flight draws its frame size from this list
+    /// instead of using `width`×`height`.
+    pub frame_sizes: Vec<(u32, u32)>,
     /// Horizontal field of view, degrees; drawn per flight from
     /// `hfov_deg.0..=hfov_deg.1` (equal ends: one camera for the whole set).
     pub hfov_deg: (f64, f64),
@@ -55,6 +58,7 @@ impl Default for SynthConfig {
             frames_per_flight: 50,
             width: 1920,
             height: 1080,
+            frame_sizes: Vec::new(),
             hfov_deg: (50.0, 50.0),
             box_noise: 0.0,
             nan_rate: 0.01,
@@ -70,8 +74,13 @@ impl SynthConfig {
         if self.flights == 0 || self.frames_per_flight == 0 {
             return bad("--flights and --frames-per-flight must be ≥ 1");
         }
-        if self.width < 64 || self.height < 64 || self.width > 8192 || self.height > 8192 {
-            return bad("--width and --height must be within 64..=8192");
+        let sizes =
+            std::iter::once((self.width, self.height)).chain(self.frame_sizes.iter().copied());
+        if sizes
+            .into_iter()
+            .any(|(w, h)| !(64..=8192).contains(&w) || !(64..=8192).contains(&h))
+        {
+            return bad("frame sides must be within 64..=8192");
         }
         let (lo, hi) = self.hfov_deg;
         if !(lo > 1.0 && hi < 170.0 && lo <= hi) {
