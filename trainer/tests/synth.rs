@@ -169,3 +169,43 @@ fn per_flight_cameras_are_drawn_and_recorded_when_asked() {
         "focal lengths vary per flight: {focals:?}"
     );
 }
+
+#[test]
+fn flights_are_smooth_and_ranges_look_like_lrddv3() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(17, 10);
+    cfg.flights = 3;
+    common::generate(dir.path(), &cfg);
+    let ds = dronedar_trainer::dataset::read_dataset(dir.path(), &Default::default()).unwrap();
+    for split in &ds.splits {
+        for pair in split.samples.windows(2) {
+            let (a, b) = (&pair[0], &pair[1]);
+            // Consecutive frames at 5 frames/s: range and position change a little.
+            assert!(
+                (b.range_ft / a.range_ft - 1.0).abs() < 0.15,
+                "{} → {}",
+                a.range_ft,
+                b.range_ft
+            );
+            let (ca, cb) = (
+                a.bbox.x_min + a.bbox.width / 2.0,
+                b.bbox.x_min + b.bbox.width / 2.0,
+            );
+            assert!((cb - ca).abs() < 0.1 * a.frame.width as f32, "{ca} → {cb}");
+        }
+    }
+
+    // One frame from each of 60 flights samples the per-flight range prior.
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(18, 1);
+    cfg.flights = 60;
+    (cfg.width, cfg.height) = (128, 96);
+    common::generate(dir.path(), &cfg);
+    let ds = dronedar_trainer::dataset::read_dataset(dir.path(), &Default::default()).unwrap();
+    let ranges: Vec<f32> = ds.samples().map(|s| s.range_ft).collect();
+    assert_eq!(ranges.len(), 60);
+    let under_200 = ranges.iter().filter(|&&r| r < 200.0).count();
+    assert!(under_200 >= 36, "most flights under 200 ft: {under_200}/60");
+    assert!(ranges.iter().any(|&r| r > 300.0), "a long-range tail");
+    assert!(ranges.iter().all(|&r| (15.0..=660.0).contains(&r)));
+}

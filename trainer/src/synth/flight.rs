@@ -33,10 +33,12 @@ struct Wave {
 
 impl Wave {
     fn random(rng: &mut impl Rng, amp: std::ops::Range<f64>, scale: f64, duration_s: f64) -> Self {
+        // Cycles are counted over at least 10 s so that short flights move
+        // at the pace of long ones instead of swinging through a whole cycle.
         let cycles = rng.random_range(0.3..1.5);
         Self {
             amp: rng.random_range(amp) * scale,
-            omega: std::f64::consts::TAU * cycles / duration_s.max(1.0),
+            omega: std::f64::consts::TAU * cycles / duration_s.max(10.0),
             phase: rng.random_range(0.0..std::f64::consts::TAU),
         }
     }
