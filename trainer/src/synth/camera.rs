@@ -50,7 +50,7 @@ pub struct Camera {
 impl Camera {
     /// Intrinsics from the horizontal field of view.
     pub fn from_hfov(width: u32, height: u32, hfov_deg: f64, pitch: f64) -> Self {
-        let focal_px = f64::from(width) / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
+        let focal_px = crate::pinhole::focal_from_hfov(width, hfov_deg);
         Self {
             width,
             height,
