@@ -1,0 +1,211 @@
+//! The generator: determinism by seed and projection geometry.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::Path;
+
+use dronedar_trainer::synth::airframe::AIRFRAMES;
+use dronedar_trainer::synth::camera::Camera;
+use dronedar_trainer::synth::raster::{self, Look};
+
+fn all_files(root: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_owned()];
+    while let Some(dir) = stack.pop() {
+        for e in fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(root).unwrap().display().to_string();
+                out.insert(rel, fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn same_seed_same_bytes_other_seed_other_data() {
+    let (a, b, c) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    let cfg = common::tiny_config(11, 3);
+    common::generate(a.path(), &cfg);
+    // A different thread count must not change the output.
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| common::generate(b.path(), &cfg));
+    common::generate(c.path(), &common::tiny_config(12, 3));
+    let (fa, fb, fc) = (
+        all_files(a.path()),
+        all_files(b.path()),
+        all_files(c.path()),
+    );
+    // 3 flights × (3 images + 3 labels + 1 CSV) + synth.json.
+    assert_eq!(fa.len(), 22);
+    assert_eq!(fa, fb);
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fc.keys().collect::<Vec<_>>());
+    let differing = fa.iter().filter(|(k, v)| fc[*k] != **v).count();
+    assert!(
+        differing >= 18,
+        "only {differing} files differ between seeds"
+    );
+}
+
+#[test]
+fn box_width_times_range_is_constant_for_a_fixed_drone() {
+    let cam = Camera::from_hfov(1920, 1080, 50.0, 0.1);
+    let look = Look {
+        sun: [0.0, 0.0, 1.0],
+        haze_colour: [0.8; 3],
+        haze: 0.0,
+        blur: (0.0, 0.0),
+    };
+    for frame in [AIRFRAMES[1], AIRFRAMES[4]] {
+        let mesh = frame.mesh();
+        let rot = raster::attitude(0.3, 0.05, -0.04);
+        let mut products = Vec::new();
+        for range_m in [8.0, 20.0, 45.0, 90.0, 190.0] {
+            let mut rgb = vec![128u8; 1920 * 1080 * 3];
+            let pos = cam.to_world(cam.unproject(900.0, 500.0, range_m));
+            let [x0, y0, x1, y1] = raster::draw(&mut rgb, &cam, &mesh, pos, &rot, &look).unwrap();
+            assert!(x1 > x0 && y1 > y0);
+            // The drone changed pixels, and only inside its box.
+            let changed: Vec<(usize, usize)> = rgb
+                .chunks_exact(3)
+                .enumerate()
+                .filter(|(_, p)| p != &[128, 128, 128])
+                .map(|(i, _)| (i % 1920, i / 1920))
+                .collect();
+            assert!(!changed.is_empty());
+            assert!(changed.iter().all(|&(x, y)| x as f64 >= x0.floor() - 1.0
+                && x as f64 <= x1.ceil()
+                && y as f64 >= y0.floor() - 1.0
+                && y as f64 <= y1.ceil()));
+            products.push((x1 - x0) * range_m);
+        }
+        let mean = products.iter().sum::<f64>() / products.len() as f64;
+        for p in &products {
+            assert!(
+                (p / mean - 1.0).abs() < 0.03,
+                "{}: {products:?}",
+                frame.name
+            );
+        }
+        // And the constant is the pinhole one: span-scale width × focal length.
+        assert!(
+            mean / (cam.focal_px * frame.span_m()) > 0.6
+                && mean / (cam.focal_px * frame.span_m()) <= 1.0 + 1e-6,
+            "{mean}"
+        );
+    }
+}
+
+#[test]
+fn annotation_noise_moves_label_edges_by_about_the_asked_fraction() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(9, 8);
+    cfg.box_noise = 0.1;
+    common::generate(dir.path(), &cfg);
+    let ds = dronedar_trainer::dataset::read_dataset(dir.path(), &Default::default()).unwrap();
+    let mut rel = Vec::new();
+    for s in ds.samples() {
+        let (date, flight) = (&s.provenance.date, &s.provenance.flight);
+        let meta = dir
+            .path()
+            .join("metadata")
+            .join(s.split.name())
+            .join(format!("{date}_{flight}_metadata.csv"));
+        let csv = fs::read_to_string(meta).unwrap();
+        let row = csv
+            .lines()
+            .find(|l| l.starts_with(&s.provenance.img_name))
+            .unwrap();
+        let f: Vec<f64> = row
+            .split(',')
+            .skip(7)
+            .take(4)
+            .map(|v| v.parse().unwrap())
+            .collect();
+        let size = f[2].max(f[3]);
+        rel.push((f64::from(s.bbox.x_min) - f[0]) / size);
+        rel.push((f64::from(s.bbox.y_min) - f[1]) / size);
+    }
+    let rms = (rel.iter().map(|r| r * r).sum::<f64>() / rel.len() as f64).sqrt();
+    // 48 draws of N(0, 0.1): the RMS lies well within 0.05..0.15.
+    assert!((0.05..0.15).contains(&rms), "{rms}");
+}
+
+#[test]
+fn per_flight_cameras_are_drawn_and_recorded_when_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(13, 2);
+    cfg.flights = 6;
+    cfg.frame_sizes = vec![(256, 192), (320, 240)];
+    cfg.hfov_deg = (40.0, 60.0);
+    common::generate(dir.path(), &cfg);
+    let ds = dronedar_trainer::dataset::read_dataset(dir.path(), &Default::default()).unwrap();
+    let mut widths = std::collections::BTreeSet::new();
+    let mut focals = std::collections::BTreeSet::new();
+    for s in ds.samples() {
+        assert!([(256, 192), (320, 240)].contains(&(s.frame.width, s.frame.height)));
+        widths.insert(s.frame.width);
+        let f = s.focal_px.unwrap();
+        // The recorded focal length belongs to an HFOV within the asked range.
+        let hfov = 2.0 * (f64::from(s.frame.width) / 2.0 / f).atan().to_degrees();
+        assert!((40.0 - 0.01..=60.0 + 0.01).contains(&hfov), "{hfov}");
+        focals.insert((f * 1000.0) as u64);
+    }
+    assert_eq!(widths.len(), 2, "both sizes drawn over 6 flights");
+    assert!(
+        focals.len() >= 3,
+        "focal lengths vary per flight: {focals:?}"
+    );
+}
+
+#[test]
+fn flights_are_smooth_and_ranges_look_like_lrddv3() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(17, 10);
+    cfg.flights = 3;
+    common::generate(dir.path(), &cfg);
+    let ds = dronedar_trainer::dataset::read_dataset(dir.path(), &Default::default()).unwrap();
+    for split in &ds.splits {
+        for pair in split.samples.windows(2) {
+            let (a, b) = (&pair[0], &pair[1]);
+            // Consecutive frames at 5 frames/s: range and position change a little.
+            assert!(
+                (b.range_ft / a.range_ft - 1.0).abs() < 0.15,
+                "{} → {}",
+                a.range_ft,
+                b.range_ft
+            );
+            let (ca, cb) = (
+                a.bbox.x_min + a.bbox.width / 2.0,
+                b.bbox.x_min + b.bbox.width / 2.0,
+            );
+            assert!((cb - ca).abs() < 0.1 * a.frame.width as f32, "{ca} → {cb}");
+        }
+    }
+
+    // One frame from each of 60 flights samples the per-flight range prior.
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(18, 1);
+    cfg.flights = 60;
+    (cfg.width, cfg.height) = (128, 96);
+    common::generate(dir.path(), &cfg);
+    let ds = dronedar_trainer::dataset::read_dataset(dir.path(), &Default::default()).unwrap();
+    let ranges: Vec<f32> = ds.samples().map(|s| s.range_ft).collect();
+    assert_eq!(ranges.len(), 60);
+    let under_200 = ranges.iter().filter(|&&r| r < 200.0).count();
+    assert!(under_200 >= 36, "most flights under 200 ft: {under_200}/60");
+    assert!(ranges.iter().any(|&r| r > 300.0), "a long-range tail");
+    assert!(ranges.iter().all(|&r| (15.0..=660.0).contains(&r)));
+}
