@@ -1,7 +1,7 @@
 //! Writes the pinhole-camera range model as a servable ONNX file:
 //! `range_ft = span_ft / (2·tan(hfov/2)) / w`, w = box width ÷ frame width.
 //!
-//!     cargo run --example pinhole_model -- --hfov-deg 50 --span-m 0.42 \
+//!     cargo run --example pinhole_model -- --hfov-deg 50 --span-m 0.3984 \
 //!         --out models/dronedar-default.onnx
 //!
 //! It is the geometric baseline, not a learned model: it knows the camera's
