@@ -20,7 +20,7 @@ struct Args {
     #[arg(long, default_value_t = 50.0)]
     hfov_deg: f64,
     /// Assumed drone span, metres.
-    #[arg(long, default_value_t = 0.42)]
+    #[arg(long, default_value_t = 0.3984)]
     span_m: f64,
     /// Crop input size declared (the crop is not used).
     #[arg(long, default_value_t = 220)]
