@@ -20,6 +20,7 @@ pub struct Config {
     pub batching: BatchingConfig,
     pub limits: Limits,
     pub log: LogConfig,
+    pub tracking: crate::tracking::TrackingConfig,
     pub tls: Option<TlsConfig>,
 }
 
@@ -259,6 +260,19 @@ impl Config {
         }
         if self.limits.max_pixels == 0 {
             return Err(bad("limits.max_pixels", "must be ≥ 1"));
+        }
+        let t = &self.tracking;
+        if t.max_tracks == 0 {
+            return Err(bad("tracking.max_tracks", "must be ≥ 1"));
+        }
+        if !(t.idle_timeout_s.is_finite() && t.idle_timeout_s > 0.0) {
+            return Err(bad("tracking.idle_timeout_s", "must be > 0"));
+        }
+        if !(t.accel_sigma_mps2.is_finite() && t.accel_sigma_mps2 > 0.0) {
+            return Err(bad("tracking.accel_sigma_mps2", "must be > 0"));
+        }
+        if !(t.relative_sigma.is_finite() && t.relative_sigma > 0.0) {
+            return Err(bad("tracking.relative_sigma", "must be > 0"));
         }
         tracing_subscriber::EnvFilter::try_new(&self.log.filter)
             .map_err(|e| bad("log.filter", e.to_string()))?;

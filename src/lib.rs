@@ -11,6 +11,7 @@
 //! 6. [`batcher`]: dynamic batching with Triton's semantics.
 //! 7. [`worker`] and [`backend`]: model threads behind one trait.
 //! 8. [`response`]: results back in request order, with timings.
+//! 9. [`tracking`]: on streams, per-track Kalman filtering of the ranges.
 //!
 //! Around them: [`config`] (typed, validated), [`model`] (loading and
 //! contract check), [`server`] (`run(config, listeners, shutdown)`),
@@ -33,6 +34,7 @@ pub mod queue;
 pub mod response;
 pub mod server;
 pub mod service;
+pub mod tracking;
 pub mod validate;
 pub mod worker;
 

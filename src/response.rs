@@ -44,6 +44,8 @@ fn estimate(ids: DetectionIds, outcome: Outcome) -> proto::RangeEstimate {
             range_variance_m2: inf
                 .log_var
                 .map(|lv| variance_ft2_to_m2(lv.clamp(-80.0, 80.0).exp())),
+            // Filled by the stream's tracker, which sees responses in order.
+            ..Default::default()
         },
         Outcome::Skipped(skip) => {
             metrics::counter!(crate::metrics::SKIPPED, "status" => skip.status.as_str_name())

@@ -186,6 +186,7 @@ pub async fn run(
         engine: OnceLock::new(),
         limits: config.limits.clone(),
         stream_depth: config.server.stream_pipeline_depth,
+        tracking: config.tracking.clone(),
         draining: draining_rx.clone(),
     });
 

@@ -37,6 +37,7 @@ pub struct Shared {
     pub engine: OnceLock<Engine>,
     pub limits: Limits,
     pub stream_depth: usize,
+    pub tracking: crate::tracking::TrackingConfig,
     /// Flips to true when shutdown starts.
     pub draining: watch::Receiver<bool>,
 }
@@ -214,6 +215,15 @@ impl Ranging for RangingService {
                 }
             })
             .buffered(depth);
+        // Filtering runs after `buffered`, which yields in request order, so
+        // each track sees its measurements in capture order.
+        let mut tracker = crate::tracking::Tracker::new(self.shared.tracking.clone());
+        let out = out.map(move |r: Result<proto::EstimateResponse, Status>| {
+            r.map(|mut resp| {
+                tracker.apply(&mut resp);
+                resp
+            })
+        });
         Ok(Response::new(Box::pin(out)))
     }
 

@@ -231,3 +231,39 @@ async fn reflection_lists_the_services() {
     );
     server.stop().await.unwrap();
 }
+
+#[tokio::test]
+async fn streams_add_track_filtered_ranges_and_unary_calls_do_not() {
+    let server = TestServer::start(config(write_model(true))).await;
+    let mut client = server.client().await;
+    let reqs: Vec<EstimateRequest> = (0..5)
+        .map(|i| {
+            let mut tracked = detection("t", 10.0 + i as f32, 10.0, 30.0, 15.0);
+            tracked.track_id = "track-1".into();
+            let mut untracked = detection("u", 50.0, 50.0, 20.0, 20.0);
+            untracked.track_id = String::new();
+            frame_request(i, vec![tracked, untracked])
+        })
+        .collect();
+    let mut out = client
+        .estimate_stream(tokio_stream::iter(reqs.clone()))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut n = 0;
+    while let Some(r) = out.message().await.unwrap() {
+        let (t, u) = (&r.estimates[0], &r.estimates[1]);
+        let f = t.filtered_range_m.expect("tracked detection is filtered");
+        assert!(f.is_finite() && f > 0.0);
+        assert!(t.filtered_range_variance_m2.unwrap() > 0.0);
+        if n == 0 {
+            assert_eq!(f, t.range_m, "a new track starts at its measurement");
+        }
+        assert_eq!(u.filtered_range_m, None);
+        n += 1;
+    }
+    assert_eq!(n, 5);
+    let unary = client.estimate(reqs[0].clone()).await.unwrap().into_inner();
+    assert_eq!(unary.estimates[0].filtered_range_m, None);
+    server.stop().await.unwrap();
+}

@@ -1,0 +1,297 @@
+//! Per-track temporal filtering for streams: trackers fuse measurements over
+//! time, so a stream keeps one constant-velocity Kalman filter on range per
+//! (camera, track) and returns the filtered range beside the raw one.
+//!
+//! State `[r, ṙ]` (m, m/s); process noise is white acceleration with
+//! spectral density `σ_a²` (the discrete Q below); the measurement is the
+//! model's range with its variance, or `(relative_sigma · r)²` when the
+//! model has no uncertainty output. Time comes from `capture_time`, so
+//! dropped frames widen the prediction honestly. Memory is bounded: tracks
+//! idle longer than `idle_timeout` are forgotten and at most `max_tracks`
+//! are kept (the least recently seen is evicted).
+
+use std::collections::HashMap;
+
+use serde::Deserialize;
+
+use crate::proto;
+
+/// Filter settings (`[tracking]` in the config).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackingConfig {
+    /// Filter tracked detections on streams.
+    pub enabled: bool,
+    /// Tracks remembered per stream.
+    pub max_tracks: usize,
+    /// Forget a track not seen for this long (capture time), seconds.
+    pub idle_timeout_s: f64,
+    /// Standard deviation of the target's range acceleration, m/s².
+    pub accel_sigma_mps2: f64,
+    /// Measurement σ as a fraction of range when the model gives no variance.
+    pub relative_sigma: f64,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            max_tracks: 256,
+            idle_timeout_s: 5.0,
+            accel_sigma_mps2: 3.0,
+            relative_sigma: 0.15,
+        }
+    }
+}
+
+/// One track's filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Track {
+    r: f64,
+    v: f64,
+    /// Covariance [[p00, p01], [p01, p11]].
+    p00: f64,
+    p01: f64,
+    p11: f64,
+    t: f64,
+}
+
+impl Track {
+    fn new(z: f64, var: f64, t: f64) -> Self {
+        // Unknown initial rate: a wide prior (30 m/s σ) lets the first
+        // few measurements set it.
+        Self {
+            r: z,
+            v: 0.0,
+            p00: var,
+            p01: 0.0,
+            p11: 900.0,
+            t,
+        }
+    }
+
+    fn predict(&mut self, dt: f64, q: f64) {
+        if dt <= 0.0 {
+            return;
+        }
+        let (dt2, dt3, dt4) = (dt * dt, dt * dt * dt, dt * dt * dt * dt);
+        self.r += self.v * dt;
+        let p00 = self.p00 + 2.0 * dt * self.p01 + dt2 * self.p11 + q * dt4 / 4.0;
+        let p01 = self.p01 + dt * self.p11 + q * dt3 / 2.0;
+        let p11 = self.p11 + q * dt2;
+        (self.p00, self.p01, self.p11) = (p00, p01, p11);
+    }
+
+    fn update(&mut self, z: f64, var: f64) {
+        let s = self.p00 + var;
+        let (k0, k1) = (self.p00 / s, self.p01 / s);
+        let innovation = z - self.r;
+        self.r += k0 * innovation;
+        self.v += k1 * innovation;
+        let (p00, p01, p11) = (self.p00, self.p01, self.p11);
+        self.p00 = (1.0 - k0) * p00;
+        self.p01 = (1.0 - k0) * p01;
+        self.p11 = p11 - k1 * p01;
+    }
+}
+
+/// The filters of one stream.
+#[derive(Debug)]
+pub struct Tracker {
+    cfg: TrackingConfig,
+    tracks: HashMap<(String, String), Track>,
+    /// Server clock at the first frame without capture_time, as a fallback.
+    epoch: std::time::Instant,
+}
+
+fn seconds(ts: Option<&prost_types::Timestamp>, epoch: std::time::Instant) -> f64 {
+    match ts {
+        Some(t) => t.seconds as f64 + f64::from(t.nanos) * 1e-9,
+        None => epoch.elapsed().as_secs_f64(),
+    }
+}
+
+impl Tracker {
+    pub fn new(cfg: TrackingConfig) -> Self {
+        Self {
+            cfg,
+            tracks: HashMap::new(),
+            epoch: std::time::Instant::now(),
+        }
+    }
+
+    /// Tracks currently held.
+    pub fn len(&self) -> usize {
+        self.tracks.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.tracks.is_empty()
+    }
+
+    /// Filters every tracked, ranged detection of one response, in place.
+    /// Responses must be applied in capture order (streams do).
+    pub fn apply(&mut self, resp: &mut proto::EstimateResponse) {
+        if !self.cfg.enabled || resp.error.is_some() {
+            return;
+        }
+        let t = seconds(resp.capture_time.as_ref(), self.epoch);
+        let idle = self.cfg.idle_timeout_s;
+        self.tracks.retain(|_, tr| t - tr.t <= idle);
+        let q = self.cfg.accel_sigma_mps2 * self.cfg.accel_sigma_mps2;
+        for e in &mut resp.estimates {
+            if e.track_id.is_empty() || e.status != proto::DetectionStatus::Ok as i32 {
+                continue;
+            }
+            let z = f64::from(e.range_m);
+            let var = match e.range_variance_m2 {
+                Some(v) if v.is_finite() && v > 0.0 => f64::from(v),
+                _ => (self.cfg.relative_sigma * z).powi(2).max(1e-6),
+            };
+            let key = (resp.camera_id.clone(), e.track_id.clone());
+            if !self.tracks.contains_key(&key) && self.tracks.len() >= self.cfg.max_tracks {
+                self.evict_oldest();
+            }
+            let track = self
+                .tracks
+                .entry(key)
+                .and_modify(|tr| {
+                    tr.predict(t - tr.t, q);
+                    tr.update(z, var);
+                    tr.t = tr.t.max(t);
+                })
+                .or_insert_with(|| Track::new(z, var, t));
+            e.filtered_range_m = Some(track.r as f32);
+            e.filtered_range_variance_m2 = Some(track.p00 as f32);
+            e.filtered_range_rate_mps = Some(track.v as f32);
+        }
+    }
+
+    fn evict_oldest(&mut self) {
+        if let Some(k) = self
+            .tracks
+            .iter()
+            .min_by(|a, b| a.1.t.total_cmp(&b.1.t))
+            .map(|(k, _)| k.clone())
+        {
+            self.tracks.remove(&k);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn response(t: f64, estimates: Vec<(&str, f32, Option<f32>)>) -> proto::EstimateResponse {
+        proto::EstimateResponse {
+            camera_id: "cam".into(),
+            capture_time: Some(prost_types::Timestamp {
+                seconds: t.floor() as i64,
+                nanos: ((t - t.floor()) * 1e9) as i32,
+            }),
+            estimates: estimates
+                .into_iter()
+                .map(|(track, r, var)| proto::RangeEstimate {
+                    track_id: track.into(),
+                    status: proto::DetectionStatus::Ok as i32,
+                    range_m: r,
+                    range_variance_m2: var,
+                    ..Default::default()
+                })
+                .collect(),
+            ..Default::default()
+        }
+    }
+
+    /// A deterministic noise sequence in [-1, 1].
+    fn noise(i: u64) -> f64 {
+        let x = (i
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407)
+            >> 11) as f64;
+        2.0 * (x / (1u64 << 53) as f64) - 1.0
+    }
+
+    #[test]
+    fn filtering_a_noisy_constant_velocity_track_beats_raw() {
+        let mut tracker = Tracker::new(TrackingConfig::default());
+        let (mut raw_err, mut filt_err) = (0.0, 0.0);
+        for i in 0..200u64 {
+            let t = i as f64 * 0.2; // 5 fps
+            let truth = 40.0 + 6.0 * t; // receding at 6 m/s
+            let z = truth + 8.0 * noise(i); // uniform ±8 m, σ ≈ 4.6 m
+            let mut r = response(t, vec![("a", z as f32, Some(21.3))]);
+            tracker.apply(&mut r);
+            let e = &r.estimates[0];
+            if i >= 20 {
+                raw_err += (z - truth).abs();
+                filt_err += (f64::from(e.filtered_range_m.unwrap()) - truth).abs();
+            }
+            if i == 199 {
+                let rate = f64::from(e.filtered_range_rate_mps.unwrap());
+                assert!((rate - 6.0).abs() < 1.5, "rate {rate}");
+            }
+        }
+        assert!(
+            filt_err < 0.6 * raw_err,
+            "filtered {filt_err} vs raw {raw_err}"
+        );
+    }
+
+    #[test]
+    fn first_measurement_passes_through_and_untracked_are_left_alone() {
+        let mut tracker = Tracker::new(TrackingConfig::default());
+        let mut r = response(10.0, vec![("a", 100.0, None), ("", 50.0, None)]);
+        r.estimates.push(proto::RangeEstimate {
+            track_id: "b".into(),
+            status: proto::DetectionStatus::BoxOutsideFrame as i32,
+            ..Default::default()
+        });
+        tracker.apply(&mut r);
+        assert_eq!(r.estimates[0].filtered_range_m, Some(100.0));
+        // Fallback variance: (0.15 · 100)².
+        assert_eq!(r.estimates[0].filtered_range_variance_m2, Some(225.0));
+        assert_eq!(r.estimates[1].filtered_range_m, None);
+        assert_eq!(r.estimates[2].filtered_range_m, None);
+        assert_eq!(tracker.len(), 1);
+    }
+
+    #[test]
+    fn idle_tracks_expire_and_the_cap_evicts_the_oldest() {
+        let cfg = TrackingConfig {
+            max_tracks: 2,
+            idle_timeout_s: 1.0,
+            ..Default::default()
+        };
+        let mut tracker = Tracker::new(cfg);
+        tracker.apply(&mut response(0.0, vec![("a", 10.0, None)]));
+        tracker.apply(&mut response(0.1, vec![("b", 20.0, None)]));
+        tracker.apply(&mut response(0.2, vec![("c", 30.0, None)]));
+        assert_eq!(tracker.len(), 2, "cap of 2 tracks");
+        // "a" (oldest) was evicted: it restarts from its measurement.
+        let mut r = response(0.3, vec![("a", 99.0, None)]);
+        tracker.apply(&mut r);
+        assert_eq!(r.estimates[0].filtered_range_m, Some(99.0));
+        // Two seconds later every track is idle and forgotten.
+        tracker.apply(&mut response(2.5, vec![]));
+        assert!(tracker.is_empty());
+    }
+
+    #[test]
+    fn repeated_timestamps_and_disabled_filtering() {
+        let mut tracker = Tracker::new(TrackingConfig::default());
+        tracker.apply(&mut response(1.0, vec![("a", 10.0, Some(4.0))]));
+        let mut r = response(1.0, vec![("a", 12.0, Some(4.0))]);
+        tracker.apply(&mut r);
+        // Same instant: a plain average of two equal-variance measurements.
+        assert!((r.estimates[0].filtered_range_m.unwrap() - 11.0).abs() < 1e-4);
+        let mut off = Tracker::new(TrackingConfig {
+            enabled: false,
+            ..Default::default()
+        });
+        let mut r = response(1.0, vec![("a", 10.0, None)]);
+        off.apply(&mut r);
+        assert_eq!(r.estimates[0].filtered_range_m, None);
+    }
+}
