@@ -1,0 +1,88 @@
+//! ONNX export of a model's eval graph, in the core model contract's shape
+//! (inputs `crop` `[N,3,S,S]` and `bbox` `[N,F]`, output `range_ft` `[N,1]`,
+//! `dronedar.*` metadata), written with [`dronedar_core::onnx::GraphBuilder`].
+//!
+//! The graph is the eval-mode function: every BatchNorm is folded into the
+//! convolution before it (running statistics and affine turned into the
+//! conv's weight and bias — fewer ops and no separate BN pass at serving
+//! time), Dropout is dropped, and the batch dimension `N` is dynamic.
+
+mod emit;
+
+use std::path::Path;
+
+use dronedar_core::contract::{INPUT_BBOX, INPUT_CROP, ModelContract, OUTPUT_RANGE};
+use dronedar_core::onnx::{Dim, GraphBuilder, attr_int, to_bytes};
+
+use crate::model::RangeModel;
+use crate::train::error::{Error, Result};
+use emit::Emitter;
+
+/// `producer_name` of exported files.
+pub const PRODUCER: &str = "dronedar-trainer";
+
+/// Serialises `model`'s eval graph with `contract`'s metadata. The contract
+/// must agree with the model's input size and box feature count.
+pub fn export_onnx(model: &RangeModel, contract: &ModelContract) -> Result<Vec<u8>> {
+    let spec = model.spec;
+    if contract.input_size != spec.input_size {
+        return Err(Error::Config(format!(
+            "contract input size {} differs from the model's {}",
+            contract.input_size, spec.input_size
+        )));
+    }
+    let f = contract.box_features.dim();
+    if f != spec.box_features {
+        return Err(Error::Config(format!(
+            "contract box feature set {} has {f} features, the model takes {}",
+            contract.box_features.name(),
+            spec.box_features
+        )));
+    }
+    let s = i64::from(spec.input_size);
+    let n = || Dim::Dynamic("N".into());
+    let mut g = GraphBuilder::new(&spec.architecture());
+    g.input(
+        INPUT_CROP,
+        &[n(), Dim::Fixed(3), Dim::Fixed(s), Dim::Fixed(s)],
+    );
+    g.input(INPUT_BBOX, &[n(), Dim::Fixed(f as i64)]);
+    g.output(OUTPUT_RANGE, &[n(), Dim::Fixed(1)]);
+
+    let mut e = Emitter::new(g);
+    let features = match (&model.backbone, &model.ranger) {
+        (Some(b), _) => e.resnet(b, INPUT_CROP)?,
+        (None, Some(r)) => e.ranger(r, INPUT_CROP)?,
+        (None, None) => return Err(Error::Config("the model has no backbone".into())),
+    };
+    let head = &model.head;
+    let gated = match &head.gate {
+        Some(gate) => {
+            let logits = e.linear(INPUT_BBOX, gate, "head.gate")?;
+            let g = e.unary("Sigmoid", &logits);
+            e.binary("Mul", &features, &g)
+        }
+        None => features,
+    };
+    let joined = e.g.fresh("joined");
+    e.g.node(
+        "Concat",
+        &[&gated, INPUT_BBOX],
+        &[&joined],
+        vec![attr_int("axis", 1)],
+    );
+    let h = e.linear(&joined, &head.fc1, "head.fc1")?;
+    let h = e.unary("Relu", &h);
+    e.linear_to(&h, &head.fc2, "head.fc2", OUTPUT_RANGE)?;
+    let model_proto = e.g.finish(PRODUCER, &contract.to_metadata());
+    Ok(to_bytes(&model_proto))
+}
+
+/// [`export_onnx`] to a file, then re-reads it and checks it against the
+/// contract so a file that the server would refuse is never left behind
+/// silently.
+pub fn write_onnx(model: &RangeModel, contract: &ModelContract, path: &Path) -> Result<()> {
+    let bytes = export_onnx(model, contract)?;
+    dronedar_core::onnx::inspect(&bytes)?.contract()?;
+    std::fs::write(path, &bytes).map_err(Error::io(path))
+}

@@ -1,0 +1,202 @@
+//! The paper's models: DroneDAR (a ResNet backbone with the gated range
+//! head) and the DroneRanger baseline (a small flattened CNN with the same
+//! head), built from a [`ModelSpec`].
+//!
+//! Every tensor here lives on a [`burn::tensor::Device`]; [`device`] and
+//! [`train_device`] are the one place that picks the backend.
+
+pub mod head;
+pub mod init;
+pub mod ranger;
+pub mod resnet;
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::train::error::{Error, Result};
+use head::Head;
+use ranger::Ranger;
+use resnet::{ResNet, ResNetShape};
+
+/// The smallest crop side the trainer supports.
+pub const MIN_INPUT_SIZE: u32 = 64;
+
+/// The backend choice point: flex (pure-Rust CPU) unless the `cuda`
+/// feature is on and `DRONEDAR_DEVICE=cuda` asks for it.
+pub fn device() -> Device {
+    #[cfg(feature = "cuda")]
+    if std::env::var("DRONEDAR_DEVICE").is_ok_and(|v| v == "cuda") {
+        return Device::cuda(0);
+    }
+    Device::flex()
+}
+
+/// [`device`] with gradients.
+pub fn train_device() -> Device {
+    device().autodiff()
+}
+
+/// Backbone architectures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Arch {
+    Resnet18,
+    Resnet34,
+    Resnet50,
+    /// The DroneRanger baseline.
+    Ranger,
+}
+
+impl Arch {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Resnet18 => "resnet18",
+            Self::Resnet34 => "resnet34",
+            Self::Resnet50 => "resnet50",
+            Self::Ranger => "ranger",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Result<Self> {
+        [Self::Resnet18, Self::Resnet34, Self::Resnet50, Self::Ranger]
+            .into_iter()
+            .find(|a| a.name() == name)
+            .ok_or_else(|| {
+                Error::Config(format!(
+                    "unknown architecture {name:?}; expected resnet18, resnet34, resnet50 or ranger"
+                ))
+            })
+    }
+
+    fn resnet_shape(self) -> Option<ResNetShape> {
+        match self {
+            Self::Resnet18 => Some(ResNetShape::RESNET18),
+            Self::Resnet34 => Some(ResNetShape::RESNET34),
+            Self::Resnet50 => Some(ResNetShape::RESNET50),
+            Self::Ranger => None,
+        }
+    }
+}
+
+/// What to build.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModelSpec {
+    pub arch: Arch,
+    /// Crop side S (≥ [`MIN_INPUT_SIZE`]).
+    pub input_size: u32,
+    /// Number of box features F.
+    pub box_features: usize,
+    /// The box gate; `false` is the paper's `--no-gate` ablation.
+    pub gate: bool,
+}
+
+impl ModelSpec {
+    /// The contract's `dronedar.architecture` value, e.g.
+    /// `dronedar-resnet18`, `dronedar-resnet18-nogate`, `droneranger`.
+    pub fn architecture(&self) -> String {
+        let base = match self.arch {
+            Arch::Ranger => "droneranger".to_owned(),
+            a => format!("dronedar-{}", a.name()),
+        };
+        if self.gate {
+            base
+        } else {
+            format!("{base}-nogate")
+        }
+    }
+
+    /// Length of the image feature vector C that the head sees.
+    pub fn feature_dim(&self) -> usize {
+        match self.arch.resnet_shape() {
+            Some(s) => s.feature_dim(),
+            None => ranger::feature_dim(self.input_size as usize),
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.input_size < MIN_INPUT_SIZE {
+            return Err(Error::Config(format!(
+                "input size {} is below the supported minimum {MIN_INPUT_SIZE}",
+                self.input_size
+            )));
+        }
+        if self.box_features == 0 {
+            return Err(Error::Config(
+                "the model needs at least one box feature".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A range model: exactly one of `backbone` (DroneDAR) and `ranger`
+/// (DroneRanger) is present. Options rather than an enum keep the
+/// parameter paths torchvision's (`backbone.layer1.0.conv1.weight`), since
+/// burn puts an enum's variant name into every path.
+#[derive(Module, Debug)]
+pub struct RangeModel {
+    pub backbone: Option<ResNet>,
+    pub ranger: Option<Ranger>,
+    pub head: Head,
+    #[module(skip)]
+    pub spec: ModelSpec,
+}
+
+impl RangeModel {
+    /// Builds a freshly initialised model on `device` (seed the device
+    /// first for reproducible weights).
+    pub fn new(spec: ModelSpec, device: &Device) -> Result<Self> {
+        spec.validate()?;
+        let (backbone, ranger) = match spec.arch.resnet_shape() {
+            Some(shape) => (Some(ResNet::new(shape, device)), None),
+            None => (None, Some(Ranger::new(device))),
+        };
+        let head = Head::new(spec.feature_dim(), spec.box_features, spec.gate, device);
+        Ok(Self {
+            backbone,
+            ranger,
+            head,
+            spec,
+        })
+    }
+
+    /// `crop` `[N, 3, S, S]` (normalised), `bbox` `[N, F]` → `range_ft` `[N, 1]`.
+    /// Training or eval behaviour follows the device and [`Module::valid`].
+    pub fn forward(&self, crop: Tensor<4>, bbox: Tensor<2>) -> Tensor<2> {
+        let features = match (&self.backbone, &self.ranger) {
+            (Some(b), _) => b.forward(crop),
+            (None, Some(r)) => r.forward(crop),
+            // An invariant of `new`, which checkpoints are loaded onto.
+            (None, None) => panic!("RangeModel without a backbone"),
+        };
+        self.head.forward(features, bbox)
+    }
+}
+
+impl RangeModel {
+    /// Every BatchNorm of the backbone, in forward order (for tests that set
+    /// non-trivial running statistics, and for inspection).
+    pub fn batch_norms_mut(&mut self) -> Vec<&mut burn::nn::BatchNorm> {
+        let mut out = Vec::new();
+        if let Some(b) = &mut self.backbone {
+            out.push(&mut b.bn1);
+            for stage in [&mut b.layer1, &mut b.layer2, &mut b.layer3, &mut b.layer4] {
+                for block in stage.iter_mut() {
+                    out.push(&mut block.bn1);
+                    out.push(&mut block.bn2);
+                    if let Some(bn3) = &mut block.bn3 {
+                        out.push(bn3);
+                    }
+                    if let Some(d) = &mut block.downsample {
+                        out.push(&mut d.bn);
+                    }
+                }
+            }
+        }
+        if let Some(r) = &mut self.ranger {
+            out.extend(r.stages.iter_mut().map(|s| &mut s.bn));
+        }
+        out
+    }
+}

@@ -1,0 +1,164 @@
+//! The training configuration: a TOML file plus flags, saved into the run
+//! directory (with the git revision) so a run can be reproduced and resumed.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::data::BoxJitter;
+use super::error::{Error, Result};
+use crate::model::{Arch, ModelSpec};
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Loss {
+    /// Huber with `huber_delta` in feet.
+    Huber,
+    Mse,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub arch: Arch,
+    pub input_size: u32,
+    /// `false` = the paper's `--no-gate` ablation.
+    pub gate: bool,
+    pub loss: Loss,
+    pub huber_delta: f32,
+    pub lr: f64,
+    pub batch_size: usize,
+    pub epochs: usize,
+    pub seed: u64,
+    /// torchvision-named safetensors backbone weights (`--init`).
+    pub init: Option<PathBuf>,
+    pub box_jitter: Option<BoxJitter>,
+    /// Draw a progress bar (off in tests and when stderr is not a terminal).
+    pub progress: bool,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            arch: Arch::Resnet18,
+            input_size: 220,
+            gate: true,
+            loss: Loss::Huber,
+            huber_delta: 1.0,
+            lr: 1e-3,
+            batch_size: 16,
+            epochs: 10,
+            seed: 0,
+            init: None,
+            box_jitter: None,
+            progress: true,
+        }
+    }
+}
+
+/// The file name of the saved configuration in a run directory.
+pub const CONFIG_FILE: &str = "config.toml";
+
+impl TrainConfig {
+    pub fn from_toml(text: &str) -> Result<Self> {
+        let c: Self = toml::from_str(text).map_err(|e| Error::Config(e.to_string()))?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+        Self::from_toml(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Config(m));
+        if self.batch_size == 0 {
+            return bad("batch_size must be at least 1".into());
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad(format!("lr must be positive, got {}", self.lr));
+        }
+        if !(self.huber_delta.is_finite() && self.huber_delta > 0.0) {
+            return bad(format!(
+                "huber_delta must be positive, got {}",
+                self.huber_delta
+            ));
+        }
+        if let Some(j) = self.box_jitter
+            && !(j.center_sigma >= 0.0 && j.size_sigma >= 0.0 && j.size_sigma < 1.0)
+        {
+            return bad(format!("box_jitter sigmas out of range: {j:?}"));
+        }
+        self.model_spec(4).validate()
+    }
+
+    pub fn model_spec(&self, box_features: usize) -> ModelSpec {
+        ModelSpec {
+            arch: self.arch,
+            input_size: self.input_size,
+            box_features,
+            gate: self.gate,
+        }
+    }
+
+    /// Writes `config.toml` into `dir`, headed by the git revision so the
+    /// file says which code produced the run.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        let body = toml::to_string(self).map_err(|e| Error::Config(e.to_string()))?;
+        let text = format!("# git revision: {}\n{body}", git_revision());
+        let path = dir.join(CONFIG_FILE);
+        std::fs::write(&path, text).map_err(Error::io(path))
+    }
+}
+
+/// `git rev-parse HEAD` (with `-dirty` when the tree has changes), or
+/// `unknown` outside a checkout.
+pub fn git_revision() -> String {
+    let run = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+    };
+    match run(&["rev-parse", "HEAD"]) {
+        Some(rev) => {
+            let dirty = run(&["status", "--porcelain"]).is_some_and(|s| !s.is_empty());
+            if dirty { format!("{rev}-dirty") } else { rev }
+        }
+        None => "unknown".into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_round_trip_and_defaults() {
+        let c =
+            TrainConfig::from_toml("arch = \"ranger\"\ninput_size = 64\nloss = \"mse\"\n").unwrap();
+        assert_eq!(c.arch, Arch::Ranger);
+        assert_eq!(c.loss, Loss::Mse);
+        assert_eq!(c.lr, 1e-3);
+        assert_eq!(c.huber_delta, 1.0);
+        let back = TrainConfig::from_toml(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back, c);
+    }
+
+    #[test]
+    fn bad_values_are_refused_with_the_reason() {
+        for (text, needle) in [
+            ("input_size = 32", "below the supported minimum"),
+            ("batch_size = 0", "batch_size"),
+            ("lr = -1.0", "lr must be positive"),
+            ("colour = 3", "unknown field"),
+            ("arch = \"vgg\"", "unknown variant"),
+        ] {
+            let err = TrainConfig::from_toml(text).unwrap_err().to_string();
+            assert!(err.contains(needle), "{text}: {err}");
+        }
+    }
+}

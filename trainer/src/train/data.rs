@@ -1,0 +1,140 @@
+//! What the training loop reads: a [`SampleSource`] of u8 crops, box
+//! features and true ranges (the dataset cache implements it), turned into
+//! normalised batch tensors with the core's [`normalize_into`], the same
+//! function the server uses.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use dronedar_core::crop::{crop_len, normalize_into};
+use dronedar_core::features::BoxFeatureSet;
+use rand::Rng;
+
+use super::error::{Error, Result};
+
+/// One training example.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// `S·S·3` bytes, row-major RGB (HWC), as [`dronedar_core::crop::Cropper`] writes.
+    pub crop: Vec<u8>,
+    /// The box features, in the source's [`BoxFeatureSet`] order.
+    pub features: Vec<f32>,
+    pub range_ft: f32,
+}
+
+/// Relative jitter of the box, σ as a fraction of its size.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BoxJitter {
+    pub center_sigma: f32,
+    pub size_sigma: f32,
+}
+
+/// A random-access set of samples.
+pub trait SampleSource: Sync {
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Crop side S of every sample.
+    fn input_size(&self) -> u32;
+    fn box_features(&self) -> BoxFeatureSet;
+    fn get(&self, index: usize) -> Result<Sample>;
+
+    /// The sample with its box jittered. The default can only perturb what
+    /// it has, the box features: it scales w and h by `1 + σ·ε` and
+    /// recomputes the derived features, leaving the crop and the centre
+    /// alone. A source that keeps frames (the dataset cache) overrides it to
+    /// re-crop the moved box as well.
+    fn get_jittered(
+        &self,
+        index: usize,
+        jitter: BoxJitter,
+        rng: &mut dyn rand::RngCore,
+    ) -> Result<Sample> {
+        let mut s = self.get(index)?;
+        match self.box_features() {
+            BoxFeatureSet::WhAreaAspect => {
+                let mut scale = || 1.0 + jitter.size_sigma * normal(rng);
+                let w = (s.features[0] * scale()).max(1e-6);
+                let h = (s.features[1] * scale()).max(1e-6);
+                s.features.copy_from_slice(&[w, h, w * h, w / (h + 1e-6)]);
+            }
+        }
+        Ok(s)
+    }
+}
+
+/// A standard normal draw (Box–Muller), to avoid another dependency.
+pub fn normal(rng: &mut dyn rand::RngCore) -> f32 {
+    let u1: f32 = rng.random_range(f32::EPSILON..1.0);
+    let u2: f32 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+}
+
+/// Samples held in memory (tests, small synthetic sets).
+#[derive(Debug, Clone)]
+pub struct VecSource {
+    pub input_size: u32,
+    pub box_features: BoxFeatureSet,
+    pub samples: Vec<Sample>,
+}
+
+impl SampleSource for VecSource {
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+    fn input_size(&self) -> u32 {
+        self.input_size
+    }
+    fn box_features(&self) -> BoxFeatureSet {
+        self.box_features
+    }
+    fn get(&self, index: usize) -> Result<Sample> {
+        self.samples
+            .get(index)
+            .cloned()
+            .ok_or_else(|| Error::Data(format!("sample {index} of {}", self.samples.len())))
+    }
+}
+
+/// A batch on a device.
+pub struct Batch {
+    pub crop: Tensor<4>,
+    pub bbox: Tensor<2>,
+    /// `[N, 1]` true ranges in feet.
+    pub range_ft: Tensor<2>,
+    pub targets: Vec<f32>,
+}
+
+/// Normalises and stacks samples into tensors on `device`.
+pub fn make_batch(
+    samples: &[Sample],
+    size: u32,
+    features: usize,
+    device: &Device,
+) -> Result<Batch> {
+    let n = samples.len();
+    let per = crop_len(size);
+    let mut crop = vec![0f32; n * per];
+    let mut bbox = Vec::with_capacity(n * features);
+    let mut targets = Vec::with_capacity(n);
+    for (i, s) in samples.iter().enumerate() {
+        normalize_into(&s.crop, size, &mut crop[i * per..(i + 1) * per])?;
+        if s.features.len() != features {
+            return Err(Error::Data(format!(
+                "sample has {} box features, the model takes {features}",
+                s.features.len()
+            )));
+        }
+        if !s.range_ft.is_finite() || s.features.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Data("non-finite range or box feature".into()));
+        }
+        bbox.extend_from_slice(&s.features);
+        targets.push(s.range_ft);
+    }
+    let s = size as usize;
+    Ok(Batch {
+        crop: Tensor::from_data(TensorData::new(crop, [n, 3, s, s]), device),
+        bbox: Tensor::from_data(TensorData::new(bbox, [n, features]), device),
+        range_ft: Tensor::from_data(TensorData::new(targets.clone(), [n, 1]), device),
+        targets,
+    })
+}

@@ -1,0 +1,337 @@
+//! The training loop: Adam on Huber or MSE loss, per-epoch validation,
+//! best-by-validation-MAE and last checkpoints, a JSON-lines metrics log and
+//! resumption from a run directory.
+//!
+//! A run directory holds `config.toml` (with the git revision),
+//! `metrics.jsonl` (one line per epoch), `best.safetensors`,
+//! `last.safetensors`, `summary.json` and `resume/` (exact state).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::nn::loss::{HuberLossConfig, MseLoss, Reduction};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+
+use super::checkpoint;
+use super::config::{CONFIG_FILE, Loss, TrainConfig};
+use super::data::{Batch, SampleSource, make_batch};
+use super::error::{Error, Result};
+use super::predict::{mae_rmse, predict, targets};
+use crate::model::{RangeModel, device, init, train_device};
+
+/// One epoch's line in `metrics.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochMetrics {
+    pub epoch: usize,
+    pub train_loss: f64,
+    pub train_mae: f64,
+    pub val_mae: Option<f64>,
+    pub val_rmse: Option<f64>,
+    pub best: bool,
+    pub seconds: f64,
+}
+
+/// What a run ends with (also written as `summary.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    pub run_dir: PathBuf,
+    pub architecture: String,
+    pub train_samples: usize,
+    pub val_samples: usize,
+    pub epochs: Vec<EpochMetrics>,
+    pub best_epoch: Option<usize>,
+    pub best_val_mae: Option<f64>,
+    pub best_val_rmse: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct ResumeState {
+    epochs_done: usize,
+    best_epoch: Option<usize>,
+    best_val_mae: Option<f64>,
+    best_val_rmse: Option<f64>,
+    history: Vec<EpochMetrics>,
+}
+
+/// The optimiser the paper uses, at its default settings.
+pub fn optimizer() -> ModuleOptimizer {
+    AdamConfig::new().init()
+}
+
+/// The configured loss of a batch's predictions.
+pub fn loss(config: &TrainConfig, pred: Tensor<2>, target: Tensor<2>) -> Tensor<1> {
+    match config.loss {
+        Loss::Huber => {
+            HuberLossConfig::new(config.huber_delta)
+                .init()
+                .forward(pred, target, Reduction::Mean)
+        }
+        Loss::Mse => MseLoss::new().forward(pred, target, Reduction::Mean),
+    }
+}
+
+/// One optimisation step (forward, backward, Adam). Returns the updated
+/// model, the loss and the predictions.
+pub fn train_step(
+    config: &TrainConfig,
+    model: RangeModel,
+    optim: &mut ModuleOptimizer,
+    batch: Batch,
+) -> Result<(RangeModel, f64, Vec<f32>)> {
+    let pred = model.forward(batch.crop, batch.bbox);
+    let l = loss(config, pred.clone(), batch.range_ft);
+    let grads = GradientsParams::from_grads(l.backward(), &model);
+    let model = optim.step(config.lr, model, grads);
+    let loss_value = scalar(l)?;
+    let pred = pred
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| Error::Tensor(format!("{e:?}")))?;
+    Ok((model, loss_value, pred))
+}
+
+fn scalar(t: Tensor<1>) -> Result<f64> {
+    let v = t
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| Error::Tensor(format!("{e:?}")))?;
+    v.first()
+        .map(|&x| f64::from(x))
+        .ok_or_else(|| Error::Tensor("empty loss".into()))
+}
+
+fn check_sources(
+    config: &TrainConfig,
+    train: &dyn SampleSource,
+    val: &dyn SampleSource,
+) -> Result<()> {
+    for (name, s) in [("training", train), ("validation", val)] {
+        if s.input_size() != config.input_size {
+            return Err(Error::Config(format!(
+                "the {name} set has {}² crops, the configuration asks for {}²",
+                s.input_size(),
+                config.input_size
+            )));
+        }
+    }
+    if train.is_empty() {
+        return Err(Error::Data("the training set is empty".into()));
+    }
+    if train.box_features() != val.box_features() {
+        return Err(Error::Data(
+            "training and validation box feature sets differ".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// Trains a fresh model per `config` into `run_dir` (created; must not hold
+/// a previous run).
+pub fn run(
+    config: &TrainConfig,
+    train: &dyn SampleSource,
+    val: &dyn SampleSource,
+    run_dir: &Path,
+) -> Result<RunSummary> {
+    config.validate()?;
+    check_sources(config, train, val)?;
+    if run_dir.join(CONFIG_FILE).exists() {
+        return Err(Error::Config(format!(
+            "{} already holds a run; resume it or choose another directory",
+            run_dir.display()
+        )));
+    }
+    std::fs::create_dir_all(run_dir).map_err(Error::io(run_dir))?;
+    config.save(run_dir)?;
+    let dev = train_device();
+    dev.seed(config.seed);
+    let spec = config.model_spec(train.box_features().dim());
+    let mut model = RangeModel::new(spec, &dev)?;
+    if let Some(path) = &config.init {
+        init::load_torchvision(&mut model, path)?;
+    }
+    let state = ResumeState {
+        epochs_done: 0,
+        best_epoch: None,
+        best_val_mae: None,
+        best_val_rmse: None,
+        history: Vec::new(),
+    };
+    fit(config, train, val, run_dir, model, optimizer(), state)
+}
+
+/// Continues the run in `run_dir` from its last completed epoch up to the
+/// configured number of epochs.
+pub fn resume(
+    run_dir: &Path,
+    train: &dyn SampleSource,
+    val: &dyn SampleSource,
+) -> Result<RunSummary> {
+    let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
+    check_sources(&config, train, val)?;
+    let state_path = run_dir.join("resume").join("state.json");
+    let text = std::fs::read_to_string(&state_path).map_err(Error::io(&state_path))?;
+    let state: ResumeState = serde_json::from_str(&text).map_err(|e| Error::Checkpoint {
+        path: state_path.clone(),
+        reason: e.to_string(),
+    })?;
+    let dev = train_device();
+    dev.seed(config.seed.wrapping_add(state.epochs_done as u64));
+    let spec = config.model_spec(train.box_features().dim());
+    let (model, optim) = checkpoint::load_resume(
+        RangeModel::new(spec, &dev)?,
+        optimizer(),
+        &run_dir.join("resume"),
+    )?;
+    fit(&config, train, val, run_dir, model, optim, state)
+}
+
+fn progress(config: &TrainConfig, len: usize, epoch: usize) -> ProgressBar {
+    if !config.progress {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len as u64);
+    if let Ok(style) =
+        ProgressStyle::with_template("epoch {prefix} [{bar:30}] {pos}/{len} {elapsed}<{eta} {msg}")
+    {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_prefix(format!("{epoch}/{}", config.epochs));
+    bar
+}
+
+fn fit(
+    config: &TrainConfig,
+    train: &dyn SampleSource,
+    val: &dyn SampleSource,
+    run_dir: &Path,
+    mut model: RangeModel,
+    mut optim: ModuleOptimizer,
+    mut state: ResumeState,
+) -> Result<RunSummary> {
+    let dev = train_device();
+    let eval_dev: Device = device();
+    let spec = model.spec;
+    let val_truth = targets(val)?;
+    let metrics_path = run_dir.join("metrics.jsonl");
+    for epoch in state.epochs_done + 1..=config.epochs {
+        let started = Instant::now();
+        // The order depends only on seed and epoch, so a resumed run sees
+        // the same batches as an uninterrupted one.
+        let mut order: Vec<usize> = (0..train.len()).collect();
+        order.shuffle(&mut StdRng::seed_from_u64(
+            config.seed ^ (epoch as u64) << 32,
+        ));
+        let mut jitter_rng = StdRng::seed_from_u64(config.seed.wrapping_add(epoch as u64));
+        let bar = progress(config, order.len(), epoch);
+        let (mut loss_sum, mut abs_sum, mut seen, mut steps) = (0.0, 0.0, 0usize, 0usize);
+        for chunk in order.chunks(config.batch_size) {
+            let samples = chunk
+                .iter()
+                .map(|&i| match config.box_jitter {
+                    Some(j) => train.get_jittered(i, j, &mut jitter_rng),
+                    None => train.get(i),
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let batch = make_batch(&samples, spec.input_size, spec.box_features, &dev)?;
+            let truth = batch.targets.clone();
+            let (m, l, pred) = train_step(config, model, &mut optim, batch)?;
+            model = m;
+            if !l.is_finite() {
+                return Err(Error::Data(format!("loss became {l} in epoch {epoch}")));
+            }
+            loss_sum += l;
+            steps += 1;
+            abs_sum += pred
+                .iter()
+                .zip(&truth)
+                .map(|(p, t)| f64::from((p - t).abs()))
+                .sum::<f64>();
+            seen += truth.len();
+            bar.inc(chunk.len() as u64);
+            bar.set_message(format!(
+                "loss {:.3} mae {:.2} ft",
+                loss_sum / steps as f64,
+                abs_sum / seen as f64
+            ));
+        }
+        bar.finish_and_clear();
+        let eval_model = model.valid();
+        let val_pred = predict(&eval_model, val, config.batch_size, &eval_dev)?;
+        let val_metrics = mae_rmse(&val_pred, &val_truth);
+        let best = match (val_metrics, state.best_val_mae) {
+            (Some((mae, _)), Some(best)) => mae < best,
+            (Some(_), None) => true,
+            // Without a validation set the last epoch is the best one.
+            (None, _) => true,
+        };
+        checkpoint::save_weights(&eval_model, &run_dir.join("last.safetensors"))?;
+        if best {
+            checkpoint::save_weights(&eval_model, &run_dir.join("best.safetensors"))?;
+            state.best_epoch = Some(epoch);
+            state.best_val_mae = val_metrics.map(|m| m.0);
+            state.best_val_rmse = val_metrics.map(|m| m.1);
+        }
+        let line = EpochMetrics {
+            epoch,
+            train_loss: loss_sum / steps.max(1) as f64,
+            train_mae: abs_sum / seen.max(1) as f64,
+            val_mae: val_metrics.map(|m| m.0),
+            val_rmse: val_metrics.map(|m| m.1),
+            best,
+            seconds: started.elapsed().as_secs_f64(),
+        };
+        append_line(&metrics_path, &line)?;
+        if config.progress {
+            eprintln!(
+                "epoch {epoch}/{}: loss {:.4} train MAE {:.2} ft, val MAE {} ft{} ({:.0} s)",
+                config.epochs,
+                line.train_loss,
+                line.train_mae,
+                line.val_mae.map_or("-".into(), |v| format!("{v:.2}")),
+                if best { " *" } else { "" },
+                line.seconds
+            );
+        }
+        state.history.push(line);
+        state.epochs_done = epoch;
+        let resume_dir = run_dir.join("resume");
+        checkpoint::save_resume(&model, &optim, &resume_dir)?;
+        write_json(&resume_dir.join("state.json"), &state)?;
+    }
+    let summary = RunSummary {
+        run_dir: run_dir.to_owned(),
+        architecture: spec.architecture(),
+        train_samples: train.len(),
+        val_samples: val.len(),
+        epochs: state.history.clone(),
+        best_epoch: state.best_epoch,
+        best_val_mae: state.best_val_mae,
+        best_val_rmse: state.best_val_rmse,
+    };
+    write_json(&run_dir.join("summary.json"), &summary)?;
+    Ok(summary)
+}
+
+fn append_line(path: &Path, value: &impl Serialize) -> Result<()> {
+    let text = serde_json::to_string(value).map_err(|e| Error::Data(e.to_string()))?;
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(Error::io(path))?;
+    writeln!(f, "{text}").map_err(Error::io(path))
+}
+
+fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| Error::Data(e.to_string()))?;
+    std::fs::write(path, text).map_err(Error::io(path))
+}

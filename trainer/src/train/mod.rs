@@ -1,0 +1,14 @@
+//! Training: configuration, data sources, the loop, checkpoints, and the
+//! speed bench. The entry points are [`fit::run`] and [`fit::resume`].
+
+pub mod bench;
+pub mod checkpoint;
+pub mod config;
+pub mod data;
+pub mod error;
+pub mod fit;
+pub mod predict;
+
+pub use config::{Loss, TrainConfig};
+pub use data::{BoxJitter, Sample, SampleSource, VecSource};
+pub use fit::{EpochMetrics, RunSummary, resume, run};

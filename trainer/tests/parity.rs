@@ -1,0 +1,242 @@
+//! The required export parity test: onnxruntime (CPU) running the exported
+//! eval graph vs burn's own eval forward, on random inputs, for DroneDAR
+//! ResNet-18, its no-gate variant and DroneRanger. BatchNorm running
+//! statistics and affine parameters are randomised so that the folding of
+//! BN into the convolutions is really exercised.
+//!
+//! Needs `ORT_DYLIB_PATH` (set by `make test`, or
+//! `ORT_DYLIB_PATH=$(bash scripts/setup-onnxruntime.sh cpu | tail -1)`).
+
+use std::sync::OnceLock;
+
+use burn::module::{Module, Param, RunningState};
+use burn::tensor::{Distribution, Tensor, TensorData};
+use dronedar_core::contract::ModelContract;
+use dronedar_core::features::BoxFeatureSet;
+use dronedar_core::units::RangeUnit;
+use dronedar_trainer::export::export_onnx;
+use dronedar_trainer::model::{Arch, ModelSpec, RangeModel, device};
+use ort::environment::Environment;
+use ort::session::Session;
+use ort::value::Tensor as OrtTensor;
+
+static ENV: OnceLock<Environment> = OnceLock::new();
+
+fn ort_env() -> &'static Environment {
+    ENV.get_or_init(|| {
+        let path = std::env::var("ORT_DYLIB_PATH").expect(
+            "ORT_DYLIB_PATH must name libonnxruntime (run `make test` or scripts/setup-onnxruntime.sh)",
+        );
+        ort::init_from(path).unwrap().build().unwrap()
+    })
+}
+
+fn uniform<const D: usize>(shape: [usize; D], lo: f64, hi: f64) -> Tensor<D> {
+    Tensor::random(shape, Distribution::Uniform(lo, hi), &device())
+}
+
+/// A model as after training: random BN statistics and affine, and an
+/// output layer scaled so that outputs are ranges of real size that vary
+/// by tens of feet between inputs: then the relative error is dominated
+/// neither by outputs near zero nor by a constant bias.
+fn trained_like(spec: ModelSpec, seed: u64) -> RangeModel {
+    let dev = device();
+    dev.seed(seed);
+    let mut m = RangeModel::new(spec, &dev).unwrap();
+    for bn in m.batch_norms_mut() {
+        let [c] = bn.gamma.dims();
+        bn.gamma = Param::from_tensor(uniform([c], 0.5, 1.5));
+        bn.beta = Param::from_tensor(uniform([c], -0.5, 0.5));
+        bn.running_mean = RunningState::new(uniform([c], -0.5, 0.5));
+        bn.running_var = RunningState::new(uniform([c], 0.5, 2.0));
+    }
+    // Scale the output layer so that a calibration batch spreads over
+    // ~50 ft around 250 ft.
+    let s = spec.input_size as usize;
+    let calib_crop: Tensor<4> = Tensor::random([8, 3, s, s], Distribution::Normal(0.0, 1.0), &dev);
+    let calib_box: Tensor<2> = uniform([8, spec.box_features], 0.01, 0.6);
+    let y = m
+        .valid()
+        .forward(calib_crop, calib_box)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    let lo = y.iter().copied().fold(f32::INFINITY, f32::min);
+    let hi = y.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    assert!(hi > lo, "constant outputs {y:?}");
+    let scale = 50.0 / f64::from(hi - lo);
+    m.head.fc2.weight = Param::from_tensor(m.head.fc2.weight.val() * scale);
+    m.head.fc2.bias = Some(Param::from_tensor(Tensor::from_data(
+        TensorData::new(vec![250.0f32], [1]),
+        &dev,
+    )));
+    m.valid()
+}
+
+struct Parity {
+    max_rel: f64,
+    max_abs: f64,
+}
+
+fn parity(spec: ModelSpec, n: usize, seed: u64) -> Parity {
+    let model = trained_like(spec, seed);
+    let s = spec.input_size as usize;
+    let f = spec.box_features;
+    let crop: Tensor<4> = Tensor::random([n, 3, s, s], Distribution::Normal(0.0, 1.0), &device());
+    let bbox: Tensor<2> = uniform([n, f], 0.01, 0.6);
+    let crop_v = crop.clone().into_data().try_to_vec::<f32>().unwrap();
+    let bbox_v = bbox.clone().into_data().try_to_vec::<f32>().unwrap();
+    let want = model
+        .forward(crop, bbox)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+
+    let contract = ModelContract {
+        name: "parity".into(),
+        version: "0".into(),
+        architecture: spec.architecture(),
+        input_size: spec.input_size,
+        box_features: BoxFeatureSet::WhAreaAspect,
+        output_unit: RangeUnit::Feet,
+        training: None,
+    };
+    let bytes = export_onnx(&model, &contract).unwrap();
+    let summary = dronedar_core::onnx::inspect(&bytes).unwrap();
+    let (c, sig) = summary.contract().unwrap();
+    assert_eq!(c, contract);
+    assert!(!sig.has_log_var);
+
+    let mut session = Session::builder(ort_env())
+        .unwrap()
+        .commit_from_memory(&bytes)
+        .unwrap();
+    let outputs = session
+        .run(ort::inputs![
+            "crop" => OrtTensor::<f32>::from_array(([n, 3, s, s], crop_v)).unwrap(),
+            "bbox" => OrtTensor::<f32>::from_array(([n, f], bbox_v)).unwrap(),
+        ])
+        .unwrap();
+    let (shape, got) = outputs["range_ft"].try_extract_tensor::<f32>().unwrap();
+    assert_eq!(&shape[..], &[n as i64, 1]);
+    assert_eq!(got.len(), want.len());
+    let mut p = Parity {
+        max_rel: 0.0,
+        max_abs: 0.0,
+    };
+    for (&g, &w) in got.iter().zip(&want) {
+        assert!(g.is_finite() && w.is_finite(), "{g} vs {w}");
+        let abs = f64::from((g - w).abs());
+        p.max_abs = p.max_abs.max(abs);
+        assert!(
+            w.abs() > 1.0,
+            "output {w} too close to zero for a relative error"
+        );
+        p.max_rel = p.max_rel.max(abs / f64::from(w.abs()));
+    }
+    // Different inputs must give clearly different outputs, or the test
+    // proves little about the image path.
+    let spread = want.iter().fold(0f32, |m, &v| m.max((v - want[0]).abs()));
+    assert!(spread > 5.0, "outputs barely vary: {want:?}");
+    println!(
+        "parity {}: S={} N={n} max_rel={:.3e} max_abs={:.3e} ft (outputs {:?})",
+        spec.architecture(),
+        spec.input_size,
+        p.max_rel,
+        p.max_abs,
+        &want
+    );
+    p
+}
+
+fn spec(arch: Arch, gate: bool) -> ModelSpec {
+    ModelSpec {
+        arch,
+        input_size: 64,
+        box_features: 4,
+        gate,
+    }
+}
+
+#[test]
+fn dronedar_resnet18_matches_onnxruntime() {
+    let p = parity(spec(Arch::Resnet18, true), 5, 1);
+    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
+}
+
+#[test]
+fn dronedar_resnet18_without_gate_matches_onnxruntime() {
+    let p = parity(spec(Arch::Resnet18, false), 4, 2);
+    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
+}
+
+#[test]
+fn droneranger_matches_onnxruntime() {
+    let p = parity(spec(Arch::Ranger, true), 6, 3);
+    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
+}
+
+#[test]
+fn dronedar_resnet50_matches_onnxruntime() {
+    // Bottleneck blocks take another export path (conv3, projection on
+    // every first block).
+    let p = parity(spec(Arch::Resnet50, true), 2, 4);
+    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
+}
+
+#[test]
+fn droneranger_at_a_non_square_friendly_size_matches() {
+    // 75 exercises floor-halving with odd sides in every stage.
+    let mut s = spec(Arch::Ranger, false);
+    s.input_size = 75;
+    let p = parity(s, 3, 5);
+    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
+}
+
+/// The reference checker (`onnx.checker.check_model(full_check=True)`) on
+/// the three exported architectures. Needs python3 and PyPI once (it
+/// installs onnx into .cache/venv-onnx), hence opt-in:
+/// `cargo test -p dronedar-trainer --test parity -- --ignored`.
+#[test]
+#[ignore = "installs onnx from PyPI; run with --ignored (CI does)"]
+fn onnx_checker_accepts_the_exports() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut paths = Vec::new();
+    for (i, sp) in [
+        spec(Arch::Resnet18, true),
+        spec(Arch::Resnet18, false),
+        spec(Arch::Ranger, true),
+        spec(Arch::Resnet50, false),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let model = trained_like(sp, 10 + i as u64);
+        let contract = ModelContract {
+            name: "checker".into(),
+            version: "0".into(),
+            architecture: sp.architecture(),
+            input_size: sp.input_size,
+            box_features: BoxFeatureSet::WhAreaAspect,
+            output_unit: RangeUnit::Feet,
+            training: Some("{\"dataset\":\"test\"}".into()),
+        };
+        let path = dir.path().join(format!("{}.onnx", sp.architecture()));
+        dronedar_trainer::export::write_onnx(&model, &contract, &path).unwrap();
+        paths.push(path);
+    }
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/check-onnx.sh");
+    let out = std::process::Command::new("bash")
+        .arg(script)
+        .args(&paths)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{text}");
+    assert!(out.status.success(), "{text}");
+    assert_eq!(text.matches(": ok").count(), paths.len(), "{text}");
+}

@@ -1,0 +1,205 @@
+//! CI-sized training runs on generated samples: the loss decreases, the run
+//! directory has what it promises, checkpoints round-trip exactly, and a
+//! run resumes where it stopped.
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::tensor::{Tensor, TensorData};
+use dronedar_core::features::BoxFeatureSet;
+use dronedar_trainer::model::{Arch, device};
+use dronedar_trainer::train::checkpoint::{load_weights, save_weights};
+use dronedar_trainer::train::config::CONFIG_FILE;
+use dronedar_trainer::train::predict::predict;
+use dronedar_trainer::train::{EpochMetrics, Sample, TrainConfig, VecSource, resume, run};
+
+/// `n` samples whose range (50–400 ft) sets both the box size (w ∝ 1/r, as
+/// a pinhole camera would) and the crop's brightness (haze), so there is
+/// something to learn from each input.
+fn generated(n: usize, size: u32, offset: usize) -> VecSource {
+    let samples = (0..n)
+        .map(|i| {
+            let k = (i * 37 + offset * 11) % n;
+            let r = 50.0 + 350.0 * k as f32 / n as f32;
+            let w = 8.0 / r;
+            let h = 0.6 * w;
+            let s = size as usize;
+            let mut crop = vec![0u8; s * s * 3];
+            for y in 0..s {
+                for x in 0..s {
+                    let dx = x as f32 - s as f32 / 2.0;
+                    let dy = y as f32 - s as f32 / 2.0;
+                    let inside = dx * dx + 2.0 * dy * dy < (s * s / 8) as f32;
+                    let sky = (120.0 + r * 0.3) as u8;
+                    let v = if inside { sky / 3 } else { sky };
+                    crop[(y * s + x) * 3..][..3].copy_from_slice(&[v, v, v.saturating_add(20)]);
+                }
+            }
+            Sample {
+                crop,
+                features: vec![w, h, w * h, w / (h + 1e-6)],
+                range_ft: r,
+            }
+        })
+        .collect();
+    VecSource {
+        input_size: size,
+        box_features: BoxFeatureSet::WhAreaAspect,
+        samples,
+    }
+}
+
+fn config(arch: Arch, epochs: usize) -> TrainConfig {
+    TrainConfig {
+        arch,
+        input_size: 64,
+        batch_size: 16,
+        epochs,
+        seed: 7,
+        progress: false,
+        ..TrainConfig::default()
+    }
+}
+
+fn metrics(dir: &Path) -> Vec<EpochMetrics> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn resnet18_loss_decreases_and_checkpoints_round_trip() {
+    let train = generated(64, 64, 0);
+    let val = generated(16, 64, 3);
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(Arch::Resnet18, 3);
+    // Large errors at the start: MSE shows progress in few steps better
+    // than Huber's constant-slope regime.
+    cfg.loss = dronedar_trainer::train::Loss::Mse;
+    cfg.lr = 3e-3;
+    let summary = run(&cfg, &train, &val, dir.path()).unwrap();
+
+    let lines = metrics(dir.path());
+    assert_eq!(lines.len(), 3);
+    assert_eq!(summary.epochs, lines);
+    let (first, last) = (&lines[0], &lines[2]);
+    assert!(
+        last.train_loss < first.train_loss,
+        "loss did not decrease: {lines:?}"
+    );
+    assert!(last.train_mae < first.train_mae, "{lines:?}");
+    // The best epoch is the one with the lowest validation MAE.
+    let best = lines
+        .iter()
+        .min_by(|a, b| a.val_mae.unwrap().total_cmp(&b.val_mae.unwrap()))
+        .unwrap();
+    assert_eq!(summary.best_epoch, Some(best.epoch));
+    assert_eq!(summary.best_val_mae, best.val_mae);
+    for f in [
+        CONFIG_FILE,
+        "best.safetensors",
+        "last.safetensors",
+        "summary.json",
+    ] {
+        assert!(dir.path().join(f).is_file(), "{f} missing");
+    }
+    let saved = std::fs::read_to_string(dir.path().join(CONFIG_FILE)).unwrap();
+    assert!(saved.starts_with("# git revision: "), "{saved}");
+
+    // The best checkpoint reproduces the recorded validation MAE, so it
+    // holds the weights *and* the BN running statistics of that epoch.
+    let spec = cfg.model_spec(4);
+    let best_model = load_weights(spec, &dir.path().join("best.safetensors"), &device()).unwrap();
+    let pred = predict(&best_model.valid(), &val, 16, &device()).unwrap();
+    let truth: Vec<f32> = val.samples.iter().map(|s| s.range_ft).collect();
+    let (mae, _) = dronedar_trainer::train::predict::mae_rmse(&pred, &truth).unwrap();
+    assert!(
+        (mae - best.val_mae.unwrap()).abs() < 1e-3 * mae.max(1.0),
+        "{mae} vs {:?}",
+        best.val_mae
+    );
+    let bn = &best_model.backbone.as_ref().unwrap().layer1[0].bn1;
+    let var = bn
+        .running_var
+        .value()
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    assert!(
+        var.iter().any(|&v| (v - 1.0).abs() > 1e-3),
+        "running stats not saved"
+    );
+
+    // Save → load is exact.
+    let again = dir.path().join("again.safetensors");
+    save_weights(&best_model, &again).unwrap();
+    let reloaded = load_weights(spec, &again, &device()).unwrap().valid();
+    let crop: Tensor<4> = Tensor::ones([2, 3, 64, 64], &device());
+    let bbox = Tensor::from_data(
+        TensorData::new(
+            vec![0.1f32, 0.06, 0.006, 1.6, 0.02, 0.01, 2e-4, 2.0],
+            [2, 4],
+        ),
+        &device(),
+    );
+    let a = best_model
+        .valid()
+        .forward(crop.clone(), bbox.clone())
+        .into_data();
+    let b = reloaded.forward(crop, bbox).into_data();
+    assert_eq!(
+        a.try_to_vec::<f32>().unwrap(),
+        b.try_to_vec::<f32>().unwrap()
+    );
+
+    // A checkpoint of another architecture is refused, not half-loaded.
+    let mut other = spec;
+    other.gate = false;
+    let err = load_weights(other, &again, &device())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("dronedar-resnet18-nogate"), "{err}");
+    // A second run into the same directory is refused.
+    assert!(run(&cfg, &train, &val, dir.path()).is_err());
+}
+
+#[test]
+fn ranger_run_resumes_from_its_last_epoch() {
+    let train = generated(32, 64, 1);
+    let val = generated(8, 64, 5);
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(Arch::Ranger, 1);
+    cfg.box_jitter = Some(dronedar_trainer::train::BoxJitter {
+        center_sigma: 0.05,
+        size_sigma: 0.05,
+    });
+    run(&cfg, &train, &val, dir.path()).unwrap();
+    assert_eq!(metrics(dir.path()).len(), 1);
+    // Ask for two more epochs and resume.
+    cfg.epochs = 3;
+    cfg.save(dir.path()).unwrap();
+    let summary = resume(dir.path(), &train, &val).unwrap();
+    let lines = metrics(dir.path());
+    assert_eq!(
+        lines.iter().map(|l| l.epoch).collect::<Vec<_>>(),
+        vec![1, 2, 3]
+    );
+    assert_eq!(summary.epochs.len(), 3);
+    // Nothing left to do: resuming again changes nothing.
+    resume(dir.path(), &train, &val).unwrap();
+    assert_eq!(metrics(dir.path()).len(), 3);
+}
+
+#[test]
+fn mismatched_sources_are_refused() {
+    let train = generated(8, 64, 0);
+    let val = generated(4, 72, 0);
+    let dir = tempfile::tempdir().unwrap();
+    let err = run(&config(Arch::Ranger, 1), &train, &val, dir.path())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("72²"), "{err}");
+}
