@@ -83,7 +83,12 @@ fn resnet18_loss_decreases_and_checkpoints_round_trip() {
 
     let lines = metrics(dir.path());
     assert_eq!(lines.len(), 3);
-    assert_eq!(summary.epochs, lines);
+    // The summary and the log agree (JSON may round the last digit).
+    assert_eq!(summary.epochs.len(), lines.len());
+    for (a, b) in summary.epochs.iter().zip(&lines) {
+        assert_eq!((a.epoch, a.best), (b.epoch, b.best));
+        assert!((a.train_loss - b.train_loss).abs() <= 1e-9 * a.train_loss.abs());
+    }
     let (first, last) = (&lines[0], &lines[2]);
     assert!(
         last.train_loss < first.train_loss,

@@ -40,19 +40,24 @@ pub fn load_weights(spec: ModelSpec, path: &Path, device: &Device) -> Result<Ran
     let mut model = RangeModel::new(spec, device)?;
     let mut store = SafetensorsStore::from_file(path);
     let result = model.load_from(&mut store).map_err(|e| fail(path, e))?;
-    if !result.errors.is_empty() || !result.missing.is_empty() {
+    // Extra tensors mean another architecture (a gated checkpoint holds
+    // every tensor of the ungated model and more).
+    if !result.errors.is_empty() || !result.missing.is_empty() || !result.unused.is_empty() {
         return Err(fail(
             path,
             format!(
-                "does not fit {} at {}: {} errors, {} missing tensors{}",
+                "does not fit {} at {}: {} errors, {} missing and {} extra tensors{}",
                 spec.architecture(),
                 spec.input_size,
                 result.errors.len(),
                 result.missing.len(),
+                result.unused.len(),
                 result
                     .missing
                     .first()
-                    .map(|(p, _)| format!(" (first: {p})"))
+                    .map(|(p, _)| p)
+                    .or(result.unused.first())
+                    .map(|p| format!(" (first: {p})"))
                     .unwrap_or_default()
             ),
         ));
