@@ -7,9 +7,11 @@ use std::path::Path;
 use burn::module::Module;
 use burn::tensor::{Tensor, TensorData};
 use dronedar_core::features::BoxFeatureSet;
+use dronedar_trainer::export::export_run;
 use dronedar_trainer::model::{Arch, device};
 use dronedar_trainer::train::checkpoint::{load_weights, save_weights};
 use dronedar_trainer::train::config::CONFIG_FILE;
+use dronedar_trainer::train::data::make_batch;
 use dronedar_trainer::train::predict::predict;
 use dronedar_trainer::train::{EpochMetrics, Sample, TrainConfig, VecSource, resume, run};
 
@@ -169,6 +171,56 @@ fn resnet18_loss_decreases_and_checkpoints_round_trip() {
     assert!(err.contains("dronedar-resnet18-nogate"), "{err}");
     // A second run into the same directory is refused.
     assert!(run(&cfg, &train, &val, dir.path()).is_err());
+
+    // Export the run and check it on the validation crops with
+    // onnxruntime: parity on trained weights and image-like inputs.
+    let onnx = dir.path().join("model.onnx");
+    let contract = export_run(dir.path(), "ci", "0.0.1", "generated-64", None, &onnx).unwrap();
+    let bytes = std::fs::read(&onnx).unwrap();
+    let (read, _) = dronedar_core::onnx::inspect(&bytes)
+        .unwrap()
+        .contract()
+        .unwrap();
+    assert_eq!(read, contract);
+    let training: serde_json::Value =
+        serde_json::from_str(read.training.as_deref().unwrap()).unwrap();
+    assert_eq!(training["train_samples"], 64);
+    assert_eq!(training["dataset"], "generated-64");
+    assert_eq!(training["best_epoch"], best.epoch);
+    assert!(
+        training["config_hash"]
+            .as_str()
+            .unwrap()
+            .starts_with("fnv1a64:")
+    );
+
+    let samples = val.samples.clone();
+    let batch = make_batch(&samples, 64, 4, &device()).unwrap();
+    let crop = batch.crop.into_data().try_to_vec::<f32>().unwrap();
+    let bbox = batch.bbox.into_data().try_to_vec::<f32>().unwrap();
+    let n = samples.len();
+    let env = ort::init_from(std::env::var("ORT_DYLIB_PATH").expect("ORT_DYLIB_PATH"))
+        .unwrap()
+        .build()
+        .unwrap();
+    let mut session = ort::session::Session::builder(&env)
+        .unwrap()
+        .commit_from_memory(&bytes)
+        .unwrap();
+    let out = session
+        .run(ort::inputs![
+            "crop" => ort::value::Tensor::<f32>::from_array(([n, 3, 64, 64], crop)).unwrap(),
+            "bbox" => ort::value::Tensor::<f32>::from_array(([n, 4], bbox)).unwrap(),
+        ])
+        .unwrap();
+    let (_, got) = out["range_ft"].try_extract_tensor::<f32>().unwrap();
+    let max_rel = got
+        .iter()
+        .zip(&pred)
+        .map(|(g, w)| f64::from((g - w).abs() / w.abs().max(1.0)))
+        .fold(0.0, f64::max);
+    println!("parity trained dronedar-resnet18 on generated crops: max_rel={max_rel:.3e}");
+    assert!(max_rel <= 1e-4, "{max_rel}");
 }
 
 #[test]

@@ -8,6 +8,7 @@
 //! time), Dropout is dropped, and the batch dimension `N` is dynamic.
 
 mod emit;
+pub mod summary;
 
 use std::path::Path;
 
@@ -17,6 +18,7 @@ use dronedar_core::onnx::{Dim, GraphBuilder, attr_int, to_bytes};
 use crate::model::RangeModel;
 use crate::train::error::{Error, Result};
 use emit::Emitter;
+pub use summary::{TestMetrics, export_run, training_json};
 
 /// `producer_name` of exported files.
 pub const PRODUCER: &str = "dronedar-trainer";

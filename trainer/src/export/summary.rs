@@ -1,0 +1,105 @@
+//! The `dronedar.training` metadata: what a model was trained on and how
+//! well it did, as JSON, and the export of a finished run directory.
+
+use std::path::Path;
+
+use dronedar_core::contract::ModelContract;
+use dronedar_core::features::BoxFeatureSet;
+use dronedar_core::units::RangeUnit;
+use serde::Serialize;
+
+use crate::model::device;
+use crate::train::checkpoint::load_weights;
+use crate::train::config::{CONFIG_FILE, TrainConfig};
+use crate::train::error::{Error, Result};
+use crate::train::fit::RunSummary;
+
+/// Held-out metrics to record beside the validation ones.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TestMetrics {
+    pub samples: usize,
+    pub mae_ft: f64,
+    pub rmse_ft: f64,
+}
+
+#[derive(Serialize)]
+struct Training<'a> {
+    dataset: &'a str,
+    train_samples: usize,
+    val_samples: usize,
+    test: Option<TestMetrics>,
+    best_epoch: Option<usize>,
+    epochs_run: usize,
+    val_mae_ft: Option<f64>,
+    val_rmse_ft: Option<f64>,
+    config_hash: String,
+    git_revision: String,
+    config: &'a TrainConfig,
+}
+
+/// FNV-1a (64-bit) of the configuration's TOML: a stable short id of the
+/// settings, without a cryptographic hash dependency; it identifies, it
+/// does not protect.
+pub fn config_hash(config: &TrainConfig) -> Result<String> {
+    let text = toml::to_string(config).map_err(|e| Error::Config(e.to_string()))?;
+    let h = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    });
+    Ok(format!("fnv1a64:{h:016x}"))
+}
+
+/// The training summary JSON for the contract's `training` field.
+pub fn training_json(
+    dataset: &str,
+    config: &TrainConfig,
+    run: &RunSummary,
+    test: Option<TestMetrics>,
+) -> Result<String> {
+    let t = Training {
+        dataset,
+        train_samples: run.train_samples,
+        val_samples: run.val_samples,
+        test,
+        best_epoch: run.best_epoch,
+        epochs_run: run.epochs.len(),
+        val_mae_ft: run.best_val_mae,
+        val_rmse_ft: run.best_val_rmse,
+        config_hash: config_hash(config)?,
+        git_revision: crate::train::config::git_revision(),
+        config,
+    };
+    serde_json::to_string(&t).map_err(|e| Error::Data(e.to_string()))
+}
+
+/// Exports a finished run's best checkpoint as `out` (ONNX), with the
+/// training summary from its `summary.json` in the metadata.
+pub fn export_run(
+    run_dir: &Path,
+    name: &str,
+    version: &str,
+    dataset: &str,
+    test: Option<TestMetrics>,
+    out: &Path,
+) -> Result<ModelContract> {
+    let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
+    let summary_path = run_dir.join("summary.json");
+    let text = std::fs::read_to_string(&summary_path).map_err(Error::io(&summary_path))?;
+    let run: RunSummary = serde_json::from_str(&text).map_err(|e| Error::Checkpoint {
+        path: summary_path.clone(),
+        reason: e.to_string(),
+    })?;
+    let set = BoxFeatureSet::WhAreaAspect;
+    let spec = config.model_spec(set.dim());
+    let model = load_weights(spec, &run_dir.join("best.safetensors"), &device())?;
+    let contract = ModelContract {
+        name: name.to_owned(),
+        version: version.to_owned(),
+        architecture: spec.architecture(),
+        input_size: spec.input_size,
+        box_features: set,
+        output_unit: RangeUnit::Feet,
+        training: Some(training_json(dataset, &config, &run, test)?),
+    };
+    super::write_onnx(&burn::module::Module::valid(&model), &contract, out)?;
+    Ok(contract)
+}
