@@ -138,3 +138,110 @@ pub fn make_batch(
         targets,
     })
 }
+
+/// A view of some of another source's samples (a split of a cache that
+/// holds all of them), in the given order.
+pub struct Subset<'a> {
+    pub source: &'a dyn SampleSource,
+    pub indices: Vec<usize>,
+}
+
+impl SampleSource for Subset<'_> {
+    fn len(&self) -> usize {
+        self.indices.len()
+    }
+    fn input_size(&self) -> u32 {
+        self.source.input_size()
+    }
+    fn box_features(&self) -> BoxFeatureSet {
+        self.source.box_features()
+    }
+    fn get(&self, index: usize) -> Result<Sample> {
+        let i = *self.indices.get(index).ok_or_else(|| {
+            Error::Data(format!(
+                "sample {index} of a {}-sample subset",
+                self.indices.len()
+            ))
+        })?;
+        self.source.get(i)
+    }
+    fn get_jittered(
+        &self,
+        index: usize,
+        jitter: BoxJitter,
+        rng: &mut dyn rand::RngCore,
+    ) -> Result<Sample> {
+        let i = *self.indices.get(index).ok_or_else(|| {
+            Error::Data(format!(
+                "sample {index} of a {}-sample subset",
+                self.indices.len()
+            ))
+        })?;
+        self.source.get_jittered(i, jitter, rng)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn source() -> VecSource {
+        let samples = (0..4)
+            .map(|i| Sample {
+                crop: vec![i as u8 * 60; 2 * 2 * 3],
+                features: vec![0.2, 0.1, 0.02, 2.0],
+                range_ft: 100.0 * (i + 1) as f32,
+            })
+            .collect();
+        VecSource {
+            input_size: 2,
+            box_features: BoxFeatureSet::WhAreaAspect,
+            samples,
+        }
+    }
+
+    #[test]
+    fn batches_are_normalised_nchw_with_targets() {
+        let s = source();
+        let samples: Vec<Sample> = (0..3).map(|i| s.get(i).unwrap()).collect();
+        let b = make_batch(&samples, 2, 4, &Device::flex()).unwrap();
+        assert_eq!(b.crop.dims(), [3, 3, 2, 2]);
+        assert_eq!(b.targets, vec![100.0, 200.0, 300.0]);
+        let crop = b.crop.into_data().try_to_vec::<f32>().unwrap();
+        // Sample 1 is all 60: its first (red) plane is (60/255 − 0.485)/0.229.
+        let want = (60.0 / 255.0 - 0.485) / 0.229;
+        assert!((crop[12] - want).abs() < 1e-5, "{}", crop[12]);
+        let mut bad = samples.clone();
+        bad[0].features.pop();
+        assert!(make_batch(&bad, 2, 4, &Device::flex()).is_err());
+        bad = samples;
+        bad[1].range_ft = f32::NAN;
+        assert!(make_batch(&bad, 2, 4, &Device::flex()).is_err());
+    }
+
+    #[test]
+    fn subsets_and_default_jitter() {
+        let s = source();
+        let sub = Subset {
+            source: &s,
+            indices: vec![3, 1],
+        };
+        assert_eq!(sub.len(), 2);
+        assert_eq!(sub.get(0).unwrap().range_ft, 400.0);
+        assert!(sub.get(2).is_err());
+        let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+        let j = BoxJitter {
+            center_sigma: 0.0,
+            size_sigma: 0.1,
+        };
+        let got = sub.get_jittered(1, j, &mut rng).unwrap();
+        let f = &got.features;
+        // Size moved, derived features recomputed, crop and range kept.
+        assert!((f[0] - 0.2).abs() > 1e-6 || (f[1] - 0.1).abs() > 1e-6);
+        assert!((f[2] - f[0] * f[1]).abs() < 1e-7);
+        assert!((f[3] - f[0] / (f[1] + 1e-6)).abs() < 1e-4);
+        assert_eq!(got.range_ft, 200.0);
+        assert_eq!(got.crop, s.get(1).unwrap().crop);
+    }
+}

@@ -10,5 +10,5 @@ pub mod fit;
 pub mod predict;
 
 pub use config::{Loss, TrainConfig};
-pub use data::{BoxJitter, Sample, SampleSource, VecSource};
+pub use data::{BoxJitter, Sample, SampleSource, Subset, VecSource};
 pub use fit::{EpochMetrics, RunSummary, resume, run};
