@@ -200,3 +200,64 @@ impl RangeModel {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(arch: Arch, gate: bool) -> ModelSpec {
+        ModelSpec {
+            arch,
+            input_size: 64,
+            box_features: 4,
+            gate,
+        }
+    }
+
+    #[test]
+    fn backbones_have_torchvisions_parameter_counts() {
+        // torchvision's totals minus the ImageNet classifier `fc`.
+        let dev = device();
+        for (arch, want) in [
+            (Arch::Resnet18, 11_689_512 - 513_000),
+            (Arch::Resnet34, 21_797_672 - 513_000),
+            (Arch::Resnet50, 25_557_032 - 2_049_000),
+        ] {
+            let mut m = RangeModel::new(spec(arch, true), &dev).unwrap();
+            let got = m.backbone.as_ref().unwrap().num_params();
+            // burn counts the BN running mean and variance too; torchvision
+            // counts them as buffers.
+            let bn_channels: usize = m.batch_norms_mut().iter().map(|b| b.gamma.dims()[0]).sum();
+            assert_eq!(got - 2 * bn_channels, want, "{arch:?}");
+        }
+    }
+
+    #[test]
+    fn head_sizes_follow_gate_and_backbone() {
+        let dev = device();
+        let gated = RangeModel::new(spec(Arch::Resnet18, true), &dev).unwrap();
+        let plain = RangeModel::new(spec(Arch::Resnet18, false), &dev).unwrap();
+        // Gate Linear(4 → 512) = 4·512 + 512.
+        assert_eq!(
+            gated.head.num_params() - plain.head.num_params(),
+            4 * 512 + 512
+        );
+        // fc1 (512+4 → 256) and fc2 (256 → 1).
+        assert_eq!(plain.head.num_params(), 516 * 256 + 256 + 257);
+        let ranger = RangeModel::new(spec(Arch::Ranger, true), &dev).unwrap();
+        assert_eq!(ranger.head.fc1.weight.dims(), [128 + 4, 256]);
+        let y = ranger.valid().forward(
+            Tensor::zeros([3, 3, 64, 64], &dev),
+            Tensor::zeros([3, 4], &dev),
+        );
+        assert_eq!(y.dims(), [3, 1]);
+        assert_eq!(
+            spec(Arch::Ranger, false).architecture(),
+            "droneranger-nogate"
+        );
+        let mut small = spec(Arch::Resnet18, true);
+        small.input_size = 63;
+        assert!(RangeModel::new(small, &dev).is_err());
+        assert!(Arch::from_name("vgg16").is_err());
+    }
+}
