@@ -51,7 +51,7 @@ fn trained_like(spec: ModelSpec, seed: u64) -> RangeModel {
         bn.running_var = RunningState::new(uniform([c], 0.5, 2.0));
     }
     // Scale the output layer so that a calibration batch spreads over
-    // ~50 ft around 250 ft.
+    // 50 ft around 250 ft.
     let s = spec.input_size as usize;
     let calib_crop: Tensor<4> = Tensor::random([8, 3, s, s], Distribution::Normal(0.0, 1.0), &dev);
     let calib_box: Tensor<2> = uniform([8, spec.box_features], 0.01, 0.6);
@@ -65,9 +65,22 @@ fn trained_like(spec: ModelSpec, seed: u64) -> RangeModel {
     let hi = y.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     assert!(hi > lo, "constant outputs {y:?}");
     let scale = 50.0 / f64::from(hi - lo);
+    let mean = f64::from(y.iter().sum::<f32>()) / y.len() as f64;
+    let b0 = m
+        .head
+        .fc2
+        .bias
+        .as_ref()
+        .unwrap()
+        .val()
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap()[0];
+    // Centre the calibration outputs on 250 ft: y' = scale·(y − b0) + b'.
+    let bias = 250.0 - scale * (mean - f64::from(b0));
     m.head.fc2.weight = Param::from_tensor(m.head.fc2.weight.val() * scale);
     m.head.fc2.bias = Some(Param::from_tensor(Tensor::from_data(
-        TensorData::new(vec![250.0f32], [1]),
+        TensorData::new(vec![bias as f32], [1]),
         &dev,
     )));
     m.valid()
