@@ -5,7 +5,8 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 use dronedar_core::crop::{crop_len, normalize_into};
-use dronedar_core::features::BoxFeatureSet;
+use dronedar_core::features::{BoxContext, BoxFeatureSet};
+use dronedar_core::geometry::{BoxPx, FrameSize};
 use rand::Rng;
 
 use super::error::{Error, Result};
@@ -55,7 +56,22 @@ pub trait SampleSource: Sync {
                 let mut scale = || 1.0 + jitter.size_sigma * normal(rng);
                 let w = (s.features[0] * scale()).max(1e-6);
                 let h = (s.features[1] * scale()).max(1e-6);
-                s.features.copy_from_slice(&[w, h, w * h, w / (h + 1e-6)]);
+                // Re-derive every feature with the core's own code (on a
+                // stand-in frame, since w and h are frame fractions), so
+                // jitter cannot drift from what the server computes.
+                let side = 10_000u32;
+                let ctx = BoxContext {
+                    frame: FrameSize::new(side, side)?,
+                    intrinsics: None,
+                };
+                let bx = BoxPx {
+                    x_min: 0.0,
+                    y_min: 0.0,
+                    width: w * side as f32,
+                    height: h * side as f32,
+                };
+                self.box_features()
+                    .compute_into(&bx, &ctx, &mut s.features)?;
             }
         }
         Ok(s)
