@@ -1,15 +1,20 @@
 //! # dronedar-trainer
 //!
-//! Datasets, the crop cache and baselines for training DroneDAR range
-//! models. The `dronedar-train` binary is a thin command-line layer over
-//! this library.
+//! Datasets, training, evaluation and ONNX export of DroneDAR range models.
+//! The `dronedar-train` binary is a thin command-line layer over this
+//! library.
 //!
 //! * [`dataset`]: the LRDDv3 layout reader (labels, metadata, drop counts,
 //!   statistics).
 //! * [`synth`]: a synthetic long-range drone generator writing that layout.
-//! * [`cache`]: the prepared, memory-mapped crop cache training reads.
+//! * [`prepare`] and [`cache`]: decode frames once into the memory-mapped
+//!   crop cache training reads.
 //! * [`pinhole`]: the geometric baseline every learned model must beat.
 //! * [`metrics`]: MAE/RMSE per range regime.
+//! * [`model`]: ResNet-18/34/50 DroneDAR (gated or not) and DroneRanger in burn.
+//! * [`train`]: the training loop, checkpoints, resume, benchmarks.
+//! * [`eval`]: evaluation tables and per-sample predictions.
+//! * [`export`]: the eval graph as ONNX through `dronedar-core`'s writer.
 //!
 //! All crops and box features come from `dronedar-core`, the code the
 //! server runs, so there is no train/serve skew to debug.
@@ -18,9 +23,13 @@ pub mod cache;
 pub mod contact_sheet;
 pub mod dataset;
 mod error;
+pub mod eval;
+pub mod export;
 pub mod metrics;
+pub mod model;
 pub mod pinhole;
 pub mod prepare;
 pub mod synth;
+pub mod train;
 
 pub use error::{Error, Result};
