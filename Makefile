@@ -7,7 +7,7 @@
 ORT_LIB := .cache/onnxruntime/1.31.1/cpu/libonnxruntime.so.1.31.1
 export ORT_DYLIB_PATH := $(abspath $(ORT_LIB))
 
-.PHONY: run test setup lint
+.PHONY: run test setup lint check-onnx
 
 setup: $(ORT_LIB)
 
@@ -23,3 +23,8 @@ test: setup
 lint:
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets -- -D warnings
+
+# The exported graphs pass Python's onnx.checker (full_check); installs onnx
+# from PyPI into .cache/venv-onnx (scripts/check-onnx.sh).
+check-onnx: setup
+	cargo test -p dronedar-trainer --test parity -- --ignored

@@ -54,6 +54,11 @@ pub enum Error {
     /// A command-line value outside what the command can do.
     #[error("invalid argument: {0}")]
     Argument(String),
+
+    /// Training, evaluation or export failed (their own error type, kept
+    /// separate while the two halves of the crate are unified).
+    #[error(transparent)]
+    Train(#[from] crate::train::error::Error),
 }
 
 /// Result with the trainer's error.

@@ -37,6 +37,166 @@ enum Command {
     Prepare(PrepareArgs),
     /// The pinhole baseline (f_px × mean span / box width) per range regime.
     Pinhole(PinholeArgs),
+    /// Train a model on a prepared crop cache, then evaluate it on the test split.
+    Train(TrainArgs),
+    /// Export a finished run's best checkpoint as ONNX for the server.
+    Export(ExportArgs),
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// A cache written by `prepare` (DIR/crops_<size>.ddc).
+    #[arg(long)]
+    cache: PathBuf,
+    /// Run directory (created); with --resume, an existing run.
+    #[arg(long)]
+    run: PathBuf,
+    /// TOML training config; flags below override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Continue the run in --run from its last epoch.
+    #[arg(long)]
+    resume: bool,
+    /// resnet18, resnet34, resnet50 or ranger.
+    #[arg(long)]
+    arch: Option<String>,
+    #[arg(long)]
+    epochs: Option<usize>,
+    #[arg(long)]
+    batch_size: Option<usize>,
+    #[arg(long)]
+    lr: Option<f64>,
+    /// huber or mse.
+    #[arg(long)]
+    loss: Option<String>,
+    /// The paper's ungated ablation.
+    #[arg(long)]
+    no_gate: bool,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// torchvision-named safetensors backbone weights.
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Hide the progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+struct ExportArgs {
+    /// A finished run directory.
+    #[arg(long)]
+    run: PathBuf,
+    /// Output ONNX file.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value = "dronedar")]
+    name: String,
+    #[arg(long, default_value = "0.1.0")]
+    version: String,
+    /// Dataset description stored in the model's training summary.
+    #[arg(long, default_value = "synthetic")]
+    dataset: String,
+}
+
+fn train_config(a: &TrainArgs, cache_size: u32) -> Result<dronedar_trainer::train::TrainConfig> {
+    use dronedar_trainer::model::Arch;
+    use dronedar_trainer::train::{Loss, TrainConfig};
+    let mut c = match &a.config {
+        Some(p) => TrainConfig::load(p)?,
+        None => TrainConfig::default(),
+    };
+    c.input_size = cache_size;
+    if let Some(arch) = &a.arch {
+        c.arch = match arch.as_str() {
+            "resnet18" => Arch::Resnet18,
+            "resnet34" => Arch::Resnet34,
+            "resnet50" => Arch::Resnet50,
+            "ranger" => Arch::Ranger,
+            other => {
+                return Err(Error::Argument(format!(
+                    "--arch {other:?}: expected resnet18, resnet34, resnet50 or ranger"
+                )));
+            }
+        };
+    }
+    if let Some(l) = &a.loss {
+        c.loss = match l.as_str() {
+            "huber" => Loss::Huber,
+            "mse" => Loss::Mse,
+            other => {
+                return Err(Error::Argument(format!(
+                    "--loss {other:?}: expected huber or mse"
+                )));
+            }
+        };
+    }
+    if a.no_gate {
+        c.gate = false;
+    }
+    if let Some(v) = a.epochs {
+        c.epochs = v;
+    }
+    if let Some(v) = a.batch_size {
+        c.batch_size = v;
+    }
+    if let Some(v) = a.lr {
+        c.lr = v;
+    }
+    if let Some(v) = a.seed {
+        c.seed = v;
+    }
+    if a.init.is_some() {
+        c.init.clone_from(&a.init);
+    }
+    if a.quiet {
+        c.progress = false;
+    }
+    Ok(c)
+}
+
+fn train(a: &TrainArgs) -> Result<()> {
+    use dronedar_trainer::cache::CropCache;
+    use dronedar_trainer::train::{CacheSource, Subset};
+    let cache = CropCache::open(&a.cache)?;
+    let all = CacheSource { cache: &cache };
+    let split = |s: Split| Subset {
+        source: &all,
+        indices: cache.indices(s),
+    };
+    let (tr, va, te) = (split(Split::Train), split(Split::Val), split(Split::Test));
+    println!(
+        "cache {}: {} train, {} val, {} test samples at {}²",
+        a.cache.display(),
+        tr.indices.len(),
+        va.indices.len(),
+        te.indices.len(),
+        cache.input_size()
+    );
+    let summary = if a.resume {
+        dronedar_trainer::train::resume(&a.run, &tr, &va)?
+    } else {
+        let config = train_config(a, cache.input_size())?;
+        dronedar_trainer::train::run(&config, &tr, &va, &a.run)?
+    };
+    println!(
+        "best epoch {:?}: validation MAE {:?} ft, RMSE {:?} ft",
+        summary.best_epoch, summary.best_val_mae, summary.best_val_rmse
+    );
+    let config = dronedar_trainer::train::TrainConfig::load(&a.run.join("config.toml"))?;
+    let spec = config.model_spec(cache.feature_dim());
+    let model = dronedar_trainer::train::checkpoint::load_weights(
+        spec,
+        &a.run.join("best.safetensors"),
+        &dronedar_trainer::model::device(),
+    )?;
+    let rows =
+        dronedar_trainer::eval::evaluate(&model, &te, config.batch_size, &a.run.join("test"))?;
+    println!(
+        "{}",
+        dronedar_trainer::eval::markdown(&[(spec.architecture(), rows)])
+    );
+    Ok(())
 }
 
 #[derive(Args)]
@@ -253,6 +413,20 @@ fn run(cli: Cli) -> Result<()> {
                 a.sizes,
                 report.seconds,
                 report.frames_per_second()
+            );
+        }
+        Command::Train(a) => train(&a)?,
+        Command::Export(a) => {
+            let c = dronedar_trainer::export::export_run(
+                &a.run, &a.name, &a.version, &a.dataset, None, &a.out,
+            )?;
+            println!(
+                "wrote {} ({} {}, {}², {})",
+                a.out.display(),
+                c.name,
+                c.version,
+                c.input_size,
+                c.architecture
             );
         }
         Command::Pinhole(a) => {

@@ -104,3 +104,92 @@ fn bad_arguments_fail_with_a_message() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no train/, val/ or test/"));
 }
+
+#[test]
+fn train_evaluate_and_export_from_a_prepared_cache() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    let prep = dir.path().join("prep");
+    let runs = dir.path().join("run");
+    let onnx = dir.path().join("model.onnx");
+    let (r, p) = (root.to_str().unwrap(), prep.to_str().unwrap());
+    run(&[
+        "synth",
+        "--out",
+        r,
+        "--seed",
+        "9",
+        "--flights",
+        "3",
+        "--frames-per-flight",
+        "3",
+        "--width",
+        "256",
+        "--height",
+        "192",
+        "--nan-rate",
+        "0",
+    ]);
+    run(&["prepare", r, "--out", p, "--size", "64"]);
+    let cache = prep.join("crops_64.ddc");
+    let out = run(&[
+        "train",
+        "--cache",
+        cache.to_str().unwrap(),
+        "--run",
+        runs.to_str().unwrap(),
+        "--arch",
+        "resnet18",
+        "--epochs",
+        "1",
+        "--batch-size",
+        "4",
+        "--quiet",
+    ]);
+    assert!(
+        out.contains("3 train, 3 val, 3 test samples at 64²"),
+        "{out}"
+    );
+    assert!(out.contains("| dronedar-resnet18 |"), "{out}");
+    assert!(runs.join("best.safetensors").is_file());
+    assert!(runs.join("test").join("predictions.csv").is_file() || runs.join("test").is_dir());
+
+    let out = run(&[
+        "export",
+        "--run",
+        runs.to_str().unwrap(),
+        "--out",
+        onnx.to_str().unwrap(),
+        "--name",
+        "cli-test",
+        "--version",
+        "9.9.9",
+    ]);
+    assert!(out.contains("dronedar-resnet18"), "{out}");
+    let bytes = std::fs::read(&onnx).unwrap();
+    let (contract, _) = dronedar_core::onnx::inspect(&bytes)
+        .unwrap()
+        .contract()
+        .unwrap();
+    assert_eq!(
+        (contract.name.as_str(), contract.version.as_str()),
+        ("cli-test", "9.9.9")
+    );
+    assert_eq!(contract.input_size, 64);
+    assert!(contract.training.unwrap().contains("synthetic"));
+
+    // A second run into the same directory is refused with a message.
+    let again = Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
+        .args([
+            "train",
+            "--cache",
+            cache.to_str().unwrap(),
+            "--run",
+            runs.to_str().unwrap(),
+            "--quiet",
+        ])
+        .output()
+        .unwrap();
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already holds a run"));
+}

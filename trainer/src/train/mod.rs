@@ -2,6 +2,7 @@
 //! speed bench. The entry points are [`fit::run`] and [`fit::resume`].
 
 pub mod bench;
+pub mod cached;
 pub mod checkpoint;
 pub mod config;
 pub mod data;
@@ -9,6 +10,7 @@ pub mod error;
 pub mod fit;
 pub mod predict;
 
+pub use cached::CacheSource;
 pub use config::{Loss, TrainConfig};
 pub use data::{BoxJitter, Sample, SampleSource, Subset, VecSource};
 pub use fit::{EpochMetrics, RunSummary, resume, run};

@@ -1,0 +1,40 @@
+//! The prepared crop cache as a training source: the bridge between the
+//! dataset side (`crate::cache`) and the training loop.
+
+use dronedar_core::features::BoxFeatureSet;
+
+use super::data::{Sample, SampleSource};
+use super::error::{Error, Result};
+use crate::cache::CropCache;
+
+/// Every sample of a cache; split it with [`super::data::Subset`] and
+/// [`CropCache::indices`].
+pub struct CacheSource<'a> {
+    pub cache: &'a CropCache,
+}
+
+impl SampleSource for CacheSource<'_> {
+    fn len(&self) -> usize {
+        self.cache.len()
+    }
+    fn input_size(&self) -> u32 {
+        self.cache.input_size()
+    }
+    fn box_features(&self) -> BoxFeatureSet {
+        self.cache.feature_set()
+    }
+    fn get(&self, index: usize) -> Result<Sample> {
+        if index >= self.cache.len() {
+            return Err(Error::Data(format!(
+                "sample {index} of a {}-sample cache",
+                self.cache.len()
+            )));
+        }
+        let s = self.cache.get(index);
+        Ok(Sample {
+            crop: s.crop_u8.to_vec(),
+            features: s.features.to_vec(),
+            range_ft: s.range_ft,
+        })
+    }
+}
