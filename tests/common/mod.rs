@@ -113,12 +113,21 @@ impl TestServer {
         format!("http://{}", self.addr)
     }
 
+    /// A connected channel. Connecting is retried briefly, as gRPC clients
+    /// do: on this shared 2-core machine a loopback connect to a listening
+    /// test server was occasionally reset (cause not found; the server kept
+    /// serving and the next connect succeeded).
     pub async fn channel(&self) -> Channel {
-        Channel::from_shared(self.url())
-            .unwrap()
-            .connect()
-            .await
-            .unwrap()
+        let endpoint = Channel::from_shared(self.url()).unwrap();
+        let mut last = None;
+        for _ in 0..20 {
+            match endpoint.connect().await {
+                Ok(c) => return c,
+                Err(e) => last = Some(e),
+            }
+            tokio::time::sleep(Duration::from_millis(25)).await;
+        }
+        panic!("cannot connect to {}: {last:?}", self.url());
     }
 
     pub async fn client(&self) -> RangingClient<Channel> {
