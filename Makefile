@@ -24,7 +24,7 @@ lint:
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets -- -D warnings
 
-# The exported graphs pass Python's onnx.checker (full_check); installs onnx
-# from PyPI into .cache/venv-onnx (scripts/check-onnx.sh).
-check-onnx: setup
-	cargo test -p dronedar-trainer --test parity -- --ignored
+# Python's onnx.checker (full_check) on the shipped model; installs onnx from
+# PyPI into .cache/venv-onnx. `make test` also checks freshly exported graphs.
+check-onnx:
+	bash scripts/check-onnx.sh models/*.onnx

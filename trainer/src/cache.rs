@@ -151,6 +151,23 @@ pub struct CropCache {
     splits: Vec<Split>,
 }
 
+/// The first of `dirs` that holds the cache for crop side `size`.
+pub fn find_in(dirs: &[PathBuf], size: u32) -> Result<PathBuf> {
+    let name = crate::prepare::cache_file_name(size);
+    dirs.iter()
+        .map(|d| d.join(&name))
+        .find(|p| p.is_file())
+        .ok_or_else(|| {
+            Error::Argument(format!(
+                "no {name} in {}; run `dronedar-train prepare --size {size}` first",
+                dirs.iter()
+                    .map(|d| d.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        })
+}
+
 impl CropCache {
     /// Maps and checks a cache file; every section must lie inside it.
     pub fn open(path: &Path) -> Result<Self> {

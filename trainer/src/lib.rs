@@ -13,12 +13,15 @@
 //! * [`metrics`]: MAE/RMSE per range regime.
 //! * [`model`]: ResNet-18/34/50 DroneDAR (gated or not) and DroneRanger in burn.
 //! * [`train`]: the training loop, checkpoints, resume, benchmarks.
-//! * [`eval`]: evaluation tables and per-sample predictions.
+//! * [`eval`]: evaluation tables, per-sample predictions, side-by-side
+//!   comparison with an error-by-range plot.
+//! * [`ablate`]: the backbone × loss × size × gate grid in one table.
 //! * [`export`]: the eval graph as ONNX through `dronedar-core`'s writer.
 //!
 //! All crops and box features come from `dronedar-core`, the code the
 //! server runs, so there is no train/serve skew to debug.
 
+pub mod ablate;
 pub mod cache;
 pub mod contact_sheet;
 pub mod dataset;

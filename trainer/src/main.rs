@@ -41,6 +41,12 @@ enum Command {
     Train(TrainArgs),
     /// Export a finished run's best checkpoint as ONNX for the server.
     Export(ExportArgs),
+    /// Evaluate runs and the pinhole baseline side by side on one split:
+    /// table, CSV, error-by-range plot.
+    Compare(CompareArgs),
+    /// Train and test every cell of a backbone × loss × size × gate grid
+    /// and write one combined table (resumable: finished cells are reused).
+    Ablate(AblateArgs),
 }
 
 #[derive(Args)]
@@ -101,7 +107,7 @@ struct ExportArgs {
 
 fn train_config(a: &TrainArgs, cache_size: u32) -> Result<dronedar_trainer::train::TrainConfig> {
     use dronedar_trainer::model::Arch;
-    use dronedar_trainer::train::{Loss, TrainConfig};
+    use dronedar_trainer::train::TrainConfig;
     let mut c = match &a.config {
         Some(p) => TrainConfig::load(p)?,
         None => TrainConfig::default(),
@@ -121,15 +127,7 @@ fn train_config(a: &TrainArgs, cache_size: u32) -> Result<dronedar_trainer::trai
         };
     }
     if let Some(l) = &a.loss {
-        c.loss = match l.as_str() {
-            "huber" => Loss::Huber,
-            "mse" => Loss::Mse,
-            other => {
-                return Err(Error::Argument(format!(
-                    "--loss {other:?}: expected huber or mse"
-                )));
-            }
-        };
+        c.loss = parse_loss(l)?;
     }
     if a.no_gate {
         c.gate = false;
@@ -192,10 +190,222 @@ fn train(a: &TrainArgs) -> Result<()> {
     )?;
     let rows =
         dronedar_trainer::eval::evaluate(&model, &te, config.batch_size, &a.run.join("test"))?;
-    println!(
-        "{}",
-        dronedar_trainer::eval::markdown(&[(spec.architecture(), rows)])
-    );
+    println!("{}", metrics::markdown(&[(spec.architecture(), rows)]));
+    Ok(())
+}
+
+#[derive(Args)]
+struct AblateArgs {
+    /// Directories holding the `prepare` caches for the grid's sizes.
+    #[arg(long = "caches", required = true)]
+    caches: Vec<PathBuf>,
+    /// Output directory: one run directory per cell plus ablation.md/.csv.
+    #[arg(long)]
+    out: PathBuf,
+    /// Backbones (resnet18, resnet34, resnet50, ranger), comma-separated.
+    #[arg(long, default_value = "resnet18", value_delimiter = ',')]
+    arch: Vec<String>,
+    /// Losses (huber, mse), comma-separated.
+    #[arg(long, default_value = "huber", value_delimiter = ',')]
+    loss: Vec<String>,
+    /// Input sizes, comma-separated.
+    #[arg(long, default_value = "220", value_delimiter = ',')]
+    size: Vec<u32>,
+    /// Gate settings (gate, nogate), comma-separated.
+    #[arg(long, default_value = "gate,nogate", value_delimiter = ',')]
+    gate: Vec<String>,
+    /// TOML training config for everything the grid does not vary.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    epochs: Option<usize>,
+    #[arg(long)]
+    batch_size: Option<usize>,
+    #[arg(long)]
+    lr: Option<f64>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Hide the progress bars.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn parse_loss(l: &str) -> Result<dronedar_trainer::train::Loss> {
+    use dronedar_trainer::train::Loss;
+    match l {
+        "huber" => Ok(Loss::Huber),
+        "mse" => Ok(Loss::Mse),
+        other => Err(Error::Argument(format!(
+            "--loss {other:?}: expected huber or mse"
+        ))),
+    }
+}
+
+fn ablate(a: &AblateArgs) -> Result<()> {
+    use dronedar_trainer::ablate::{self, Grid};
+    use dronedar_trainer::model::Arch;
+    let mut base = match &a.config {
+        Some(p) => dronedar_trainer::train::TrainConfig::load(p)?,
+        None => dronedar_trainer::train::TrainConfig::default(),
+    };
+    if let Some(v) = a.epochs {
+        base.epochs = v;
+    }
+    if let Some(v) = a.batch_size {
+        base.batch_size = v;
+    }
+    if let Some(v) = a.lr {
+        base.lr = v;
+    }
+    if let Some(v) = a.seed {
+        base.seed = v;
+    }
+    if a.quiet {
+        base.progress = false;
+    }
+    let grid = Grid {
+        archs: a
+            .arch
+            .iter()
+            .map(|n| Arch::from_name(n).map_err(Error::from))
+            .collect::<Result<_>>()?,
+        losses: a
+            .loss
+            .iter()
+            .map(|l| parse_loss(l))
+            .collect::<Result<_>>()?,
+        sizes: a.size.clone(),
+        gates: a
+            .gate
+            .iter()
+            .map(|g| match g.as_str() {
+                "gate" => Ok(true),
+                "nogate" => Ok(false),
+                other => Err(Error::Argument(format!(
+                    "--gate {other:?}: expected gate or nogate"
+                ))),
+            })
+            .collect::<Result<_>>()?,
+    };
+    let rows = ablate::run(&base, &grid, &a.caches, &a.out)?;
+    println!("{}", metrics::markdown(&rows));
+    println!("wrote {}", a.out.join("ablation.md").display());
+    Ok(())
+}
+
+#[derive(Args)]
+struct CompareArgs {
+    /// A finished run directory, optionally labelled: `[LABEL=]DIR`; repeat.
+    #[arg(long = "run")]
+    runs: Vec<String>,
+    /// Directory holding the `prepare` caches (`crops_<size>.ddc`); repeat
+    /// when runs of different input sizes live in different ones.
+    #[arg(long = "caches", required = true)]
+    caches: Vec<PathBuf>,
+    /// Also evaluate the pinhole baseline on this dataset root.
+    #[arg(long)]
+    pinhole: Option<PathBuf>,
+    /// train, val or test.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Width of the range bins in the error-by-range plot.
+    #[arg(long, default_value_t = 50.0)]
+    bin_ft: f32,
+    /// TrueType font for the plot (default: DejaVu Sans from the system).
+    #[arg(long)]
+    font: Option<PathBuf>,
+    /// Title of the table and plot.
+    #[arg(long, default_value = "Model comparison")]
+    title: String,
+    /// Output directory (results.md/.csv, error-by-range.png/.csv, predictions).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn compare(a: &CompareArgs) -> Result<()> {
+    use dronedar_trainer::cache::CropCache;
+    use dronedar_trainer::eval::{self, Predictions};
+    use dronedar_trainer::train::{CacheSource, Subset, TrainConfig, checkpoint};
+    let split = Split::from_name(&a.split).ok_or_else(|| {
+        Error::Argument(format!(
+            "--split {:?}: expected train, val or test",
+            a.split
+        ))
+    })?;
+    if a.runs.is_empty() && a.pinhole.is_none() {
+        return Err(Error::Argument(
+            "give at least one --run or --pinhole".into(),
+        ));
+    }
+    let font = eval::find_font(a.font.as_deref())?;
+    let mut models = Vec::new();
+    if let Some(root) = &a.pinhole {
+        let ds = dataset::read_dataset(root, &ReadOptions::default())?;
+        let train = ds
+            .split(Split::Train)
+            .map(|s| &s.samples[..])
+            .unwrap_or_default();
+        let span = Pinhole::mean_span_of(train).ok_or_else(|| {
+            Error::Argument(format!(
+                "{}: no span_m in the train metadata",
+                root.display()
+            ))
+        })?;
+        let data = ds.split(split).ok_or_else(|| {
+            Error::Argument(format!("{}: no {} split", root.display(), split.name()))
+        })?;
+        let model = Pinhole {
+            mean_span_m: span,
+            focal_px: None,
+        };
+        models.push(Predictions {
+            label: "pinhole".into(),
+            truth_ft: data.samples.iter().map(|s| s.range_ft).collect(),
+            pred_ft: data
+                .samples
+                .iter()
+                .map(|s| model.predict_ft(s))
+                .collect::<Result<_>>()?,
+        });
+    }
+    for r in &a.runs {
+        let (label, dir) = match r.split_once('=') {
+            Some((l, d)) => (Some(l.to_owned()), PathBuf::from(d)),
+            None => (None, PathBuf::from(r)),
+        };
+        let config = TrainConfig::load(&dir.join("config.toml"))?;
+        let cache_path = dronedar_trainer::cache::find_in(&a.caches, config.input_size)?;
+        let cache = CropCache::open(&cache_path)?;
+        let all = CacheSource { cache: &cache };
+        let part = Subset {
+            source: &all,
+            indices: cache.indices(split),
+        };
+        let spec = config.model_spec(cache.feature_dim());
+        let model = checkpoint::load_weights(
+            spec,
+            &dir.join("best.safetensors"),
+            &dronedar_trainer::model::device(),
+        )?;
+        let label = label.unwrap_or_else(|| spec.architecture());
+        println!(
+            "{label}: {} {} samples from {}",
+            part.indices.len(),
+            split.name(),
+            cache_path.display()
+        );
+        models.push(eval::predict_split(
+            &label,
+            &model,
+            &part,
+            config.batch_size,
+        )?);
+    }
+    let report = eval::write_report(&a.title, &models, a.bin_ft, &font, &a.out)?;
+    println!("{}", report.markdown);
+    for f in &report.files {
+        println!("wrote {}", f.display());
+    }
     Ok(())
 }
 
@@ -416,6 +626,8 @@ fn run(cli: Cli) -> Result<()> {
             );
         }
         Command::Train(a) => train(&a)?,
+        Command::Compare(a) => compare(&a)?,
+        Command::Ablate(a) => ablate(&a)?,
         Command::Export(a) => {
             let c = dronedar_trainer::export::export_run(
                 &a.run, &a.name, &a.version, &a.dataset, None, &a.out,
@@ -463,7 +675,7 @@ fn run(cli: Cli) -> Result<()> {
                 "Pinhole baseline, mean span {span:.4} m, {}",
                 a.read.root.display()
             );
-            print!("{}", metrics::render_table(&title, &rows));
+            print!("{title}\n\n{}", metrics::markdown(&rows));
         }
         Command::Data(DataCommand::ContactSheet {
             read,

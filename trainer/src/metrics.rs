@@ -87,23 +87,90 @@ pub fn evaluate(truth_ft: &[f32], pred_ft: &[f32]) -> Result<Vec<RegimeMetrics>>
         .collect())
 }
 
-/// A Markdown table with one column per regime.
-pub fn render_table(title: &str, rows: &[(String, Vec<RegimeMetrics>)]) -> String {
-    let mut out = String::new();
-    let _ = writeln!(out, "{title}");
-    let names: Vec<&str> = REGIMES.iter().map(|r| r.name).collect();
-    let _ = writeln!(out, "| model | metric | {} |", names.join(" | "));
-    let _ = writeln!(out, "|---|---|{}", "---|".repeat(names.len()));
-    let cell = |v: Option<f64>| v.map_or("–".to_owned(), |x| format!("{x:.2}"));
-    for (model, m) in rows {
-        let mae: Vec<String> = m.iter().map(|r| cell(r.mae_ft)).collect();
-        let rmse: Vec<String> = m.iter().map(|r| cell(r.rmse_ft)).collect();
-        let n: Vec<String> = m.iter().map(|r| r.count.to_string()).collect();
-        let _ = writeln!(out, "| {model} | MAE ft | {} |", mae.join(" | "));
-        let _ = writeln!(out, "| {model} | RMSE ft | {} |", rmse.join(" | "));
-        let _ = writeln!(out, "| {model} | n | {} |", n.join(" | "));
+/// Errors over true ranges in `[lo_ft, hi_ft)`, for error-vs-range plots.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BinMetrics {
+    pub lo_ft: f32,
+    pub hi_ft: f32,
+    pub count: usize,
+    pub mae_ft: f64,
+    pub rmse_ft: f64,
+}
+
+/// MAE and RMSE in bins of `bin_ft` by true range, from 0 up to the largest
+/// truth; empty bins are left out (a line over them would be invented).
+pub fn by_range_bin(truth_ft: &[f32], pred_ft: &[f32], bin_ft: f32) -> Result<Vec<BinMetrics>> {
+    if !(bin_ft.is_finite() && bin_ft > 0.0) {
+        return Err(Error::Argument(format!(
+            "bin width must be a positive number of feet, not {bin_ft}"
+        )));
     }
-    out
+    // Validates lengths and finiteness the same way as the regimes.
+    evaluate(truth_ft, pred_ft)?;
+    let mut sums: std::collections::BTreeMap<u32, (usize, f64, f64)> = Default::default();
+    for (&t, &p) in truth_ft.iter().zip(pred_ft) {
+        // Truths are finite (checked by the reader); `as` saturates anyway.
+        let bin = (t.max(0.0) / bin_ft) as u32;
+        let e = f64::from(p) - f64::from(t);
+        let s = sums.entry(bin).or_default();
+        s.0 += 1;
+        s.1 += e.abs();
+        s.2 += e * e;
+    }
+    Ok(sums
+        .into_iter()
+        .map(|(bin, (n, abs, sq))| BinMetrics {
+            lo_ft: bin as f32 * bin_ft,
+            hi_ft: (bin + 1) as f32 * bin_ft,
+            count: n,
+            mae_ft: abs / n as f64,
+            rmse_ft: (sq / n as f64).sqrt(),
+        })
+        .collect())
+}
+
+fn cell(v: Option<f64>) -> String {
+    v.map_or_else(|| "–".to_owned(), |x| format!("{x:.2}"))
+}
+
+/// The paper's table shape: one row per model, MAE and RMSE (ft) per regime,
+/// then the sample count per regime.
+pub fn markdown(rows: &[(String, Vec<RegimeMetrics>)]) -> String {
+    let mut s = String::from("| Model |");
+    for r in REGIMES {
+        let _ = write!(s, " {} MAE | {} RMSE |", r.name, r.name);
+    }
+    s.push_str(" n |\n|---|");
+    s.push_str(&"---:|".repeat(2 * REGIMES.len() + 1));
+    s.push('\n');
+    for (model, regs) in rows {
+        let _ = write!(s, "| {model} |");
+        for r in regs {
+            let _ = write!(s, " {} | {} |", cell(r.mae_ft), cell(r.rmse_ft));
+        }
+        let n: Vec<String> = regs.iter().map(|r| r.count.to_string()).collect();
+        let _ = writeln!(s, " {} |", n.join("/"));
+    }
+    s
+}
+
+/// The same figures as CSV: `model,regime,count,mae_ft,rmse_ft`.
+pub fn csv(rows: &[(String, Vec<RegimeMetrics>)]) -> String {
+    let mut s = String::from("model,regime,count,mae_ft,rmse_ft\n");
+    let f = |v: Option<f64>| v.map_or_else(String::new, |v| format!("{v:.4}"));
+    for (model, regs) in rows {
+        for r in regs {
+            let _ = writeln!(
+                s,
+                "{model},{},{},{},{}",
+                r.regime,
+                r.count,
+                f(r.mae_ft),
+                f(r.rmse_ft)
+            );
+        }
+    }
+    s
 }
 
 #[cfg(test)]
@@ -137,17 +204,38 @@ mod tests {
         assert_eq!(m[1].mae_ft, Some(10.0));
         assert_eq!((m[2].count, m[2].mae_ft, m[2].rmse_ft), (0, None, None));
         assert_eq!((m[3].count, m[3].mae_ft), (0, None));
-        let table = render_table("t", &[("x".into(), m)]);
+        let table = markdown(&[("x".into(), m.clone())]);
         assert!(
-            table.contains("| x | MAE ft | 15.00 | 10.00 | – | – |"),
+            table.starts_with("| Model | Full MAE | Full RMSE | 0-300 MAE"),
             "{table}"
         );
+        assert!(
+            table.contains("| x | 15.00 | 15.81 | 10.00 | 10.00 | – | – | – | – | 2/1/0/0 |"),
+            "{table}"
+        );
+        let c = csv(&[("x".into(), m)]);
+        assert!(c.contains("x,0-100,0,,\n"), "{c}");
+        assert!(c.contains("x,0-300,1,10.0000,10.0000\n"), "{c}");
         assert!(
             evaluate(&[], &[])
                 .unwrap()
                 .iter()
                 .all(|r| r.count == 0 && r.mae_ft.is_none())
         );
+    }
+
+    #[test]
+    fn range_bins_by_hand() {
+        // Bins of 100 ft: [0,100) holds 50 (+10) and 99 (−1); [200,300)
+        // holds 250 (+30); [100,200) is empty and left out.
+        let b = by_range_bin(&[50.0, 99.0, 250.0], &[60.0, 98.0, 280.0], 100.0).unwrap();
+        assert_eq!(b.len(), 2);
+        assert_eq!((b[0].lo_ft, b[0].hi_ft, b[0].count), (0.0, 100.0, 2));
+        assert!((b[0].mae_ft - 5.5).abs() < 1e-9);
+        assert!((b[0].rmse_ft - 50.5f64.sqrt()).abs() < 1e-9);
+        assert_eq!((b[1].lo_ft, b[1].count, b[1].mae_ft), (200.0, 1, 30.0));
+        assert!(by_range_bin(&[1.0], &[1.0], 0.0).is_err());
+        assert!(by_range_bin(&[1.0], &[f32::NAN], 10.0).is_err());
     }
 
     #[test]

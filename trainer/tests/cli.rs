@@ -178,6 +178,91 @@ fn train_evaluate_and_export_from_a_prepared_cache() {
     assert_eq!(contract.input_size, 64);
     assert!(contract.training.unwrap().contains("synthetic"));
 
+    // Side by side with the pinhole baseline: table, CSV, plot, predictions.
+    let cmp = dir.path().join("compare");
+    let out = run(&[
+        "compare",
+        "--caches",
+        p,
+        "--run",
+        &format!("r18={}", runs.display()),
+        "--pinhole",
+        r,
+        "--bin-ft",
+        "100",
+        "--out",
+        cmp.to_str().unwrap(),
+    ]);
+    assert!(
+        out.contains("| pinhole |") && out.contains("| r18 |"),
+        "{out}"
+    );
+    for f in [
+        "results.md",
+        "results.csv",
+        "error-by-range.csv",
+        "error-by-range.png",
+        "predictions-r18.csv",
+        "predictions-pinhole.csv",
+    ] {
+        assert!(cmp.join(f).is_file(), "{f} missing: {out}");
+    }
+    let preds = std::fs::read_to_string(cmp.join("predictions-r18.csv")).unwrap();
+    assert_eq!(preds.lines().count(), 1 + 3, "{preds}");
+
+    // A two-cell ablation (gate × no gate) on the same cache.
+    let abl = dir.path().join("ablate");
+    let out = run(&[
+        "ablate",
+        "--caches",
+        p,
+        "--out",
+        abl.to_str().unwrap(),
+        "--arch",
+        "ranger",
+        "--size",
+        "64",
+        "--gate",
+        "gate,nogate",
+        "--epochs",
+        "1",
+        "--batch-size",
+        "4",
+        "--quiet",
+    ]);
+    assert!(out.contains("| ranger-huber-64-gate |"), "{out}");
+    assert!(out.contains("| ranger-huber-64-nogate |"), "{out}");
+    let table = std::fs::read_to_string(abl.join("ablation.md")).unwrap();
+    assert_eq!(table.lines().count(), 2 + 2, "{table}");
+    // Re-running reuses the finished cells instead of training again.
+    let weights = abl.join("ranger-huber-64-gate").join("best.safetensors");
+    let written = std::fs::metadata(&weights).unwrap().modified().unwrap();
+    let again = run(&[
+        "ablate",
+        "--caches",
+        p,
+        "--out",
+        abl.to_str().unwrap(),
+        "--arch",
+        "ranger",
+        "--size",
+        "64",
+        "--epochs",
+        "1",
+        "--batch-size",
+        "4",
+        "--quiet",
+    ]);
+    assert_eq!(
+        std::fs::read_to_string(abl.join("ablation.md")).unwrap(),
+        table,
+        "{again}"
+    );
+    assert_eq!(
+        std::fs::metadata(&weights).unwrap().modified().unwrap(),
+        written
+    );
+
     // A second run into the same directory is refused with a message.
     let again = Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
         .args([

@@ -207,11 +207,12 @@ fn droneranger_at_a_non_square_friendly_size_matches() {
 }
 
 /// The reference checker (`onnx.checker.check_model(full_check=True)`) on
-/// the three exported architectures. Needs python3 and PyPI once (it
-/// installs onnx into .cache/venv-onnx), hence opt-in:
-/// `cargo test -p dronedar-trainer --test parity -- --ignored`.
+/// the exported architectures and on the shipped default model. Needs
+/// python3 and PyPI once (it installs onnx into .cache/venv-onnx), like the
+/// onnxruntime setup that `make test` already runs. It lives in the normal
+/// suite because a separate `cargo test -p` selects a different feature
+/// set and rebuilds burn (≈16 min on CI).
 #[test]
-#[ignore = "installs onnx from PyPI; run with --ignored (CI does)"]
 fn onnx_checker_accepts_the_exports() {
     let dir = tempfile::tempdir().unwrap();
     let mut paths = Vec::new();
@@ -238,6 +239,13 @@ fn onnx_checker_accepts_the_exports() {
         dronedar_trainer::export::write_onnx(&model, &contract, &path).unwrap();
         paths.push(path);
     }
+    paths.push(
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../models/dronedar-default.onnx"
+        )
+        .into(),
+    );
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/check-onnx.sh");
     let out = std::process::Command::new("bash")
         .arg(script)

@@ -1,117 +1,150 @@
-//! Evaluation the way the paper reports it: MAE and RMSE in feet over the
-//! full split and the 0–300, 0–200 and 0–100 ft regimes (by true range),
-//! as a Markdown table and CSV, plus a per-sample predictions CSV.
+//! Evaluation the way the paper reports it, and side-by-side comparison of
+//! several models (trained runs and the pinhole baseline) on one split:
+//! the regime table as Markdown and CSV, per-sample predictions, error by
+//! range bin as CSV and as a PNG plot. The figures themselves come from
+//! [`crate::metrics`], the one implementation every table uses.
+
+mod plot;
 
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use burn::module::Module;
 
+use crate::error::{Error, Result};
+use crate::metrics::{self, BinMetrics, RegimeMetrics};
 use crate::model::{RangeModel, device};
 use crate::train::data::SampleSource;
-use crate::train::error::{Error, Result};
-use crate::train::predict::{mae_rmse, predict, targets};
+use crate::train::predict::{predict, targets};
 
-/// The paper's regimes: name and upper bound of the true range (inclusive).
-pub const REGIMES: [(&str, Option<f32>); 4] = [
-    ("Full", None),
-    ("0-300 ft", Some(300.0)),
-    ("0-200 ft", Some(200.0)),
-    ("0-100 ft", Some(100.0)),
-];
+pub use plot::{find_font, plot_error_by_range};
 
-/// One regime's figures; `mae`/`rmse` are `None` when it has no samples.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct RegimeRow {
-    pub regime: &'static str,
-    pub samples: usize,
-    pub mae_ft: Option<f64>,
-    pub rmse_ft: Option<f64>,
+/// One model's predictions on a split, in sample order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Predictions {
+    pub label: String,
+    pub truth_ft: Vec<f32>,
+    pub pred_ft: Vec<f32>,
 }
 
-/// MAE/RMSE per regime of `pred` against `truth`.
-pub fn regimes(pred: &[f32], truth: &[f32]) -> Vec<RegimeRow> {
-    REGIMES
-        .iter()
-        .map(|&(regime, max)| {
-            let (p, t): (Vec<f32>, Vec<f32>) = pred
-                .iter()
-                .zip(truth)
-                .filter(|(_, t)| max.is_none_or(|m| **t <= m))
-                .map(|(&p, &t)| (p, t))
-                .unzip();
-            let m = mae_rmse(&p, &t);
-            RegimeRow {
-                regime,
-                samples: t.len(),
-                mae_ft: m.map(|m| m.0),
-                rmse_ft: m.map(|m| m.1),
-            }
-        })
-        .collect()
-}
-
-fn cell(v: Option<f64>) -> String {
-    v.map_or_else(|| "–".to_owned(), |v| format!("{v:.2}"))
-}
-
-/// A Markdown table with one row per model: `| Model | Full MAE | Full RMSE | … |`.
-pub fn markdown(rows: &[(String, Vec<RegimeRow>)]) -> String {
-    let mut s = String::from("| Model |");
-    for (name, _) in REGIMES {
-        let _ = write!(s, " {name} MAE | {name} RMSE |");
+impl Predictions {
+    pub fn regimes(&self) -> Result<Vec<RegimeMetrics>> {
+        metrics::evaluate(&self.truth_ft, &self.pred_ft)
     }
-    s.push_str("\n|---|");
-    s.push_str(&"---:|".repeat(2 * REGIMES.len()));
-    s.push('\n');
-    for (model, regs) in rows {
-        let _ = write!(s, "| {model} |");
-        for r in regs {
-            let _ = write!(s, " {} | {} |", cell(r.mae_ft), cell(r.rmse_ft));
+
+    pub fn bins(&self, bin_ft: f32) -> Result<Vec<BinMetrics>> {
+        metrics::by_range_bin(&self.truth_ft, &self.pred_ft, bin_ft)
+    }
+
+    /// `index,true_ft,pred_ft` lines.
+    pub fn csv(&self) -> String {
+        let mut s = String::from("index,true_ft,pred_ft\n");
+        for (i, (t, p)) in self.truth_ft.iter().zip(&self.pred_ft).enumerate() {
+            let _ = writeln!(s, "{i},{t},{p}");
         }
-        s.push('\n');
+        s
     }
-    s
 }
 
-/// The same figures as CSV: `model,regime,samples,mae_ft,rmse_ft`.
-pub fn csv(rows: &[(String, Vec<RegimeRow>)]) -> String {
-    let mut s = String::from("model,regime,samples,mae_ft,rmse_ft\n");
-    for (model, regs) in rows {
-        for r in regs {
-            let f = |v: Option<f64>| v.map_or_else(String::new, |v| format!("{v:.4}"));
-            let _ = writeln!(
-                s,
-                "{model},{},{},{},{}",
-                r.regime,
-                r.samples,
-                f(r.mae_ft),
-                f(r.rmse_ft)
-            );
-        }
-    }
-    s
+/// Runs `model` in eval mode over `split`.
+pub fn predict_split(
+    label: &str,
+    model: &RangeModel,
+    split: &dyn SampleSource,
+    batch_size: usize,
+) -> Result<Predictions> {
+    let eval = model.valid();
+    Ok(Predictions {
+        label: label.to_owned(),
+        pred_ft: predict(&eval, split, batch_size, &device())?,
+        truth_ft: targets(split)?,
+    })
 }
 
-/// Evaluates `model` on `split`, writing `predictions.csv` (index,
-/// true and predicted range) into `out_dir`; returns the regime rows.
+/// Evaluates `model` on `split`, writing `predictions.csv` into `out_dir`;
+/// returns the regime figures.
 pub fn evaluate(
     model: &RangeModel,
     split: &dyn SampleSource,
     batch_size: usize,
     out_dir: &Path,
-) -> Result<Vec<RegimeRow>> {
-    let eval = model.valid();
-    let pred = predict(&eval, split, batch_size, &device())?;
-    let truth = targets(split)?;
-    let mut s = String::from("index,true_ft,pred_ft\n");
-    for (i, (t, p)) in truth.iter().zip(&pred).enumerate() {
-        let _ = writeln!(s, "{i},{t},{p}");
+) -> Result<Vec<RegimeMetrics>> {
+    let p = predict_split("model", model, split, batch_size)?;
+    write(out_dir, "predictions.csv", &p.csv())?;
+    p.regimes()
+}
+
+/// What [`write_report`] wrote.
+#[derive(Debug, Clone)]
+pub struct Report {
+    pub markdown: String,
+    pub files: Vec<PathBuf>,
+}
+
+/// Writes the comparison of `models` into `out_dir`: `results.md` (title +
+/// regime table), `results.csv`, `error-by-range.csv`,
+/// `error-by-range.png` (drawn with `font`) and `predictions-<label>.csv`.
+pub fn write_report(
+    title: &str,
+    models: &[Predictions],
+    bin_ft: f32,
+    font: &Path,
+    out_dir: &Path,
+) -> Result<Report> {
+    if models.is_empty() {
+        return Err(Error::Argument("nothing to compare".into()));
     }
-    std::fs::create_dir_all(out_dir).map_err(Error::io(out_dir))?;
-    let path = out_dir.join("predictions.csv");
-    std::fs::write(&path, s).map_err(Error::io(path))?;
-    Ok(regimes(&pred, &truth))
+    let mut rows = Vec::with_capacity(models.len());
+    let mut bins = Vec::with_capacity(models.len());
+    for m in models {
+        rows.push((m.label.clone(), m.regimes()?));
+        bins.push((m.label.clone(), m.bins(bin_ft)?));
+    }
+    let markdown = format!("{title}\n\n{}", metrics::markdown(&rows));
+    let mut files = vec![
+        write(out_dir, "results.md", &markdown)?,
+        write(out_dir, "results.csv", &metrics::csv(&rows))?,
+    ];
+    let mut s = String::from("model,lo_ft,hi_ft,count,mae_ft,rmse_ft\n");
+    for (label, bs) in &bins {
+        for b in bs {
+            let _ = writeln!(
+                s,
+                "{label},{},{},{},{:.4},{:.4}",
+                b.lo_ft, b.hi_ft, b.count, b.mae_ft, b.rmse_ft
+            );
+        }
+    }
+    files.push(write(out_dir, "error-by-range.csv", &s)?);
+    let png = out_dir.join("error-by-range.png");
+    plot_error_by_range(title, &bins, font, &png)?;
+    files.push(png);
+    for m in models {
+        let name = format!("predictions-{}.csv", file_safe(&m.label));
+        files.push(write(out_dir, &name, &m.csv())?);
+    }
+    Ok(Report { markdown, files })
+}
+
+/// Labels become file names: keep letters, digits, `-` and `_`.
+fn file_safe(label: &str) -> String {
+    label
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+fn write(dir: &Path, name: &str, text: &str) -> Result<PathBuf> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let path = dir.join(name);
+    std::fs::write(&path, text).map_err(|e| Error::io(&path, e))?;
+    Ok(path)
 }
 
 #[cfg(test)]
@@ -119,34 +152,39 @@ mod tests {
     use super::*;
 
     #[test]
-    fn regimes_by_hand_including_an_empty_one() {
-        // Truths 150, 250, 400 with errors +10, −20, +40.
-        let truth = [150.0, 250.0, 400.0];
-        let pred = [160.0, 230.0, 440.0];
-        let rows = regimes(&pred, &truth);
-        let get = |i: usize| rows[i].clone();
-        assert_eq!(get(0).samples, 3);
-        assert!((get(0).mae_ft.unwrap() - 70.0 / 3.0).abs() < 1e-9);
-        assert!((get(0).rmse_ft.unwrap() - (2100.0f64 / 3.0).sqrt()).abs() < 1e-9);
-        assert_eq!(get(1).samples, 2);
-        assert!((get(1).mae_ft.unwrap() - 15.0).abs() < 1e-9);
-        assert!((get(1).rmse_ft.unwrap() - 250.0f64.sqrt()).abs() < 1e-9);
-        assert_eq!(get(2).samples, 1);
-        assert_eq!(get(2).mae_ft, Some(10.0));
-        assert_eq!(get(3).samples, 0);
-        assert_eq!(get(3).mae_ft, None);
-
-        let md = markdown(&[("DroneDAR".into(), rows.clone())]);
+    fn report_writes_table_bins_plot_and_predictions() {
+        let font = find_font(None).expect("a TrueType font (fonts-dejavu-core)");
+        let dir = tempfile::tempdir().unwrap();
+        let truth = vec![40.0, 90.0, 150.0, 260.0, 420.0];
+        let models = [
+            Predictions {
+                label: "pinhole".into(),
+                truth_ft: truth.clone(),
+                pred_ft: vec![50.0, 80.0, 170.0, 230.0, 480.0],
+            },
+            Predictions {
+                label: "dronedar resnet18".into(),
+                truth_ft: truth,
+                pred_ft: vec![42.0, 95.0, 140.0, 270.0, 400.0],
+            },
+        ];
+        let r = write_report("# t", &models, 100.0, &font, dir.path()).unwrap();
+        // pinhole: errors 10, 10, 20, 30, 60 → Full MAE 26.
+        assert!(r.markdown.contains("| pinhole | 26.00 |"), "{}", r.markdown);
+        assert!(r.markdown.contains("| 5/4/3/2 |"), "{}", r.markdown);
+        let bins = std::fs::read_to_string(dir.path().join("error-by-range.csv")).unwrap();
+        assert!(bins.contains("pinhole,0,100,2,10.0000,10.0000\n"), "{bins}");
         assert!(
-            md.starts_with("| Model | Full MAE | Full RMSE | 0-300 ft MAE"),
-            "{md}"
+            bins.contains("dronedar resnet18,400,500,1,20.0000,20.0000\n"),
+            "{bins}"
         );
+        let png = image::open(dir.path().join("error-by-range.png")).unwrap();
+        assert!(png.width() >= 800 && png.height() >= 400);
         assert!(
-            md.contains("| DroneDAR | 23.33 | 26.46 | 15.00 | 15.81 | 10.00 | 10.00 | – | – |"),
-            "{md}"
+            dir.path()
+                .join("predictions-dronedar_resnet18.csv")
+                .is_file()
         );
-        let c = csv(&[("DroneDAR".into(), rows)]);
-        assert!(c.contains("DroneDAR,0-100 ft,0,,\n"), "{c}");
-        assert!(c.contains("DroneDAR,0-200 ft,1,10.0000,10.0000\n"), "{c}");
+        assert!(write_report("# t", &[], 100.0, &font, dir.path()).is_err());
     }
 }

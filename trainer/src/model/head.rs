@@ -2,10 +2,10 @@
 //! on the image features, concatenation with the box features, and a
 //! two-layer MLP to the range in feet.
 
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
 use burn::tensor::activation::{relu, sigmoid};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 
 /// Hidden width of the MLP (paper).
 pub const HIDDEN: usize = 256;
@@ -29,6 +29,18 @@ impl Head {
             fc1: LinearConfig::new(features + box_features, HIDDEN).init(device),
             fc2: LinearConfig::new(HIDDEN, 1).init(device),
         }
+    }
+
+    /// Starts the output bias at `range_ft`. With Huber δ = 1 ft the
+    /// gradient on the output offset is at most 1, so from a zero bias Adam
+    /// spends hundreds of steps just climbing to the typical range; starting
+    /// at the training median lets the first epochs learn the shape instead.
+    pub fn with_output_bias(mut self, range_ft: f32, device: &Device) -> Self {
+        self.fc2.bias = Some(Param::from_tensor(Tensor::from_data(
+            TensorData::new(vec![range_ft], [1]),
+            device,
+        )));
+        self
     }
 
     /// `features` `[N, C]`, `bbox` `[N, F]` → range `[N, 1]`.

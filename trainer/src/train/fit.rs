@@ -158,6 +158,9 @@ pub fn run(
     if let Some(path) = &config.init {
         init::load_torchvision(&mut model, path)?;
     }
+    if let Some(median) = median(&targets(train)?) {
+        model.head = model.head.with_output_bias(median, &dev);
+    }
     let state = ResumeState {
         epochs_done: 0,
         best_epoch: None,
@@ -321,6 +324,21 @@ fn fit(
     Ok(summary)
 }
 
+/// The median of finite values; `None` when there are none.
+fn median(values: &[f32]) -> Option<f32> {
+    let mut v: Vec<f32> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f32::total_cmp);
+    let mid = v.len() / 2;
+    Some(if v.len().is_multiple_of(2) {
+        (v[mid - 1] + v[mid]) / 2.0
+    } else {
+        v[mid]
+    })
+}
+
 fn append_line(path: &Path, value: &impl Serialize) -> Result<()> {
     let text = serde_json::to_string(value).map_err(|e| Error::Data(e.to_string()))?;
     let mut f = std::fs::OpenOptions::new()
@@ -334,4 +352,17 @@ fn append_line(path: &Path, value: &impl Serialize) -> Result<()> {
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     let text = serde_json::to_string_pretty(value).map_err(|e| Error::Data(e.to_string()))?;
     std::fs::write(path, text).map_err(Error::io(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::median;
+
+    #[test]
+    fn median_skips_non_finite_and_averages_even_counts() {
+        assert_eq!(median(&[]), None);
+        assert_eq!(median(&[f32::NAN]), None);
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[4.0, f32::INFINITY, 1.0, 2.0, 3.0]), Some(2.5));
+    }
 }

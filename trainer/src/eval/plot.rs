@@ -1,0 +1,156 @@
+//! The error-vs-range PNG: MAE and RMSE per range bin, one line per model,
+//! drawn with plotters into a buffer and encoded with the `image` crate the
+//! workspace already uses (plotters' own encoder would pull a second one).
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::prelude::*;
+use plotters::style::{FontStyle, register_font};
+
+use crate::error::{Error, Result};
+use crate::metrics::BinMetrics;
+
+const WIDTH: u32 = 1400;
+const HEIGHT: u32 = 560;
+
+/// Where Debian/Ubuntu, Fedora and Arch put DejaVu Sans.
+const FONT_CANDIDATES: [&str; 3] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu-sans-fonts/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+];
+
+/// `explicit` if given, else the first DejaVu Sans found on the system.
+pub fn find_font(explicit: Option<&Path>) -> Result<PathBuf> {
+    if let Some(p) = explicit {
+        return if p.is_file() {
+            Ok(p.to_owned())
+        } else {
+            Err(Error::Argument(format!(
+                "--font {}: no such file",
+                p.display()
+            )))
+        };
+    }
+    FONT_CANDIDATES
+        .iter()
+        .map(PathBuf::from)
+        .find(|p| p.is_file())
+        .ok_or_else(|| {
+            Error::Argument(format!(
+                "no TrueType font for the plot labels (looked for {}); install \
+                 fonts-dejavu-core or pass --font FILE.ttf",
+                FONT_CANDIDATES.join(", ")
+            ))
+        })
+}
+
+/// plotters' ab_glyph backend wants `'static` font bytes in a global table;
+/// register the first font once per process.
+fn register(font: &Path) -> Result<()> {
+    static DONE: OnceLock<std::result::Result<(), String>> = OnceLock::new();
+    DONE.get_or_init(|| {
+        let bytes = std::fs::read(font).map_err(|e| format!("{}: {e}", font.display()))?;
+        let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+        register_font("sans-serif", FontStyle::Normal, bytes)
+            .map_err(|_| format!("{}: not a usable TrueType font", font.display()))
+    })
+    .clone()
+    .map_err(Error::Argument)
+}
+
+const COLOURS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(23, 190, 207),
+];
+
+/// Draws MAE (left) and RMSE (right) against the bin centre for every
+/// model and writes the PNG to `out`.
+pub fn plot_error_by_range(
+    title: &str,
+    models: &[(String, Vec<BinMetrics>)],
+    font: &Path,
+    out: &Path,
+) -> Result<()> {
+    register(font)?;
+    let fail = |e: &dyn std::fmt::Display| Error::Encode {
+        path: out.to_owned(),
+        reason: e.to_string(),
+    };
+    let x_max = models
+        .iter()
+        .flat_map(|(_, b)| b.iter().map(|b| b.hi_ft))
+        .fold(1.0f32, f32::max);
+    let mut buf = vec![0u8; (WIDTH * HEIGHT * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (WIDTH, HEIGHT)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| fail(&e))?;
+        let title = title.trim_start_matches('#').trim();
+        let root = root
+            .titled(title, ("sans-serif", 22))
+            .map_err(|e| fail(&e))?;
+        let (left, right) = root.split_horizontally(WIDTH / 2);
+        for (area, name, pick) in [
+            (
+                left,
+                "MAE",
+                (|b: &BinMetrics| b.mae_ft) as fn(&BinMetrics) -> f64,
+            ),
+            (right, "RMSE", |b: &BinMetrics| b.rmse_ft),
+        ] {
+            let y_max = models
+                .iter()
+                .flat_map(|(_, b)| b.iter().map(pick))
+                .fold(1.0f64, f64::max)
+                * 1.1;
+            let mut chart = ChartBuilder::on(&area)
+                .margin(16)
+                .caption(format!("{name} by true range"), ("sans-serif", 18))
+                .x_label_area_size(44)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0f32..x_max, 0f64..y_max)
+                .map_err(|e| fail(&e))?;
+            chart
+                .configure_mesh()
+                .x_desc("true range (ft), bin centre")
+                .y_desc(format!("{name} (ft)"))
+                .label_style(("sans-serif", 14))
+                .draw()
+                .map_err(|e| fail(&e))?;
+            for (i, (label, bins)) in models.iter().enumerate() {
+                let colour = COLOURS[i % COLOURS.len()];
+                let points: Vec<(f32, f64)> = bins
+                    .iter()
+                    .map(|b| ((b.lo_ft + b.hi_ft) / 2.0, pick(b)))
+                    .collect();
+                chart
+                    .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
+                    .map_err(|e| fail(&e))?
+                    .label(label.as_str())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                    });
+                chart
+                    .draw_series(points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+                    .map_err(|e| fail(&e))?;
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperLeft)
+                .label_font(("sans-serif", 14))
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| fail(&e))?;
+        }
+        root.present().map_err(|e| fail(&e))?;
+    }
+    let img = image::RgbImage::from_raw(WIDTH, HEIGHT, buf)
+        .ok_or_else(|| fail(&"plot buffer has the wrong size"))?;
+    img.save(out).map_err(|e| fail(&e))
+}
