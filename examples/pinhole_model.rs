@@ -2,7 +2,7 @@
 //! `range_ft = span_ft / (2·tan(hfov/2)) / w`, w = box width ÷ frame width.
 //!
 //!     cargo run --example pinhole_model -- --hfov-deg 50 --span-m 0.3984 \
-//!         --out models/dronedar-default.onnx
+//!         --out models/pinhole-hfov50.onnx
 //!
 //! It is the geometric baseline, not a learned model: it knows the camera's
 //! field of view and a typical drone span and nothing else.

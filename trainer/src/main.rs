@@ -103,6 +103,54 @@ struct ExportArgs {
     /// Dataset description stored in the model's training summary.
     #[arg(long, default_value = "synthetic")]
     dataset: String,
+    /// The run's crop cache: evaluate on its test split and record the
+    /// test MAE/RMSE in the model's training summary.
+    #[arg(long)]
+    cache: Option<PathBuf>,
+}
+
+/// Full-split test figures of a run's best checkpoint, for the metadata.
+fn test_metrics(
+    run: &std::path::Path,
+    cache: &std::path::Path,
+) -> Result<dronedar_trainer::export::TestMetrics> {
+    use dronedar_trainer::cache::CropCache;
+    use dronedar_trainer::train::{CacheSource, Subset, TrainConfig, checkpoint};
+    let config = TrainConfig::load(&run.join("config.toml"))?;
+    let cache = CropCache::open(cache)?;
+    if cache.input_size() != config.input_size {
+        return Err(Error::Argument(format!(
+            "--cache holds {}² crops but the run was trained at {}²",
+            cache.input_size(),
+            config.input_size
+        )));
+    }
+    let all = CacheSource { cache: &cache };
+    let test = Subset {
+        source: &all,
+        indices: cache.indices(Split::Test),
+    };
+    let spec = config.model_spec(cache.feature_dim());
+    let model = checkpoint::load_weights(
+        spec,
+        &run.join("best.safetensors"),
+        &dronedar_trainer::model::device(),
+    )?;
+    let p = dronedar_trainer::eval::predict_split("test", &model, &test, config.batch_size)?;
+    let full = p.regimes()?.into_iter().next();
+    match full {
+        Some(metrics::RegimeMetrics {
+            count,
+            mae_ft: Some(mae_ft),
+            rmse_ft: Some(rmse_ft),
+            ..
+        }) => Ok(dronedar_trainer::export::TestMetrics {
+            samples: count,
+            mae_ft,
+            rmse_ft,
+        }),
+        _ => Err(Error::Argument("the cache has no test samples".into())),
+    }
 }
 
 fn train_config(a: &TrainArgs, cache_size: u32) -> Result<dronedar_trainer::train::TrainConfig> {
@@ -629,8 +677,19 @@ fn run(cli: Cli) -> Result<()> {
         Command::Compare(a) => compare(&a)?,
         Command::Ablate(a) => ablate(&a)?,
         Command::Export(a) => {
+            let test = a
+                .cache
+                .as_deref()
+                .map(|c| test_metrics(&a.run, c))
+                .transpose()?;
+            if let Some(t) = test {
+                println!(
+                    "test split: {} samples, MAE {:.2} ft, RMSE {:.2} ft",
+                    t.samples, t.mae_ft, t.rmse_ft
+                );
+            }
             let c = dronedar_trainer::export::export_run(
-                &a.run, &a.name, &a.version, &a.dataset, None, &a.out,
+                &a.run, &a.name, &a.version, &a.dataset, test, &a.out,
             )?;
             println!(
                 "wrote {} ({} {}, {}², {})",

@@ -164,7 +164,10 @@ fn train_evaluate_and_export_from_a_prepared_cache() {
         "cli-test",
         "--version",
         "9.9.9",
+        "--cache",
+        cache.to_str().unwrap(),
     ]);
+    assert!(out.contains("test split: 3 samples"), "{out}");
     assert!(out.contains("dronedar-resnet18"), "{out}");
     let bytes = std::fs::read(&onnx).unwrap();
     let (contract, _) = dronedar_core::onnx::inspect(&bytes)
@@ -176,7 +179,9 @@ fn train_evaluate_and_export_from_a_prepared_cache() {
         ("cli-test", "9.9.9")
     );
     assert_eq!(contract.input_size, 64);
-    assert!(contract.training.unwrap().contains("synthetic"));
+    let training = contract.training.unwrap();
+    assert!(training.contains("synthetic"), "{training}");
+    assert!(training.contains("\"test\":{\"samples\":3,"), "{training}");
 
     // Side by side with the pinhole baseline: table, CSV, plot, predictions.
     let cmp = dir.path().join("compare");

@@ -1,11 +1,14 @@
 //! The required export parity test: onnxruntime (CPU) running the exported
-//! eval graph vs burn's own eval forward, on random inputs, for DroneDAR
+//! eval graph vs burn's own eval forward, on random inputs and on real
+//! synthetic crops, for DroneDAR
 //! ResNet-18, its no-gate variant and DroneRanger. BatchNorm running
 //! statistics and affine parameters are randomised so that the folding of
 //! BN into the convolutions is really exercised.
 //!
 //! Needs `ORT_DYLIB_PATH` (set by `make test`, or
 //! `ORT_DYLIB_PATH=$(bash scripts/setup-onnxruntime.sh cpu | tail -1)`).
+
+mod common;
 
 use std::sync::OnceLock;
 
@@ -14,8 +17,13 @@ use burn::tensor::{Distribution, Tensor, TensorData};
 use dronedar_core::contract::ModelContract;
 use dronedar_core::features::BoxFeatureSet;
 use dronedar_core::units::RangeUnit;
+use dronedar_trainer::cache::CropCache;
+use dronedar_trainer::dataset::{ReadOptions, read_dataset};
 use dronedar_trainer::export::export_onnx;
 use dronedar_trainer::model::{Arch, ModelSpec, RangeModel, device};
+use dronedar_trainer::prepare::{cache_file_name, prepare};
+use dronedar_trainer::train::CacheSource;
+use dronedar_trainer::train::data::{SampleSource, make_batch};
 use ort::environment::Environment;
 use ort::session::Session;
 use ort::value::Tensor as OrtTensor;
@@ -92,11 +100,18 @@ struct Parity {
 }
 
 fn parity(spec: ModelSpec, n: usize, seed: u64) -> Parity {
+    let s = spec.input_size as usize;
+    let crop: Tensor<4> = Tensor::random([n, 3, s, s], Distribution::Normal(0.0, 1.0), &device());
+    let bbox: Tensor<2> = uniform([n, spec.box_features], 0.01, 0.6);
+    parity_on(spec, seed, crop, bbox)
+}
+
+/// burn eval forward vs onnxruntime on the exported graph, for given inputs.
+fn parity_on(spec: ModelSpec, seed: u64, crop: Tensor<4>, bbox: Tensor<2>) -> Parity {
     let model = trained_like(spec, seed);
     let s = spec.input_size as usize;
     let f = spec.box_features;
-    let crop: Tensor<4> = Tensor::random([n, 3, s, s], Distribution::Normal(0.0, 1.0), &device());
-    let bbox: Tensor<2> = uniform([n, f], 0.01, 0.6);
+    let n = crop.dims()[0];
     let crop_v = crop.clone().into_data().try_to_vec::<f32>().unwrap();
     let bbox_v = bbox.clone().into_data().try_to_vec::<f32>().unwrap();
     let want = model
@@ -168,6 +183,31 @@ fn spec(arch: Arch, gate: bool) -> ModelSpec {
         input_size: 64,
         box_features: 4,
         gate,
+    }
+}
+
+/// Real synthetic crops through the training input path (synth → prepare →
+/// cache → batch: the core's crop, resize and normalisation), not noise.
+#[test]
+fn real_synthetic_crops_match_onnxruntime() {
+    let data = tempfile::tempdir().unwrap();
+    let prep = tempfile::tempdir().unwrap();
+    common::generate(data.path(), &common::tiny_config(31, 4));
+    let ds = read_dataset(data.path(), &ReadOptions::default()).unwrap();
+    prepare(&ds, prep.path(), &[64], BoxFeatureSet::WhAreaAspect, None).unwrap();
+    let cache = CropCache::open(&prep.path().join(cache_file_name(64))).unwrap();
+    let source = CacheSource { cache: &cache };
+    let samples: Vec<_> = (0..cache.len()).map(|i| source.get(i).unwrap()).collect();
+    assert!(samples.len() >= 6, "{} samples", samples.len());
+    for (arch, gate, seed) in [
+        (Arch::Resnet18, true, 41),
+        (Arch::Resnet18, false, 42),
+        (Arch::Ranger, true, 43),
+    ] {
+        let sp = spec(arch, gate);
+        let b = make_batch(&samples, 64, 4, &device()).unwrap();
+        let p = parity_on(sp, seed, b.crop, b.bbox);
+        assert!(p.max_rel <= 1e-4, "{}: {}", sp.architecture(), p.max_rel);
     }
 }
 
