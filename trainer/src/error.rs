@@ -31,13 +31,18 @@ pub enum Error {
         reason: String,
     },
 
-    /// The shared core refused an image, box or buffer.
+    /// The shared core refused an image, box or buffer of this file.
     #[error("{}: {source}", path.display())]
-    Core {
+    CoreAt {
         path: PathBuf,
         #[source]
         source: dronedar_core::Error,
     },
+
+    /// The shared core refused a model contract, box or buffer that is not
+    /// tied to one file.
+    #[error(transparent)]
+    Core(#[from] dronedar_core::Error),
 
     /// An image could not be encoded (synthetic frames, contact sheets).
     #[error("{}: encoding failed: {reason}", path.display())]
@@ -55,10 +60,21 @@ pub enum Error {
     #[error("invalid argument: {0}")]
     Argument(String),
 
-    /// Training, evaluation or export failed (their own error type, kept
-    /// separate while the two halves of the crate are unified).
-    #[error(transparent)]
-    Train(#[from] crate::train::error::Error),
+    /// A training configuration that cannot run.
+    #[error("invalid configuration: {0}")]
+    Config(String),
+
+    /// A checkpoint or run-state file that cannot be used.
+    #[error("checkpoint {}: {reason}", path.display())]
+    Checkpoint { path: PathBuf, reason: String },
+
+    /// Training or evaluation data that does not fit the model.
+    #[error("data: {0}")]
+    Data(String),
+
+    /// A tensor operation failed (shape or dtype).
+    #[error("tensor: {0}")]
+    Tensor(String),
 }
 
 /// Result with the trainer's error.
@@ -73,9 +89,15 @@ impl Error {
         }
     }
 
+    /// [`Error::io`] for `map_err`: `.map_err(Error::io_at(path))`.
+    pub fn io_at(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Self {
+        let path = path.into();
+        move |source| Error::Io { path, source }
+    }
+
     /// Wraps a core error with the file it concerns.
     pub fn core(path: impl Into<PathBuf>, source: dronedar_core::Error) -> Self {
-        Error::Core {
+        Error::CoreAt {
             path: path.into(),
             source,
         }

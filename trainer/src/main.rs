@@ -315,7 +315,7 @@ fn ablate(a: &AblateArgs) -> Result<()> {
         archs: a
             .arch
             .iter()
-            .map(|n| Arch::from_name(n).map_err(Error::from))
+            .map(|n| Arch::from_name(n))
             .collect::<Result<_>>()?,
         losses: a
             .loss

@@ -65,8 +65,22 @@ fn synth_inspect_prepare_pinhole_contact_sheet() {
     assert!(prep.join("crops_32.ddc").is_file() && prep.join("crops_40.ddc").is_file());
 
     let out = run(&["pinhole", r]);
-    assert!(out.contains("| pinhole (test) | MAE ft |"), "{out}");
-    assert!(out.contains("| pinhole (val) | n | 4 |"), "{out}");
+    assert!(out.contains("| Model | Full MAE | Full RMSE |"), "{out}");
+    assert!(out.contains("| pinhole (test) |"), "{out}");
+    // The last column counts samples per regime, Full first: 4 val frames.
+    let val = out
+        .lines()
+        .find(|l| l.starts_with("| pinhole (val) |"))
+        .unwrap_or_else(|| panic!("{out}"));
+    assert!(
+        val.trim_end()
+            .rsplit('|')
+            .nth(1)
+            .unwrap()
+            .trim()
+            .starts_with("4/"),
+        "{val}"
+    );
 
     let sheet = dir.path().join("sheet.png");
     let out = run(&[

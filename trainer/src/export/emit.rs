@@ -5,9 +5,9 @@ use burn::nn::{BatchNorm, Linear, PaddingConfig2d};
 use burn::tensor::Tensor;
 use dronedar_core::onnx::{GraphBuilder, attr_int, attr_ints};
 
+use crate::error::{Error, Result};
 use crate::model::ranger::Ranger;
 use crate::model::resnet::ResNet;
-use crate::train::error::{Error, Result};
 
 pub(super) struct Emitter {
     pub g: GraphBuilder,

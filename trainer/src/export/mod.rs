@@ -15,8 +15,8 @@ use std::path::Path;
 use dronedar_core::contract::{INPUT_BBOX, INPUT_CROP, ModelContract, OUTPUT_RANGE};
 use dronedar_core::onnx::{Dim, GraphBuilder, attr_int, to_bytes};
 
+use crate::error::{Error, Result};
 use crate::model::RangeModel;
-use crate::train::error::{Error, Result};
 use emit::Emitter;
 pub use summary::{TestMetrics, export_run, training_json};
 
@@ -86,5 +86,5 @@ pub fn export_onnx(model: &RangeModel, contract: &ModelContract) -> Result<Vec<u
 pub fn write_onnx(model: &RangeModel, contract: &ModelContract, path: &Path) -> Result<()> {
     let bytes = export_onnx(model, contract)?;
     dronedar_core::onnx::inspect(&bytes)?.contract()?;
-    std::fs::write(path, &bytes).map_err(Error::io(path))
+    std::fs::write(path, &bytes).map_err(Error::io_at(path))
 }

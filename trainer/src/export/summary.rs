@@ -8,10 +8,10 @@ use dronedar_core::features::BoxFeatureSet;
 use dronedar_core::units::RangeUnit;
 use serde::Serialize;
 
+use crate::error::{Error, Result};
 use crate::model::device;
 use crate::train::checkpoint::load_weights;
 use crate::train::config::{CONFIG_FILE, TrainConfig};
-use crate::train::error::{Error, Result};
 use crate::train::fit::RunSummary;
 
 /// Held-out metrics to record beside the validation ones.
@@ -83,7 +83,7 @@ pub fn export_run(
 ) -> Result<ModelContract> {
     let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
     let summary_path = run_dir.join("summary.json");
-    let text = std::fs::read_to_string(&summary_path).map_err(Error::io(&summary_path))?;
+    let text = std::fs::read_to_string(&summary_path).map_err(Error::io_at(&summary_path))?;
     let run: RunSummary = serde_json::from_str(&text).map_err(|e| Error::Checkpoint {
         path: summary_path.clone(),
         reason: e.to_string(),

@@ -12,7 +12,7 @@ use std::path::Path;
 use burn::store::{ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
 
 use super::RangeModel;
-use crate::train::error::{Error, Result};
+use crate::error::{Error, Result};
 
 /// What an init applied.
 #[derive(Debug, Clone, PartialEq, Eq)]

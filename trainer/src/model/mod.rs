@@ -14,7 +14,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use crate::train::error::{Error, Result};
+use crate::error::{Error, Result};
 use head::Head;
 use ranger::Ranger;
 use resnet::{ResNet, ResNetShape};

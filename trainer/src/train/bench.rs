@@ -9,8 +9,8 @@ use burn::tensor::{Distribution, Tensor};
 
 use super::config::TrainConfig;
 use super::data::Batch;
-use super::error::Result;
 use super::fit::{optimizer, train_step};
+use crate::error::Result;
 use crate::model::{ModelSpec, RangeModel, device, train_device};
 
 /// One measured configuration.

@@ -4,8 +4,8 @@
 use dronedar_core::features::BoxFeatureSet;
 
 use super::data::{Sample, SampleSource};
-use super::error::{Error, Result};
 use crate::cache::CropCache;
+use crate::error::{Error, Result};
 
 /// Every sample of a cache; split it with [`super::data::Subset`] and
 /// [`CropCache::indices`].

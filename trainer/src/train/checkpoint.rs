@@ -11,7 +11,7 @@ use burn::optim::ModuleOptimizer;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::Device;
 
-use super::error::{Error, Result};
+use crate::error::{Error, Result};
 use crate::model::{ModelSpec, RangeModel};
 
 fn fail(path: &Path, reason: impl ToString) -> Error {
@@ -67,7 +67,7 @@ pub fn load_weights(spec: ModelSpec, path: &Path, device: &Device) -> Result<Ran
 
 /// Saves the exact training state: model with parameter ids, and Adam.
 pub fn save_resume(model: &RangeModel, optim: &ModuleOptimizer, dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
+    std::fs::create_dir_all(dir).map_err(Error::io_at(dir))?;
     let m = dir.join("model.bpk");
     model
         .clone()

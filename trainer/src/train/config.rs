@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::data::BoxJitter;
-use super::error::{Error, Result};
+use crate::error::{Error, Result};
 use crate::model::{Arch, ModelSpec};
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -67,7 +67,7 @@ impl TrainConfig {
     }
 
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+        let text = std::fs::read_to_string(path).map_err(Error::io_at(path))?;
         Self::from_toml(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))
     }
 
@@ -108,7 +108,7 @@ impl TrainConfig {
         let body = toml::to_string(self).map_err(|e| Error::Config(e.to_string()))?;
         let text = format!("# git revision: {}\n{body}", git_revision());
         let path = dir.join(CONFIG_FILE);
-        std::fs::write(&path, text).map_err(Error::io(path))
+        std::fs::write(&path, text).map_err(Error::io_at(path))
     }
 }
 

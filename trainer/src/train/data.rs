@@ -9,7 +9,7 @@ use dronedar_core::features::{BoxContext, BoxFeatureSet};
 use dronedar_core::geometry::{BoxPx, FrameSize};
 use rand::Rng;
 
-use super::error::{Error, Result};
+use crate::error::{Error, Result};
 
 /// One training example.
 #[derive(Debug, Clone, PartialEq)]

@@ -23,8 +23,8 @@ use serde::{Deserialize, Serialize};
 use super::checkpoint;
 use super::config::{CONFIG_FILE, Loss, TrainConfig};
 use super::data::{Batch, SampleSource, make_batch};
-use super::error::{Error, Result};
 use super::predict::{mae_rmse, predict, targets};
+use crate::error::{Error, Result};
 use crate::model::{RangeModel, device, init, train_device};
 
 /// One epoch's line in `metrics.jsonl`.
@@ -149,7 +149,7 @@ pub fn run(
             run_dir.display()
         )));
     }
-    std::fs::create_dir_all(run_dir).map_err(Error::io(run_dir))?;
+    std::fs::create_dir_all(run_dir).map_err(Error::io_at(run_dir))?;
     config.save(run_dir)?;
     let dev = train_device();
     dev.seed(config.seed);
@@ -181,7 +181,7 @@ pub fn resume(
     let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
     check_sources(&config, train, val)?;
     let state_path = run_dir.join("resume").join("state.json");
-    let text = std::fs::read_to_string(&state_path).map_err(Error::io(&state_path))?;
+    let text = std::fs::read_to_string(&state_path).map_err(Error::io_at(&state_path))?;
     let state: ResumeState = serde_json::from_str(&text).map_err(|e| Error::Checkpoint {
         path: state_path.clone(),
         reason: e.to_string(),
@@ -345,13 +345,13 @@ fn append_line(path: &Path, value: &impl Serialize) -> Result<()> {
         .create(true)
         .append(true)
         .open(path)
-        .map_err(Error::io(path))?;
-    writeln!(f, "{text}").map_err(Error::io(path))
+        .map_err(Error::io_at(path))?;
+    writeln!(f, "{text}").map_err(Error::io_at(path))
 }
 
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     let text = serde_json::to_string_pretty(value).map_err(|e| Error::Data(e.to_string()))?;
-    std::fs::write(path, text).map_err(Error::io(path))
+    std::fs::write(path, text).map_err(Error::io_at(path))
 }
 
 #[cfg(test)]

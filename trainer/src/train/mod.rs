@@ -6,7 +6,6 @@ pub mod cached;
 pub mod checkpoint;
 pub mod config;
 pub mod data;
-pub mod error;
 pub mod fit;
 pub mod predict;
 

@@ -4,7 +4,7 @@
 use burn::tensor::Device;
 
 use super::data::{SampleSource, make_batch};
-use super::error::{Error, Result};
+use crate::error::{Error, Result};
 use crate::model::RangeModel;
 
 /// Predicted ranges (ft) for every sample, in order. `model` should be an
