@@ -36,6 +36,16 @@ pub fn handle() -> Result<PrometheusHandle, ServerError> {
     if let Some(h) = HANDLE.get() {
         return Ok(h.clone());
     }
+    // Serialise first installs: without it, a thread that lost
+    // `set_global_recorder` could look at HANDLE before the winner stored
+    // it and fail a server start (seen with concurrent test servers).
+    static INSTALL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = INSTALL
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Some(h) = HANDLE.get() {
+        return Ok(h.clone());
+    }
     let seconds = [
         0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5,
         5.0, 10.0,
@@ -57,11 +67,10 @@ pub fn handle() -> Result<PrometheusHandle, ServerError> {
             let _ = HANDLE.set(h.clone());
             Ok(h)
         }
-        // Lost a race with another thread that installed it first.
-        Err(_) => HANDLE
-            .get()
-            .cloned()
-            .ok_or_else(|| ServerError::Internal("a foreign metrics recorder is installed".into())),
+        // Under the lock, a recorder we did not install is someone else's.
+        Err(_) => Err(ServerError::Internal(
+            "a foreign metrics recorder is installed".into(),
+        )),
     }
 }
 
