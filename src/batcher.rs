@@ -4,13 +4,17 @@
 //! its oldest crop arrived for more (0 = send whatever is there). Crops of
 //! one request may span batches and crops of many requests share one.
 //! Crops whose caller went away or whose deadline passed are dropped here,
-//! before inference. The batch-to-model channel holds one batch, so the next
-//! batch is assembled (prefetched) while the model runs the current one.
+//! before inference. A formed batch is assembled on the blocking pool: each
+//! queued u8 crop is normalised straight into its row of the batch tensor,
+//! the only f32 write it gets. The batch-to-model channel holds one batch, so
+//! the next batch is assembled (prefetched) while the model runs the current
+//! one.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
+use dronedar_core::crop::{crop_len, normalize_into};
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
 
@@ -22,8 +26,16 @@ use crate::queue::{Entry, Reply};
 pub struct Policy {
     pub max_batch_size: usize,
     pub max_queue_delay: Duration,
-    pub crop_len: usize,
+    /// Side of the model's square crop.
+    pub input_size: u32,
     pub feature_len: usize,
+}
+
+impl Policy {
+    /// f32 values of one batch row's crop.
+    pub fn crop_len(&self) -> usize {
+        crop_len(self.input_size)
+    }
 }
 
 /// One crop's place in a batch.
@@ -98,8 +110,23 @@ pub async fn run(
         if entries.is_empty() {
             continue;
         }
-        let batch = assemble(next_id, entries, &policy);
+        let id = next_id;
         next_id += 1;
+        let t = std::time::Instant::now();
+        let batch = match tokio::task::spawn_blocking(move || assemble(id, entries, &policy)).await
+        {
+            Ok(b) => b,
+            Err(e) => {
+                // Its entries (and so their reply channels) died with the
+                // task: those callers get an internal error, others go on.
+                tracing::error!(error = %e, batch = id, "batch assembly failed");
+                continue;
+            }
+        };
+        metrics::histogram!(crate::metrics::ASSEMBLY_SECONDS).record(t.elapsed().as_secs_f64());
+        if batch.is_empty() {
+            continue;
+        }
         if model.send(batch).await.is_err() {
             // The model workers are gone (shutdown after a fatal error);
             // dropping the batch answers its callers with a closed channel.
@@ -127,19 +154,42 @@ fn live(e: &mut Entry, now: Instant, drops: &Drops) -> bool {
     true
 }
 
-fn assemble(id: u64, entries: Vec<Entry>, policy: &Policy) -> Batch {
-    let n = entries.len();
-    let mut crops = Vec::with_capacity(n * policy.crop_len);
-    let mut features = Vec::with_capacity(n * policy.feature_len);
-    let mut members = Vec::with_capacity(n);
+/// Builds the batch tensors: crop rows normalised in place, features
+/// appended, in entry order. A sample of the wrong shape (a bug, never
+/// client input: preprocessing sized it from the same contract) is answered
+/// with an internal error and left out; the rest of the batch goes on.
+pub fn assemble(id: u64, entries: Vec<Entry>, policy: &Policy) -> Batch {
+    let per = policy.crop_len();
+    // Zeroed allocation is lazily mapped: every row is written once below.
+    let mut crops = vec![0.0f32; entries.len() * per];
+    let mut features = Vec::with_capacity(entries.len() * policy.feature_len);
+    let mut members = Vec::with_capacity(entries.len());
     for e in entries {
-        crops.extend_from_slice(&e.sample.crop);
+        let row = members.len();
+        let slot = &mut crops[row * per..(row + 1) * per];
+        let shaped = if e.sample.features.len() == policy.feature_len {
+            normalize_into(&e.sample.crop, policy.input_size, slot).map_err(|e| e.to_string())
+        } else {
+            Err(format!(
+                "{} box features, the model takes {}",
+                e.sample.features.len(),
+                policy.feature_len
+            ))
+        };
+        if let Err(why) = shaped {
+            tracing::error!(batch = id, %why, "malformed sample left out of its batch");
+            let _ = e.reply.send(Err(ServerError::Internal(format!(
+                "malformed sample: {why}"
+            ))));
+            continue;
+        }
         features.extend_from_slice(&e.sample.features);
         members.push(Member {
             reply: e.reply,
             enqueued: e.enqueued,
         });
     }
+    crops.truncate(members.len() * per);
     Batch {
         id,
         members,
@@ -157,11 +207,19 @@ mod tests {
 
     type Rx = oneshot::Receiver<Result<Inference, ServerError>>;
 
+    /// A 1×1 crop whose three bytes and one feature are `v`.
     fn sample(v: f32) -> Sample {
         Sample {
-            crop: vec![v; 2],
+            crop: vec![v as u8; 3],
             features: vec![v],
         }
+    }
+
+    /// What `sample(v)` normalises to.
+    fn row(v: f32) -> Vec<f32> {
+        let mut out = vec![0.0; 3];
+        normalize_into(&[v as u8; 3], 1, &mut out).unwrap();
+        out
     }
 
     fn start(max_batch_size: usize, delay_ms: u64) -> (Queue, mpsc::Receiver<Batch>, Arc<Drops>) {
@@ -171,7 +229,7 @@ mod tests {
         let policy = Policy {
             max_batch_size,
             max_queue_delay: Duration::from_millis(delay_ms),
-            crop_len: 2,
+            input_size: 1,
             feature_len: 1,
         };
         tokio::spawn(run(rx, tx, policy, drops.clone()));
@@ -194,7 +252,7 @@ mod tests {
             Duration::ZERO,
             "a full batch must not wait for the delay"
         );
-        assert_eq!(b.crops, vec![0.0, 0.0, 1.0, 1.0, 2.0, 2.0]);
+        assert_eq!(b.crops, [row(0.0), row(1.0), row(2.0)].concat());
         assert_eq!(b.features, vec![0.0, 1.0, 2.0]);
     }
 
@@ -260,6 +318,37 @@ mod tests {
             expired.await,
             Ok(Err(ServerError::DeadlineExceeded))
         ));
+    }
+
+    #[test]
+    fn malformed_sample_is_answered_and_left_out() {
+        let policy = Policy {
+            max_batch_size: 4,
+            max_queue_delay: Duration::ZERO,
+            input_size: 1,
+            feature_len: 1,
+        };
+        let (q, mut rx) = Queue::new(8);
+        let _a = q.enqueue(sample(5.0), None).unwrap();
+        let short_crop = Sample {
+            crop: vec![1; 2],
+            features: vec![1.0],
+        };
+        let mut bad_crop = q.enqueue(short_crop, None).unwrap();
+        let wide_features = Sample {
+            crop: vec![1; 3],
+            features: vec![1.0, 2.0],
+        };
+        let mut bad_features = q.enqueue(wide_features, None).unwrap();
+        let _b = q.enqueue(sample(7.0), None).unwrap();
+        let entries: Vec<Entry> = (0..4).map(|_| rx.try_recv().unwrap()).collect();
+        let b = assemble(9, entries, &policy);
+        assert_eq!((b.id, b.len()), (9, 2));
+        assert_eq!(b.crops, [row(5.0), row(7.0)].concat());
+        assert_eq!(b.features, vec![5.0, 7.0]);
+        for rx in [&mut bad_crop, &mut bad_features] {
+            assert!(matches!(rx.try_recv(), Ok(Err(ServerError::Internal(_)))));
+        }
     }
 
     #[tokio::test(start_paused = true)]

@@ -19,6 +19,8 @@ pub const SKIPPED: &str = "dronedar_detections_skipped_total";
 pub const BATCH_SIZE: &str = "dronedar_batch_size";
 /// Time a crop waited in the queue, seconds.
 pub const QUEUE_SECONDS: &str = "dronedar_queue_wait_seconds";
+/// Time to normalise a formed batch's crops into its input tensor, seconds.
+pub const ASSEMBLY_SECONDS: &str = "dronedar_batch_assembly_seconds";
 /// Model execution time per batch, seconds.
 pub const INFERENCE_SECONDS: &str = "dronedar_inference_seconds";
 /// Crops dropped before inference by `reason` (`cancelled`, `deadline`).

@@ -1,7 +1,10 @@
 //! Stage 3: crop and box features, through `dronedar-core`'s one
-//! implementation, into per-detection sample buffers. Runs on the blocking
-//! pool right after decoding, so requests preprocess in parallel; the batcher
-//! later packs the samples into the model's batch tensors.
+//! implementation. Runs on the blocking pool right after decoding, so
+//! requests preprocess in parallel and every per-detection error (a box off
+//! the frame, a bad crop) is known before anything is queued. It stops at the
+//! resized u8 crop: the batcher normalises each queued crop straight into its
+//! row of the batch tensor, so a crop is written as f32 exactly once and a
+//! waiting crop holds a quarter of the memory.
 
 use std::cell::RefCell;
 use std::time::Instant;
@@ -12,11 +15,11 @@ use crate::decode::DecodedRequest;
 use crate::proto;
 use crate::validate::{RequestMeta, Skip};
 
-/// One model input row: `crop` is `3·S·S` normalised values, `features` the
-/// box feature vector.
+/// One model input row before normalisation: `crop` is the resized crop,
+/// `S·S·3` RGB bytes (HWC), `features` the box feature vector.
 #[derive(Debug, Clone)]
 pub struct Sample {
-    pub crop: Vec<f32>,
+    pub crop: Vec<u8>,
     pub features: Vec<f32>,
 }
 
@@ -72,11 +75,11 @@ pub fn request(decoded: DecodedRequest, spec: &InputSpec) -> PreparedRequest {
                 )),
             };
             let mut sample = Sample {
-                crop: vec![0.0; spec.crop_len()],
+                crop: vec![0; spec.crop_len()],
                 features: vec![0.0; spec.feature_len()],
             };
             let result = view.and_then(|source| {
-                pre.prepare(
+                pre.prepare_u8(
                     spec,
                     source,
                     &d.bx,

@@ -125,7 +125,7 @@ async fn start_engine(
     let policy = Policy {
         max_batch_size: config.batching.max_batch_size,
         max_queue_delay: config.max_queue_delay(),
-        crop_len: spec.crop_len(),
+        input_size: spec.size,
         feature_len: spec.feature_len(),
     };
     tokio::spawn(batcher::run(

@@ -77,6 +77,29 @@ impl Preprocessor {
                 got: crop_out.len(),
             });
         }
+        let mut resized = std::mem::take(&mut self.resized);
+        resized.resize(spec.crop_len(), 0);
+        let result = self
+            .prepare_u8(spec, source, bx, ctx, &mut resized, features_out)
+            .and_then(|()| normalize_into(&resized, spec.size, crop_out));
+        self.resized = resized;
+        result
+    }
+
+    /// Everything of [`prepare`](Self::prepare) that can fail, stopping
+    /// before normalisation: the resized crop as `size·size·3` RGB bytes
+    /// (HWC) in `crop_out`, the features in `features_out`. The server uses
+    /// it so that a queued crop holds a quarter of the bytes and is
+    /// normalised by [`normalize_into`] straight into its batch row.
+    pub fn prepare_u8(
+        &mut self,
+        spec: &InputSpec,
+        source: CropSource<'_>,
+        bx: &BoxPx,
+        ctx: &BoxContext,
+        crop_out: &mut [u8],
+        features_out: &mut [f32],
+    ) -> Result<()> {
         // Validate the box against the frame first, for both sources, so a
         // pre-cut crop of an impossible box is rejected the same way.
         let rect = bx.crop_rect(ctx.frame)?;
@@ -85,10 +108,8 @@ impl Preprocessor {
             CropSource::Frame(v) => (v, rect),
             CropSource::PreCut(v) => (v, PixelRect::full(v.width(), v.height())),
         };
-        self.resized.resize(spec.crop_len(), 0);
         self.cropper
-            .crop_resize_u8(&view, rect, spec.size, &mut self.resized)?;
-        normalize_into(&self.resized, spec.size, crop_out)
+            .crop_resize_u8(&view, rect, spec.size, crop_out)
     }
 
     /// The u8 crop only (what the trainer caches).
@@ -156,6 +177,65 @@ mod tests {
         assert_eq!(a, b);
         assert_eq!(fa, fb);
         assert_eq!(fa[0], 12.0 / 40.0);
+    }
+
+    #[test]
+    fn prepare_is_prepare_u8_then_normalize() {
+        let (w, h) = (23u32, 17u32);
+        let frame: Vec<u8> = (0..w * h * 3).map(|i| (i * 13 % 256) as u8).collect();
+        let view = FrameView::rgb8(&frame, w, h).unwrap();
+        let bx = BoxPx {
+            x_min: 3.5,
+            y_min: 2.25,
+            width: 11.0,
+            height: 7.5,
+        };
+        let ctx = BoxContext {
+            frame: FrameSize::new(w, h).unwrap(),
+            intrinsics: None,
+        };
+        let spec = InputSpec {
+            size: 9,
+            box_features: BoxFeatureSet::WhAreaAspect,
+        };
+        let mut p = Preprocessor::new();
+        let (mut direct, mut fa) = (vec![0.0; spec.crop_len()], vec![0.0; 4]);
+        p.prepare(
+            &spec,
+            CropSource::Frame(view),
+            &bx,
+            &ctx,
+            &mut direct,
+            &mut fa,
+        )
+        .unwrap();
+        let (mut bytes, mut fb) = (vec![0u8; spec.crop_len()], vec![0.0; 4]);
+        p.prepare_u8(
+            &spec,
+            CropSource::Frame(view),
+            &bx,
+            &ctx,
+            &mut bytes,
+            &mut fb,
+        )
+        .unwrap();
+        let mut staged = vec![0.0; spec.crop_len()];
+        normalize_into(&bytes, spec.size, &mut staged).unwrap();
+        assert_eq!(direct, staged);
+        assert_eq!(fa, fb);
+        // A wrong-sized output is refused, not written past.
+        let mut short = vec![0.0; spec.crop_len() - 1];
+        assert!(matches!(
+            p.prepare(
+                &spec,
+                CropSource::Frame(view),
+                &bx,
+                &ctx,
+                &mut short,
+                &mut fa
+            ),
+            Err(Error::BufferSize { .. })
+        ));
     }
 
     #[test]
