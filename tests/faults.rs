@@ -165,3 +165,70 @@ async fn shutdown_answers_everything_admitted() {
         .unwrap();
     assert!(result.is_ok(), "{result:?}");
 }
+
+#[tokio::test]
+async fn model_file_replaced_or_corrupted_on_disk_does_not_disturb_the_running_model() {
+    let _g = SERIAL.lock().await;
+    let cfg = config(write_model(false));
+    let path = cfg.model.path.clone();
+    let server = TestServer::start(cfg).await;
+    let mut client = server.client().await;
+    let range = |r: &dronedar_server::proto::EstimateResponse| r.estimates[0].range_ft;
+    let before = client.estimate(request(1, 1)).await.unwrap().into_inner();
+    assert_eq!(before.estimates[0].status, DetectionStatus::Ok as i32);
+    // Truncated mid-file, then garbage, then removed: the server holds the
+    // model it loaded, not the file.
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 3]).unwrap();
+    let truncated = client.estimate(request(2, 1)).await.unwrap().into_inner();
+    std::fs::write(&path, b"not an onnx model").unwrap();
+    let garbage = client.estimate(request(3, 1)).await.unwrap().into_inner();
+    std::fs::remove_file(&path).unwrap();
+    let removed = client.estimate(request(4, 1)).await.unwrap().into_inner();
+    for r in [&truncated, &garbage, &removed] {
+        assert_eq!(r.estimates[0].status, DetectionStatus::Ok as i32);
+        assert_eq!(range(r), range(&before));
+    }
+    server.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn client_vanishing_mid_stream_leaks_nothing() {
+    let _g = SERIAL.lock().await;
+    let server = TestServer::start(slow_batching()).await;
+    let before = server.metrics().await;
+    let mut client = server.client().await;
+    let (tx, rx) = tokio::sync::mpsc::channel(8);
+    tx.send(request(0, 2)).await.unwrap();
+    let mut responses = client
+        .estimate_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(
+        responses.message().await.unwrap().is_some(),
+        "frame 0 answered"
+    );
+    for i in 1..4u64 {
+        tx.send(request(i, 2)).await.unwrap();
+    }
+    // Three frames (six crops) wait in the batch window; the client goes.
+    wait_in_flight(&server, 6.0).await;
+    drop((responses, tx, client));
+    wait_in_flight(&server, 0.0).await;
+    // Let the batch window close so the batcher sees the dead entries.
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let after = server.metrics().await;
+    let cancelled = |m: &str| metric_sum(m, "dronedar_dropped_total{reason=\"cancelled\"}");
+    let crops = |m: &str| metric_sum(m, "dronedar_crops_total");
+    assert_eq!(cancelled(&after) - cancelled(&before), 6.0, "{after}");
+    assert_eq!(
+        crops(&after) - crops(&before),
+        2.0,
+        "only frame 0 reached the model"
+    );
+    // And it keeps serving.
+    let r = server.client().await.estimate(request(9, 1)).await.unwrap();
+    assert_eq!(r.get_ref().estimates[0].status, DetectionStatus::Ok as i32);
+    server.stop().await.unwrap();
+}

@@ -54,39 +54,6 @@ async fn invalid_config_names_the_key() {
     assert!(e.contains("batching.max_batch_size"), "{e}");
 }
 
-#[tokio::test]
-async fn model_file_replaced_on_disk_does_not_disturb_the_running_model() {
-    let path = write_model(false);
-    let server = TestServer::start(config(path.clone())).await;
-    std::fs::write(&path, b"overwritten with garbage").unwrap();
-    let req = dronedar_server::proto::EstimateRequest {
-        frame_width: 10,
-        frame_height: 10,
-        detections: vec![{
-            let mut d = detection("d", 1.0, 1.0, 4.0, 4.0);
-            d.crop = Some(dronedar_server::proto::Image {
-                kind: Some(dronedar_server::proto::image::Kind::Encoded(encoded(
-                    png_frame(4, 4),
-                ))),
-            });
-            d
-        }],
-        ..Default::default()
-    };
-    let r = server
-        .client()
-        .await
-        .estimate(req)
-        .await
-        .unwrap()
-        .into_inner();
-    assert_eq!(
-        r.estimates[0].status,
-        dronedar_server::proto::DetectionStatus::Ok as i32
-    );
-    server.stop().await.unwrap();
-}
-
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
