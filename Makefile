@@ -7,7 +7,7 @@
 ORT_LIB := .cache/onnxruntime/1.31.1/cpu/libonnxruntime.so.1.31.1
 export ORT_DYLIB_PATH := $(abspath $(ORT_LIB))
 
-.PHONY: run test setup lint check-onnx
+.PHONY: run test setup lint check-onnx bench
 
 setup: $(ORT_LIB)
 
@@ -28,3 +28,7 @@ lint:
 # PyPI into .cache/venv-onnx. `make test` also checks freshly exported graphs.
 check-onnx:
 	bash scripts/check-onnx.sh models/*.onnx
+
+# The benchmark report (release build; several minutes): docs/BENCHMARKS.md.
+bench: setup
+	cargo run --release --example benchmark -- --out docs/BENCHMARKS.md

@@ -59,6 +59,10 @@ pub struct ModelConfig {
     pub instances: usize,
     /// Intra-op threads per session; 0 lets onnxruntime choose.
     pub intra_threads: usize,
+    /// Let onnxruntime's intra-op threads spin-wait between runs. Spinning
+    /// shaves wake-up latency on dedicated cores but steals them from the
+    /// gRPC, decoding and batching threads when they are shared.
+    pub intra_op_spinning: bool,
     /// Run one batch through every session before reporting SERVING.
     pub warmup: bool,
 }
@@ -125,6 +129,10 @@ impl Default for ServerConfig {
     }
 }
 
+/// See [`ModelConfig::intra_op_spinning`]; chosen by `make bench` (the
+/// spinning section of docs/BENCHMARKS.md).
+pub const SPINNING_DEFAULT: bool = true;
+
 impl Default for ModelConfig {
     fn default() -> Self {
         Self {
@@ -132,6 +140,7 @@ impl Default for ModelConfig {
             execution_provider: ExecutionProvider::Auto,
             instances: 1,
             intra_threads: 0,
+            intra_op_spinning: SPINNING_DEFAULT,
             warmup: true,
         }
     }

@@ -85,7 +85,8 @@ fn session(
     let env = environment()?;
     let mut b = Session::builder(env)?
         .with_optimization_level(GraphOptimizationLevel::Level3)?
-        .with_intra_threads(cfg.intra_threads)?;
+        .with_intra_threads(cfg.intra_threads)?
+        .with_intra_op_spinning(cfg.intra_op_spinning)?;
     if cuda {
         let mut d = ep::CUDA::default().with_device_id(0).build();
         if strict {

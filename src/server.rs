@@ -13,7 +13,7 @@ use std::sync::{Arc, OnceLock};
 
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, oneshot, watch};
-use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 use tonic_health::ServingStatus;
 use tonic_health::server::HealthReporter;
@@ -239,6 +239,11 @@ pub async fn run(
         }
     };
 
+    // With our own listener tonic ignores `Server::tcp_nodelay`; without
+    // TCP_NODELAY a response's HEADERS, DATA and trailers frames meet Nagle
+    // plus the client's delayed ACK, and about one call in ten waited an
+    // extra ≈ 30 ms (seen as p95 ≈ 3× p50 at one client in `make bench`).
+    let incoming = TcpIncoming::from(listeners.grpc).with_nodelay(Some(true));
     let mut builder = Server::builder();
     if let Some(tls) = tls {
         builder = builder.tls_config(tls).map_err(|e| ServerError::Config {
@@ -254,7 +259,7 @@ pub async fn run(
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
         .add_service(ranging)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listeners.grpc), signal);
+        .serve_with_incoming_shutdown(incoming, signal);
 
     // Drain with a bound: past drain_timeout_s, stop waiting for stragglers.
     let drain_timeout = std::time::Duration::from_secs(config.server.drain_timeout_s);

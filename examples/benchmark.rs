@@ -1,0 +1,856 @@
+//! The benchmark report: the model's raw onnxruntime ceiling, the server end
+//! to end against that ceiling, full 4K JPEG frames split by stage, and
+//! overload at about 10× the admission limit. Everything is measured in one
+//! run on this machine and printed as Markdown (and written to `--out`).
+//!
+//! ```sh
+//! make bench        # = cargo run --release --example benchmark -- --out docs/BENCHMARKS.md
+//! ```
+//!
+//! The server runs in this process on 127.0.0.1:0, driven by this process's
+//! own tonic clients (closed loop: each client sends its next request when
+//! the last is answered), so server and load share the same cores, as they
+//! would with any loopback load generator.
+
+use std::fmt::Write as _;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use dronedar_server::proto::{
+    self, Detection, EncodedImage, EstimateRequest, RawImage, estimate_request,
+    ranging_client::RangingClient,
+};
+use dronedar_server::{Config, Listeners, model};
+use tonic::transport::Channel;
+
+type BoxError = Box<dyn std::error::Error + Send + Sync>;
+
+#[derive(Parser)]
+struct Args {
+    #[arg(long, default_value = "models/dronedar-default.onnx")]
+    model: PathBuf,
+    /// Also write the report here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Seconds per measured cell.
+    #[arg(long, default_value_t = 3.0)]
+    seconds: f64,
+    #[arg(long, value_delimiter = ',', default_value = "1,4,8,16,32")]
+    batches: Vec<usize>,
+    #[arg(long, value_delimiter = ',', default_value = "1,4,16,64")]
+    concurrency: Vec<usize>,
+    /// 4K frames sent per box count.
+    #[arg(long, default_value_t = 6)]
+    frames: usize,
+    /// Skip the Python peer (it needs python3 and PyPI).
+    #[arg(long)]
+    no_peer: bool,
+}
+
+#[tokio::main]
+async fn main() -> Result<(), BoxError> {
+    let a = Args::parse();
+    let mut md = String::new();
+    header(&mut md, &a)?;
+    eprintln!("benchmark: model ceiling");
+    let ceiling = model_ceiling(&mut md, &a)?;
+    eprintln!("benchmark: server end to end");
+    end_to_end(&mut md, &a, &ceiling).await?;
+    eprintln!("benchmark: onnxruntime spinning");
+    spinning(&mut md, &a).await?;
+    eprintln!("benchmark: 4K frames");
+    frames_4k(&mut md, &a).await?;
+    eprintln!("benchmark: overload");
+    overload(&mut md, &a).await?;
+    if a.no_peer {
+        writeln!(md, "## Python peer\n\nSkipped (`--no-peer`).\n")?;
+    } else {
+        eprintln!("benchmark: Python peer");
+        peer(&mut md, &a).await?;
+    }
+    println!("{md}");
+    if let Some(out) = &a.out {
+        std::fs::write(out, &md)?;
+        eprintln!("wrote {}", out.display());
+    }
+    Ok(())
+}
+
+fn header(md: &mut String, a: &Args) -> Result<(), BoxError> {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|s| s.trim().to_owned())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let mem_gib = proc_kib("/proc/meminfo", "MemTotal:").map_or(0.0, |k| k as f64 / 1048576.0);
+    let rev = std::process::Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+        .unwrap_or_else(|| "unknown".into());
+    let dirty = std::process::Command::new("git")
+        .args(["status", "--porcelain", "--untracked-files=no"])
+        .output()
+        .ok()
+        .is_some_and(|o| !o.stdout.is_empty());
+    let rev = if dirty {
+        format!("{rev} with uncommitted changes")
+    } else {
+        rev
+    };
+    let checked = model::check(&a.model)?;
+    let c = &checked.contract;
+    writeln!(md, "# DroneDAR benchmarks\n")?;
+    writeln!(
+        md,
+        "Produced by `{}` at revision `{rev}`.\n",
+        std::env::args().collect::<Vec<_>>().join(" ")
+    )?;
+    writeln!(
+        md,
+        "Machine: {cpu}, {cores} cores visible, {mem_gib:.0} GiB RAM; onnxruntime from `{}`, \
+         CPU execution provider. Model: `{}` ({} {} {}, {}² crops).\n",
+        std::env::var("ORT_DYLIB_PATH").unwrap_or_default(),
+        a.model.display(),
+        c.name,
+        c.version,
+        c.architecture,
+        c.input_size
+    )?;
+    Ok(())
+}
+
+/// Per batch size: raw session crops/s.
+struct Ceiling {
+    batch: usize,
+    crops_per_s: f64,
+}
+
+fn model_ceiling(md: &mut String, a: &Args) -> Result<Vec<Ceiling>, BoxError> {
+    let checked = model::check(&a.model)?;
+    let mut cfg = Config::default().model;
+    cfg.path = a.model.clone();
+    let mut loaded = model::load(&cfg, &checked)?;
+    let backend = loaded
+        .backends
+        .first_mut()
+        .ok_or("the model loaded no session")?;
+    let s = checked.contract.input_size as usize;
+    let f = checked.contract.box_features.dim();
+    writeln!(
+        md,
+        "## Model ceiling (raw onnxruntime session, no server)\n"
+    )?;
+    writeln!(
+        md,
+        "One session with the server's settings (`Config::default().model`: {} intra-op threads = onnxruntime's default), \
+         fed ready tensors.\n",
+        cfg.intra_threads
+    )?;
+    writeln!(
+        md,
+        "| batch | runs | crops/s | batch latency p50 (ms) | p95 (ms) |"
+    )?;
+    writeln!(md, "| ---: | ---: | ---: | ---: | ---: |")?;
+    let mut out = Vec::new();
+    for &b in &a.batches {
+        let crops: Vec<f32> = (0..b * 3 * s * s)
+            .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
+            .collect();
+        let feats: Vec<f32> = (0..b * f).map(|i| 0.01 + (i % 7) as f32 * 0.003).collect();
+        let feats = &feats[..];
+        backend.infer(b, &crops, feats)?; // warm-up for this shape
+        let mut lat = Vec::new();
+        let t = Instant::now();
+        while lat.len() < 3 || t.elapsed().as_secs_f64() < a.seconds {
+            let r = Instant::now();
+            backend.infer(b, &crops, feats)?;
+            lat.push(r.elapsed());
+        }
+        let crops_per_s = (b * lat.len()) as f64 / t.elapsed().as_secs_f64();
+        lat.sort();
+        writeln!(
+            md,
+            "| {b} | {} | {crops_per_s:.1} | {:.1} | {:.1} |",
+            lat.len(),
+            ms(pct(&lat, 0.5)),
+            ms(pct(&lat, 0.95))
+        )?;
+        out.push(Ceiling {
+            batch: b,
+            crops_per_s,
+        });
+    }
+    writeln!(md)?;
+    Ok(out)
+}
+
+/// A server in this process on loopback ports.
+struct Running {
+    addr: SocketAddr,
+    metrics: SocketAddr,
+    stop: tokio::sync::oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<Result<(), dronedar_server::ServerError>>,
+}
+
+impl Running {
+    async fn start(
+        model: &std::path::Path,
+        edit: impl FnOnce(&mut Config),
+    ) -> Result<Self, BoxError> {
+        let mut cfg = Config::default();
+        cfg.model.path = model.to_owned();
+        cfg.server.listen = "127.0.0.1:0".into();
+        cfg.server.metrics_listen = "127.0.0.1:0".into();
+        cfg.log.filter = "warn".into();
+        edit(&mut cfg);
+        let listeners = Listeners::bind(&cfg).await?;
+        let addr = listeners.grpc.local_addr()?;
+        let metrics = listeners
+            .metrics
+            .as_ref()
+            .ok_or("metrics listener missing")?
+            .local_addr()?;
+        let (stop, rx) = tokio::sync::oneshot::channel();
+        let task = tokio::spawn(dronedar_server::run(cfg, listeners, async {
+            let _ = rx.await;
+        }));
+        let r = Self {
+            addr,
+            metrics,
+            stop,
+            task,
+        };
+        // Ready when the model answers (health flips after warm-up); a
+        // server that failed to start says why.
+        let t = Instant::now();
+        loop {
+            if r.task.is_finished() {
+                let why = match r.task.await {
+                    Ok(Ok(())) => "it exited".to_owned(),
+                    Ok(Err(e)) => e.to_string(),
+                    Err(e) => e.to_string(),
+                };
+                return Err(format!("server did not start: {why}").into());
+            }
+            if let Ok(mut c) = r.client().await
+                && c.get_model_info(proto::GetModelInfoRequest {})
+                    .await
+                    .is_ok()
+            {
+                break;
+            }
+            if t.elapsed() > Duration::from_secs(60) {
+                return Err("server not ready after 60 s".into());
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        Ok(r)
+    }
+
+    async fn client(&self) -> Result<RangingClient<Channel>, BoxError> {
+        connect(self.addr).await
+    }
+
+    /// Sum of the samples of `name` in the Prometheus text.
+    async fn metric(&self, name: &str) -> Result<f64, BoxError> {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let mut s = tokio::net::TcpStream::connect(self.metrics).await?;
+        s.write_all(b"GET /metrics HTTP/1.0\r\nHost: x\r\n\r\n")
+            .await?;
+        let mut text = String::new();
+        s.read_to_string(&mut text).await?;
+        Ok(text
+            .lines()
+            .filter(|l| l.starts_with(name))
+            .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+            .sum())
+    }
+
+    async fn stop(self) -> Result<(), BoxError> {
+        let _ = self.stop.send(());
+        self.task.await??;
+        Ok(())
+    }
+}
+
+async fn connect(addr: SocketAddr) -> Result<RangingClient<Channel>, BoxError> {
+    let ch = Channel::from_shared(format!("http://{addr}"))?
+        .connect()
+        .await?;
+    Ok(RangingClient::new(ch)
+        .max_decoding_message_size(64 << 20)
+        .max_encoding_message_size(64 << 20))
+}
+
+/// What a closed-loop run saw.
+#[derive(Default)]
+struct Load {
+    ok: Vec<Duration>,
+    shed: usize,
+    other_errors: usize,
+    wall: Duration,
+}
+
+/// `clients` closed-loop clients send `req` for `seconds`. After a shed
+/// (RESOURCE_EXHAUSTED) a client backs off exponentially from `backoff`
+/// (doubling to at most 64×, reset by a success), as gRPC clients do.
+async fn closed_loop(
+    addr: SocketAddr,
+    clients: usize,
+    req: &EstimateRequest,
+    seconds: f64,
+    backoff: Duration,
+) -> Result<Load, BoxError> {
+    // A handful of connections, as a real fleet of callers would open;
+    // every client on one HTTP/2 connection would measure h2 flow control.
+    let mut channels = Vec::new();
+    for _ in 0..clients.clamp(1, 8) {
+        channels.push(connect(addr).await?);
+    }
+    let until = Instant::now() + Duration::from_secs_f64(seconds);
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for i in 0..clients {
+        let mut client = channels[i % channels.len()].clone();
+        let req = req.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut l = Load::default();
+            let mut wait = backoff;
+            while Instant::now() < until {
+                let t = Instant::now();
+                match client.estimate(req.clone()).await {
+                    Ok(_) => {
+                        l.ok.push(t.elapsed());
+                        wait = backoff;
+                    }
+                    Err(s) if s.code() == tonic::Code::ResourceExhausted => {
+                        l.shed += 1;
+                        tokio::time::sleep(wait).await;
+                        wait = (wait * 2).min(backoff * 64);
+                    }
+                    Err(_) => l.other_errors += 1,
+                }
+            }
+            l
+        }));
+    }
+    let mut all = Load::default();
+    for t in tasks {
+        let l = t.await?;
+        all.ok.extend(l.ok);
+        all.shed += l.shed;
+        all.other_errors += l.other_errors;
+    }
+    all.wall = started.elapsed();
+    all.ok.sort();
+    Ok(all)
+}
+
+/// One detection with its own pre-cut crop (raw RGB at the model's size,
+/// so no decoding: what a detector pipeline that cuts crops sends).
+fn crop_request(size: u32) -> EstimateRequest {
+    let data: Vec<u8> = (0..size * size * 3).map(|i| (i * 31 % 251) as u8).collect();
+    EstimateRequest {
+        camera_id: "bench".into(),
+        frame_width: 3840,
+        frame_height: 2160,
+        detections: vec![Detection {
+            detection_id: "0".into(),
+            x_min: 1900.0,
+            y_min: 1000.0,
+            width: 48.0,
+            height: 30.0,
+            crop: Some(proto::Image {
+                kind: Some(proto::image::Kind::Raw(RawImage {
+                    width: size,
+                    height: size,
+                    format: proto::PixelFormat::Rgb8 as i32,
+                    row_stride: 0,
+                    data,
+                })),
+            }),
+            ..Default::default()
+        }],
+        ..Default::default()
+    }
+}
+
+async fn end_to_end(md: &mut String, a: &Args, ceiling: &[Ceiling]) -> Result<(), BoxError> {
+    let size = model::check(&a.model)?.contract.input_size;
+    let req = crop_request(size);
+    writeln!(md, "## Server end to end, pre-cut crops\n")?;
+    writeln!(
+        md,
+        "One detection per request with its own raw {size}×{size} RGB crop; `max_batch_size` = the batch column, \
+         other settings default (`max_queue_delay_us` = {}). Ratio = server crops/s ÷ the raw session's crops/s at that batch size; \
+         mean batch = what the batcher formed (from `dronedar_batch_size`).\n",
+        Config::default().batching.max_queue_delay_us
+    )?;
+    writeln!(
+        md,
+        "| max batch | clients | crops/s | ratio to ceiling | mean batch | p50 (ms) | p95 (ms) | p99 (ms) | errors |"
+    )?;
+    writeln!(
+        md,
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    )?;
+    let mut best = (0.0f64, 0.0f64);
+    for c in ceiling {
+        let server = Running::start(&a.model, |cfg| cfg.batching.max_batch_size = c.batch).await?;
+        for &clients in &a.concurrency {
+            let (s0, n0) = (
+                server.metric("dronedar_batch_size_sum").await?,
+                server.metric("dronedar_batch_size_count").await?,
+            );
+            let l = closed_loop(
+                server.addr,
+                clients,
+                &req,
+                a.seconds,
+                Duration::from_millis(1),
+            )
+            .await?;
+            let (s1, n1) = (
+                server.metric("dronedar_batch_size_sum").await?,
+                server.metric("dronedar_batch_size_count").await?,
+            );
+            let rate = l.ok.len() as f64 / l.wall.as_secs_f64();
+            let ratio = rate / c.crops_per_s;
+            if rate > best.0 {
+                best.0 = rate;
+            }
+            writeln!(
+                md,
+                "| {} | {clients} | {rate:.1} | {ratio:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {} |",
+                c.batch,
+                (s1 - s0) / (n1 - n0).max(1.0),
+                ms(pct(&l.ok, 0.5)),
+                ms(pct(&l.ok, 0.95)),
+                ms(pct(&l.ok, 0.99)),
+                l.shed + l.other_errors
+            )?;
+        }
+        server.stop().await?;
+    }
+    best.1 = ceiling.iter().map(|c| c.crops_per_s).fold(0.0, f64::max);
+    writeln!(
+        md,
+        "\nAt saturation: best server throughput {:.1} crops/s against the best raw ceiling {:.1} crops/s = **{:.2}** of the ceiling.\n",
+        best.0,
+        best.1,
+        best.0 / best.1
+    )?;
+    Ok(())
+}
+
+async fn spinning(md: &mut String, a: &Args) -> Result<(), BoxError> {
+    let size = model::check(&a.model)?.contract.input_size;
+    let req = crop_request(size);
+    writeln!(md, "## onnxruntime intra-op spinning\n")?;
+    writeln!(
+        md,
+        "`model.intra_op_spinning` on and off, otherwise default settings (the default is `{}`), \
+         one pre-cut crop per request.\n",
+        dronedar_server::config::SPINNING_DEFAULT
+    )?;
+    writeln!(
+        md,
+        "| spinning | clients | crops/s | p50 (ms) | p95 (ms) | p99 (ms) |"
+    )?;
+    writeln!(md, "| --- | ---: | ---: | ---: | ---: | ---: |")?;
+    for spin in [true, false] {
+        let server = Running::start(&a.model, |cfg| cfg.model.intra_op_spinning = spin).await?;
+        for &clients in &a.concurrency {
+            let l = closed_loop(
+                server.addr,
+                clients,
+                &req,
+                a.seconds,
+                Duration::from_millis(1),
+            )
+            .await?;
+            writeln!(
+                md,
+                "| {} | {clients} | {:.1} | {:.1} | {:.1} | {:.1} |",
+                if spin { "on" } else { "off" },
+                l.ok.len() as f64 / l.wall.as_secs_f64(),
+                ms(pct(&l.ok, 0.5)),
+                ms(pct(&l.ok, 0.95)),
+                ms(pct(&l.ok, 0.99))
+            )?;
+        }
+        server.stop().await?;
+    }
+    writeln!(md)?;
+    Ok(())
+}
+
+/// A textured 3840×2160 frame as a JPEG (quality 90): edges and noise so
+/// the entropy decoder has real work, as with a camera frame.
+fn jpeg_4k() -> Result<Vec<u8>, BoxError> {
+    let (w, h) = (3840u32, 2160u32);
+    let mut state = 0x2545_f491_u32;
+    let img = image::RgbImage::from_fn(w, h, |x, y| {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        let n = (state & 31) as u8;
+        let sky = (140 + y * 80 / h) as u8;
+        let ridge = if (x / 7 + y / 5) % 97 < 3 { 60 } else { 0 };
+        image::Rgb([
+            sky.saturating_sub(ridge) + n,
+            sky - 20 + n / 2,
+            200u8.saturating_sub(ridge) + n / 3,
+        ])
+    });
+    let mut out = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90).encode_image(&img)?;
+    Ok(out)
+}
+
+async fn frames_4k(md: &mut String, a: &Args) -> Result<(), BoxError> {
+    let jpeg = jpeg_4k()?;
+    let server = Running::start(&a.model, |_| {}).await?;
+    let mut client = server.client().await?;
+    writeln!(md, "## Full 4K JPEG frames\n")?;
+    writeln!(
+        md,
+        "A 3840×2160 JPEG ({:.1} MB, quality 90) with 1–4 boxes of 48×30 px, {} frames per row, one client, \
+         default settings. Mean server-side milliseconds per frame from the response's `timings`; \
+         decode is the whole frame (region decoding is not implemented).\n",
+        jpeg.len() as f64 / 1e6,
+        a.frames
+    )?;
+    writeln!(
+        md,
+        "| boxes | decode | preprocess | queue | inference | server total | client round trip |"
+    )?;
+    writeln!(md, "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |")?;
+    for boxes in 1..=4usize {
+        let req = EstimateRequest {
+            camera_id: "bench-4k".into(),
+            image: Some(estimate_request::Image::Encoded(EncodedImage {
+                data: jpeg.clone(),
+            })),
+            detections: (0..boxes)
+                .map(|i| Detection {
+                    detection_id: i.to_string(),
+                    x_min: 500.0 + 700.0 * i as f32,
+                    y_min: 900.0 + 100.0 * i as f32,
+                    width: 48.0,
+                    height: 30.0,
+                    ..Default::default()
+                })
+                .collect(),
+            ..Default::default()
+        };
+        client.estimate(req.clone()).await?; // warm-up
+        let mut sums = [0f64; 5];
+        let mut rtt = 0f64;
+        for _ in 0..a.frames {
+            let t = Instant::now();
+            let r = client.estimate(req.clone()).await?.into_inner();
+            rtt += t.elapsed().as_secs_f64() * 1e3;
+            if r.estimates
+                .iter()
+                .any(|e| e.status != proto::DetectionStatus::Ok as i32)
+            {
+                return Err("a 4K detection was not ranged".into());
+            }
+            let t = r.timings.unwrap_or_default();
+            for (s, v) in sums.iter_mut().zip([
+                t.decode_us,
+                t.preprocess_us,
+                t.queue_us,
+                t.inference_us,
+                t.total_us,
+            ]) {
+                *s += v as f64 / 1e3;
+            }
+        }
+        let n = a.frames as f64;
+        writeln!(
+            md,
+            "| {boxes} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            sums[0] / n,
+            sums[1] / n,
+            sums[2] / n,
+            sums[3] / n,
+            sums[4] / n,
+            rtt / n
+        )?;
+    }
+    writeln!(md)?;
+    server.stop().await?;
+    Ok(())
+}
+
+async fn overload(md: &mut String, a: &Args) -> Result<(), BoxError> {
+    let size = model::check(&a.model)?.contract.input_size;
+    let req = crop_request(size);
+    let limit = 16usize;
+    let clients = 10 * limit;
+    let server = Running::start(&a.model, |cfg| {
+        cfg.batching.max_in_flight_crops = limit;
+        cfg.batching.max_batch_size = 16;
+        cfg.limits.max_detections = limit;
+    })
+    .await?;
+    let rss_before = rss_mib();
+    // Peak RSS while the overload runs, sampled every 100 ms.
+    let peak = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let seconds = (a.seconds * 3.0).max(6.0);
+    let sampler = {
+        let peak = peak.clone();
+        tokio::spawn(async move {
+            let t = Instant::now();
+            let mut thirds = Vec::new();
+            loop {
+                let r = rss_mib();
+                peak.fetch_max(r as u64, std::sync::atomic::Ordering::Relaxed);
+                if thirds.len() < 3
+                    && t.elapsed().as_secs_f64() >= seconds * (thirds.len() + 1) as f64 / 3.0
+                {
+                    thirds.push(r);
+                }
+                if thirds.len() == 3 {
+                    return thirds;
+                }
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        })
+    };
+    let l = closed_loop(
+        server.addr,
+        clients,
+        &req,
+        seconds,
+        Duration::from_millis(5),
+    )
+    .await?;
+    let thirds = sampler.await?;
+    let rss_peak = peak.load(std::sync::atomic::Ordering::Relaxed);
+    let in_flight_after = server.metric("dronedar_in_flight_crops").await?;
+    server.stop().await?;
+    writeln!(md, "## Overload\n")?;
+    writeln!(
+        md,
+        "{clients} closed-loop clients (1 crop each) against `max_in_flight_crops` = {limit}, i.e. 10× the admission limit, \
+         for {seconds:.0} s; a shed client backs off exponentially (5 ms doubling to 320 ms, reset on success) and retries. \
+         RSS is this process's (server and clients), sampled every 100 ms; \"at thirds\" is the RSS after each third of the run.\n"
+    )?;
+    writeln!(
+        md,
+        "| answered | shed (RESOURCE_EXHAUSTED) | other errors | answered crops/s | p50 (ms) | p99 (ms) | max (ms) | RSS before / at thirds / peak (MiB) | in-flight after |"
+    )?;
+    writeln!(
+        md,
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    )?;
+    writeln!(
+        md,
+        "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {rss_before:.0} / {:.0}, {:.0}, {:.0} / {rss_peak} | {in_flight_after} |\n",
+        l.ok.len(),
+        l.shed,
+        l.other_errors,
+        l.ok.len() as f64 / l.wall.as_secs_f64(),
+        ms(pct(&l.ok, 0.5)),
+        ms(pct(&l.ok, 0.99)),
+        ms(l.ok.last().copied().unwrap_or_default()),
+        thirds[0],
+        thirds[1],
+        thirds[2],
+    )?;
+    Ok(())
+}
+
+/// The Python peer as a child process; killed on drop.
+struct Peer {
+    child: std::process::Child,
+    addr: SocketAddr,
+}
+
+impl Drop for Peer {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Peer {
+    async fn start(model: &std::path::Path) -> Result<Self, BoxError> {
+        let setup = std::process::Command::new("bash")
+            .arg("bench/peers/python/setup.sh")
+            .stderr(std::process::Stdio::inherit())
+            .output()?;
+        if !setup.status.success() {
+            return Err("bench/peers/python/setup.sh failed".into());
+        }
+        let python = String::from_utf8_lossy(&setup.stdout)
+            .lines()
+            .last()
+            .ok_or("setup.sh printed no python")?
+            .to_owned();
+        // A free port: bind, read, release (the peer binds it right after).
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let child = std::process::Command::new(python)
+            .args(["bench/peers/python/server.py", "--port", &port.to_string()])
+            .arg("--model")
+            .arg(model)
+            .args(["--gen", ".cache/peer-gen"])
+            .stdout(std::process::Stdio::null())
+            .spawn()?;
+        let peer = Self {
+            child,
+            addr: SocketAddr::from(([127, 0, 0, 1], port)),
+        };
+        let t = Instant::now();
+        loop {
+            if let Ok(mut c) = connect(peer.addr).await
+                && c.estimate(crop_request(32)).await.is_ok()
+            {
+                break;
+            }
+            if t.elapsed() > Duration::from_secs(60) {
+                return Err("the Python peer did not answer within 60 s".into());
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        Ok(peer)
+    }
+}
+
+async fn peer(md: &mut String, a: &Args) -> Result<(), BoxError> {
+    let size = model::check(&a.model)?.contract.input_size;
+    let peer = Peer::start(&a.model).await?;
+    let server = Running::start(&a.model, |_| {}).await?;
+    // Same answers first: one frame with four boxes through both.
+    let frame: Vec<u8> = (0..640u32 * 480 * 3)
+        .map(|i| (i * 17 % 253) as u8)
+        .collect();
+    let probe = EstimateRequest {
+        camera_id: "agree".into(),
+        image: Some(estimate_request::Image::Raw(RawImage {
+            width: 640,
+            height: 480,
+            format: proto::PixelFormat::Rgb8 as i32,
+            row_stride: 0,
+            data: frame,
+        })),
+        detections: (0..4)
+            .map(|i| Detection {
+                detection_id: i.to_string(),
+                x_min: 37.3 + 120.0 * i as f32,
+                y_min: 51.6 + 80.0 * i as f32,
+                width: 20.5 + 9.0 * i as f32,
+                height: 12.25 + 5.0 * i as f32,
+                ..Default::default()
+            })
+            .collect(),
+        ..Default::default()
+    };
+    let ours = server
+        .client()
+        .await?
+        .estimate(probe.clone())
+        .await?
+        .into_inner();
+    let theirs = connect(peer.addr)
+        .await?
+        .estimate(probe)
+        .await?
+        .into_inner();
+    let max_rel = ours
+        .estimates
+        .iter()
+        .zip(&theirs.estimates)
+        .map(|(o, t)| ((o.range_ft - t.range_ft) / o.range_ft).abs())
+        .fold(0.0f32, f32::max);
+    writeln!(md, "## Python peer\n")?;
+    writeln!(
+        md,
+        "`bench/peers/python/server.py`: grpcio thread-pool server (8 workers), one onnxruntime 1.31.1 session, \
+         NumPy + Pillow preprocessing with the same semantics; each request's crops run as one batch. \
+         Same model, same load generator, same cores, one after the other. Agreement check: one 640×480 frame \
+         with 4 fractional boxes through both gives a largest relative range difference of {max_rel:.1e}.\n"
+    )?;
+    writeln!(
+        md,
+        "| clients | DroneDAR crops/s | p50 / p99 (ms) | Python peer crops/s | p50 / p99 (ms) | DroneDAR ÷ peer |"
+    )?;
+    writeln!(md, "| ---: | ---: | ---: | ---: | ---: | ---: |")?;
+    let req = crop_request(size);
+    for &clients in &a.concurrency {
+        let o = closed_loop(
+            server.addr,
+            clients,
+            &req,
+            a.seconds,
+            Duration::from_millis(1),
+        )
+        .await?;
+        let t = closed_loop(
+            peer.addr,
+            clients,
+            &req,
+            a.seconds,
+            Duration::from_millis(1),
+        )
+        .await?;
+        let (ro, rt) = (
+            o.ok.len() as f64 / o.wall.as_secs_f64(),
+            t.ok.len() as f64 / t.wall.as_secs_f64(),
+        );
+        writeln!(
+            md,
+            "| {clients} | {ro:.1} | {:.1} / {:.1} | {rt:.1} | {:.1} / {:.1} | {:.2} |",
+            ms(pct(&o.ok, 0.5)),
+            ms(pct(&o.ok, 0.99)),
+            ms(pct(&t.ok, 0.5)),
+            ms(pct(&t.ok, 0.99)),
+            ro / rt.max(1e-9)
+        )?;
+    }
+    writeln!(md)?;
+    server.stop().await?;
+    drop(peer);
+    Ok(())
+}
+
+fn proc_kib(file: &str, key: &str) -> Option<u64> {
+    std::fs::read_to_string(file)
+        .ok()?
+        .lines()
+        .find(|l| l.starts_with(key))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
+}
+
+fn rss_mib() -> f64 {
+    proc_kib("/proc/self/status", "VmRSS:").map_or(0.0, |k| k as f64 / 1024.0)
+}
+
+fn pct(sorted: &[Duration], p: f64) -> Duration {
+    if sorted.is_empty() {
+        return Duration::ZERO;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
