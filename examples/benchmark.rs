@@ -39,7 +39,7 @@ struct Args {
     seconds: f64,
     #[arg(long, value_delimiter = ',', default_value = "1,4,8,16,32")]
     batches: Vec<usize>,
-    #[arg(long, value_delimiter = ',', default_value = "1,4,16,64")]
+    #[arg(long, value_delimiter = ',', default_value = "1,4,8,16,64")]
     concurrency: Vec<usize>,
     /// 4K frames sent per box count.
     #[arg(long, default_value_t = 6)]

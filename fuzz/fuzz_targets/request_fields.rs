@@ -1,0 +1,96 @@
+//! Structured requests: arbitrary encoded-image bytes, raw image headers
+//! (width, height, format, stride) against arbitrary buffers, arbitrary
+//! boxes and per-detection crops. Reaches deeper than raw protobuf bytes
+//! because every message is well-formed.
+#![no_main]
+
+use arbitrary::Arbitrary;
+use dronedar_server::proto::{
+    Detection, EncodedImage, EstimateRequest, Image, RawImage, estimate_request, image,
+};
+use libfuzzer_sys::fuzz_target;
+
+#[derive(Arbitrary, Debug)]
+enum Pixels {
+    Encoded(Vec<u8>),
+    Raw {
+        width: u32,
+        height: u32,
+        format: i32,
+        stride: u32,
+        data: Vec<u8>,
+    },
+}
+
+#[derive(Arbitrary, Debug)]
+struct Det {
+    x: f32,
+    y: f32,
+    w: f32,
+    h: f32,
+    crop: Option<Pixels>,
+}
+
+#[derive(Arbitrary, Debug)]
+struct Input {
+    frame: Option<Pixels>,
+    frame_width: u32,
+    frame_height: u32,
+    detections: Vec<Det>,
+}
+
+fn raw(width: u32, height: u32, format: i32, stride: u32, data: Vec<u8>) -> RawImage {
+    RawImage {
+        width,
+        height,
+        format,
+        row_stride: stride,
+        data,
+    }
+}
+
+fn crop(p: Pixels) -> Image {
+    Image {
+        kind: Some(match p {
+            Pixels::Encoded(data) => image::Kind::Encoded(EncodedImage { data }),
+            Pixels::Raw {
+                width,
+                height,
+                format,
+                stride,
+                data,
+            } => image::Kind::Raw(raw(width, height, format, stride, data)),
+        }),
+    }
+}
+
+fuzz_target!(|input: Input| {
+    let req = EstimateRequest {
+        image: input.frame.map(|p| match p {
+            Pixels::Encoded(data) => estimate_request::Image::Encoded(EncodedImage { data }),
+            Pixels::Raw {
+                width,
+                height,
+                format,
+                stride,
+                data,
+            } => estimate_request::Image::Raw(raw(width, height, format, stride, data)),
+        }),
+        frame_width: input.frame_width,
+        frame_height: input.frame_height,
+        detections: input
+            .detections
+            .into_iter()
+            .map(|d| Detection {
+                x_min: d.x,
+                y_min: d.y,
+                width: d.w,
+                height: d.h,
+                crop: d.crop.map(crop),
+                ..Default::default()
+            })
+            .collect(),
+        ..Default::default()
+    };
+    dronedar_fuzz::run(req);
+});

@@ -1,0 +1,107 @@
+//! Writes the seed corpus for `request_bytes`: well-formed requests of every
+//! shape the API takes (PNG and JPEG frames, raw RGB/BGR/gray frames with
+//! padded strides, pre-cut crops, boxes on and off the frame, NaN sizes),
+//! protobuf-encoded. Generated, not committed: `bash fuzz/run.sh` runs it.
+
+use std::path::PathBuf;
+
+use dronedar_server::proto::{
+    Detection, EncodedImage, EstimateRequest, Image, PixelFormat, RawImage, estimate_request, image,
+};
+use prost::Message;
+
+fn encoded(w: u32, h: u32, format: ::image::ImageFormat) -> Vec<u8> {
+    let img = ::image::RgbImage::from_fn(w, h, |x, y| {
+        ::image::Rgb([(x * 9) as u8, (y * 5) as u8, 77])
+    });
+    let mut out = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut out), format)
+        .expect("encoding an in-memory image");
+    out
+}
+
+fn det(x: f32, y: f32, w: f32, h: f32) -> Detection {
+    Detection {
+        detection_id: format!("{x}-{y}"),
+        x_min: x,
+        y_min: y,
+        width: w,
+        height: h,
+        ..Default::default()
+    }
+}
+
+fn main() -> std::io::Result<()> {
+    let dir = PathBuf::from(
+        std::env::args()
+            .nth(1)
+            .unwrap_or_else(|| "fuzz/corpus/request_bytes".into()),
+    );
+    std::fs::create_dir_all(&dir)?;
+    let boxes = vec![
+        det(2.0, 3.0, 10.5, 6.25),
+        det(-5.0, -5.0, 8.0, 8.0),
+        det(30.0, 1.0, 4.0, 4.0),
+        det(100.0, 100.0, 3.0, 3.0),
+        det(1.0, 1.0, f32::NAN, 2.0),
+        det(1.0, 1.0, 0.0, 2.0),
+    ];
+    let mut seeds = Vec::new();
+    for fmt in [::image::ImageFormat::Png, ::image::ImageFormat::Jpeg] {
+        seeds.push(EstimateRequest {
+            image: Some(estimate_request::Image::Encoded(EncodedImage {
+                data: encoded(40, 24, fmt),
+            })),
+            detections: boxes.clone(),
+            ..Default::default()
+        });
+    }
+    for (format, c, pad) in [
+        (PixelFormat::Rgb8, 3, 0),
+        (PixelFormat::Bgr8, 3, 5),
+        (PixelFormat::Gray8, 1, 3),
+    ] {
+        let (w, h) = (33u32, 21u32);
+        let stride = w * c + pad;
+        seeds.push(EstimateRequest {
+            image: Some(estimate_request::Image::Raw(RawImage {
+                width: w,
+                height: h,
+                format: format as i32,
+                row_stride: stride,
+                data: (0..stride * h).map(|i| (i * 7) as u8).collect(),
+            })),
+            detections: boxes.clone(),
+            ..Default::default()
+        });
+    }
+    let mut with_crops = boxes.clone();
+    for (i, d) in with_crops.iter_mut().enumerate() {
+        d.crop = Some(Image {
+            kind: Some(if i % 2 == 0 {
+                image::Kind::Encoded(EncodedImage {
+                    data: encoded(12, 8, ::image::ImageFormat::Png),
+                })
+            } else {
+                image::Kind::Raw(RawImage {
+                    width: 6,
+                    height: 4,
+                    format: PixelFormat::Rgb8 as i32,
+                    row_stride: 0,
+                    data: vec![99; 72],
+                })
+            }),
+        });
+    }
+    seeds.push(EstimateRequest {
+        frame_width: 64,
+        frame_height: 48,
+        detections: with_crops,
+        ..Default::default()
+    });
+    for (i, s) in seeds.iter().enumerate() {
+        std::fs::write(dir.join(format!("seed-{i:02}.pb")), s.encode_to_vec())?;
+    }
+    println!("{} seeds in {}", seeds.len(), dir.display());
+    Ok(())
+}

@@ -1,0 +1,42 @@
+//! Shared by the fuzz targets: the server's request path up to the model
+//! (validate → decode → crop and features), on a small model spec so each
+//! input runs fast. Everything a client can send must come out as a typed
+//! error or a prepared request, never a panic.
+
+use dronedar_core::features::BoxFeatureSet;
+use dronedar_core::sample::InputSpec;
+use dronedar_server::config::Limits;
+use dronedar_server::proto::EstimateRequest;
+use dronedar_server::{decode, preprocess, validate};
+
+pub const SPEC: InputSpec = InputSpec {
+    size: 32,
+    box_features: BoxFeatureSet::WhAreaAspect,
+};
+
+/// The server's limits, with the pixel budget cut so the fuzzer is not
+/// slowed by legitimately huge frames (the limit logic is the same).
+pub fn limits() -> Limits {
+    Limits {
+        max_pixels: 1 << 22,
+        ..Limits::default()
+    }
+}
+
+/// Runs one request through every pre-model stage.
+pub fn run(req: EstimateRequest) {
+    let limits = limits();
+    let Ok(valid) = validate::request(req, &limits, &SPEC) else {
+        return;
+    };
+    let Ok(decoded) = decode::request(valid, limits.max_pixels) else {
+        return;
+    };
+    let prepared = preprocess::request(decoded, &SPEC);
+    for slot in &prepared.slots {
+        if let preprocess::Slot::Ready(s) = slot {
+            assert_eq!(s.crop.len(), SPEC.crop_len());
+            assert!(s.features.iter().all(|v| v.is_finite()));
+        }
+    }
+}
