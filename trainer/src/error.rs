@@ -15,15 +15,11 @@ pub enum Error {
         source: std::io::Error,
     },
 
-    /// A YOLO label line that is not `cls cx cy w h` with sane values.
-    #[error("{}:{line}: malformed label: {reason}", path.display())]
-    Label {
-        path: PathBuf,
-        line: u64,
-        reason: String,
-    },
+    /// A dataset that cannot be read (layout, labels, metadata).
+    #[error(transparent)]
+    Dataset(#[from] dronedar_dataset::Error),
 
-    /// A metadata CSV that lacks a column, or a line that cannot be read.
+    /// A CSV the trainer writes or reads (other than a dataset's) failed.
     #[error("{}:{line}: malformed metadata: {reason}", path.display())]
     Csv {
         path: PathBuf,
@@ -51,10 +47,6 @@ pub enum Error {
     /// A crop cache that is not one, or was written by another version.
     #[error("{}: not a usable crop cache: {reason}", path.display())]
     Cache { path: PathBuf, reason: String },
-
-    /// A dataset root that does not have the expected layout.
-    #[error("{}: {reason}", path.display())]
-    Layout { path: PathBuf, reason: String },
 
     /// A command-line value outside what the command can do.
     #[error("invalid argument: {0}")]

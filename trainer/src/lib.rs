@@ -24,7 +24,7 @@
 pub mod ablate;
 pub mod cache;
 pub mod contact_sheet;
-pub mod dataset;
+pub use dronedar_dataset as dataset;
 mod error;
 pub mod eval;
 pub mod export;

@@ -60,12 +60,21 @@ pub struct MetadataFile {
 /// naming file and line, or a counted skip when `lenient`.
 pub fn read_metadata(path: &Path, lenient: bool) -> Result<MetadataFile> {
     let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    parse_metadata(file, path, lenient)
+}
+
+/// [`read_metadata`] on any reader; `path` names the source in errors.
+pub fn parse_metadata(
+    source: impl std::io::Read,
+    path: &Path,
+    lenient: bool,
+) -> Result<MetadataFile> {
     let csv_err = |line: u64, reason: String| Error::Csv {
         path: path.to_owned(),
         line,
         reason,
     };
-    let mut reader = csv::ReaderBuilder::new().flexible(true).from_reader(file);
+    let mut reader = csv::ReaderBuilder::new().flexible(true).from_reader(source);
     let headers = reader
         .headers()
         .map_err(|e| csv_err(1, e.to_string()))?

@@ -12,6 +12,7 @@
 //! cannot be parsed are errors that name file and line unless the reader is
 //! lenient, in which case they too are counted.
 
+mod error;
 pub mod labels;
 pub mod layout;
 pub mod metadata;
@@ -23,6 +24,7 @@ use std::path::PathBuf;
 use dronedar_core::geometry::{BoxPx, FrameSize};
 use serde::Serialize;
 
+pub use error::{Error, Result};
 pub use reader::read_dataset;
 
 /// The official benchmark splits.
