@@ -301,6 +301,13 @@ struct Load {
     wall: Duration,
 }
 
+impl Load {
+    /// Answered requests per second.
+    fn rate(&self) -> f64 {
+        self.ok.len() as f64 / self.wall.as_secs_f64()
+    }
+}
+
 /// `clients` closed-loop clients send `req` for `seconds`. After a shed
 /// (RESOURCE_EXHAUSTED) a client backs off exponentially from `backoff`
 /// (doubling to at most 64×, reset by a success), as gRPC clients do.
@@ -424,7 +431,7 @@ async fn end_to_end(md: &mut String, a: &Args, ceiling: &[Ceiling]) -> Result<()
                 server.metric("dronedar_batch_size_sum").await?,
                 server.metric("dronedar_batch_size_count").await?,
             );
-            let rate = l.ok.len() as f64 / l.wall.as_secs_f64();
+            let rate = l.rate();
             let ratio = rate / c.crops_per_s;
             if rate > best.0 {
                 best.0 = rate;
@@ -483,7 +490,7 @@ async fn spinning(md: &mut String, a: &Args) -> Result<(), BoxError> {
                 md,
                 "| {} | {clients} | {:.1} | {:.1} | {:.1} | {:.1} |",
                 if spin { "on" } else { "off" },
-                l.ok.len() as f64 / l.wall.as_secs_f64(),
+                l.rate(),
                 ms(pct(&l.ok, 0.5)),
                 ms(pct(&l.ok, 0.95)),
                 ms(pct(&l.ok, 0.99))
@@ -663,7 +670,7 @@ async fn overload(md: &mut String, a: &Args) -> Result<(), BoxError> {
         l.ok.len(),
         l.shed,
         l.other_errors,
-        l.ok.len() as f64 / l.wall.as_secs_f64(),
+        l.rate(),
         ms(pct(&l.ok, 0.5)),
         ms(pct(&l.ok, 0.99)),
         ms(l.ok.last().copied().unwrap_or_default()),
@@ -809,10 +816,7 @@ async fn peer(md: &mut String, a: &Args) -> Result<(), BoxError> {
             Duration::from_millis(1),
         )
         .await?;
-        let (ro, rt) = (
-            o.ok.len() as f64 / o.wall.as_secs_f64(),
-            t.ok.len() as f64 / t.wall.as_secs_f64(),
-        );
+        let (ro, rt) = (o.rate(), t.rate());
         writeln!(
             md,
             "| {clients} | {ro:.1} | {:.1} / {:.1} | {rt:.1} | {:.1} / {:.1} | {:.2} |",

@@ -2,12 +2,15 @@
 # Generates the seed corpus, then fuzzes every target for SECONDS each and
 # prints libFuzzer's final stats line per target. Needs the nightly
 # toolchain and cargo-fuzz (`cargo install cargo-fuzz --locked`).
-#   bash fuzz/run.sh 600
+#   bash fuzz/run.sh 600 [TARGET ...]      (default: every target)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${1:-60}
+shift || true
+targets=("$@")
+[[ ${#targets[@]} -gt 0 ]] || targets=(request_bytes request_fields dataset_text)
 cargo +nightly run --quiet --release --manifest-path fuzz/Cargo.toml --bin make-seeds -- fuzz/corpus/request_bytes
-for t in request_bytes request_fields; do
+for t in "${targets[@]}"; do
   mkdir -p "fuzz/corpus/$t"
   echo "== $t for $secs s"
   cargo +nightly fuzz run "$t" "fuzz/corpus/$t" -- \

@@ -39,43 +39,48 @@ struct Input {
     detections: Vec<Det>,
 }
 
-fn raw(width: u32, height: u32, format: i32, stride: u32, data: Vec<u8>) -> RawImage {
-    RawImage {
-        width,
-        height,
-        format,
-        row_stride: stride,
-        data,
+/// The two image kinds, as both the frame's and a crop's oneof take them.
+fn kinds(p: Pixels) -> (Option<EncodedImage>, Option<RawImage>) {
+    match p {
+        Pixels::Encoded(data) => (Some(EncodedImage { data }), None),
+        Pixels::Raw {
+            width,
+            height,
+            format,
+            stride,
+            data,
+        } => (
+            None,
+            Some(RawImage {
+                width,
+                height,
+                format,
+                row_stride: stride,
+                data,
+            }),
+        ),
     }
 }
 
 fn crop(p: Pixels) -> Image {
     Image {
-        kind: Some(match p {
-            Pixels::Encoded(data) => image::Kind::Encoded(EncodedImage { data }),
-            Pixels::Raw {
-                width,
-                height,
-                format,
-                stride,
-                data,
-            } => image::Kind::Raw(raw(width, height, format, stride, data)),
-        }),
+        kind: match kinds(p) {
+            (Some(e), _) => Some(image::Kind::Encoded(e)),
+            (_, r) => r.map(image::Kind::Raw),
+        },
+    }
+}
+
+fn frame(p: Pixels) -> Option<estimate_request::Image> {
+    match kinds(p) {
+        (Some(e), _) => Some(estimate_request::Image::Encoded(e)),
+        (_, r) => r.map(estimate_request::Image::Raw),
     }
 }
 
 fuzz_target!(|input: Input| {
     let req = EstimateRequest {
-        image: input.frame.map(|p| match p {
-            Pixels::Encoded(data) => estimate_request::Image::Encoded(EncodedImage { data }),
-            Pixels::Raw {
-                width,
-                height,
-                format,
-                stride,
-                data,
-            } => estimate_request::Image::Raw(raw(width, height, format, stride, data)),
-        }),
+        image: input.frame.and_then(frame),
         frame_width: input.frame_width,
         frame_height: input.frame_height,
         detections: input

@@ -103,5 +103,27 @@ fn main() -> std::io::Result<()> {
         std::fs::write(dir.join(format!("seed-{i:02}.pb")), s.encode_to_vec())?;
     }
     println!("{} seeds in {}", seeds.len(), dir.display());
+
+    // dataset_text: byte 0 = flags (bit 0 lenient, bit 1 metadata), then the file.
+    let ds = dir.parent().unwrap_or(&dir).join("dataset_text");
+    std::fs::create_dir_all(&ds)?;
+    let labels = "0 0.50000000 0.40000000 0.02000000 0.01500000\n\n1 0.1 0.9 0.3 0.2\n";
+    let bad_labels = "0 0.5 0.4 0.02\n0 nan 0.4 0.1 0.1\n0 0.5 0.4 -1 0.1\n";
+    let metadata = "img_name,distance_3d_ft,span_m,focal_px\nf_0001.jpg,123.5,0.35,2058.8\nf_0002.jpg,,0.35,2058.8\nf_0003.jpg,nan\n";
+    let bad_metadata = "img,distance\n\"unterminated,1\n";
+    let files: [(u8, &str); 6] = [
+        (0, labels),
+        (1, bad_labels),
+        (0, bad_labels),
+        (2, metadata),
+        (3, bad_metadata),
+        (2, bad_metadata),
+    ];
+    for (i, (flags, text)) in files.iter().enumerate() {
+        let mut bytes = vec![*flags];
+        bytes.extend_from_slice(text.as_bytes());
+        std::fs::write(ds.join(format!("seed-{i:02}")), bytes)?;
+    }
+    println!("{} seeds in {}", files.len(), ds.display());
     Ok(())
 }
