@@ -502,9 +502,12 @@ async fn spinning(md: &mut String, a: &Args) -> Result<(), BoxError> {
     Ok(())
 }
 
-/// A textured 3840×2160 frame as a JPEG (quality 90): edges and noise so
-/// the entropy decoder has real work, as with a camera frame.
-fn jpeg_4k() -> Result<Vec<u8>, BoxError> {
+/// A textured 3840×2160 frame as JPEGs (quality 90): edges and noise so
+/// the entropy decoder has real work, as with a camera frame. One is
+/// written by the image crate (no restart markers, like most files), one by
+/// jpeg-encoder with a restart marker after every MCU row (as cameras and
+/// MJPEG streams write them), which the server decodes by bands.
+fn jpegs_4k() -> Result<[(&'static str, Vec<u8>); 2], BoxError> {
     let (w, h) = (3840u32, 2160u32);
     let mut state = 0x2545_f491_u32;
     let img = image::RgbImage::from_fn(w, h, |x, y| {
@@ -520,30 +523,51 @@ fn jpeg_4k() -> Result<Vec<u8>, BoxError> {
             200u8.saturating_sub(ridge) + n / 3,
         ])
     });
-    let mut out = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90).encode_image(&img)?;
-    Ok(out)
+    let mut plain = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut plain, 90).encode_image(&img)?;
+    let mut banded = Vec::new();
+    let mut enc = jpeg_encoder::Encoder::new(&mut banded, 90);
+    // Quality 90 keeps 4:4:4, so MCUs are 8 px: 480 of them a row.
+    enc.set_restart_interval(480);
+    enc.encode(
+        img.as_raw(),
+        w as u16,
+        h as u16,
+        jpeg_encoder::ColorType::Rgb,
+    )?;
+    Ok([
+        ("no restart markers", plain),
+        ("restart marker every MCU row", banded),
+    ])
 }
 
 async fn frames_4k(md: &mut String, a: &Args) -> Result<(), BoxError> {
-    let jpeg = jpeg_4k()?;
+    let jpegs = jpegs_4k()?;
     let server = Running::start(&a.model, |_| {}).await?;
     let mut client = server.client().await?;
     writeln!(md, "## Full 4K JPEG frames\n")?;
     writeln!(
         md,
-        "A 3840×2160 JPEG ({:.1} MB, quality 90) with 1–4 boxes of 48×30 px, {} frames per row, one client, \
-         default settings. Mean server-side milliseconds per frame from the response's `timings`; \
-         decode is the whole frame (region decoding is not implemented).\n",
-        jpeg.len() as f64 / 1e6,
+        "The same 3840×2160 frame as two quality-90 JPEGs: {}. 1–4 boxes of 48×30 px spread over the frame, \
+         {} frames per row, one client, default settings. Mean server-side milliseconds per frame from the \
+         response's `timings`. Without restart markers the whole frame is decoded; with them only the bands of \
+         rows the boxes need (`dronedar_core::jpeg_bands`).\n",
+        jpegs
+            .iter()
+            .map(|(name, j)| format!("{name} ({:.1} MB)", j.len() as f64 / 1e6))
+            .collect::<Vec<_>>()
+            .join(", "),
         a.frames
     )?;
     writeln!(
         md,
-        "| boxes | decode | preprocess | queue | inference | server total | client round trip |"
+        "| JPEG | boxes | decode | preprocess | queue | inference | server total | client round trip |"
     )?;
-    writeln!(md, "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |")?;
-    for boxes in 1..=4usize {
+    writeln!(
+        md,
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    )?;
+    for ((name, jpeg), boxes) in jpegs.iter().flat_map(|j| (1..=4usize).map(move |b| (j, b))) {
         let req = EstimateRequest {
             camera_id: "bench-4k".into(),
             image: Some(estimate_request::Image::Encoded(EncodedImage {
@@ -588,7 +612,7 @@ async fn frames_4k(md: &mut String, a: &Args) -> Result<(), BoxError> {
         let n = a.frames as f64;
         writeln!(
             md,
-            "| {boxes} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            "| {name} | {boxes} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} |",
             sums[0] / n,
             sums[1] / n,
             sums[2] / n,

@@ -1,12 +1,16 @@
 //! Stage 2: decoding. Compressed frames and crops become pixels (through
 //! `dronedar-core`, the same decoder the trainer uses); raw images pass
-//! through untouched. Runs on the blocking pool.
+//! through untouched. A JPEG frame with usable restart markers is decoded
+//! only in the bands of rows its boxes need (`dronedar_core::jpeg_bands`),
+//! when those are at most half the frame. Runs on the blocking pool.
 
 use std::time::Instant;
 
 use dronedar_core::features::BoxContext;
 use dronedar_core::frame::{FrameView, RgbImage};
-use dronedar_core::geometry::BoxPx;
+use dronedar_core::geometry::{BoxPx, FrameSize};
+use dronedar_core::jpeg_bands::{Band, RestartIndex};
+use dronedar_core::sample::CropSource;
 
 use crate::error::ServerError;
 use crate::proto;
@@ -17,9 +21,12 @@ use crate::validate::{ImageInput, RequestMeta, Skip, ValidRequest};
 pub enum Pixels {
     Decoded(RgbImage),
     Raw(ImageInput),
+    /// Only these rows of the frame were decoded.
+    Bands(Vec<Band>),
 }
 
 impl Pixels {
+    /// The whole image (a crop, or a frame decoded whole).
     pub fn view(&self) -> Result<FrameView<'_>, dronedar_core::Error> {
         match self {
             Pixels::Decoded(img) => Ok(img.view()),
@@ -28,8 +35,70 @@ impl Pixels {
                     "internal: encoded image was not decoded".into(),
                 ))
             }),
+            Pixels::Bands(_) => Err(dronedar_core::Error::Decode(
+                "internal: a banded frame has no whole view".into(),
+            )),
         }
     }
+
+    /// Where the crop of `bx` comes from when this is the frame.
+    pub fn frame_source(
+        &self,
+        bx: &BoxPx,
+        frame: FrameSize,
+    ) -> Result<CropSource<'_>, dronedar_core::Error> {
+        let Pixels::Bands(bands) = self else {
+            return self.view().map(CropSource::Frame);
+        };
+        let rect = bx.crop_rect(frame)?;
+        bands
+            .iter()
+            .find(|b| b.y <= rect.y && rect.y + rect.height <= b.y + b.image.height)
+            .map(|b| CropSource::Rows {
+                view: b.image.view(),
+                top: b.y,
+            })
+            .ok_or_else(|| {
+                dronedar_core::Error::Decode("internal: no decoded band holds this box".into())
+            })
+    }
+}
+
+/// The frame's pixels: the bands its boxes need when the JPEG allows it
+/// and they are at most half the frame, else the whole frame.
+fn decode_frame(
+    img: ImageInput,
+    boxes: &[&BoxPx],
+    frame: FrameSize,
+    max_pixels: u64,
+) -> Result<Pixels, dronedar_core::Error> {
+    if let ImageInput::Encoded(bytes) = &img
+        && let Some(index) = RestartIndex::parse(bytes)
+        && index.dimensions() == (frame.width, frame.height)
+    {
+        let mut spans: Vec<(u32, u32)> = boxes
+            .iter()
+            .filter_map(|b| b.crop_rect(frame).ok())
+            .map(|r| index.band_rows(r.y, r.y + r.height))
+            .collect();
+        spans.sort_unstable();
+        let mut merged: Vec<(u32, u32)> = Vec::with_capacity(spans.len());
+        for (lo, hi) in spans {
+            match merged.last_mut() {
+                Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
+                _ => merged.push((lo, hi)),
+            }
+        }
+        let rows: u32 = merged.iter().map(|(lo, hi)| hi - lo).sum();
+        if !merged.is_empty() && rows <= frame.height / 2 {
+            return merged
+                .into_iter()
+                .map(|(lo, hi)| index.decode_band(lo, hi, max_pixels))
+                .collect::<Result<Vec<_>, _>>()
+                .map(Pixels::Bands);
+        }
+    }
+    decode_one(img, max_pixels)
 }
 
 /// One detection with its pixels decoded.
@@ -71,10 +140,18 @@ pub fn request(valid: ValidRequest, max_pixels: u64) -> Result<DecodedRequest, S
         .iter()
         .any(|d| d.skip.is_none() && d.crop.is_none());
     let frame = match valid.frame {
-        Some(img) if frame_needed => Some(
-            decode_one(img, max_pixels)
-                .map_err(|e| ServerError::InvalidArgument(format!("frame: {e}")))?,
-        ),
+        Some(img) if frame_needed => {
+            let boxes: Vec<&BoxPx> = valid
+                .detections
+                .iter()
+                .filter(|d| d.skip.is_none() && d.crop.is_none())
+                .map(|d| &d.bx)
+                .collect();
+            Some(
+                decode_frame(img, &boxes, valid.ctx.frame, max_pixels)
+                    .map_err(|e| ServerError::InvalidArgument(format!("frame: {e}")))?,
+            )
+        }
         _ => None,
     };
     let detections = valid
@@ -111,4 +188,70 @@ pub fn request(valid: ValidRequest, max_pixels: u64) -> Result<DecodedRequest, S
         detections,
         decode_us: t.elapsed().as_micros() as u64,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn jpeg(w: u32, h: u32, interval: u16) -> Vec<u8> {
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i % 251) as u8).collect();
+        let mut out = Vec::new();
+        let mut enc = jpeg_encoder::Encoder::new(&mut out, 80);
+        enc.set_restart_interval(interval);
+        enc.encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+            .unwrap();
+        out
+    }
+
+    fn bx(y: f32, height: f32) -> BoxPx {
+        BoxPx {
+            x_min: 5.0,
+            y_min: y,
+            width: 20.0,
+            height,
+        }
+    }
+
+    #[test]
+    fn small_boxes_decode_only_their_bands_and_big_ones_the_whole_frame() {
+        let frame = FrameSize::new(256, 512).unwrap();
+        let bytes = jpeg(256, 512, 16);
+        let (a, b) = (bx(20.0, 10.0), bx(400.0, 12.0));
+        let Pixels::Bands(bands) = decode_frame(
+            ImageInput::Encoded(bytes.clone()),
+            &[&a, &b],
+            frame,
+            1 << 20,
+        )
+        .unwrap() else {
+            panic!("two small boxes should be band-decoded");
+        };
+        assert_eq!(bands.len(), 2, "far-apart boxes get separate bands");
+        let rows: u32 = bands.iter().map(|b| b.image.height).sum();
+        assert!(rows < 512 / 4, "{rows} rows decoded");
+        for (b, want) in bands.iter().zip([&a, &b]) {
+            assert!(matches!(
+                Pixels::Bands(vec![b.clone()]).frame_source(want, frame),
+                Ok(CropSource::Rows { .. })
+            ));
+        }
+        // Touching bands merge; more than half the frame is decoded whole.
+        let tall = bx(10.0, 300.0);
+        assert!(matches!(
+            decode_frame(ImageInput::Encoded(bytes.clone()), &[&tall], frame, 1 << 20).unwrap(),
+            Pixels::Decoded(_)
+        ));
+        // No restart markers: whole.
+        assert!(matches!(
+            decode_frame(
+                ImageInput::Encoded(jpeg(256, 512, 0)),
+                &[&a],
+                frame,
+                1 << 20
+            )
+            .unwrap(),
+            Pixels::Decoded(_)
+        ));
+    }
 }

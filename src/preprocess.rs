@@ -69,7 +69,7 @@ pub fn request(decoded: DecodedRequest, spec: &InputSpec) -> PreparedRequest {
             }
             let view = match (&d.crop, &decoded.frame) {
                 (Some(c), _) => c.view().map(CropSource::PreCut),
-                (None, Some(f)) => f.view().map(CropSource::Frame),
+                (None, Some(f)) => f.frame_source(&d.bx, decoded.ctx.frame),
                 (None, None) => Err(dronedar_core::Error::Decode(
                     "no pixels for this detection".into(),
                 )),

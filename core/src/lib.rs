@@ -11,6 +11,8 @@
 //!
 //! * [`decode`]: JPEG/PNG bytes → RGB8, with a pixel limit checked on the
 //!   header before anything is allocated.
+//! * [`jpeg_bands`]: decoding only the rows boxes need, through a JPEG's
+//!   restart markers (4K frames from cameras that write them).
 //! * [`frame`]: validated views of raw pixel buffers (RGB8, BGR8, GRAY8,
 //!   with row strides).
 //! * [`geometry`]: boxes, frame sizes, intrinsics, and the float box →
@@ -34,6 +36,7 @@ mod error;
 pub mod features;
 pub mod frame;
 pub mod geometry;
+pub mod jpeg_bands;
 pub mod onnx;
 pub mod sample;
 pub mod units;

@@ -44,6 +44,9 @@ pub enum CropSource<'a> {
     Frame(FrameView<'a>),
     /// The caller already cut the box: the whole image is the crop.
     PreCut(FrameView<'a>),
+    /// Rows `top..top + view.height()` of the frame (a band decoded from a
+    /// JPEG's restart segments); the box's crop must lie inside them.
+    Rows { view: FrameView<'a>, top: u32 },
 }
 
 /// Scratch buffers reused across samples (one per worker thread).
@@ -107,6 +110,23 @@ impl Preprocessor {
         let (view, rect) = match source {
             CropSource::Frame(v) => (v, rect),
             CropSource::PreCut(v) => (v, PixelRect::full(v.width(), v.height())),
+            CropSource::Rows { view, top } => {
+                let bottom = u64::from(top) + u64::from(view.height());
+                if rect.y < top || u64::from(rect.y) + u64::from(rect.height) > bottom {
+                    return Err(Error::Resize(format!(
+                        "crop rows {}..{} are not in the decoded rows {top}..{bottom}",
+                        rect.y,
+                        rect.y + rect.height
+                    )));
+                }
+                (
+                    view,
+                    PixelRect {
+                        y: rect.y - top,
+                        ..rect
+                    },
+                )
+            }
         };
         self.cropper
             .crop_resize_u8(&view, rect, spec.size, crop_out)

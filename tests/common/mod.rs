@@ -265,3 +265,25 @@ pub fn expected_range(frame_rgb: &[u8], w: u32, h: u32, bx: dronedar_core::geome
     let x: Vec<f32> = means.into_iter().chain(feats).collect();
     BIAS + x.iter().zip(WEIGHTS).map(|(a, b)| a * b).sum::<f32>()
 }
+
+/// A textured `w`×`h` frame as a JPEG written with a restart marker after
+/// every `interval` MCUs (what cameras that allow region decoding send),
+/// with its RGB source.
+pub fn jpeg_with_restarts(w: u32, h: u32, interval: u16) -> Vec<u8> {
+    let rgb: Vec<u8> = (0..w * h)
+        .flat_map(|i| {
+            let (x, y) = (i % w, i / w);
+            [
+                (x * 3 + y) as u8,
+                (y * 5 + x / 7) as u8,
+                ((x ^ y) * 3) as u8,
+            ]
+        })
+        .collect();
+    let mut out = Vec::new();
+    let mut enc = jpeg_encoder::Encoder::new(&mut out, 80);
+    enc.set_restart_interval(interval);
+    enc.encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+        .unwrap();
+    out
+}

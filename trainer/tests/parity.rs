@@ -99,10 +99,27 @@ struct Parity {
     max_abs: f64,
 }
 
+/// Test inputs from `seed` alone: burn's random source is shared by the
+/// tests running in parallel, so inputs drawn from it changed with test
+/// order (and once gave two ResNet-50 outputs 1.4 ft apart).
 fn parity(spec: ModelSpec, n: usize, seed: u64) -> Parity {
     let s = spec.input_size as usize;
-    let crop: Tensor<4> = Tensor::random([n, 3, s, s], Distribution::Normal(0.0, 1.0), &device());
-    let bbox: Tensor<2> = uniform([n, spec.box_features], 0.01, 0.6);
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as f32 / (1u64 << 24) as f32
+    };
+    // Roughly normal crops (Irwin–Hall of 4), boxes uniform in [0.01, 0.6].
+    let crop: Vec<f32> = (0..n * 3 * s * s)
+        .map(|_| (next() + next() + next() + next() - 2.0) * 1.73)
+        .collect();
+    let bbox: Vec<f32> = (0..n * spec.box_features)
+        .map(|_| 0.01 + 0.59 * next())
+        .collect();
+    let crop = Tensor::from_data(TensorData::new(crop, [n, 3, s, s]), &device());
+    let bbox = Tensor::from_data(TensorData::new(bbox, [n, spec.box_features]), &device());
     parity_on(spec, seed, crop, bbox)
 }
 
@@ -233,7 +250,7 @@ fn droneranger_matches_onnxruntime() {
 fn dronedar_resnet50_matches_onnxruntime() {
     // Bottleneck blocks take another export path (conv3, projection on
     // every first block).
-    let p = parity(spec(Arch::Resnet50, true), 2, 4);
+    let p = parity(spec(Arch::Resnet50, true), 4, 4);
     assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
 }
 
