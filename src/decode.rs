@@ -91,11 +91,15 @@ fn decode_frame(
         }
         let rows: u32 = merged.iter().map(|(lo, hi)| hi - lo).sum();
         if !merged.is_empty() && rows <= frame.height / 2 {
-            return merged
+            let bands: Result<Vec<_>, _> = merged
                 .into_iter()
                 .map(|(lo, hi)| index.decode_band(lo, hi, max_pixels))
-                .collect::<Result<Vec<_>, _>>()
-                .map(Pixels::Bands);
+                .collect();
+            // A band that fails is retried as a whole decode, whose verdict
+            // (pixels or the error the client sees) is the reference.
+            if let Ok(bands) = bands {
+                return Ok(Pixels::Bands(bands));
+            }
         }
     }
     decode_one(img, max_pixels)

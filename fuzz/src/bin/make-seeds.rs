@@ -125,5 +125,21 @@ fn main() -> std::io::Result<()> {
         std::fs::write(ds.join(format!("seed-{i:02}")), bytes)?;
     }
     println!("{} seeds in {}", files.len(), ds.display());
+
+    // jpeg_bands: JPEGs with restart intervals (4:2:0 and 4:4:4, aligned
+    // with rows, spanning rows, and one that fits neither).
+    let jb = dir.parent().unwrap_or(&dir).join("jpeg_bands");
+    std::fs::create_dir_all(&jb)?;
+    let rgb: Vec<u8> = (0..48u32 * 40 * 3).map(|i| (i * 13 % 251) as u8).collect();
+    let cases: [(u8, u16); 4] = [(80, 3), (80, 6), (95, 6), (80, 5)];
+    for (i, (quality, interval)) in cases.iter().enumerate() {
+        let mut out = Vec::new();
+        let mut enc = jpeg_encoder::Encoder::new(&mut out, *quality);
+        enc.set_restart_interval(*interval);
+        enc.encode(&rgb, 48, 40, jpeg_encoder::ColorType::Rgb)
+            .map_err(std::io::Error::other)?;
+        std::fs::write(jb.join(format!("seed-{i:02}.jpg")), out)?;
+    }
+    println!("{} seeds in {}", cases.len(), jb.display());
     Ok(())
 }
