@@ -99,11 +99,13 @@ fn header(md: &mut String, a: &Args) -> Result<(), BoxError> {
         .filter(|o| o.status.success())
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
         .unwrap_or_else(|| "unknown".into());
-    let dirty = std::process::Command::new("git")
-        .args(["status", "--porcelain", "--untracked-files=no"])
-        .output()
-        .ok()
-        .is_some_and(|o| !o.stdout.is_empty());
+    // The report being rewritten does not make the tree dirty.
+    let mut status = std::process::Command::new("git");
+    status.args(["status", "--porcelain", "--untracked-files=no", "--", "."]);
+    if let Some(out) = &a.out {
+        status.arg(format!(":(exclude){}", out.display()));
+    }
+    let dirty = status.output().ok().is_some_and(|o| !o.stdout.is_empty());
     let rev = if dirty {
         format!("{rev} with uncommitted changes")
     } else {
