@@ -162,36 +162,54 @@ fn model_ceiling(md: &mut String, a: &Args) -> Result<Vec<Ceiling>, BoxError> {
     )?;
     writeln!(
         md,
-        "| batch | runs | crops/s | batch latency p50 (ms) | p95 (ms) |"
+        "Each batch size is measured twice, in two passes over all sizes, {:.1} s each; the ceiling is the \
+         better pass (this machine's cores are shared with other tenants, and a ceiling must not be \
+         understated). Latencies are from the better pass.\n",
+        a.seconds
     )?;
-    writeln!(md, "| ---: | ---: | ---: | ---: | ---: |")?;
-    let mut out = Vec::new();
-    for &b in &a.batches {
-        let crops: Vec<f32> = (0..b * 3 * s * s)
-            .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
-            .collect();
-        let feats: Vec<f32> = (0..b * f).map(|i| 0.01 + (i % 7) as f32 * 0.003).collect();
-        let feats = &feats[..];
-        backend.infer(b, &crops, feats)?; // warm-up for this shape
-        let mut lat = Vec::new();
-        let t = Instant::now();
-        while lat.len() < 3 || t.elapsed().as_secs_f64() < a.seconds {
-            let r = Instant::now();
-            backend.infer(b, &crops, feats)?;
-            lat.push(r.elapsed());
+    writeln!(
+        md,
+        "| batch | crops/s pass 1 | crops/s pass 2 | ceiling crops/s | batch latency p50 (ms) | p95 (ms) |"
+    )?;
+    writeln!(md, "| ---: | ---: | ---: | ---: | ---: | ---: |")?;
+    let mut passes: Vec<Vec<(f64, Vec<Duration>)>> = Vec::new();
+    for _ in 0..2 {
+        let mut pass = Vec::new();
+        for &b in &a.batches {
+            let crops: Vec<f32> = (0..b * 3 * s * s)
+                .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
+                .collect();
+            let feats: Vec<f32> = (0..b * f).map(|i| 0.01 + (i % 7) as f32 * 0.003).collect();
+            backend.infer(b, &crops, &feats)?; // warm-up for this shape
+            let mut lat = Vec::new();
+            let t = Instant::now();
+            while lat.len() < 3 || t.elapsed().as_secs_f64() < a.seconds {
+                let r = Instant::now();
+                backend.infer(b, &crops, &feats)?;
+                lat.push(r.elapsed());
+            }
+            let crops_per_s = (b * lat.len()) as f64 / t.elapsed().as_secs_f64();
+            lat.sort();
+            pass.push((crops_per_s, lat));
         }
-        let crops_per_s = (b * lat.len()) as f64 / t.elapsed().as_secs_f64();
-        lat.sort();
+        passes.push(pass);
+    }
+    let mut out = Vec::new();
+    for (k, &b) in a.batches.iter().enumerate() {
+        let (p1, p2) = (&passes[0][k], &passes[1][k]);
+        let best = if p1.0 >= p2.0 { p1 } else { p2 };
         writeln!(
             md,
-            "| {b} | {} | {crops_per_s:.1} | {:.1} | {:.1} |",
-            lat.len(),
-            ms(pct(&lat, 0.5)),
-            ms(pct(&lat, 0.95))
+            "| {b} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            p1.0,
+            p2.0,
+            best.0,
+            ms(pct(&best.1, 0.5)),
+            ms(pct(&best.1, 0.95))
         )?;
         out.push(Ceiling {
             batch: b,
-            crops_per_s,
+            crops_per_s: best.0,
         });
     }
     writeln!(md)?;
