@@ -47,6 +47,20 @@ async fn missing_corrupt_and_contract_violating_models_are_refused() {
 }
 
 #[tokio::test]
+async fn strict_cuda_without_a_cuda_build_refuses_to_start() {
+    // The CPU onnxruntime wheel has no CUDA provider: `cuda` (strict) must
+    // fail start-up saying so, where `auto` (every other test) serves on CPU.
+    let mut cfg = config(write_model(false));
+    cfg.model.execution_provider = dronedar_server::config::ExecutionProvider::Cuda;
+    let e = start_err(cfg).await;
+    let msg = e.to_string();
+    assert!(
+        msg.contains("cuda") && msg.contains("CUDA provider"),
+        "{msg}"
+    );
+}
+
+#[tokio::test]
 async fn invalid_config_names_the_key() {
     let mut cfg = config(write_model(false));
     cfg.batching.max_batch_size = 0;
