@@ -490,7 +490,7 @@ async fn spinning(md: &mut String, a: &Args) -> Result<(), BoxError> {
         md,
         "`model.intra_op_spinning` on and off, otherwise default settings (the default is `{}`), \
          one pre-cut crop per request.\n",
-        dronedar_server::config::SPINNING_DEFAULT
+        Config::default().model.intra_op_spinning
     )?;
     writeln!(
         md,

@@ -129,10 +129,6 @@ impl Default for ServerConfig {
     }
 }
 
-/// See [`ModelConfig::intra_op_spinning`]; chosen by `make bench` (the
-/// spinning section of docs/BENCHMARKS.md).
-pub const SPINNING_DEFAULT: bool = true;
-
 impl Default for ModelConfig {
     fn default() -> Self {
         Self {
@@ -140,7 +136,8 @@ impl Default for ModelConfig {
             execution_provider: ExecutionProvider::Auto,
             instances: 1,
             intra_threads: 0,
-            intra_op_spinning: SPINNING_DEFAULT,
+            // onnxruntime's own default; `make bench` measures both.
+            intra_op_spinning: true,
             warmup: true,
         }
     }

@@ -76,19 +76,12 @@ fn decode_frame(
         && let Some(index) = RestartIndex::parse(bytes)
         && index.dimensions() == (frame.width, frame.height)
     {
-        let mut spans: Vec<(u32, u32)> = boxes
-            .iter()
-            .filter_map(|b| b.crop_rect(frame).ok())
-            .map(|r| index.band_rows(r.y, r.y + r.height))
-            .collect();
-        spans.sort_unstable();
-        let mut merged: Vec<(u32, u32)> = Vec::with_capacity(spans.len());
-        for (lo, hi) in spans {
-            match merged.last_mut() {
-                Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
-                _ => merged.push((lo, hi)),
-            }
-        }
+        let merged = index.covering_bands(
+            boxes
+                .iter()
+                .filter_map(|b| b.crop_rect(frame).ok())
+                .map(|r| (r.y, r.y + r.height)),
+        );
         let rows: u32 = merged.iter().map(|(lo, hi)| hi - lo).sum();
         if !merged.is_empty() && rows <= frame.height / 2 {
             let bands: Result<Vec<_>, _> = merged
@@ -138,24 +131,18 @@ fn decode_one(img: ImageInput, max_pixels: u64) -> Result<Pixels, dronedar_core:
 /// its body is not) and each crop (a failure skips that detection).
 pub fn request(valid: ValidRequest, max_pixels: u64) -> Result<DecodedRequest, ServerError> {
     let t = Instant::now();
-    // No detection needs the frame: do not pay for decoding it.
-    let frame_needed = valid
+    // The boxes cut from the frame; with none, do not pay for decoding it.
+    let boxes: Vec<&BoxPx> = valid
         .detections
         .iter()
-        .any(|d| d.skip.is_none() && d.crop.is_none());
+        .filter(|d| d.skip.is_none() && d.crop.is_none())
+        .map(|d| &d.bx)
+        .collect();
     let frame = match valid.frame {
-        Some(img) if frame_needed => {
-            let boxes: Vec<&BoxPx> = valid
-                .detections
-                .iter()
-                .filter(|d| d.skip.is_none() && d.crop.is_none())
-                .map(|d| &d.bx)
-                .collect();
-            Some(
-                decode_frame(img, &boxes, valid.ctx.frame, max_pixels)
-                    .map_err(|e| ServerError::InvalidArgument(format!("frame: {e}")))?,
-            )
-        }
+        Some(img) if !boxes.is_empty() => Some(
+            decode_frame(img, &boxes, valid.ctx.frame, max_pixels)
+                .map_err(|e| ServerError::InvalidArgument(format!("frame: {e}")))?,
+        ),
         _ => None,
     };
     let detections = valid

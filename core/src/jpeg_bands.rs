@@ -195,6 +195,25 @@ impl<'a> RestartIndex<'a> {
         (lo.min(self.height), hi.max(lo.min(self.height)))
     }
 
+    /// The bands that cover every row range in `rows`: each range's
+    /// [`band_rows`](Self::band_rows), overlapping or touching ones merged,
+    /// in order. Each result can go to [`decode_band`](Self::decode_band).
+    pub fn covering_bands(&self, rows: impl IntoIterator<Item = (u32, u32)>) -> Vec<(u32, u32)> {
+        let mut spans: Vec<(u32, u32)> = rows
+            .into_iter()
+            .map(|(y0, y1)| self.band_rows(y0, y1))
+            .collect();
+        spans.sort_unstable();
+        let mut merged: Vec<(u32, u32)> = Vec::with_capacity(spans.len());
+        for (lo, hi) in spans {
+            match merged.last_mut() {
+                Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
+                _ => merged.push((lo, hi)),
+            }
+        }
+        merged
+    }
+
     /// Decodes the band holding rows `[y0, y1)`; the result starts at
     /// `band_rows(y0, y1).0` and may hold more rows than asked for.
     pub fn decode_rows(&self, y0: u32, y1: u32, max_pixels: u64) -> Result<Band> {
