@@ -14,6 +14,22 @@ pub enum BoxFeatureSet {
     /// `[w, h, w·h, w/(h+1e-6)]`, w and h being the box size divided by the
     /// frame width and height: the paper authors' definition.
     WhAreaAspect,
+    /// `[α, β, α·β, α/(β+1e-6)]` with α = w/fx and β = h/fy, the box's
+    /// angular width and height in radians (small-angle). The paper's
+    /// features divide by the frame size, which makes a box's value depend on
+    /// the lens: the same drone at the same range is twice as wide on a lens
+    /// of half the field of view. Dividing by the focal length in pixels
+    /// removes both lens and resolution, so a model trained on one camera can
+    /// serve another. Needs the request's intrinsics.
+    AngularSize,
+}
+
+/// `[w, h, w·h, w/(h+1e-6)]` for a box size in whatever unit the set uses.
+fn write_size_features(w: f64, h: f64, out: &mut [f32]) {
+    let values = [w, h, w * h, w / (h + 1e-6)];
+    for (o, v) in out.iter_mut().zip(values) {
+        *o = v as f32;
+    }
 }
 
 /// Everything about the frame that features may depend on.
@@ -25,12 +41,13 @@ pub struct BoxContext {
 
 impl BoxFeatureSet {
     /// Every set this build implements.
-    pub const ALL: [BoxFeatureSet; 1] = [BoxFeatureSet::WhAreaAspect];
+    pub const ALL: [BoxFeatureSet; 2] = [BoxFeatureSet::WhAreaAspect, BoxFeatureSet::AngularSize];
 
     /// The name stored in model metadata.
     pub const fn name(self) -> &'static str {
         match self {
             BoxFeatureSet::WhAreaAspect => "wh_area_aspect",
+            BoxFeatureSet::AngularSize => "angular_size",
         }
     }
 
@@ -45,7 +62,7 @@ impl BoxFeatureSet {
     /// Number of features, i.e. the model's `bbox` input width.
     pub const fn dim(self) -> usize {
         match self {
-            BoxFeatureSet::WhAreaAspect => 4,
+            BoxFeatureSet::WhAreaAspect | BoxFeatureSet::AngularSize => 4,
         }
     }
 
@@ -53,6 +70,7 @@ impl BoxFeatureSet {
     pub const fn needs_intrinsics(self) -> bool {
         match self {
             BoxFeatureSet::WhAreaAspect => false,
+            BoxFeatureSet::AngularSize => true,
         }
     }
 
@@ -71,10 +89,23 @@ impl BoxFeatureSet {
             BoxFeatureSet::WhAreaAspect => {
                 let w = f64::from(bx.width) / f64::from(ctx.frame.width);
                 let h = f64::from(bx.height) / f64::from(ctx.frame.height);
-                let values = [w, h, w * h, w / (h + 1e-6)];
-                for (o, v) in out.iter_mut().zip(values) {
-                    *o = v as f32;
+                write_size_features(w, h, out);
+            }
+            BoxFeatureSet::AngularSize => {
+                let k = ctx.intrinsics.ok_or(Error::Intrinsics {
+                    set: self.name(),
+                    reason: "none given".into(),
+                })?;
+                if !(k.fx.is_finite() && k.fy.is_finite() && k.fx > 0.0 && k.fy > 0.0) {
+                    return Err(Error::Intrinsics {
+                        set: self.name(),
+                        reason: format!(
+                            "fx and fy must be finite and > 0, got {} and {}",
+                            k.fx, k.fy
+                        ),
+                    });
                 }
+                write_size_features(f64::from(bx.width) / k.fx, f64::from(bx.height) / k.fy, out);
             }
         }
         // A finite box can still be absurd enough (say 1e38 px on a small
@@ -137,6 +168,67 @@ mod tests {
         assert_eq!(f[2], 0.06);
         assert_eq!(f[3], (0.3_f64 / 0.200_001) as f32);
         assert!((f[3] - 1.499_992_5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn angular_size_divides_by_focal_length_and_needs_intrinsics() {
+        // 40×20 px at fx = 2000, fy = 1000: α = 0.02, β = 0.02.
+        let b = BoxPx {
+            x_min: 10.0,
+            y_min: 10.0,
+            width: 40.0,
+            height: 20.0,
+        };
+        let k = Intrinsics {
+            fx: 2000.0,
+            fy: 1000.0,
+            cx: 960.0,
+            cy: 540.0,
+        };
+        let with = BoxContext {
+            intrinsics: Some(k),
+            ..ctx(1920, 1080)
+        };
+        let f = BoxFeatureSet::AngularSize.compute(&b, &with).unwrap();
+        assert_eq!(f[0], 0.02);
+        assert_eq!(f[1], 0.02);
+        assert_eq!(f[2], (0.02_f64 * 0.02) as f32);
+        assert_eq!(f[3], (0.02_f64 / 0.020_001) as f32);
+        // The same drone on a 4K sensor with twice the focal length gives
+        // the same features; the frame-normalised set does not.
+        let b4k = BoxPx {
+            width: 80.0,
+            height: 40.0,
+            ..b
+        };
+        let with4k = BoxContext {
+            intrinsics: Some(Intrinsics {
+                fx: 4000.0,
+                fy: 2000.0,
+                ..k
+            }),
+            ..ctx(3840, 2160)
+        };
+        assert_eq!(
+            BoxFeatureSet::AngularSize.compute(&b4k, &with4k).unwrap(),
+            f
+        );
+        assert!(BoxFeatureSet::AngularSize.needs_intrinsics());
+        assert!(matches!(
+            BoxFeatureSet::AngularSize.compute(&b, &ctx(1920, 1080)),
+            Err(Error::Intrinsics {
+                set: "angular_size",
+                ..
+            })
+        ));
+        let zero = BoxContext {
+            intrinsics: Some(Intrinsics { fx: 0.0, ..k }),
+            ..ctx(1920, 1080)
+        };
+        assert!(matches!(
+            BoxFeatureSet::AngularSize.compute(&b, &zero),
+            Err(Error::Intrinsics { .. })
+        ));
     }
 
     #[test]

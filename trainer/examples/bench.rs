@@ -27,6 +27,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 input_size: size,
                 box_features: 4,
                 gate: true,
+                uncertainty: false,
             };
             let r = measure(spec, batch, 1, steps)?;
             println!(

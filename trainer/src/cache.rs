@@ -168,6 +168,38 @@ pub fn find_in(dirs: &[PathBuf], size: u32) -> Result<PathBuf> {
         })
 }
 
+/// The first cache in `dirs` for crop side `size` whose box features are
+/// `set`: a run evaluated on another feature set's cache would silently
+/// read the wrong numbers.
+pub fn find_matching(
+    dirs: &[PathBuf],
+    size: u32,
+    set: BoxFeatureSet,
+) -> Result<(PathBuf, CropCache)> {
+    let name = crate::prepare::cache_file_name(size);
+    let mut seen = Vec::new();
+    for path in dirs.iter().map(|d| d.join(&name)).filter(|p| p.is_file()) {
+        let cache = CropCache::open(&path)?;
+        if cache.feature_set() == set {
+            return Ok((path, cache));
+        }
+        seen.push(format!(
+            "{} ({})",
+            path.display(),
+            cache.feature_set().name()
+        ));
+    }
+    if seen.is_empty() {
+        // find_in's message names the file and the command that makes it.
+        find_in(dirs, size)?;
+    }
+    Err(Error::Argument(format!(
+        "no {name} with box features {} among {}",
+        set.name(),
+        seen.join(", ")
+    )))
+}
+
 impl CropCache {
     /// Maps and checks a cache file; every section must lie inside it.
     pub fn open(path: &Path) -> Result<Self> {

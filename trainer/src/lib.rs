@@ -11,6 +11,7 @@
 //!   crop cache training reads.
 //! * [`pinhole`]: the geometric baseline every learned model must beat.
 //! * [`metrics`]: MAE/RMSE per range regime.
+//! * [`calibration`]: ±1σ/±2σ coverage and NLL of the predicted uncertainty.
 //! * [`model`]: ResNet-18/34/50 DroneDAR (gated or not) and DroneRanger in burn.
 //! * [`train`]: the training loop, checkpoints, resume, benchmarks.
 //! * [`eval`]: evaluation tables, per-sample predictions, side-by-side
@@ -23,6 +24,7 @@
 
 pub mod ablate;
 pub mod cache;
+pub mod calibration;
 pub mod contact_sheet;
 pub use dronedar_dataset as dataset;
 mod error;

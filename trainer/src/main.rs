@@ -78,6 +78,9 @@ struct TrainArgs {
     /// The paper's ungated ablation.
     #[arg(long)]
     no_gate: bool,
+    /// Also train a `log_var` output (range variance) with a Gaussian NLL.
+    #[arg(long)]
+    uncertainty: bool,
     #[arg(long)]
     seed: Option<u64>,
     /// torchvision-named safetensors backbone weights.
@@ -179,6 +182,9 @@ fn train_config(a: &TrainArgs, cache_size: u32) -> Result<dronedar_trainer::trai
     }
     if a.no_gate {
         c.gate = false;
+    }
+    if a.uncertainty {
+        c.uncertainty = true;
     }
     if let Some(v) = a.epochs {
         c.epochs = v;
@@ -371,9 +377,8 @@ struct CompareArgs {
 }
 
 fn compare(a: &CompareArgs) -> Result<()> {
-    use dronedar_trainer::cache::CropCache;
     use dronedar_trainer::eval::{self, Predictions};
-    use dronedar_trainer::train::{CacheSource, Subset, TrainConfig, checkpoint};
+    use dronedar_trainer::train::{CacheSource, RunSummary, Subset, TrainConfig, checkpoint};
     let split = Split::from_name(&a.split).ok_or_else(|| {
         Error::Argument(format!(
             "--split {:?}: expected train, val or test",
@@ -414,6 +419,8 @@ fn compare(a: &CompareArgs) -> Result<()> {
                 .iter()
                 .map(|s| model.predict_ft(s))
                 .collect::<Result<_>>()?,
+            log_var: None,
+            var_scale: None,
         });
     }
     for r in &a.runs {
@@ -422,8 +429,11 @@ fn compare(a: &CompareArgs) -> Result<()> {
             None => (None, PathBuf::from(r)),
         };
         let config = TrainConfig::load(&dir.join("config.toml"))?;
-        let cache_path = dronedar_trainer::cache::find_in(&a.caches, config.input_size)?;
-        let cache = CropCache::open(&cache_path)?;
+        let summary = RunSummary::load(&dir)?;
+        let set = BoxFeatureSet::from_name(&summary.box_features)
+            .map_err(|e| Error::Argument(format!("{}: {e}", dir.display())))?;
+        let (cache_path, cache) =
+            dronedar_trainer::cache::find_matching(&a.caches, config.input_size, set)?;
         let all = CacheSource { cache: &cache };
         let part = Subset {
             source: &all,
@@ -442,12 +452,9 @@ fn compare(a: &CompareArgs) -> Result<()> {
             split.name(),
             cache_path.display()
         );
-        models.push(eval::predict_split(
-            &label,
-            &model,
-            &part,
-            config.batch_size,
-        )?);
+        let mut p = eval::predict_split(&label, &model, &part, config.batch_size)?;
+        p.var_scale = summary.best_val_var_scale;
+        models.push(p);
     }
     let report = eval::write_report(&a.title, &models, a.bin_ft, &font, &a.out)?;
     println!("{}", report.markdown);

@@ -11,6 +11,7 @@ use std::time::Instant;
 
 use dronedar_core::contract::PREPROCESSING;
 use dronedar_core::features::{BoxContext, BoxFeatureSet};
+use dronedar_core::geometry::Intrinsics;
 use dronedar_core::sample::Preprocessor;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
@@ -68,10 +69,14 @@ pub fn prepare(
     {
         return Err(Error::Argument("crop sizes must be within 1..=2048".into()));
     }
-    if feature_set.needs_intrinsics() {
+    if feature_set.needs_intrinsics()
+        && let Some(s) = ds.samples().find(|s| s.focal_px.is_none())
+    {
         return Err(Error::Argument(format!(
-            "feature set {} needs intrinsics, which LRDDv3 lacks",
-            feature_set.name()
+            "feature set {} needs each frame's focal length (a focal_px metadata column, \
+             which LRDDv3 lacks); {} has none",
+            feature_set.name(),
+            s.image.display()
         )));
     }
     let start = Instant::now();
@@ -84,10 +89,7 @@ pub fn prepare(
     let mut features = vec![0f32; samples.len() * dim];
     let mut boxes = Vec::with_capacity(samples.len() * BOX_VALUES);
     for (s, slot) in samples.iter().zip(features.chunks_exact_mut(dim.max(1))) {
-        let ctx = BoxContext {
-            frame: s.frame,
-            intrinsics: None,
-        };
+        let ctx = context(s);
         feature_set
             .compute_into(&s.bbox, &ctx, slot)
             .map_err(|e| Error::core(&s.image, e))?;
@@ -140,10 +142,7 @@ pub fn prepare(
             let view = img.view();
             for i in range.clone() {
                 let s = samples[i];
-                let ctx = BoxContext {
-                    frame: s.frame,
-                    intrinsics: None,
-                };
+                let ctx = context(s);
                 for (path, layout, file) in &outputs {
                     buf.resize(layout.crop_len(), 0);
                     pre.crop_u8(layout.input_size, &view, &s.bbox, &ctx, buf)
@@ -167,6 +166,20 @@ pub fn prepare(
         samples: samples.len(),
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// What features may use of a sample's frame: its size and, where the
+/// metadata gives a focal length, a centred pinhole lens.
+fn context(s: &Sample) -> BoxContext {
+    BoxContext {
+        frame: s.frame,
+        intrinsics: s.focal_px.map(|f| Intrinsics {
+            fx: f,
+            fy: f,
+            cx: f64::from(s.frame.width) / 2.0,
+            cy: f64::from(s.frame.height) / 2.0,
+        }),
+    }
 }
 
 /// Frames (distinct images) among a dataset's samples, for progress bars.

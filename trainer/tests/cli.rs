@@ -297,3 +297,148 @@ fn train_evaluate_and_export_from_a_prepared_cache() {
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("already holds a run"));
 }
+
+/// The camera-aware and uncertainty paths end to end: a set with a lens per
+/// flight, the `angular_size` cache (from the metadata's focal lengths), an
+/// uncertainty run on it, its export (a `log_var` output and the feature set
+/// in the metadata) and the calibration table of `compare`.
+#[test]
+fn angular_features_and_uncertainty_from_synth_to_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    let (ang, wh) = (dir.path().join("ang"), dir.path().join("wh"));
+    let runs = dir.path().join("run");
+    let r = root.to_str().unwrap();
+    run(&[
+        "synth",
+        "--out",
+        r,
+        "--seed",
+        "5",
+        "--flights",
+        "3",
+        "--frames-per-flight",
+        "4",
+        "--sizes",
+        "256x192,320x180",
+        "--hfov-deg",
+        "30,60",
+        "--nan-rate",
+        "0",
+    ]);
+    run(&[
+        "prepare",
+        r,
+        "--out",
+        ang.to_str().unwrap(),
+        "--size",
+        "64",
+        "--box-features",
+        "angular_size",
+    ]);
+    run(&["prepare", r, "--out", wh.to_str().unwrap(), "--size", "64"]);
+    let out = run(&[
+        "train",
+        "--cache",
+        ang.join("crops_64.ddc").to_str().unwrap(),
+        "--run",
+        runs.to_str().unwrap(),
+        "--arch",
+        "ranger",
+        "--epochs",
+        "1",
+        "--batch-size",
+        "4",
+        "--uncertainty",
+        "--quiet",
+    ]);
+    assert!(out.contains("| droneranger |"), "{out}");
+
+    let onnx = dir.path().join("m.onnx");
+    run(&[
+        "export",
+        "--run",
+        runs.to_str().unwrap(),
+        "--out",
+        onnx.to_str().unwrap(),
+    ]);
+    let bytes = std::fs::read(&onnx).unwrap();
+    let (contract, sig) = dronedar_core::onnx::inspect(&bytes)
+        .unwrap()
+        .contract()
+        .unwrap();
+    assert_eq!(contract.box_features.name(), "angular_size");
+    assert!(sig.has_log_var);
+
+    // Both caches are offered; the run's feature set picks the right one.
+    let cmp = dir.path().join("cmp");
+    let out = run(&[
+        "compare",
+        "--caches",
+        wh.to_str().unwrap(),
+        "--caches",
+        ang.to_str().unwrap(),
+        "--run",
+        &format!("u={}", runs.display()),
+        "--out",
+        cmp.to_str().unwrap(),
+    ]);
+    assert!(
+        out.contains(&format!("{}", ang.join("crops_64.ddc").display())),
+        "{out}"
+    );
+    let cal = std::fs::read_to_string(cmp.join("calibration.md")).unwrap();
+    assert!(cal.contains("| u (raw σ) | Full | "), "{cal}");
+    assert!(cal.contains("from val) | Full | "), "{cal}");
+    let preds = std::fs::read_to_string(cmp.join("predictions-u.csv")).unwrap();
+    assert!(
+        preds.starts_with("index,true_ft,pred_ft,sigma_ft\n"),
+        "{preds}"
+    );
+
+    // Without focal lengths the angular set is refused with the reason.
+    let meta = root.join("metadata");
+    for entry in walk(&meta) {
+        let text = std::fs::read_to_string(&entry).unwrap();
+        let stripped: String = text
+            .lines()
+            .map(|l| {
+                l.split(',')
+                    .enumerate()
+                    .filter(|(i, _)| *i != 3)
+                    .map(|(_, v)| v)
+                    .collect::<Vec<_>>()
+                    .join(",")
+            })
+            .collect::<Vec<_>>()
+            .join("\n");
+        std::fs::write(&entry, stripped + "\n").unwrap();
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
+        .args([
+            "prepare",
+            r,
+            "--out",
+            ang.to_str().unwrap(),
+            "--box-features",
+            "angular_size",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("needs each frame's focal length"), "{err}");
+}
+
+fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}

@@ -80,6 +80,7 @@ fn model(arch: Arch) -> RangeModel {
         input_size: 64,
         box_features: 4,
         gate: true,
+        uncertainty: false,
     };
     RangeModel::new(spec, &device()).unwrap()
 }

@@ -97,6 +97,8 @@ fn trained_like(spec: ModelSpec, seed: u64) -> RangeModel {
 struct Parity {
     max_rel: f64,
     max_abs: f64,
+    /// Largest `log_var` difference, scaled by max(1, |value|).
+    max_log_var: f64,
 }
 
 /// Test inputs from `seed` alone: burn's random source is shared by the
@@ -131,11 +133,9 @@ fn parity_on(spec: ModelSpec, seed: u64, crop: Tensor<4>, bbox: Tensor<2>) -> Pa
     let n = crop.dims()[0];
     let crop_v = crop.clone().into_data().try_to_vec::<f32>().unwrap();
     let bbox_v = bbox.clone().into_data().try_to_vec::<f32>().unwrap();
-    let want = model
-        .forward(crop, bbox)
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap();
+    let (want, want_lv) = model.forward_all(crop, bbox);
+    let want = want.into_data().try_to_vec::<f32>().unwrap();
+    let want_lv = want_lv.map(|t| t.into_data().try_to_vec::<f32>().unwrap());
 
     let contract = ModelContract {
         name: "parity".into(),
@@ -150,7 +150,7 @@ fn parity_on(spec: ModelSpec, seed: u64, crop: Tensor<4>, bbox: Tensor<2>) -> Pa
     let summary = dronedar_core::onnx::inspect(&bytes).unwrap();
     let (c, sig) = summary.contract().unwrap();
     assert_eq!(c, contract);
-    assert!(!sig.has_log_var);
+    assert_eq!(sig.has_log_var, spec.uncertainty);
 
     let mut session = Session::builder(ort_env())
         .unwrap()
@@ -168,7 +168,22 @@ fn parity_on(spec: ModelSpec, seed: u64, crop: Tensor<4>, bbox: Tensor<2>) -> Pa
     let mut p = Parity {
         max_rel: 0.0,
         max_abs: 0.0,
+        max_log_var: 0.0,
     };
+    if let Some(want_lv) = &want_lv {
+        let (shape, got_lv) = outputs["log_var"].try_extract_tensor::<f32>().unwrap();
+        assert_eq!(&shape[..], &[n as i64, 1]);
+        for (&g, &w) in got_lv.iter().zip(want_lv) {
+            assert!(g.is_finite() && w.is_finite(), "{g} vs {w}");
+            p.max_log_var = p
+                .max_log_var
+                .max(f64::from((g - w).abs()) / f64::from(w.abs().max(1.0)));
+        }
+        let spread = want_lv
+            .iter()
+            .fold(0f32, |m, &v| m.max((v - want_lv[0]).abs()));
+        assert!(spread > 1e-3, "log_var barely varies: {want_lv:?}");
+    }
     for (&g, &w) in got.iter().zip(&want) {
         assert!(g.is_finite() && w.is_finite(), "{g} vs {w}");
         let abs = f64::from((g - w).abs());
@@ -184,11 +199,12 @@ fn parity_on(spec: ModelSpec, seed: u64, crop: Tensor<4>, bbox: Tensor<2>) -> Pa
     let spread = want.iter().fold(0f32, |m, &v| m.max((v - want[0]).abs()));
     assert!(spread > 5.0, "outputs barely vary: {want:?}");
     println!(
-        "parity {}: S={} N={n} max_rel={:.3e} max_abs={:.3e} ft (outputs {:?})",
+        "parity {}: S={} N={n} max_rel={:.3e} max_abs={:.3e} ft log_var {:.3e} (outputs {:?})",
         spec.architecture(),
         spec.input_size,
         p.max_rel,
         p.max_abs,
+        p.max_log_var,
         &want
     );
     p
@@ -200,6 +216,7 @@ fn spec(arch: Arch, gate: bool) -> ModelSpec {
         input_size: 64,
         box_features: 4,
         gate,
+        uncertainty: false,
     }
 }
 
@@ -232,6 +249,19 @@ fn real_synthetic_crops_match_onnxruntime() {
 fn dronedar_resnet18_matches_onnxruntime() {
     let p = parity(spec(Arch::Resnet18, true), 5, 1);
     assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
+}
+
+#[test]
+fn dronedar_resnet18_with_uncertainty_matches_onnxruntime() {
+    let mut sp = spec(Arch::Resnet18, true);
+    sp.uncertainty = true;
+    let p = parity(sp, 5, 6);
+    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
+    assert!(
+        p.max_log_var <= 1e-4,
+        "log_var difference {}",
+        p.max_log_var
+    );
 }
 
 #[test]
@@ -278,6 +308,10 @@ fn onnx_checker_accepts_the_exports() {
         spec(Arch::Resnet18, false),
         spec(Arch::Ranger, true),
         spec(Arch::Resnet50, false),
+        ModelSpec {
+            uncertainty: true,
+            ..spec(Arch::Ranger, false)
+        },
     ]
     .into_iter()
     .enumerate()

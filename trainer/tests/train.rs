@@ -251,6 +251,58 @@ fn ranger_run_resumes_from_its_last_epoch() {
 }
 
 #[test]
+fn uncertainty_run_records_val_nll_and_a_variance_scale_and_exports_log_var() {
+    let train = generated(48, 64, 2);
+    let val = generated(16, 64, 6);
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(Arch::Ranger, 3);
+    cfg.uncertainty = true;
+    let summary = run(&cfg, &train, &val, dir.path()).unwrap();
+    let lines = metrics(dir.path());
+    assert!(
+        lines.iter().all(|l| l.val_nll.is_some_and(f64::is_finite)),
+        "{lines:?}"
+    );
+    let scale = summary.best_val_var_scale.unwrap();
+    assert!(scale.is_finite() && scale > 0.0, "{scale}");
+    assert_eq!(summary.box_features, "wh_area_aspect");
+    // The exported log_var carries the validation scale: it equals the
+    // checkpoint's log_var plus ln(scale).
+    let onnx = dir.path().join("m.onnx");
+    export_run(dir.path(), "u", "1", "generated", None, &onnx).unwrap();
+    let bytes = std::fs::read(&onnx).unwrap();
+    let (_, sig) = dronedar_core::onnx::inspect(&bytes)
+        .unwrap()
+        .contract()
+        .unwrap();
+    assert!(sig.has_log_var);
+    let model = load_weights(
+        cfg.model_spec(4),
+        &dir.path().join("best.safetensors"),
+        &device(),
+    )
+    .unwrap();
+    let before = model
+        .head
+        .log_var
+        .as_ref()
+        .unwrap()
+        .bias
+        .as_ref()
+        .unwrap()
+        .val();
+    let before = before.into_data().try_to_vec::<f32>().unwrap()[0];
+    let proto = <dronedar_core::onnx::ModelProto as prost::Message>::decode(&bytes[..]).unwrap();
+    let init = proto.graph.unwrap().initializer;
+    let exported = init.iter().find(|t| t.name == "head.log_var.bias").unwrap();
+    let after = f32::from_le_bytes(exported.raw_data[..4].try_into().unwrap());
+    assert!(
+        (f64::from(after - before) - scale.ln()).abs() < 1e-5,
+        "{before} → {after}, scale {scale}"
+    );
+}
+
+#[test]
 fn mismatched_sources_are_refused() {
     let train = generated(8, 64, 0);
     let val = generated(4, 72, 0);

@@ -11,11 +11,12 @@ use std::path::{Path, PathBuf};
 
 use burn::module::Module;
 
+use crate::calibration::{self, CalibrationMetrics};
 use crate::error::{Error, Result};
 use crate::metrics::{self, BinMetrics, RegimeMetrics};
 use crate::model::{RangeModel, device};
 use crate::train::data::SampleSource;
-use crate::train::predict::{predict, targets};
+use crate::train::predict::{predict_all, targets};
 
 pub use plot::{find_font, plot_error_by_range};
 
@@ -25,6 +26,10 @@ pub struct Predictions {
     pub label: String,
     pub truth_ft: Vec<f32>,
     pub pred_ft: Vec<f32>,
+    /// The model's `log_var` output (ft²), for uncertainty models.
+    pub log_var: Option<Vec<f32>>,
+    /// The validation-fitted variance multiplier, when the run has one.
+    pub var_scale: Option<f64>,
 }
 
 impl Predictions {
@@ -36,11 +41,41 @@ impl Predictions {
         metrics::by_range_bin(&self.truth_ft, &self.pred_ft, bin_ft)
     }
 
-    /// `index,true_ft,pred_ft` lines.
+    /// Calibration rows: the raw variances and, when the run has a
+    /// validation scale, the scaled ones; empty for range-only models.
+    pub fn calibration(&self) -> Result<Vec<(String, Vec<CalibrationMetrics>)>> {
+        let Some(lv) = &self.log_var else {
+            return Ok(Vec::new());
+        };
+        let mut rows = vec![(
+            format!("{} (raw σ)", self.label),
+            calibration::evaluate(&self.truth_ft, &self.pred_ft, lv, 1.0)?,
+        )];
+        if let Some(k) = self.var_scale {
+            rows.push((
+                format!("{} (σ² × {k:.2} from val)", self.label),
+                calibration::evaluate(&self.truth_ft, &self.pred_ft, lv, k)?,
+            ));
+        }
+        Ok(rows)
+    }
+
+    /// `index,true_ft,pred_ft` lines, plus `sigma_ft` (validation-scaled
+    /// where there is a scale) for uncertainty models.
     pub fn csv(&self) -> String {
-        let mut s = String::from("index,true_ft,pred_ft\n");
+        let mut s = String::from("index,true_ft,pred_ft");
+        s.push_str(if self.log_var.is_some() {
+            ",sigma_ft\n"
+        } else {
+            "\n"
+        });
         for (i, (t, p)) in self.truth_ft.iter().zip(&self.pred_ft).enumerate() {
-            let _ = writeln!(s, "{i},{t},{p}");
+            let _ = write!(s, "{i},{t},{p}");
+            if let Some(lv) = self.log_var.as_ref().and_then(|l| l.get(i)) {
+                let var = calibration::variance(*lv, self.var_scale.unwrap_or(1.0));
+                let _ = write!(s, ",{:.3}", var.sqrt());
+            }
+            s.push('\n');
         }
         s
     }
@@ -54,9 +89,12 @@ pub fn predict_split(
     batch_size: usize,
 ) -> Result<Predictions> {
     let eval = model.valid();
+    let (pred_ft, log_var) = predict_all(&eval, split, batch_size, &device())?;
     Ok(Predictions {
         label: label.to_owned(),
-        pred_ft: predict(&eval, split, batch_size, &device())?,
+        pred_ft,
+        log_var,
+        var_scale: None,
         truth_ft: targets(split)?,
     })
 }
@@ -83,7 +121,9 @@ pub struct Report {
 
 /// Writes the comparison of `models` into `out_dir`: `results.md` (title +
 /// regime table), `results.csv`, `error-by-range.csv`,
-/// `error-by-range.png` (drawn with `font`) and `predictions-<label>.csv`.
+/// `error-by-range.png` (drawn with `font`), `predictions-<label>.csv` and,
+/// when any model predicts its uncertainty, `calibration.md` and
+/// `calibration.csv`.
 pub fn write_report(
     title: &str,
     models: &[Predictions],
@@ -100,11 +140,25 @@ pub fn write_report(
         rows.push((m.label.clone(), m.regimes()?));
         bins.push((m.label.clone(), m.bins(bin_ft)?));
     }
-    let markdown = format!("{title}\n\n{}", metrics::markdown(&rows));
+    let mut markdown = format!("{title}\n\n{}", metrics::markdown(&rows));
     let mut files = vec![
         write(out_dir, "results.md", &markdown)?,
         write(out_dir, "results.csv", &metrics::csv(&rows))?,
     ];
+    let mut cal = Vec::new();
+    for m in models {
+        cal.extend(m.calibration()?);
+    }
+    if !cal.is_empty() {
+        let table = format!(
+            "{title}: calibration of the predicted σ (a calibrated Gaussian puts 68.3 % \
+             within ±1σ and 95.4 % within ±2σ)\n\n{}",
+            calibration::markdown(&cal)
+        );
+        files.push(write(out_dir, "calibration.md", &table)?);
+        files.push(write(out_dir, "calibration.csv", &calibration::csv(&cal))?);
+        markdown = format!("{markdown}\n{table}");
+    }
     let mut s = String::from("model,lo_ft,hi_ft,count,mae_ft,rmse_ft\n");
     for (label, bs) in &bins {
         for b in bs {
@@ -161,11 +215,16 @@ mod tests {
                 label: "pinhole".into(),
                 truth_ft: truth.clone(),
                 pred_ft: vec![50.0, 80.0, 170.0, 230.0, 480.0],
+                log_var: None,
+                var_scale: None,
             },
             Predictions {
                 label: "dronedar resnet18".into(),
                 truth_ft: truth,
                 pred_ft: vec![42.0, 95.0, 140.0, 270.0, 400.0],
+                // σ = 10 ft; errors 2, 5, 10, 10, 20.
+                log_var: Some(vec![100f32.ln(); 5]),
+                var_scale: Some(4.0),
             },
         ];
         let r = write_report("# t", &models, 100.0, &font, dir.path()).unwrap();
@@ -184,6 +243,23 @@ mod tests {
             dir.path()
                 .join("predictions-dronedar_resnet18.csv")
                 .is_file()
+        );
+        let cal = std::fs::read_to_string(dir.path().join("calibration.md")).unwrap();
+        // Raw σ = 10: 2, 5, 10, 10 inside ±1σ; scaled σ = 20: all five.
+        assert!(
+            cal.contains("| dronedar resnet18 (raw σ) | Full | 5 | 80.0 % | 100.0 % |"),
+            "{cal}"
+        );
+        assert!(
+            cal.contains("(σ² × 4.00 from val) | Full | 5 | 100.0 % |"),
+            "{cal}"
+        );
+        assert!(!cal.contains("pinhole"), "{cal}");
+        let preds =
+            std::fs::read_to_string(dir.path().join("predictions-dronedar_resnet18.csv")).unwrap();
+        assert!(
+            preds.starts_with("index,true_ft,pred_ft,sigma_ft\n0,40,42,20.000\n"),
+            "{preds}"
         );
         assert!(write_report("# t", &[], 100.0, &font, dir.path()).is_err());
     }

@@ -1,6 +1,6 @@
 //! ONNX export of a model's eval graph, in the core model contract's shape
-//! (inputs `crop` `[N,3,S,S]` and `bbox` `[N,F]`, output `range_ft` `[N,1]`,
-//! `dronedar.*` metadata), written with [`dronedar_core::onnx::GraphBuilder`].
+//! (inputs `crop` `[N,3,S,S]` and `bbox` `[N,F]`, output `range_ft` `[N,1]`
+//! and, for uncertainty models, `log_var` `[N,1]`; `dronedar.*` metadata), written with [`dronedar_core::onnx::GraphBuilder`].
 //!
 //! The graph is the eval-mode function: every BatchNorm is folded into the
 //! convolution before it (running statistics and affine turned into the
@@ -12,7 +12,9 @@ pub mod summary;
 
 use std::path::Path;
 
-use dronedar_core::contract::{INPUT_BBOX, INPUT_CROP, ModelContract, OUTPUT_RANGE};
+use dronedar_core::contract::{
+    INPUT_BBOX, INPUT_CROP, ModelContract, OUTPUT_LOG_VAR, OUTPUT_RANGE,
+};
 use dronedar_core::onnx::{Dim, GraphBuilder, attr_int, to_bytes};
 
 use crate::error::{Error, Result};
@@ -50,6 +52,9 @@ pub fn export_onnx(model: &RangeModel, contract: &ModelContract) -> Result<Vec<u
     );
     g.input(INPUT_BBOX, &[n(), Dim::Fixed(f as i64)]);
     g.output(OUTPUT_RANGE, &[n(), Dim::Fixed(1)]);
+    if model.head.log_var.is_some() {
+        g.output(OUTPUT_LOG_VAR, &[n(), Dim::Fixed(1)]);
+    }
 
     let mut e = Emitter::new(g);
     let features = match (&model.backbone, &model.ranger) {
@@ -76,6 +81,9 @@ pub fn export_onnx(model: &RangeModel, contract: &ModelContract) -> Result<Vec<u
     let h = e.linear(&joined, &head.fc1, "head.fc1")?;
     let h = e.unary("Relu", &h);
     e.linear_to(&h, &head.fc2, "head.fc2", OUTPUT_RANGE)?;
+    if let Some(lv) = &head.log_var {
+        e.linear_to(&h, lv, "head.log_var", OUTPUT_LOG_VAR)?;
+    }
     let model_proto = e.g.finish(PRODUCER, &contract.to_metadata());
     Ok(to_bytes(&model_proto))
 }

@@ -32,6 +32,8 @@ struct Training<'a> {
     epochs_run: usize,
     val_mae_ft: Option<f64>,
     val_rmse_ft: Option<f64>,
+    /// Already folded into the `log_var` output.
+    val_variance_scale: Option<f64>,
     config_hash: String,
     git_revision: String,
     config: &'a TrainConfig,
@@ -64,6 +66,7 @@ pub fn training_json(
         epochs_run: run.epochs.len(),
         val_mae_ft: run.best_val_mae,
         val_rmse_ft: run.best_val_rmse,
+        val_variance_scale: run.best_val_var_scale,
         config_hash: config_hash(config)?,
         git_revision: crate::train::config::git_revision(),
         config,
@@ -82,15 +85,18 @@ pub fn export_run(
     out: &Path,
 ) -> Result<ModelContract> {
     let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
-    let summary_path = run_dir.join("summary.json");
-    let text = std::fs::read_to_string(&summary_path).map_err(Error::io_at(&summary_path))?;
-    let run: RunSummary = serde_json::from_str(&text).map_err(|e| Error::Checkpoint {
-        path: summary_path.clone(),
+    let run = RunSummary::load(run_dir)?;
+    let set = BoxFeatureSet::from_name(&run.box_features).map_err(|e| Error::Checkpoint {
+        path: run_dir.join("summary.json"),
         reason: e.to_string(),
     })?;
-    let set = BoxFeatureSet::WhAreaAspect;
     let spec = config.model_spec(set.dim());
-    let model = load_weights(spec, &run_dir.join("best.safetensors"), &device())?;
+    let mut model = load_weights(spec, &run_dir.join("best.safetensors"), &device())?;
+    // The validation-fitted variance scale ships inside the model, so the
+    // server's σ is the calibrated one.
+    if let Some(scale) = run.best_val_var_scale.filter(|s| s.is_finite() && *s > 0.0) {
+        model.head = model.head.shift_log_var(scale.ln() as f32);
+    }
     let contract = ModelContract {
         name: name.to_owned(),
         version: version.to_owned(),

@@ -89,6 +89,9 @@ pub struct ModelSpec {
     pub box_features: usize,
     /// The box gate; `false` is the paper's `--no-gate` ablation.
     pub gate: bool,
+    /// A second output, `log_var` (log of the range variance in ft²).
+    #[serde(default)]
+    pub uncertainty: bool,
 }
 
 impl ModelSpec {
@@ -152,7 +155,13 @@ impl RangeModel {
             Some(shape) => (Some(ResNet::new(shape, device)), None),
             None => (None, Some(Ranger::new(device))),
         };
-        let head = Head::new(spec.feature_dim(), spec.box_features, spec.gate, device);
+        let head = Head::new(
+            spec.feature_dim(),
+            spec.box_features,
+            spec.gate,
+            spec.uncertainty,
+            device,
+        );
         Ok(Self {
             backbone,
             ranger,
@@ -164,6 +173,11 @@ impl RangeModel {
     /// `crop` `[N, 3, S, S]` (normalised), `bbox` `[N, F]` → `range_ft` `[N, 1]`.
     /// Training or eval behaviour follows the device and [`Module::valid`].
     pub fn forward(&self, crop: Tensor<4>, bbox: Tensor<2>) -> Tensor<2> {
+        self.forward_all(crop, bbox).0
+    }
+
+    /// [`Self::forward`] plus `log_var` `[N, 1]` when the spec asks for it.
+    pub fn forward_all(&self, crop: Tensor<4>, bbox: Tensor<2>) -> (Tensor<2>, Option<Tensor<2>>) {
         let features = match (&self.backbone, &self.ranger) {
             (Some(b), _) => b.forward(crop),
             (None, Some(r)) => r.forward(crop),
@@ -211,6 +225,7 @@ mod tests {
             input_size: 64,
             box_features: 4,
             gate,
+            uncertainty: false,
         }
     }
 
@@ -251,6 +266,15 @@ mod tests {
             Tensor::zeros([3, 4], &dev),
         );
         assert_eq!(y.dims(), [3, 1]);
+        let mut unc = spec(Arch::Resnet18, true);
+        unc.uncertainty = true;
+        let m = RangeModel::new(unc, &dev).unwrap();
+        assert_eq!(m.head.num_params() - gated.head.num_params(), 256 + 1);
+        let (r, lv) = m.valid().forward_all(
+            Tensor::zeros([2, 3, 64, 64], &dev),
+            Tensor::zeros([2, 4], &dev),
+        );
+        assert_eq!((r.dims(), lv.map(|t| t.dims())), ([2, 1], Some([2, 1])));
         assert_eq!(
             spec(Arch::Ranger, false).architecture(),
             "droneranger-nogate"

@@ -33,6 +33,9 @@ pub struct TrainConfig {
     /// torchvision-named safetensors backbone weights (`--init`).
     pub init: Option<PathBuf>,
     pub box_jitter: Option<BoxJitter>,
+    /// Train a second output, `log_var`, with a Gaussian NLL on the
+    /// (detached) range residual beside the range loss.
+    pub uncertainty: bool,
     /// Draw a progress bar (off in tests and when stderr is not a terminal).
     pub progress: bool,
 }
@@ -51,6 +54,7 @@ impl Default for TrainConfig {
             seed: 0,
             init: None,
             box_jitter: None,
+            uncertainty: false,
             progress: true,
         }
     }
@@ -99,6 +103,7 @@ impl TrainConfig {
             input_size: self.input_size,
             box_features,
             gate: self.gate,
+            uncertainty: self.uncertainty,
         }
     }
 

@@ -52,17 +52,23 @@ pub trait SampleSource: Sync {
     ) -> Result<Sample> {
         let mut s = self.get(index)?;
         match self.box_features() {
-            BoxFeatureSet::WhAreaAspect => {
+            BoxFeatureSet::WhAreaAspect | BoxFeatureSet::AngularSize => {
                 let mut scale = || 1.0 + jitter.size_sigma * normal(rng);
                 let w = (s.features[0] * scale()).max(1e-6);
                 let h = (s.features[1] * scale()).max(1e-6);
                 // Re-derive every feature with the core's own code (on a
-                // stand-in frame, since w and h are frame fractions), so
-                // jitter cannot drift from what the server computes.
+                // stand-in frame and lens, since w and h are frame fractions
+                // or angles), so jitter cannot drift from what the server
+                // computes.
                 let side = 10_000u32;
                 let ctx = BoxContext {
                     frame: FrameSize::new(side, side)?,
-                    intrinsics: None,
+                    intrinsics: Some(dronedar_core::geometry::Intrinsics {
+                        fx: f64::from(side),
+                        fy: f64::from(side),
+                        cx: 0.0,
+                        cy: 0.0,
+                    }),
                 };
                 let bx = BoxPx {
                     x_min: 0.0,

@@ -1,4 +1,5 @@
-//! The training loop: Adam on Huber or MSE loss, per-epoch validation,
+//! The training loop: Adam on Huber or MSE loss (plus a Gaussian NLL for
+//! the `log_var` output of uncertainty models), per-epoch validation,
 //! best-by-validation-MAE and last checkpoints, a JSON-lines metrics log and
 //! resumption from a run directory.
 //!
@@ -23,7 +24,8 @@ use serde::{Deserialize, Serialize};
 use super::checkpoint;
 use super::config::{CONFIG_FILE, Loss, TrainConfig};
 use super::data::{Batch, SampleSource, make_batch};
-use super::predict::{mae_rmse, predict, targets};
+use super::predict::{mae_rmse, predict_all, targets};
+use crate::calibration::{self, LOG_VAR_MAX, LOG_VAR_MIN};
 use crate::error::{Error, Result};
 use crate::model::{RangeModel, device, init, train_device};
 
@@ -35,6 +37,9 @@ pub struct EpochMetrics {
     pub train_mae: f64,
     pub val_mae: Option<f64>,
     pub val_rmse: Option<f64>,
+    /// Mean Gaussian NLL on validation (uncertainty models), unscaled.
+    #[serde(default)]
+    pub val_nll: Option<f64>,
     pub best: bool,
     pub seconds: f64,
 }
@@ -50,6 +55,31 @@ pub struct RunSummary {
     pub best_epoch: Option<usize>,
     pub best_val_mae: Option<f64>,
     pub best_val_rmse: Option<f64>,
+    /// The validation variance multiplier of the best epoch
+    /// ([`crate::calibration::variance_scale`]); uncertainty models only.
+    #[serde(default)]
+    pub best_val_var_scale: Option<f64>,
+    /// The box feature set the model was trained on (metadata name).
+    #[serde(default = "default_feature_set")]
+    pub box_features: String,
+}
+
+impl RunSummary {
+    /// Reads `summary.json` of a finished run directory.
+    pub fn load(run_dir: &Path) -> Result<Self> {
+        let path = run_dir.join("summary.json");
+        let text = std::fs::read_to_string(&path).map_err(Error::io_at(&path))?;
+        serde_json::from_str(&text).map_err(|e| Error::Checkpoint {
+            path,
+            reason: e.to_string(),
+        })
+    }
+}
+
+fn default_feature_set() -> String {
+    dronedar_core::features::BoxFeatureSet::WhAreaAspect
+        .name()
+        .to_owned()
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -58,6 +88,8 @@ struct ResumeState {
     best_epoch: Option<usize>,
     best_val_mae: Option<f64>,
     best_val_rmse: Option<f64>,
+    #[serde(default)]
+    best_val_var_scale: Option<f64>,
     history: Vec<EpochMetrics>,
 }
 
@@ -78,6 +110,16 @@ pub fn loss(config: &TrainConfig, pred: Tensor<2>, target: Tensor<2>) -> Tensor<
     }
 }
 
+/// Mean Gaussian negative log-likelihood (without the constant ½·ln 2π) of
+/// `target` under N(`mean`, exp(`log_var`)). Callers pass a detached mean:
+/// the variance head learns how wrong the range is without pulling the
+/// range itself towards where errors are cheap to excuse.
+pub fn gaussian_nll(mean: Tensor<2>, log_var: Tensor<2>, target: Tensor<2>) -> Tensor<1> {
+    let lv = log_var.clamp(LOG_VAR_MIN, LOG_VAR_MAX);
+    let r2 = (target - mean).powi_scalar(2);
+    (lv.clone() + r2 * lv.neg().exp()).mul_scalar(0.5).mean()
+}
+
 /// One optimisation step (forward, backward, Adam). Returns the updated
 /// model, the loss and the predictions.
 pub fn train_step(
@@ -86,8 +128,11 @@ pub fn train_step(
     optim: &mut ModuleOptimizer,
     batch: Batch,
 ) -> Result<(RangeModel, f64, Vec<f32>)> {
-    let pred = model.forward(batch.crop, batch.bbox);
-    let l = loss(config, pred.clone(), batch.range_ft);
+    let (pred, log_var) = model.forward_all(batch.crop, batch.bbox);
+    let mut l = loss(config, pred.clone(), batch.range_ft.clone());
+    if let Some(lv) = log_var {
+        l = l + gaussian_nll(pred.clone().detach(), lv, batch.range_ft);
+    }
     let grads = GradientsParams::from_grads(l.backward(), &model);
     let model = optim.step(config.lr, model, grads);
     let loss_value = scalar(l)?;
@@ -158,14 +203,23 @@ pub fn run(
     if let Some(path) = &config.init {
         init::load_torchvision(&mut model, path)?;
     }
-    if let Some(median) = median(&targets(train)?) {
+    let train_truth = targets(train)?;
+    if let Some(median) = median(&train_truth) {
         model.head = model.head.with_output_bias(median, &dev);
+        // The spread about the starting output, as the starting variance.
+        let finite = train_truth.iter().filter(|t| t.is_finite());
+        let (n, sq) = finite.fold((0usize, 0f64), |(n, s), &t| {
+            (n + 1, s + (f64::from(t) - f64::from(median)).powi(2))
+        });
+        let var = (sq / n.max(1) as f64).max(1.0);
+        model.head = model.head.with_log_var_bias(var.ln() as f32, &dev);
     }
     let state = ResumeState {
         epochs_done: 0,
         best_epoch: None,
         best_val_mae: None,
         best_val_rmse: None,
+        best_val_var_scale: None,
         history: Vec::new(),
     };
     fit(config, train, val, run_dir, model, optimizer(), state)
@@ -268,8 +322,16 @@ fn fit(
         }
         bar.finish_and_clear();
         let eval_model = model.valid();
-        let val_pred = predict(&eval_model, val, config.batch_size, &eval_dev)?;
+        let (val_pred, val_log_var) = predict_all(&eval_model, val, config.batch_size, &eval_dev)?;
         let val_metrics = mae_rmse(&val_pred, &val_truth);
+        let (val_nll, val_scale) = match &val_log_var {
+            Some(lv) => {
+                let full = calibration::evaluate(&val_truth, &val_pred, lv, 1.0)?;
+                let nll = full.first().and_then(|m| m.nll);
+                (nll, calibration::variance_scale(&val_truth, &val_pred, lv)?)
+            }
+            None => (None, None),
+        };
         let best = match (val_metrics, state.best_val_mae) {
             (Some((mae, _)), Some(best)) => mae < best,
             (Some(_), None) => true,
@@ -282,6 +344,7 @@ fn fit(
             state.best_epoch = Some(epoch);
             state.best_val_mae = val_metrics.map(|m| m.0);
             state.best_val_rmse = val_metrics.map(|m| m.1);
+            state.best_val_var_scale = val_scale;
         }
         let line = EpochMetrics {
             epoch,
@@ -289,6 +352,7 @@ fn fit(
             train_mae: abs_sum / seen.max(1) as f64,
             val_mae: val_metrics.map(|m| m.0),
             val_rmse: val_metrics.map(|m| m.1),
+            val_nll,
             best,
             seconds: started.elapsed().as_secs_f64(),
         };
@@ -319,6 +383,8 @@ fn fit(
         best_epoch: state.best_epoch,
         best_val_mae: state.best_val_mae,
         best_val_rmse: state.best_val_rmse,
+        best_val_var_scale: state.best_val_var_scale,
+        box_features: train.box_features().name().to_owned(),
     };
     write_json(&run_dir.join("summary.json"), &summary)?;
     Ok(summary)
@@ -356,7 +422,28 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::median;
+    use super::{gaussian_nll, median};
+    use burn::tensor::{Tensor, TensorData};
+
+    #[test]
+    fn gaussian_nll_by_hand_and_clamped() {
+        let dev = crate::model::device();
+        let t = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [2, 1]), &dev);
+        // r = 3 with σ² = e², and r = 0 with σ² = 1:
+        // ½(2 + 9/e²) and ½(0 + 0), averaged.
+        let l = gaussian_nll(t(vec![10.0, 5.0]), t(vec![2.0, 0.0]), t(vec![13.0, 5.0]));
+        let got = l.into_data().try_to_vec::<f32>().unwrap()[0];
+        let want = 0.5 * (2.0 + 9.0 / 2f32.exp()) / 2.0;
+        assert!((got - want).abs() < 1e-5, "{got} vs {want}");
+        // A log-variance of −1000 is read as the clamp, not as exp(1000)·r².
+        let l = gaussian_nll(
+            t(vec![0.0, 0.0]),
+            t(vec![-1000.0, 1000.0]),
+            t(vec![1.0, 1.0]),
+        );
+        let got = l.into_data().try_to_vec::<f32>().unwrap()[0];
+        assert!(got.is_finite(), "{got}");
+    }
 
     #[test]
     fn median_skips_non_finite_and_averages_even_counts() {

@@ -15,22 +15,37 @@ pub fn predict(
     batch_size: usize,
     device: &Device,
 ) -> Result<Vec<f32>> {
+    Ok(predict_all(model, source, batch_size, device)?.0)
+}
+
+/// [`predict`] plus the `log_var` output when the model has one.
+pub fn predict_all(
+    model: &RangeModel,
+    source: &dyn SampleSource,
+    batch_size: usize,
+    device: &Device,
+) -> Result<(Vec<f32>, Option<Vec<f32>>)> {
     let spec = model.spec;
     let mut out = Vec::with_capacity(source.len());
+    let mut log_vars = spec.uncertainty.then(|| Vec::with_capacity(source.len()));
+    let values = |t: burn::tensor::Tensor<2>| {
+        t.into_data()
+            .try_to_vec::<f32>()
+            .map_err(|e| Error::Tensor(format!("{e:?}")))
+    };
     for start in (0..source.len()).step_by(batch_size.max(1)) {
         let end = (start + batch_size.max(1)).min(source.len());
         let samples = (start..end)
             .map(|i| source.get(i))
             .collect::<Result<Vec<_>>>()?;
         let b = make_batch(&samples, spec.input_size, spec.box_features, device)?;
-        let y = model.forward(b.crop, b.bbox);
-        let v = y
-            .into_data()
-            .try_to_vec::<f32>()
-            .map_err(|e| Error::Tensor(format!("{e:?}")))?;
-        out.extend(v);
+        let (y, lv) = model.forward_all(b.crop, b.bbox);
+        out.extend(values(y)?);
+        if let (Some(all), Some(lv)) = (&mut log_vars, lv) {
+            all.extend(values(lv)?);
+        }
     }
-    Ok(out)
+    Ok((out, log_vars))
 }
 
 /// True ranges of every sample, in order.

@@ -1,0 +1,229 @@
+//! Calibration of the predicted range uncertainty: does a model that says
+//! "±σ" mean it? Per range regime (the same [`REGIMES`] as the error
+//! tables): the fraction of samples whose true range lies within ±1σ and
+//! ±2σ of the prediction (a calibrated Gaussian gives 68.3 % and 95.4 %),
+//! the mean Gaussian negative log-likelihood, and the median σ.
+//!
+//! A network's raw variances are usually overconfident on new data (its
+//! training residuals are smaller than held-out ones), so one scalar is
+//! fitted on the validation split — the variance multiplier `s` that makes
+//! the mean squared z-score 1 there — and reported beside the raw figures;
+//! export folds `ln s` into the `log_var` output.
+
+use std::fmt::Write as _;
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::metrics::REGIMES;
+
+/// `log σ²` is clamped to this range everywhere it becomes a σ (loss,
+/// evaluation), so one wild output cannot turn into inf or a zero variance.
+pub const LOG_VAR_MIN: f32 = -10.0;
+pub const LOG_VAR_MAX: f32 = 25.0;
+
+/// σ² in ft² of one `log_var` output, times the calibration scale.
+pub fn variance(log_var: f32, scale: f64) -> f64 {
+    f64::from(log_var.clamp(LOG_VAR_MIN, LOG_VAR_MAX)).exp() * scale
+}
+
+/// The variance multiplier that makes `mean(r²/σ²) = 1` over the samples;
+/// `None` without samples.
+pub fn variance_scale(truth_ft: &[f32], pred_ft: &[f32], log_var: &[f32]) -> Result<Option<f64>> {
+    check(truth_ft, pred_ft, log_var)?;
+    if truth_ft.is_empty() {
+        return Ok(None);
+    }
+    let sum: f64 = truth_ft
+        .iter()
+        .zip(pred_ft)
+        .zip(log_var)
+        .map(|((&t, &p), &lv)| (f64::from(p) - f64::from(t)).powi(2) / variance(lv, 1.0))
+        .sum();
+    Ok(Some(sum / truth_ft.len() as f64))
+}
+
+/// Calibration over one regime; `None` figures where it holds no sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CalibrationMetrics {
+    pub regime: &'static str,
+    pub count: usize,
+    /// Fraction with |error| ≤ σ.
+    pub within_1sigma: Option<f64>,
+    /// Fraction with |error| ≤ 2σ.
+    pub within_2sigma: Option<f64>,
+    /// Mean of `½·ln(2πσ²) + r²/(2σ²)`, σ and r in feet (nats).
+    pub nll: Option<f64>,
+    pub median_sigma_ft: Option<f64>,
+}
+
+fn check(truth_ft: &[f32], pred_ft: &[f32], log_var: &[f32]) -> Result<()> {
+    if truth_ft.len() != pred_ft.len() || truth_ft.len() != log_var.len() {
+        return Err(Error::Argument(format!(
+            "{} truths, {} predictions and {} log-variances",
+            truth_ft.len(),
+            pred_ft.len(),
+            log_var.len()
+        )));
+    }
+    if let Some(i) = pred_ft
+        .iter()
+        .zip(log_var)
+        .position(|(p, lv)| !p.is_finite() || lv.is_nan())
+    {
+        return Err(Error::Argument(format!(
+            "sample {i}: prediction {} with log-variance {}",
+            pred_ft[i], log_var[i]
+        )));
+    }
+    Ok(())
+}
+
+/// Calibration per regime with variances multiplied by `scale`.
+pub fn evaluate(
+    truth_ft: &[f32],
+    pred_ft: &[f32],
+    log_var: &[f32],
+    scale: f64,
+) -> Result<Vec<CalibrationMetrics>> {
+    check(truth_ft, pred_ft, log_var)?;
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(Error::Argument(format!(
+            "variance scale must be > 0, got {scale}"
+        )));
+    }
+    Ok(REGIMES
+        .iter()
+        .map(|r| {
+            let (mut n, mut in1, mut in2, mut nll) = (0usize, 0usize, 0usize, 0f64);
+            let mut sigmas = Vec::new();
+            for ((&t, &p), &lv) in truth_ft.iter().zip(pred_ft).zip(log_var) {
+                if !r.contains(t) {
+                    continue;
+                }
+                let var = variance(lv, scale);
+                let sigma = var.sqrt();
+                let e = (f64::from(p) - f64::from(t)).abs();
+                n += 1;
+                in1 += usize::from(e <= sigma);
+                in2 += usize::from(e <= 2.0 * sigma);
+                nll += 0.5 * (std::f64::consts::TAU * var).ln() + e * e / (2.0 * var);
+                sigmas.push(sigma);
+            }
+            sigmas.sort_by(f64::total_cmp);
+            let frac = |k: usize| (n > 0).then(|| k as f64 / n as f64);
+            CalibrationMetrics {
+                regime: r.name,
+                count: n,
+                within_1sigma: frac(in1),
+                within_2sigma: frac(in2),
+                nll: (n > 0).then(|| nll / n as f64),
+                median_sigma_ft: sigmas.get(sigmas.len() / 2).copied(),
+            }
+        })
+        .collect())
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map_or_else(|| "–".into(), |x| format!("{:.1} %", 100.0 * x))
+}
+
+fn num(v: Option<f64>) -> String {
+    v.map_or_else(|| "–".into(), |x| format!("{x:.2}"))
+}
+
+/// One table row per (label, regime): n, ±1σ, ±2σ, NLL, median σ.
+pub fn markdown(rows: &[(String, Vec<CalibrationMetrics>)]) -> String {
+    let mut s = String::from(
+        "| Model | Regime | n | within ±1σ | within ±2σ | NLL (nats) | median σ (ft) |\n\
+         |---|---|---:|---:|---:|---:|---:|\n",
+    );
+    for (label, ms) in rows {
+        for m in ms {
+            let _ = writeln!(
+                s,
+                "| {label} | {} | {} | {} | {} | {} | {} |",
+                m.regime,
+                m.count,
+                pct(m.within_1sigma),
+                pct(m.within_2sigma),
+                num(m.nll),
+                num(m.median_sigma_ft)
+            );
+        }
+    }
+    s
+}
+
+/// `model,regime,count,within_1sigma,within_2sigma,nll,median_sigma_ft`.
+pub fn csv(rows: &[(String, Vec<CalibrationMetrics>)]) -> String {
+    let mut s =
+        String::from("model,regime,count,within_1sigma,within_2sigma,nll,median_sigma_ft\n");
+    let f = |v: Option<f64>| v.map_or_else(String::new, |x| format!("{x:.6}"));
+    for (label, ms) in rows {
+        for m in ms {
+            let _ = writeln!(
+                s,
+                "{label},{},{},{},{},{},{}",
+                m.regime,
+                m.count,
+                f(m.within_1sigma),
+                f(m.within_2sigma),
+                f(m.nll),
+                f(m.median_sigma_ft)
+            );
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn coverage_nll_and_scale_by_hand() {
+        // σ = 10 ft everywhere (log_var = ln 100); errors 5, 15, 25, 0.
+        let truth = [50.0, 150.0, 250.0, 400.0];
+        let pred = [55.0, 135.0, 275.0, 400.0];
+        let lv = [100f32.ln(); 4];
+        let m = evaluate(&truth, &pred, &lv, 1.0).unwrap();
+        assert_eq!(m[0].regime, "Full");
+        assert_eq!(m[0].count, 4);
+        // Within 10 ft: 5 and 0; within 20 ft: also 15.
+        assert_eq!(m[0].within_1sigma, Some(0.5));
+        assert_eq!(m[0].within_2sigma, Some(0.75));
+        let want = (0..4)
+            .map(|i| {
+                let e = [5.0f64, 15.0, 25.0, 0.0][i];
+                0.5 * (std::f64::consts::TAU * 100.0).ln() + e * e / 200.0
+            })
+            .sum::<f64>()
+            / 4.0;
+        assert!((m[0].nll.unwrap() - want).abs() < 1e-4, "{m:?}");
+        assert!((m[0].median_sigma_ft.unwrap() - 10.0).abs() < 1e-4);
+        // 0–100 holds only the first sample.
+        assert_eq!((m[3].count, m[3].within_1sigma), (1, Some(1.0)));
+        // mean z² = (25 + 225 + 625 + 0) / 100 / 4 = 2.1875.
+        let s = variance_scale(&truth, &pred, &lv).unwrap().unwrap();
+        assert!((s - 2.1875).abs() < 1e-4, "{s}");
+        // Scaled by 4 (σ = 20): 5, 15, 0 inside 1σ.
+        let m4 = evaluate(&truth, &pred, &lv, 4.0).unwrap();
+        assert_eq!(m4[0].within_1sigma, Some(0.75));
+        let md = markdown(&[("m".into(), m)]);
+        assert!(md.contains("| m | Full | 4 | 50.0 % | 75.0 % |"), "{md}");
+    }
+
+    #[test]
+    fn bad_inputs_are_errors_and_empty_regimes_have_no_figures() {
+        assert!(evaluate(&[1.0], &[1.0, 2.0], &[0.0], 1.0).is_err());
+        assert!(evaluate(&[1.0], &[f32::NAN], &[0.0], 1.0).is_err());
+        assert!(evaluate(&[1.0], &[1.0], &[f32::NAN], 1.0).is_err());
+        assert!(evaluate(&[1.0], &[1.0], &[0.0], 0.0).is_err());
+        assert_eq!(variance_scale(&[], &[], &[]).unwrap(), None);
+        let m = evaluate(&[500.0], &[480.0], &[f32::INFINITY], 1.0).unwrap();
+        // An infinite log-variance is clamped, not propagated.
+        assert!(m[0].nll.unwrap().is_finite());
+        assert_eq!((m[1].count, m[1].within_1sigma, m[1].nll), (0, None, None));
+    }
+}
