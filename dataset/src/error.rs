@@ -34,6 +34,11 @@ pub enum Error {
     /// A dataset root that does not have the expected layout.
     #[error("{}: {reason}", path.display())]
     Layout { path: PathBuf, reason: String },
+
+    /// Predictions that cannot be scored against the truths (lengths differ,
+    /// a prediction is not finite, a bin width is not positive).
+    #[error("evaluation: {0}")]
+    Evaluation(String),
 }
 
 /// Result with the dataset reader's error.

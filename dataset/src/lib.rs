@@ -10,12 +10,15 @@
 //! downstream runs the code path a real user's data takes. Rows that cannot
 //! become a sample are dropped and counted per [`DropReason`]; lines that
 //! cannot be parsed are errors that name file and line unless the reader is
-//! lenient, in which case they too are counted.
+//! lenient, in which case they too are counted. [`metrics`] scores range
+//! predictions per the paper's distance regimes, for every evaluator
+//! (trainer tables, the server's tracking evaluation).
 
 mod error;
 pub mod labels;
 pub mod layout;
 pub mod metadata;
+pub mod metrics;
 mod reader;
 pub mod stats;
 

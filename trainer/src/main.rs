@@ -349,12 +349,13 @@ fn ablate(a: &AblateArgs) -> Result<()> {
 
 #[derive(Args)]
 struct CompareArgs {
-    /// A finished run directory, optionally labelled: `[LABEL=]DIR`; repeat.
+    /// A finished run directory, optionally labelled and optionally on its
+    /// own cache directory: `[LABEL=]DIR[@CACHE_DIR]`; repeat.
     #[arg(long = "run")]
     runs: Vec<String>,
     /// Directory holding the `prepare` caches (`crops_<size>.ddc`); repeat
     /// when runs of different input sizes live in different ones.
-    #[arg(long = "caches", required = true)]
+    #[arg(long = "caches")]
     caches: Vec<PathBuf>,
     /// Also evaluate the pinhole baseline on this dataset root.
     #[arg(long)]
@@ -424,16 +425,27 @@ fn compare(a: &CompareArgs) -> Result<()> {
         });
     }
     for r in &a.runs {
-        let (label, dir) = match r.split_once('=') {
-            Some((l, d)) => (Some(l.to_owned()), PathBuf::from(d)),
-            None => (None, PathBuf::from(r)),
+        let (label, rest) = match r.split_once('=') {
+            Some((l, d)) => (Some(l.to_owned()), d),
+            None => (None, r.as_str()),
         };
+        // `DIR@CACHES` evaluates this run on another dataset's caches (a
+        // model trained on one camera, tested on another).
+        let (dir, caches) = match rest.rsplit_once('@') {
+            Some((d, c)) => (PathBuf::from(d), vec![PathBuf::from(c)]),
+            None => (PathBuf::from(rest), a.caches.clone()),
+        };
+        if caches.is_empty() {
+            return Err(Error::Argument(format!(
+                "--run {r}: no cache directory; give --caches DIR or {rest}@CACHE_DIR"
+            )));
+        }
         let config = TrainConfig::load(&dir.join("config.toml"))?;
         let summary = RunSummary::load(&dir)?;
         let set = BoxFeatureSet::from_name(&summary.box_features)
             .map_err(|e| Error::Argument(format!("{}: {e}", dir.display())))?;
         let (cache_path, cache) =
-            dronedar_trainer::cache::find_matching(&a.caches, config.input_size, set)?;
+            dronedar_trainer::cache::find_matching(&caches, config.input_size, set)?;
         let all = CacheSource { cache: &cache };
         let part = Subset {
             source: &all,

@@ -46,7 +46,7 @@ impl Pinhole {
             .iter()
             .map(|s| self.predict_ft(s))
             .collect::<Result<Vec<_>>>()?;
-        metrics::evaluate(&truth, &pred)
+        Ok(metrics::evaluate(&truth, &pred)?)
     }
 }
 

@@ -34,11 +34,15 @@ pub struct Predictions {
 
 impl Predictions {
     pub fn regimes(&self) -> Result<Vec<RegimeMetrics>> {
-        metrics::evaluate(&self.truth_ft, &self.pred_ft)
+        Ok(metrics::evaluate(&self.truth_ft, &self.pred_ft)?)
     }
 
     pub fn bins(&self, bin_ft: f32) -> Result<Vec<BinMetrics>> {
-        metrics::by_range_bin(&self.truth_ft, &self.pred_ft, bin_ft)
+        Ok(metrics::by_range_bin(
+            &self.truth_ft,
+            &self.pred_ft,
+            bin_ft,
+        )?)
     }
 
     /// Calibration rows: the raw variances and, when the run has a

@@ -55,14 +55,17 @@ pub struct RegimeMetrics {
 /// not lose precision; a non-finite prediction is an error, not a silent inf.
 pub fn evaluate(truth_ft: &[f32], pred_ft: &[f32]) -> Result<Vec<RegimeMetrics>> {
     if truth_ft.len() != pred_ft.len() {
-        return Err(Error::Argument(format!(
+        return Err(Error::Evaluation(format!(
             "{} truths but {} predictions",
             truth_ft.len(),
             pred_ft.len()
         )));
     }
     if let Some(i) = pred_ft.iter().position(|p| !p.is_finite()) {
-        return Err(Error::Argument(format!("prediction {i} is {}", pred_ft[i])));
+        return Err(Error::Evaluation(format!(
+            "prediction {i} is {}",
+            pred_ft[i]
+        )));
     }
     Ok(REGIMES
         .iter()
@@ -101,7 +104,7 @@ pub struct BinMetrics {
 /// truth; empty bins are left out (a line over them would be invented).
 pub fn by_range_bin(truth_ft: &[f32], pred_ft: &[f32], bin_ft: f32) -> Result<Vec<BinMetrics>> {
     if !(bin_ft.is_finite() && bin_ft > 0.0) {
-        return Err(Error::Argument(format!(
+        return Err(Error::Evaluation(format!(
             "bin width must be a positive number of feet, not {bin_ft}"
         )));
     }
