@@ -11,14 +11,15 @@
 //! fallback), to show what the variance adds. Writes a Markdown report.
 //!
 //!     cargo run --release --example tracking_eval -- \
-//!         --model M.onnx --data /tmp/dd_camA --split test --out docs/tracking/filtered-vs-raw.md
+//!         --model M.onnx --data /tmp/dd_camA [--data /tmp/dd_camA_jitter] \
+//!         --split test --out docs/tracking/filtered-vs-raw.md
 
 #[path = "common/inproc.rs"]
 mod inproc;
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::Parser;
 use dronedar_core::units::m_to_ft;
@@ -36,13 +37,14 @@ struct Args {
     /// ONNX model to serve.
     #[arg(long)]
     model: PathBuf,
-    /// Root of a synthetic dataset (`dronedar-train synth --out`).
-    #[arg(long)]
-    data: PathBuf,
+    /// Root of a synthetic dataset (`dronedar-train synth --out`); repeat
+    /// for one section per dataset (e.g. exact and jittered boxes).
+    #[arg(long, required = true)]
+    data: Vec<PathBuf>,
     /// train, val or test.
     #[arg(long, default_value = "test")]
     split: String,
-    /// Frame rate of the flights; default: `fps` from the dataset's
+    /// Frame rate of the flights; default: `fps` from each dataset's
     /// synth.json.
     #[arg(long)]
     fps: Option<f64>,
@@ -69,17 +71,12 @@ fn frame_index(img_name: &str) -> Result<u64, BoxError> {
         .map_err(|_| format!("no frame number in {img_name:?}").into())
 }
 
-fn fps_of(a: &Args) -> Result<f64, BoxError> {
-    if let Some(f) = a.fps {
-        return Ok(f);
-    }
-    let path = a.data.join("synth.json");
+/// The generator's settings of a synthetic set (`synth.json`).
+fn synth_config(root: &Path) -> Result<serde_json::Value, BoxError> {
+    let path = root.join("synth.json");
     let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let v: serde_json::Value = serde_json::from_str(&text)?;
-    v["config"]["fps"]
-        .as_f64()
-        .filter(|f| *f > 0.0)
-        .ok_or_else(|| format!("{}: no config.fps; pass --fps", path.display()).into())
+    Ok(v["config"].clone())
 }
 
 fn request(camera: &str, s: &Sample, fps: f64) -> Result<EstimateRequest, BoxError> {
@@ -199,25 +196,53 @@ fn pct(v: Option<f64>) -> String {
     v.map_or_else(|| "–".into(), |x| format!("{:.1} %", 100.0 * x))
 }
 
-#[tokio::main]
-async fn main() -> Result<(), BoxError> {
-    let a = Args::parse();
-    let split = Split::from_name(&a.split)
-        .ok_or_else(|| format!("--split {:?}: expected train, val or test", a.split))?;
-    let fps = fps_of(&a)?;
-    let ds = read_dataset(&a.data, &ReadOptions::default())?;
+/// One dataset's scored frames, grouped by flight and streamed.
+async fn evaluate_dataset(
+    server: &Running,
+    root: &Path,
+    split: Split,
+    fps: Option<f64>,
+) -> Result<(usize, f64, Vec<Row>), BoxError> {
+    let synth = synth_config(root)?;
+    let fps = match fps {
+        Some(f) => f,
+        None => synth["fps"].as_f64().filter(|f| *f > 0.0).ok_or_else(|| {
+            format!(
+                "{}: no config.fps in synth.json; pass --fps",
+                root.display()
+            )
+        })?,
+    };
+    let ds = read_dataset(root, &ReadOptions::default())?;
     let data = ds
         .split(split)
-        .ok_or_else(|| format!("{}: no {} split", a.data.display(), split.name()))?;
+        .ok_or_else(|| format!("{}: no {} split", root.display(), split.name()))?;
     let mut flights: BTreeMap<String, Vec<&Sample>> = BTreeMap::new();
     for s in &data.samples {
         let key = format!("{}/{}", s.provenance.date, s.provenance.flight);
         flights.entry(key).or_default().push(s);
     }
-    for samples in flights.values_mut() {
+    let mut rows = Vec::new();
+    for (camera, samples) in &mut flights {
         samples.sort_by_key(|s| frame_index(&s.provenance.img_name).unwrap_or(u64::MAX));
+        rows.extend(stream_flight(server, camera, samples, fps).await?);
     }
+    if rows.is_empty() {
+        return Err(format!(
+            "{}: no samples in the {} split",
+            root.display(),
+            split.name()
+        )
+        .into());
+    }
+    Ok((flights.len(), fps, rows))
+}
 
+#[tokio::main]
+async fn main() -> Result<(), BoxError> {
+    let a = Args::parse();
+    let split = Split::from_name(&a.split)
+        .ok_or_else(|| format!("--split {:?}: expected train, val or test", a.split))?;
     let server = Running::start(&a.model, |_| {}).await?;
     let info = server
         .client()
@@ -225,92 +250,104 @@ async fn main() -> Result<(), BoxError> {
         .get_model_info(proto::GetModelInfoRequest {})
         .await?
         .into_inner();
-    let mut rows = Vec::new();
-    for (camera, samples) in &flights {
-        rows.extend(stream_flight(&server, camera, samples, fps).await?);
+    let mut sets = Vec::new();
+    for root in &a.data {
+        sets.push((root, evaluate_dataset(&server, root, split, a.fps).await?));
     }
     server.stop().await?;
-    if rows.is_empty() {
-        return Err("no samples in that split".into());
-    }
 
-    let truth: Vec<f32> = rows.iter().map(|r| r.truth_ft).collect();
-    let column = |f: fn(&Row) -> f32| rows.iter().map(f).collect::<Vec<f32>>();
     let cfg = TrackingConfig::default();
-    let table: Vec<(String, Vec<RegimeMetrics>)> = vec![
-        (
-            "raw (per frame)".into(),
-            metrics::evaluate(&truth, &column(|r| r.raw_ft))?,
-        ),
-        (
-            if info.has_uncertainty {
-                "filtered, model σ (server)".into()
-            } else {
-                "filtered (server)".into()
-            },
-            metrics::evaluate(&truth, &column(|r| r.filtered_ft))?,
-        ),
-        (
-            format!(
-                "filtered, fixed σ = {:.0} % of range (offline, same filter)",
-                100.0 * cfg.relative_sigma
-            ),
-            metrics::evaluate(&truth, &column(|r| r.fixed_ft))?,
-        ),
-    ];
     let mut md = String::new();
     writeln!(md, "# Filtered vs raw range on synthetic flights\n")?;
+    let data_args: String = a
+        .data
+        .iter()
+        .map(|d| format!(" --data {}", d.display()))
+        .collect();
     writeln!(
         md,
-        "Command: `cargo run --release --example tracking_eval -- --model {} --data {} --split {} --out {}`\n",
+        "Command: `cargo run --release --example tracking_eval -- --model {}{data_args} --split {} --out {}`\n",
         a.model.display(),
-        a.data.display(),
         split.name(),
         a.out.display()
     )?;
     writeln!(
         md,
-        "Model `{}` {} ({}, box features `{}`, uncertainty output: {}). {} flights, {} frames \
-         at {fps} frames/s, one track each, streamed in capture order through `EstimateStream`. \
-         Filter: constant-velocity Kalman on range, σ_a = {} m/s², idle timeout {} s. \
-         MAE/RMSE in ft against the generator's true range, by true-range regime.\n",
+        "Model `{}` {} ({}, box features `{}`, uncertainty output: {}). Each flight of the \
+         split is one track, streamed in capture order through `EstimateStream` with its \
+         frames' JPEGs, boxes and intrinsics. Filter: constant-velocity Kalman on range, \
+         σ_a = {} m/s², idle timeout {} s. MAE/RMSE in ft against the generator's true range, \
+         by true-range regime.\n",
         info.name,
         info.version,
         info.architecture,
         info.box_features,
         if info.has_uncertainty { "yes" } else { "no" },
-        flights.len(),
-        rows.len(),
         cfg.accel_sigma_mps2,
         cfg.idle_timeout_s,
     )?;
-    md.push_str(&metrics::markdown(&table));
-    writeln!(
-        md,
-        "\nUncertainty coverage (fraction of frames whose true range lies within ±kσ of the value):\n"
-    )?;
-    writeln!(md, "| σ of | within ±1σ | within ±2σ |\n|---|---:|---:|")?;
-    let raw_pick = |r: &Row| r.raw_sigma_ft.map(|s| (r.raw_ft, s));
-    let filt_pick = |r: &Row| Some((r.filtered_ft, r.filtered_sigma_ft));
-    let fixed_pick = |r: &Row| Some((r.fixed_ft, r.fixed_sigma_ft));
-    for (name, c1, c2) in [
-        (
-            "raw model output",
-            coverage(&rows, 1.0, raw_pick),
-            coverage(&rows, 2.0, raw_pick),
-        ),
-        (
-            "filtered, model σ",
-            coverage(&rows, 1.0, filt_pick),
-            coverage(&rows, 2.0, filt_pick),
-        ),
-        (
-            "filtered, fixed σ",
-            coverage(&rows, 1.0, fixed_pick),
-            coverage(&rows, 2.0, fixed_pick),
-        ),
-    ] {
-        writeln!(md, "| {name} | {} | {} |", pct(c1), pct(c2))?;
+    for (root, (flights, fps, rows)) in &sets {
+        let noise = synth_config(root)?["box_noise"].as_f64().unwrap_or(0.0);
+        writeln!(
+            md,
+            "## {} ({} split): {flights} flights, {} frames at {fps} frames/s, label-box jitter σ = {:.0} % of box size\n",
+            root.display(),
+            split.name(),
+            rows.len(),
+            100.0 * noise
+        )?;
+        let truth: Vec<f32> = rows.iter().map(|r| r.truth_ft).collect();
+        let column = |f: fn(&Row) -> f32| rows.iter().map(f).collect::<Vec<f32>>();
+        let table: Vec<(String, Vec<RegimeMetrics>)> = vec![
+            (
+                "raw (per frame)".into(),
+                metrics::evaluate(&truth, &column(|r| r.raw_ft))?,
+            ),
+            (
+                if info.has_uncertainty {
+                    "filtered, model σ (server)".into()
+                } else {
+                    "filtered (server)".into()
+                },
+                metrics::evaluate(&truth, &column(|r| r.filtered_ft))?,
+            ),
+            (
+                format!(
+                    "filtered, fixed σ = {:.0} % of range (offline, same filter)",
+                    100.0 * cfg.relative_sigma
+                ),
+                metrics::evaluate(&truth, &column(|r| r.fixed_ft))?,
+            ),
+        ];
+        md.push_str(&metrics::markdown(&table));
+        writeln!(
+            md,
+            "\nFraction of frames whose true range lies within ±kσ of the value:\n"
+        )?;
+        writeln!(md, "| σ of | within ±1σ | within ±2σ |\n|---|---:|---:|")?;
+        let raw_pick = |r: &Row| r.raw_sigma_ft.map(|s| (r.raw_ft, s));
+        let filt_pick = |r: &Row| Some((r.filtered_ft, r.filtered_sigma_ft));
+        let fixed_pick = |r: &Row| Some((r.fixed_ft, r.fixed_sigma_ft));
+        for (name, c1, c2) in [
+            (
+                "raw model output",
+                coverage(rows, 1.0, raw_pick),
+                coverage(rows, 2.0, raw_pick),
+            ),
+            (
+                "filtered, model σ",
+                coverage(rows, 1.0, filt_pick),
+                coverage(rows, 2.0, filt_pick),
+            ),
+            (
+                "filtered, fixed σ",
+                coverage(rows, 1.0, fixed_pick),
+                coverage(rows, 2.0, fixed_pick),
+            ),
+        ] {
+            writeln!(md, "| {name} | {} | {} |", pct(c1), pct(c2))?;
+        }
+        md.push('\n');
     }
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;

@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# Reproduces the tracker-grade tables from nothing: the calibration table
+# (docs/uncertainty/), the cross-camera table (docs/cameras/) and the
+# filtered-vs-raw table (docs/tracking/). About 40 minutes on 2 cores, most
+# of it the two trainings; finished steps are skipped when run again.
+#
+#   bash scripts/tracker-grade-eval.sh            # work files under /tmp
+#   WORK=/data/dd bash scripts/tracker-grade-eval.sh
+#
+# Camera A (training camera): 1920×1080, horizontal field of view drawn per
+# flight from 40–60°. Camera B (never trained on): 1280×720 or 2560×1440,
+# 20–30°, so the same drone at the same range is about twice as wide in
+# frame fractions. Both models are ResNet-18 DroneDAR at 96² with the
+# uncertainty head; they differ only in the box feature set.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+W=${WORK:-/tmp}
+SIZE=96
+EPOCHS=${EPOCHS:-12}
+
+cargo build --release -p dronedar-trainer --features x86-v4
+cargo build --release --example tracking_eval
+ORT_DYLIB_PATH=$(bash scripts/setup-onnxruntime.sh cpu | tail -1)
+export ORT_DYLIB_PATH
+T=target/release/dronedar-train
+
+synth() { # name, flags…
+    local out=$W/$1
+    shift
+    [ -f "$out/synth.json" ] || $T synth --out "$out" "$@"
+}
+synth dd_camA --seed 2026 --flights 40 --frames-per-flight 50 --hfov-deg 40,60
+synth dd_camA_jitter --seed 2026 --flights 40 --frames-per-flight 50 --hfov-deg 40,60 --box-noise 0.05
+synth dd_camB --seed 2027 --flights 40 --frames-per-flight 25 --hfov-deg 20,30 --sizes 1280x720,2560x1440
+
+for cam in A B; do
+    for fs in wh_area_aspect angular_size; do
+        p=$W/prep_${cam}_$fs
+        [ -f "$p/crops_$SIZE.ddc" ] || $T prepare "$W/dd_cam$cam" --out "$p" --size $SIZE --box-features $fs
+    done
+done
+
+for fs in angular_size wh_area_aspect; do
+    run=$W/runs/A-$fs
+    [ -f "$run/summary.json" ] || $T train --cache "$W/prep_A_$fs/crops_$SIZE.ddc" --run "$run" \
+        --arch resnet18 --epochs "$EPOCHS" --batch-size 16 --seed 2026 --uncertainty --quiet
+done
+
+$T export --run "$W/runs/A-angular_size" --out "$W/models/A-angular_size.onnx" \
+    --name dronedar-r18-96-angular-uncertainty --version 0.2.0 \
+    --cache "$W/prep_A_angular_size/crops_$SIZE.ddc"
+
+# Calibration on the training camera's test flights.
+$T compare --split test --bin-ft 50 --out docs/uncertainty \
+    --title "Uncertainty: DroneDAR R18 96² with log_var, camera A test split" \
+    --run "angular_size=$W/runs/A-angular_size@$W/prep_A_angular_size" \
+    --run "wh_area_aspect=$W/runs/A-wh_area_aspect@$W/prep_A_wh_area_aspect"
+
+# Trained on camera A, tested on A and on B.
+$T compare --split test --bin-ft 50 --out docs/cameras \
+    --title "Cross-camera: trained on camera A, tested on cameras A and B" \
+    --run "wh_area_aspect on A=$W/runs/A-wh_area_aspect@$W/prep_A_wh_area_aspect" \
+    --run "wh_area_aspect on B=$W/runs/A-wh_area_aspect@$W/prep_B_wh_area_aspect" \
+    --run "angular_size on A=$W/runs/A-angular_size@$W/prep_A_angular_size" \
+    --run "angular_size on B=$W/runs/A-angular_size@$W/prep_B_angular_size"
+
+# The served model on whole flights, exact and jittered boxes.
+target/release/examples/tracking_eval --model "$W/models/A-angular_size.onnx" \
+    --data "$W/dd_camA" --data "$W/dd_camA_jitter" --split test \
+    --out docs/tracking/filtered-vs-raw.md
