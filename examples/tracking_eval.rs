@@ -5,10 +5,12 @@
 //! `capture_time` = frame index / fps, the frame's JPEG, box and
 //! intrinsics), exactly as a tracker would send it. The server answers each
 //! detection with the raw range and the per-track Kalman-filtered one; this
-//! scores both against the generator's true range per regime. The same raw
-//! answers are then re-filtered offline with the server's own
-//! [`Tracker`] without the model's variance (the fixed `relative_sigma`
-//! fallback), to show what the variance adds. Writes a Markdown report.
+//! scores both against the generator's true range per regime, with the
+//! coverage of their σ. The same raw answers are re-filtered offline with
+//! the server's own [`Tracker`]: without the model's variance (the fixed
+//! `relative_sigma` fallback), and with `persistent_error_fraction` set to
+//! the share of the raw error that persists along a track, measured on the
+//! *validation* flights of the same dataset. Writes a Markdown report.
 //!
 //!     cargo run --release --example tracking_eval -- \
 //!         --model M.onnx --data /tmp/dd_camA [--data /tmp/dd_camA_jitter] \
@@ -27,7 +29,7 @@ use dronedar_dataset::metrics::{self, RegimeMetrics};
 use dronedar_dataset::{ReadOptions, Sample, Split, read_dataset};
 use dronedar_server::proto::{
     self, CameraIntrinsics, Detection, EncodedImage, EstimateRequest, EstimateResponse,
-    estimate_request,
+    RangeEstimate, estimate_request,
 };
 use dronedar_server::tracking::{Tracker, TrackingConfig};
 use inproc::{BoxError, Running};
@@ -51,17 +53,6 @@ struct Args {
     /// Markdown report to write.
     #[arg(long)]
     out: PathBuf,
-}
-
-/// One scored detection.
-struct Row {
-    truth_ft: f32,
-    raw_ft: f32,
-    raw_sigma_ft: Option<f32>,
-    filtered_ft: f32,
-    filtered_sigma_ft: f32,
-    fixed_ft: f32,
-    fixed_sigma_ft: f32,
 }
 
 fn frame_index(img_name: &str) -> Result<u64, BoxError> {
@@ -113,16 +104,18 @@ fn request(camera: &str, s: &Sample, fps: f64) -> Result<EstimateRequest, BoxErr
     })
 }
 
-/// The raw answers with everything the filter wrote, and the model's
-/// variance, taken out: what a model without uncertainty would have sent.
-fn without_variance(mut r: EstimateResponse) -> EstimateResponse {
-    for e in &mut r.estimates {
-        e.range_variance_m2 = None;
-        e.filtered_range_m = None;
-        e.filtered_range_variance_m2 = None;
-        e.filtered_range_rate_mps = None;
-    }
-    r
+/// One flight as the server answered it, with the truths.
+struct Flight {
+    truth_ft: Vec<f32>,
+    answers: Vec<EstimateResponse>,
+}
+
+/// A value and its σ per frame (σ `None` when there is none).
+type Series = Vec<(f32, Option<f32>)>;
+
+fn estimate(r: &EstimateResponse) -> &RangeEstimate {
+    // stream_flight checked that every answer has exactly one estimate.
+    &r.estimates[0]
 }
 
 fn sigma_ft(var_m2: f32) -> f32 {
@@ -134,60 +127,117 @@ async fn stream_flight(
     camera: &str,
     samples: &[&Sample],
     fps: f64,
-) -> Result<Vec<Row>, BoxError> {
+) -> Result<Flight, BoxError> {
     let requests = samples
         .iter()
         .map(|s| request(camera, s, fps))
         .collect::<Result<Vec<_>, _>>()?;
     let mut client = server.client().await?;
-    let mut answers = client
+    let mut stream = client
         .estimate_stream(tokio_stream::iter(requests))
         .await?
         .into_inner();
-    let mut offline = Tracker::new(TrackingConfig::default());
-    let mut rows = Vec::with_capacity(samples.len());
-    for s in samples {
-        let resp = answers
+    let mut answers = Vec::with_capacity(samples.len());
+    for _ in samples {
+        let resp = stream
             .message()
             .await?
             .ok_or("stream ended before every frame was answered")?;
         if let Some(err) = &resp.error {
             return Err(format!("{camera}: frame {}: {}", resp.frame_id, err.message).into());
         }
-        let e = resp
-            .estimates
-            .first()
-            .ok_or_else(|| format!("{camera}: frame {} has no estimate", resp.frame_id))?;
-        if e.status != proto::DetectionStatus::Ok as i32 {
-            return Err(format!("{camera}: {}: {}", e.detection_id, e.status_message).into());
+        match &resp.estimates[..] {
+            [e] if e.status == proto::DetectionStatus::Ok as i32 => {}
+            [e] => {
+                return Err(format!("{camera}: {}: {}", e.detection_id, e.status_message).into());
+            }
+            other => return Err(format!("{camera}: {} estimates for one box", other.len()).into()),
         }
-        let (raw_ft, raw_var, filtered_m, filtered_var) = (
-            e.range_ft,
-            e.range_variance_m2,
-            e.filtered_range_m.ok_or("tracking is off in the server")?,
-            e.filtered_range_variance_m2.ok_or("no filtered variance")?,
-        );
-        let mut fixed = without_variance(resp);
-        offline.apply(&mut fixed);
-        let f = &fixed.estimates[0];
-        rows.push(Row {
-            truth_ft: s.range_ft,
-            raw_ft,
-            raw_sigma_ft: raw_var.map(sigma_ft),
-            filtered_ft: m_to_ft(filtered_m),
-            filtered_sigma_ft: sigma_ft(filtered_var),
-            fixed_ft: m_to_ft(f.filtered_range_m.ok_or("offline filter gave nothing")?),
-            fixed_sigma_ft: sigma_ft(f.filtered_range_variance_m2.unwrap_or(0.0)),
-        });
+        answers.push(resp);
     }
-    Ok(rows)
+    Ok(Flight {
+        truth_ft: samples.iter().map(|s| s.range_ft).collect(),
+        answers,
+    })
 }
 
-/// Fraction of rows whose truth lies within k·σ.
-fn coverage(rows: &[Row], k: f32, pick: impl Fn(&Row) -> Option<(f32, f32)>) -> Option<f64> {
-    let hits: Vec<bool> = rows
+fn raw(f: &Flight) -> Series {
+    f.answers
         .iter()
-        .filter_map(|r| pick(r).map(|(p, s)| (p - r.truth_ft).abs() <= k * s))
+        .map(|r| {
+            let e = estimate(r);
+            (e.range_ft, e.range_variance_m2.map(sigma_ft))
+        })
+        .collect()
+}
+
+fn server_filtered(f: &Flight) -> Result<Series, BoxError> {
+    f.answers
+        .iter()
+        .map(|r| {
+            let e = estimate(r);
+            let m = e.filtered_range_m.ok_or("tracking is off in the server")?;
+            Ok((m_to_ft(m), e.filtered_range_variance_m2.map(sigma_ft)))
+        })
+        .collect()
+}
+
+/// The flight's raw answers through a fresh [`Tracker`] with `cfg`; with
+/// `keep_variance` false the model's variance is hidden from it.
+fn refiltered(f: &Flight, cfg: &TrackingConfig, keep_variance: bool) -> Result<Series, BoxError> {
+    let mut tracker = Tracker::new(cfg.clone());
+    f.answers
+        .iter()
+        .map(|r| {
+            let mut r = r.clone();
+            for e in &mut r.estimates {
+                e.filtered_range_m = None;
+                e.filtered_range_variance_m2 = None;
+                e.filtered_range_rate_mps = None;
+                if !keep_variance {
+                    e.range_variance_m2 = None;
+                }
+            }
+            tracker.apply(&mut r);
+            let e = estimate(&r);
+            let m = e
+                .filtered_range_m
+                .ok_or("the offline filter gave nothing")?;
+            Ok((m_to_ft(m), e.filtered_range_variance_m2.map(sigma_ft)))
+        })
+        .collect()
+}
+
+/// The share ρ of the raw error energy that persists along a track: with
+/// z = error/σ per frame (the model's σ, or the fixed fallback), the mean
+/// over frames of (flight mean of z)² over the mean of z².
+fn persistent_fraction(flights: &[Flight], relative_sigma: f64) -> Option<f64> {
+    let (mut between, mut total) = (0.0, 0.0);
+    for f in flights {
+        let z: Vec<f64> = raw(f)
+            .iter()
+            .zip(&f.truth_ft)
+            .map(|(&(p, s), &t)| {
+                let sigma = s.map_or(relative_sigma * f64::from(p.abs()), f64::from);
+                f64::from(p - t) / sigma.max(1e-6)
+            })
+            .collect();
+        if z.is_empty() {
+            continue;
+        }
+        let mean = z.iter().sum::<f64>() / z.len() as f64;
+        between += mean * mean * z.len() as f64;
+        total += z.iter().map(|v| v * v).sum::<f64>();
+    }
+    (total > 0.0).then(|| (between / total).min(0.99))
+}
+
+/// Fraction of frames whose truth lies within k·σ; `None` without σ.
+fn coverage(truth: &[f32], series: &Series, k: f32) -> Option<f64> {
+    let hits: Vec<bool> = series
+        .iter()
+        .zip(truth)
+        .filter_map(|(&(p, s), &t)| s.map(|s| (p - t).abs() <= k * s))
         .collect();
     (!hits.is_empty()).then(|| hits.iter().filter(|h| **h).count() as f64 / hits.len() as f64)
 }
@@ -196,13 +246,13 @@ fn pct(v: Option<f64>) -> String {
     v.map_or_else(|| "–".into(), |x| format!("{:.1} %", 100.0 * x))
 }
 
-/// One dataset's scored frames, grouped by flight and streamed.
-async fn evaluate_dataset(
+/// Streams every flight of `split` of the dataset at `root`.
+async fn stream_split(
     server: &Running,
     root: &Path,
     split: Split,
     fps: Option<f64>,
-) -> Result<(usize, f64, Vec<Row>), BoxError> {
+) -> Result<(Vec<Flight>, f64), BoxError> {
     let synth = synth_config(root)?;
     let fps = match fps {
         Some(f) => f,
@@ -217,17 +267,17 @@ async fn evaluate_dataset(
     let data = ds
         .split(split)
         .ok_or_else(|| format!("{}: no {} split", root.display(), split.name()))?;
-    let mut flights: BTreeMap<String, Vec<&Sample>> = BTreeMap::new();
+    let mut groups: BTreeMap<String, Vec<&Sample>> = BTreeMap::new();
     for s in &data.samples {
         let key = format!("{}/{}", s.provenance.date, s.provenance.flight);
-        flights.entry(key).or_default().push(s);
+        groups.entry(key).or_default().push(s);
     }
-    let mut rows = Vec::new();
-    for (camera, samples) in &mut flights {
+    let mut flights = Vec::new();
+    for (camera, samples) in &mut groups {
         samples.sort_by_key(|s| frame_index(&s.provenance.img_name).unwrap_or(u64::MAX));
-        rows.extend(stream_flight(server, camera, samples, fps).await?);
+        flights.push(stream_flight(server, camera, samples, fps).await?);
     }
-    if rows.is_empty() {
+    if flights.iter().all(|f| f.answers.is_empty()) {
         return Err(format!(
             "{}: no samples in the {} split",
             root.display(),
@@ -235,7 +285,105 @@ async fn evaluate_dataset(
         )
         .into());
     }
-    Ok((flights.len(), fps, rows))
+    Ok((flights, fps))
+}
+
+/// Concatenates one series per flight.
+fn all(
+    flights: &[Flight],
+    f: impl Fn(&Flight) -> Result<Series, BoxError>,
+) -> Result<Series, BoxError> {
+    let mut out = Vec::new();
+    for fl in flights {
+        out.extend(f(fl)?);
+    }
+    Ok(out)
+}
+
+/// One dataset's section of the report.
+async fn section(
+    server: &Running,
+    root: &Path,
+    split: Split,
+    a: &Args,
+    md: &mut String,
+) -> Result<(), BoxError> {
+    let defaults = TrackingConfig::default();
+    let (val, _) = stream_split(server, root, Split::Val, a.fps).await?;
+    let rho = persistent_fraction(&val, defaults.relative_sigma).ok_or("no validation flights")?;
+    let (flights, fps) = stream_split(server, root, split, a.fps).await?;
+    let truth: Vec<f32> = flights
+        .iter()
+        .flat_map(|f| f.truth_ft.iter().copied())
+        .collect();
+
+    let with_rho = TrackingConfig {
+        persistent_error_fraction: rho,
+        ..defaults.clone()
+    };
+    let series: Vec<(String, Series)> = vec![
+        ("raw (per frame)".into(), all(&flights, |f| Ok(raw(f)))?),
+        (
+            "filtered, model σ, ρ = 0 (server default)".into(),
+            all(&flights, server_filtered)?,
+        ),
+        (
+            format!("filtered, model σ, ρ = {rho:.2} from val (offline, same filter)"),
+            all(&flights, |f| refiltered(f, &with_rho, true))?,
+        ),
+        (
+            format!(
+                "filtered, fixed σ = {:.0} % of range, ρ = 0 (offline)",
+                100.0 * defaults.relative_sigma
+            ),
+            all(&flights, |f| refiltered(f, &defaults, false))?,
+        ),
+    ];
+    // The offline filter is the server's: on the same answers it must
+    // reproduce what the server sent.
+    let offline = all(&flights, |f| refiltered(f, &defaults, true))?;
+    let worst = offline
+        .iter()
+        .zip(&series[1].1)
+        .map(|(a, b)| (a.0 - b.0).abs())
+        .fold(0f32, f32::max);
+    if worst > 0.01 {
+        return Err(format!("offline filter differs from the server's by {worst} ft").into());
+    }
+
+    let noise = synth_config(root)?["box_noise"].as_f64().unwrap_or(0.0);
+    writeln!(
+        md,
+        "## {} ({} split): {} flights, {} frames at {fps} frames/s, label-box jitter σ = {:.0} % of box size\n",
+        root.display(),
+        split.name(),
+        flights.len(),
+        truth.len(),
+        100.0 * noise
+    )?;
+    let mut table: Vec<(String, Vec<RegimeMetrics>)> = Vec::new();
+    for (name, s) in &series {
+        let values: Vec<f32> = s.iter().map(|v| v.0).collect();
+        table.push((name.clone(), metrics::evaluate(&truth, &values)?));
+    }
+    md.push_str(&metrics::markdown(&table));
+    writeln!(
+        md,
+        "\nρ = {rho:.3}: share of the raw error energy that persists along a track, measured on \
+         the {} validation flights.\n\nFraction of frames whose true range lies within ±kσ:\n",
+        val.len()
+    )?;
+    writeln!(md, "| σ of | within ±1σ | within ±2σ |\n|---|---:|---:|")?;
+    for (name, s) in &series {
+        writeln!(
+            md,
+            "| {name} | {} | {} |",
+            pct(coverage(&truth, s, 1.0)),
+            pct(coverage(&truth, s, 2.0))
+        )?;
+    }
+    md.push('\n');
+    Ok(())
 }
 
 #[tokio::main]
@@ -250,12 +398,6 @@ async fn main() -> Result<(), BoxError> {
         .get_model_info(proto::GetModelInfoRequest {})
         .await?
         .into_inner();
-    let mut sets = Vec::new();
-    for root in &a.data {
-        sets.push((root, evaluate_dataset(&server, root, split, a.fps).await?));
-    }
-    server.stop().await?;
-
     let cfg = TrackingConfig::default();
     let mut md = String::new();
     writeln!(md, "# Filtered vs raw range on synthetic flights\n")?;
@@ -286,69 +428,10 @@ async fn main() -> Result<(), BoxError> {
         cfg.accel_sigma_mps2,
         cfg.idle_timeout_s,
     )?;
-    for (root, (flights, fps, rows)) in &sets {
-        let noise = synth_config(root)?["box_noise"].as_f64().unwrap_or(0.0);
-        writeln!(
-            md,
-            "## {} ({} split): {flights} flights, {} frames at {fps} frames/s, label-box jitter σ = {:.0} % of box size\n",
-            root.display(),
-            split.name(),
-            rows.len(),
-            100.0 * noise
-        )?;
-        let truth: Vec<f32> = rows.iter().map(|r| r.truth_ft).collect();
-        let column = |f: fn(&Row) -> f32| rows.iter().map(f).collect::<Vec<f32>>();
-        let table: Vec<(String, Vec<RegimeMetrics>)> = vec![
-            (
-                "raw (per frame)".into(),
-                metrics::evaluate(&truth, &column(|r| r.raw_ft))?,
-            ),
-            (
-                if info.has_uncertainty {
-                    "filtered, model σ (server)".into()
-                } else {
-                    "filtered (server)".into()
-                },
-                metrics::evaluate(&truth, &column(|r| r.filtered_ft))?,
-            ),
-            (
-                format!(
-                    "filtered, fixed σ = {:.0} % of range (offline, same filter)",
-                    100.0 * cfg.relative_sigma
-                ),
-                metrics::evaluate(&truth, &column(|r| r.fixed_ft))?,
-            ),
-        ];
-        md.push_str(&metrics::markdown(&table));
-        writeln!(
-            md,
-            "\nFraction of frames whose true range lies within ±kσ of the value:\n"
-        )?;
-        writeln!(md, "| σ of | within ±1σ | within ±2σ |\n|---|---:|---:|")?;
-        let raw_pick = |r: &Row| r.raw_sigma_ft.map(|s| (r.raw_ft, s));
-        let filt_pick = |r: &Row| Some((r.filtered_ft, r.filtered_sigma_ft));
-        let fixed_pick = |r: &Row| Some((r.fixed_ft, r.fixed_sigma_ft));
-        for (name, c1, c2) in [
-            (
-                "raw model output",
-                coverage(rows, 1.0, raw_pick),
-                coverage(rows, 2.0, raw_pick),
-            ),
-            (
-                "filtered, model σ",
-                coverage(rows, 1.0, filt_pick),
-                coverage(rows, 2.0, filt_pick),
-            ),
-            (
-                "filtered, fixed σ",
-                coverage(rows, 1.0, fixed_pick),
-                coverage(rows, 2.0, fixed_pick),
-            ),
-        ] {
-            writeln!(md, "| {name} | {} | {} |", pct(c1), pct(c2))?;
-        }
-        md.push('\n');
+    for root in &a.data {
+        section(&server, root, split, &a, &mut md).await?;
     }
+    server.stop().await?;
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }

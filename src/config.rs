@@ -280,6 +280,12 @@ impl Config {
         if !(t.relative_sigma.is_finite() && t.relative_sigma > 0.0) {
             return Err(bad("tracking.relative_sigma", "must be > 0"));
         }
+        if !(0.0..1.0).contains(&t.persistent_error_fraction) {
+            return Err(bad(
+                "tracking.persistent_error_fraction",
+                "must be in [0, 1)",
+            ));
+        }
         tracing_subscriber::EnvFilter::try_new(&self.log.filter)
             .map_err(|e| bad("log.filter", e.to_string()))?;
         Ok(())
@@ -371,6 +377,14 @@ mod tests {
             ),
             (|c| c.limits.max_detections = 0, "limits.max_detections"),
             (|c| c.log.filter = "=[".into(), "log.filter"),
+            (
+                |c| c.tracking.persistent_error_fraction = 1.0,
+                "tracking.persistent_error_fraction",
+            ),
+            (
+                |c| c.tracking.relative_sigma = 0.0,
+                "tracking.relative_sigma",
+            ),
         ];
         for (mutate, key) in cases {
             let mut c = Config::default();

@@ -6,7 +6,17 @@
 //! spectral density `σ_a²` (the discrete Q below); the measurement is the
 //! model's range with its variance, or `(relative_sigma · r)²` when the
 //! model has no uncertainty output. Time comes from `capture_time`, so
-//! dropped frames widen the prediction honestly. Memory is bounded: tracks
+//! dropped frames widen the prediction honestly.
+//!
+//! A range model's error is not white: much of it persists along a track
+//! (the same airframe against the same background is misjudged the same way
+//! frame after frame), and averaging cannot remove that part. A filter that
+//! treats all of it as independent noise reports a variance that shrinks
+//! with every frame while the error does not, which misleads a tracker that
+//! fuses by covariance. `persistent_error_fraction` (ρ) splits each
+//! measurement variance R: the filter runs on the white part (1 − ρ)·R and
+//! the reported variance adds the persistent part back, P + ρ·R. ρ = 0 is
+//! the textbook filter. Memory is bounded: tracks
 //! idle longer than `idle_timeout` are forgotten and at most `max_tracks`
 //! are kept (the least recently seen is evicted).
 
@@ -30,6 +40,9 @@ pub struct TrackingConfig {
     pub accel_sigma_mps2: f64,
     /// Measurement σ as a fraction of range when the model gives no variance.
     pub relative_sigma: f64,
+    /// Fraction ρ ∈ [0, 1) of each measurement's variance that persists
+    /// along a track instead of averaging out (see the module docs).
+    pub persistent_error_fraction: f64,
 }
 
 impl Default for TrackingConfig {
@@ -40,6 +53,7 @@ impl Default for TrackingConfig {
             idle_timeout_s: 5.0,
             accel_sigma_mps2: 3.0,
             relative_sigma: 0.15,
+            persistent_error_fraction: 0.0,
         }
     }
 }
@@ -148,6 +162,8 @@ impl Tracker {
                 Some(v) if v.is_finite() && v > 0.0 => f64::from(v),
                 _ => (self.cfg.relative_sigma * z).powi(2).max(1e-6),
             };
+            let rho = self.cfg.persistent_error_fraction;
+            let white = (1.0 - rho) * var;
             let key = (resp.camera_id.clone(), e.track_id.clone());
             if !self.tracks.contains_key(&key) && self.tracks.len() >= self.cfg.max_tracks {
                 self.evict_oldest();
@@ -157,12 +173,12 @@ impl Tracker {
                 .entry(key)
                 .and_modify(|tr| {
                     tr.predict(t - tr.t, q);
-                    tr.update(z, var);
+                    tr.update(z, white);
                     tr.t = tr.t.max(t);
                 })
-                .or_insert_with(|| Track::new(z, var, t));
+                .or_insert_with(|| Track::new(z, white, t));
             e.filtered_range_m = Some(track.r as f32);
-            e.filtered_range_variance_m2 = Some(track.p00 as f32);
+            e.filtered_range_variance_m2 = Some((track.p00 + rho * var) as f32);
             e.filtered_range_rate_mps = Some(track.v as f32);
         }
     }
@@ -276,6 +292,33 @@ mod tests {
         // Two seconds later every track is idle and forgotten.
         tracker.apply(&mut response(2.5, vec![]));
         assert!(tracker.is_empty());
+    }
+
+    #[test]
+    fn the_persistent_error_part_is_never_averaged_away() {
+        let cfg = |rho| TrackingConfig {
+            persistent_error_fraction: rho,
+            ..Default::default()
+        };
+        let (mut plain, mut split) = (Tracker::new(cfg(0.0)), Tracker::new(cfg(0.5)));
+        let (mut p, mut s) = (0.0, 0.0);
+        // 50 measurements of R = 100 m² at one instant.
+        for _ in 0..50 {
+            let mut a = response(1.0, vec![("a", 10.0, Some(100.0))]);
+            let mut b = a.clone();
+            plain.apply(&mut a);
+            split.apply(&mut b);
+            p = a.estimates[0].filtered_range_variance_m2.unwrap();
+            s = b.estimates[0].filtered_range_variance_m2.unwrap();
+        }
+        // Textbook: R / 50. Split: the white half averages (50 / 50 = 1),
+        // the persistent half (50) stays.
+        assert!((p - 2.0).abs() < 1e-3, "{p}");
+        assert!((s - 51.0).abs() < 1e-3, "{s}");
+        // A single measurement reports its full variance either way.
+        let mut one = response(5.0, vec![("new", 10.0, Some(100.0))]);
+        Tracker::new(cfg(0.5)).apply(&mut one);
+        assert_eq!(one.estimates[0].filtered_range_variance_m2, Some(100.0));
     }
 
     #[test]
