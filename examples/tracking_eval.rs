@@ -232,6 +232,17 @@ fn persistent_fraction(flights: &[Flight], relative_sigma: f64) -> Option<f64> {
     (total > 0.0).then(|| (between / total).min(0.99))
 }
 
+/// The `relative_sigma` that fits the flights: RMS of error / predicted
+/// range (what the fallback σ should be for this model).
+fn fitted_relative_sigma(flights: &[Flight]) -> Option<f64> {
+    let r: Vec<f64> = flights
+        .iter()
+        .flat_map(|f| raw(f).into_iter().zip(f.truth_ft.clone()))
+        .map(|((p, _), t)| (f64::from(p - t) / f64::from(p.abs()).max(1e-3)).powi(2))
+        .collect();
+    (!r.is_empty()).then(|| (r.iter().sum::<f64>() / r.len() as f64).sqrt())
+}
+
 /// Fraction of frames whose truth lies within k·σ; `None` without σ.
 fn coverage(truth: &[f32], series: &Series, k: f32) -> Option<f64> {
     let hits: Vec<bool> = series
@@ -370,8 +381,10 @@ async fn section(
     writeln!(
         md,
         "\nρ = {rho:.3}: share of the raw error energy that persists along a track, measured on \
-         the {} validation flights.\n\nFraction of frames whose true range lies within ±kσ:\n",
-        val.len()
+         the {} validation flights (where the RMS of error / range, the `relative_sigma` that \
+         would fit this model, is {:.2}).\n\nFraction of frames whose true range lies within ±kσ:\n",
+        val.len(),
+        fitted_relative_sigma(&val).unwrap_or(f64::NAN)
     )?;
     writeln!(md, "| σ of | within ±1σ | within ±2σ |\n|---|---:|---:|")?;
     for (name, s) in &series {

@@ -28,6 +28,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 box_features: 4,
                 gate: true,
                 uncertainty: false,
+                box_norm: false,
             };
             let r = measure(spec, batch, 1, steps)?;
             println!(

@@ -81,6 +81,9 @@ struct TrainArgs {
     /// Also train a `log_var` output (range variance) with a Gaussian NLL.
     #[arg(long)]
     uncertainty: bool,
+    /// Log-standardise the box features inside the model (not in the paper).
+    #[arg(long)]
+    box_norm: bool,
     #[arg(long)]
     seed: Option<u64>,
     /// torchvision-named safetensors backbone weights.
@@ -185,6 +188,9 @@ fn train_config(a: &TrainArgs, cache_size: u32) -> Result<dronedar_trainer::trai
     }
     if a.uncertainty {
         c.uncertainty = true;
+    }
+    if a.box_norm {
+        c.box_norm = true;
     }
     if let Some(v) = a.epochs {
         c.epochs = v;

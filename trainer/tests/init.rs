@@ -81,6 +81,7 @@ fn model(arch: Arch) -> RangeModel {
         box_features: 4,
         gate: true,
         uncertainty: false,
+        box_norm: false,
     };
     RangeModel::new(spec, &device()).unwrap()
 }

@@ -51,6 +51,14 @@ fn trained_like(spec: ModelSpec, seed: u64) -> RangeModel {
     let dev = device();
     dev.seed(seed);
     let mut m = RangeModel::new(spec, &dev).unwrap();
+    if spec.box_norm {
+        // Statistics of a spread of box sizes, so mean and scale are far
+        // from the identity.
+        let feats: Vec<f32> = (0..64 * spec.box_features)
+            .map(|i| 0.005 + 0.4 * ((i * 37 % 101) as f32 / 101.0).powi(2))
+            .collect();
+        m.head = m.head.with_box_stats(&feats, spec.box_features, &dev);
+    }
     for bn in m.batch_norms_mut() {
         let [c] = bn.gamma.dims();
         bn.gamma = Param::from_tensor(uniform([c], 0.5, 1.5));
@@ -217,6 +225,7 @@ fn spec(arch: Arch, gate: bool) -> ModelSpec {
         box_features: 4,
         gate,
         uncertainty: false,
+        box_norm: false,
     }
 }
 
@@ -262,6 +271,16 @@ fn dronedar_resnet18_with_uncertainty_matches_onnxruntime() {
         "log_var difference {}",
         p.max_log_var
     );
+}
+
+#[test]
+fn box_norm_matches_onnxruntime() {
+    // Log-standardised boxes with non-trivial statistics, on both the
+    // gate's and the concatenation's path.
+    let mut sp = spec(Arch::Resnet18, true);
+    sp.box_norm = true;
+    let p = parity(sp, 5, 7);
+    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
 }
 
 #[test]

@@ -257,6 +257,7 @@ fn uncertainty_run_records_val_nll_and_a_variance_scale_and_exports_log_var() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = config(Arch::Ranger, 3);
     cfg.uncertainty = true;
+    cfg.box_norm = true;
     let summary = run(&cfg, &train, &val, dir.path()).unwrap();
     let lines = metrics(dir.path());
     assert!(

@@ -19,6 +19,7 @@ use dronedar_core::onnx::{Dim, GraphBuilder, attr_int, to_bytes};
 
 use crate::error::{Error, Result};
 use crate::model::RangeModel;
+use crate::model::head::BoxNorm;
 use emit::Emitter;
 pub use summary::{TestMetrics, export_run, training_json};
 
@@ -63,9 +64,23 @@ pub fn export_onnx(model: &RangeModel, contract: &ModelContract) -> Result<Vec<u
         (None, None) => return Err(Error::Config("the model has no backbone".into())),
     };
     let head = &model.head;
+    let bbox = match &head.box_norm {
+        Some(norm) => {
+            let floor = e.g.weight("head.box_norm.floor", &[1], &[BoxNorm::FLOOR]);
+            let clamped = e.binary("Max", INPUT_BBOX, &floor);
+            let logged = e.unary("Log", &clamped);
+            let mean = emit::values(norm.mean.value())?;
+            let inv = emit::values(norm.inv_std.value())?;
+            let mean = e.g.weight("head.box_norm.mean", &[f as i64], &mean);
+            let inv = e.g.weight("head.box_norm.inv_std", &[f as i64], &inv);
+            let centred = e.binary("Sub", &logged, &mean);
+            e.binary("Mul", &centred, &inv)
+        }
+        None => INPUT_BBOX.to_owned(),
+    };
     let gated = match &head.gate {
         Some(gate) => {
-            let logits = e.linear(INPUT_BBOX, gate, "head.gate")?;
+            let logits = e.linear(&bbox, gate, "head.gate")?;
             let g = e.unary("Sigmoid", &logits);
             e.binary("Mul", &features, &g)
         }
@@ -74,7 +89,7 @@ pub fn export_onnx(model: &RangeModel, contract: &ModelContract) -> Result<Vec<u
     let joined = e.g.fresh("joined");
     e.g.node(
         "Concat",
-        &[&gated, INPUT_BBOX],
+        &[&gated, &bbox],
         &[&joined],
         vec![attr_int("axis", 1)],
     );

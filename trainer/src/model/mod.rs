@@ -92,6 +92,9 @@ pub struct ModelSpec {
     /// A second output, `log_var` (log of the range variance in ft²).
     #[serde(default)]
     pub uncertainty: bool,
+    /// Log-standardise the box features inside the model ([`head::BoxNorm`]).
+    #[serde(default)]
+    pub box_norm: bool,
 }
 
 impl ModelSpec {
@@ -160,6 +163,7 @@ impl RangeModel {
             spec.box_features,
             spec.gate,
             spec.uncertainty,
+            spec.box_norm,
             device,
         );
         Ok(Self {
@@ -226,6 +230,7 @@ mod tests {
             box_features: 4,
             gate,
             uncertainty: false,
+            box_norm: false,
         }
     }
 

@@ -24,17 +24,28 @@ impl SampleSource for CacheSource<'_> {
         self.cache.feature_set()
     }
     fn get(&self, index: usize) -> Result<Sample> {
-        if index >= self.cache.len() {
-            return Err(Error::Data(format!(
-                "sample {index} of a {}-sample cache",
-                self.cache.len()
-            )));
-        }
+        self.check(index)?;
         let s = self.cache.get(index);
         Ok(Sample {
             crop: s.crop_u8.to_vec(),
             features: s.features.to_vec(),
             range_ft: s.range_ft,
         })
+    }
+    fn features(&self, index: usize) -> Result<Vec<f32>> {
+        self.check(index)?;
+        Ok(self.cache.get(index).features.to_vec())
+    }
+}
+
+impl CacheSource<'_> {
+    fn check(&self, index: usize) -> Result<()> {
+        if index >= self.cache.len() {
+            return Err(Error::Data(format!(
+                "sample {index} of a {}-sample cache",
+                self.cache.len()
+            )));
+        }
+        Ok(())
     }
 }

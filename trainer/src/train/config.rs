@@ -36,6 +36,9 @@ pub struct TrainConfig {
     /// Train a second output, `log_var`, with a Gaussian NLL on the
     /// (detached) range residual beside the range loss.
     pub uncertainty: bool,
+    /// Log-standardise the box features inside the model (not in the
+    /// paper; see `model::head::BoxNorm`).
+    pub box_norm: bool,
     /// Draw a progress bar (off in tests and when stderr is not a terminal).
     pub progress: bool,
 }
@@ -55,6 +58,7 @@ impl Default for TrainConfig {
             init: None,
             box_jitter: None,
             uncertainty: false,
+            box_norm: false,
             progress: true,
         }
     }
@@ -104,6 +108,7 @@ impl TrainConfig {
             box_features,
             gate: self.gate,
             uncertainty: self.uncertainty,
+            box_norm: self.box_norm,
         }
     }
 

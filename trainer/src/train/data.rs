@@ -39,6 +39,12 @@ pub trait SampleSource: Sync {
     fn box_features(&self) -> BoxFeatureSet;
     fn get(&self, index: usize) -> Result<Sample>;
 
+    /// Only the box features of a sample (sources that can skip the crop
+    /// override this).
+    fn features(&self, index: usize) -> Result<Vec<f32>> {
+        Ok(self.get(index)?.features)
+    }
+
     /// The sample with its box jittered. The default can only perturb what
     /// it has, the box features: it scales w and h by `1 + σ·ε` and
     /// recomputes the derived features, leaving the crop and the centre
@@ -186,6 +192,15 @@ impl SampleSource for Subset<'_> {
             ))
         })?;
         self.source.get(i)
+    }
+    fn features(&self, index: usize) -> Result<Vec<f32>> {
+        let i = *self.indices.get(index).ok_or_else(|| {
+            Error::Data(format!(
+                "sample {index} of a {}-sample subset",
+                self.indices.len()
+            ))
+        })?;
+        self.source.features(i)
     }
     fn get_jittered(
         &self,

@@ -203,6 +203,13 @@ pub fn run(
     if let Some(path) = &config.init {
         init::load_torchvision(&mut model, path)?;
     }
+    if spec.box_norm {
+        let mut all = Vec::with_capacity(train.len() * spec.box_features);
+        for i in 0..train.len() {
+            all.extend(train.features(i)?);
+        }
+        model.head = model.head.with_box_stats(&all, spec.box_features, &dev);
+    }
     let train_truth = targets(train)?;
     if let Some(median) = median(&train_truth) {
         model.head = model.head.with_output_bias(median, &dev);
