@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Reproduces the tracker-grade tables from nothing: the calibration table
 # (docs/uncertainty/), the cross-camera table (docs/cameras/) and the
-# filtered-vs-raw table (docs/tracking/). About 40 minutes on 2 cores, most
-# of it the two trainings; finished steps are skipped when run again.
+# filtered-vs-raw table (docs/tracking/). About 75 minutes on 2 cores, most
+# of it the four trainings (≈17 min each); finished steps are skipped when run again.
 #
 #   bash scripts/tracker-grade-eval.sh            # work files under /tmp
 #   WORK=/data/dd bash scripts/tracker-grade-eval.sh
@@ -10,8 +10,10 @@
 # Camera A (training camera): 1920×1080, horizontal field of view drawn per
 # flight from 40–60°. Camera B (never trained on): 1280×720 or 2560×1440,
 # 20–30°, so the same drone at the same range is about twice as wide in
-# frame fractions. Both models are ResNet-18 DroneDAR at 96² with the
-# uncertainty head; they differ only in the box feature set.
+# frame fractions. All four models are ResNet-18 DroneDAR at 96² with the
+# uncertainty head; they differ in the box feature set (the paper's
+# wh_area_aspect or the camera-aware angular_size) and in whether the head
+# sees the box features raw (the paper) or log-standardised (--box-norm).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${WORK:-/tmp}
@@ -41,30 +43,38 @@ for cam in A B; do
 done
 
 for fs in angular_size wh_area_aspect; do
-    run=$W/runs/A-$fs
-    [ -f "$run/summary.json" ] || $T train --cache "$W/prep_A_$fs/crops_$SIZE.ddc" --run "$run" \
-        --arch resnet18 --epochs "$EPOCHS" --batch-size 16 --seed 2026 --uncertainty --quiet
+    for norm in "" -boxnorm; do
+        run=$W/runs/A-$fs$norm
+        [ -f "$run/summary.json" ] || $T train --cache "$W/prep_A_$fs/crops_$SIZE.ddc" --run "$run" \
+            --arch resnet18 --epochs "$EPOCHS" --batch-size 16 --seed 2026 --uncertainty \
+            ${norm:+--box-norm} --quiet
+    done
 done
 
-$T export --run "$W/runs/A-angular_size" --out "$W/models/A-angular_size.onnx" \
-    --name dronedar-r18-96-angular-uncertainty --version 0.2.0 \
+BEST=A-angular_size-boxnorm
+$T export --run "$W/runs/$BEST" --out "$W/models/$BEST.onnx" \
+    --name dronedar-r18-96-angular-boxnorm-uncertainty --version 0.2.0 \
     --cache "$W/prep_A_angular_size/crops_$SIZE.ddc"
 
+runs() { # camera…: one --run per model and camera
+    for fs in wh_area_aspect angular_size; do
+        for norm in "" -boxnorm; do
+            for cam in "$@"; do
+                printf -- '--run\0%s\0' "$fs${norm:+ + box norm} on $cam=$W/runs/A-$fs$norm@$W/prep_${cam}_$fs"
+            done
+        done
+    done
+}
+
 # Calibration on the training camera's test flights.
-$T compare --split test --bin-ft 50 --out docs/uncertainty \
-    --title "Uncertainty: DroneDAR R18 96² with log_var, camera A test split" \
-    --run "angular_size=$W/runs/A-angular_size@$W/prep_A_angular_size" \
-    --run "wh_area_aspect=$W/runs/A-wh_area_aspect@$W/prep_A_wh_area_aspect"
+runs A | xargs -0 $T compare --split test --bin-ft 50 --out docs/uncertainty \
+    --title "Uncertainty: DroneDAR R18 96² with log_var, trained and tested on camera A"
 
 # Trained on camera A, tested on A and on B.
-$T compare --split test --bin-ft 50 --out docs/cameras \
-    --title "Cross-camera: trained on camera A, tested on cameras A and B" \
-    --run "wh_area_aspect on A=$W/runs/A-wh_area_aspect@$W/prep_A_wh_area_aspect" \
-    --run "wh_area_aspect on B=$W/runs/A-wh_area_aspect@$W/prep_B_wh_area_aspect" \
-    --run "angular_size on A=$W/runs/A-angular_size@$W/prep_A_angular_size" \
-    --run "angular_size on B=$W/runs/A-angular_size@$W/prep_B_angular_size"
+runs A B | xargs -0 $T compare --split test --bin-ft 50 --out docs/cameras \
+    --title "Cross-camera: trained on camera A, tested on cameras A and B"
 
 # The served model on whole flights, exact and jittered boxes.
-target/release/examples/tracking_eval --model "$W/models/A-angular_size.onnx" \
+target/release/examples/tracking_eval --model "$W/models/$BEST.onnx" \
     --data "$W/dd_camA" --data "$W/dd_camA_jitter" --split test \
     --out docs/tracking/filtered-vs-raw.md
