@@ -51,10 +51,12 @@ for fs in angular_size wh_area_aspect; do
     done
 done
 
-BEST=A-angular_size-boxnorm
-$T export --run "$W/runs/$BEST" --out "$W/models/$BEST.onnx" \
-    --name dronedar-r18-96-angular-boxnorm-uncertainty --version 0.2.0 \
-    --cache "$W/prep_A_angular_size/crops_$SIZE.ddc"
+# The two camera-aware models, as the server loads them.
+for m in A-angular_size-boxnorm A-angular_size; do
+    $T export --run "$W/runs/$m" --out "$W/models/$m.onnx" \
+        --name "dronedar-r18-96-${m#A-}-uncertainty" --version 0.2.0 \
+        --cache "$W/prep_A_angular_size/crops_$SIZE.ddc"
+done
 
 runs() { # camera…: one --run per model and camera
     for fs in wh_area_aspect angular_size; do
@@ -74,7 +76,11 @@ runs A | xargs -0 $T compare --split test --bin-ft 50 --out docs/uncertainty \
 runs A B | xargs -0 $T compare --split test --bin-ft 50 --out docs/cameras \
     --title "Cross-camera: trained on camera A, tested on cameras A and B"
 
-# The served model on whole flights, exact and jittered boxes.
-target/release/examples/tracking_eval --model "$W/models/$BEST.onnx" \
+# The served models on whole flights, exact and jittered boxes: the best
+# one, and the paper-head one (whose σ is closer to calibrated).
+target/release/examples/tracking_eval --model "$W/models/A-angular_size-boxnorm.onnx" \
     --data "$W/dd_camA" --data "$W/dd_camA_jitter" --split test \
     --out docs/tracking/filtered-vs-raw.md
+target/release/examples/tracking_eval --model "$W/models/A-angular_size.onnx" \
+    --data "$W/dd_camA" --data "$W/dd_camA_jitter" --split test \
+    --out docs/tracking/filtered-vs-raw-paper-head.md
