@@ -1,6 +1,7 @@
 //! Stage 6: the answer. Puts each detection's result back in request order
 //! with the echoed ids, units converted in `dronedar-core`, and timings.
 
+use dronedar_core::contract::range_variance_ft2;
 use dronedar_core::units::{ft_to_m, variance_ft2_to_m2};
 
 use crate::error::ServerError;
@@ -43,7 +44,8 @@ fn estimate(ids: DetectionIds, outcome: Outcome) -> proto::RangeEstimate {
             // log_var is the log of the range variance in ft² (contract).
             range_variance_m2: inf
                 .log_var
-                .map(|lv| variance_ft2_to_m2(lv.clamp(-80.0, 80.0).exp())),
+                .and_then(range_variance_ft2)
+                .map(variance_ft2_to_m2),
             // Filled by the stream's tracker, which sees responses in order.
             ..Default::default()
         },

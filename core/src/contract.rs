@@ -23,6 +23,18 @@ pub const OUTPUT_RANGE: &str = "range_ft";
 /// Name of the optional log-variance output.
 pub const OUTPUT_LOG_VAR: &str = "log_var";
 
+/// `log_var` values are honoured within this range (σ from 0.007 ft to
+/// 2.7·10⁵ ft) and clamped beyond it, by the trainer's loss and evaluation
+/// and by the server alike, so one wild output means the same σ everywhere.
+pub const LOG_VAR_MIN: f32 = -10.0;
+pub const LOG_VAR_MAX: f32 = 25.0;
+
+/// The range variance in ft² that one `log_var` output stands for; `None`
+/// for NaN (a broken model output is no variance at all).
+pub fn range_variance_ft2(log_var: f32) -> Option<f32> {
+    (!log_var.is_nan()).then(|| log_var.clamp(LOG_VAR_MIN, LOG_VAR_MAX).exp())
+}
+
 /// Version of this contract, stored in `dronedar.contract`.
 pub const CONTRACT_VERSION: u32 = 1;
 
@@ -283,6 +295,14 @@ fn fmt_dims(dims: &[Option<i64>]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn log_var_becomes_a_clamped_variance_and_nan_none() {
+        assert_eq!(range_variance_ft2(0.0), Some(1.0));
+        assert_eq!(range_variance_ft2(f32::INFINITY), Some(LOG_VAR_MAX.exp()));
+        assert_eq!(range_variance_ft2(-1e30), Some(LOG_VAR_MIN.exp()));
+        assert_eq!(range_variance_ft2(f32::NAN), None);
+    }
 
     fn contract() -> ModelContract {
         ModelContract {

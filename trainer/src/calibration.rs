@@ -17,12 +17,12 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::metrics::REGIMES;
 
-/// `log σ²` is clamped to this range everywhere it becomes a σ (loss,
-/// evaluation), so one wild output cannot turn into inf or a zero variance.
-pub const LOG_VAR_MIN: f32 = -10.0;
-pub const LOG_VAR_MAX: f32 = 25.0;
+/// `log σ²` is clamped to the contract's range wherever it becomes a σ
+/// (loss, evaluation, the server), so one wild output means the same σ.
+pub use dronedar_core::contract::{LOG_VAR_MAX, LOG_VAR_MIN};
 
-/// σ² in ft² of one `log_var` output, times the calibration scale.
+/// σ² in ft² of one `log_var` output, times the calibration scale (in f64:
+/// NLL sums over many samples). Callers have rejected NaN.
 pub fn variance(log_var: f32, scale: f64) -> f64 {
     f64::from(log_var.clamp(LOG_VAR_MIN, LOG_VAR_MAX)).exp() * scale
 }
