@@ -174,6 +174,18 @@ pub struct Subset<'a> {
     pub indices: Vec<usize>,
 }
 
+impl Subset<'_> {
+    /// The underlying source's index of this subset's sample `index`.
+    fn source_index(&self, index: usize) -> Result<usize> {
+        self.indices.get(index).copied().ok_or_else(|| {
+            Error::Data(format!(
+                "sample {index} of a {}-sample subset",
+                self.indices.len()
+            ))
+        })
+    }
+}
+
 impl SampleSource for Subset<'_> {
     fn len(&self) -> usize {
         self.indices.len()
@@ -185,21 +197,11 @@ impl SampleSource for Subset<'_> {
         self.source.box_features()
     }
     fn get(&self, index: usize) -> Result<Sample> {
-        let i = *self.indices.get(index).ok_or_else(|| {
-            Error::Data(format!(
-                "sample {index} of a {}-sample subset",
-                self.indices.len()
-            ))
-        })?;
+        let i = self.source_index(index)?;
         self.source.get(i)
     }
     fn features(&self, index: usize) -> Result<Vec<f32>> {
-        let i = *self.indices.get(index).ok_or_else(|| {
-            Error::Data(format!(
-                "sample {index} of a {}-sample subset",
-                self.indices.len()
-            ))
-        })?;
+        let i = self.source_index(index)?;
         self.source.features(i)
     }
     fn get_jittered(
@@ -208,12 +210,7 @@ impl SampleSource for Subset<'_> {
         jitter: BoxJitter,
         rng: &mut dyn rand::RngCore,
     ) -> Result<Sample> {
-        let i = *self.indices.get(index).ok_or_else(|| {
-            Error::Data(format!(
-                "sample {index} of a {}-sample subset",
-                self.indices.len()
-            ))
-        })?;
+        let i = self.source_index(index)?;
         self.source.get_jittered(i, jitter, rng)
     }
 }
