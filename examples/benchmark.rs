@@ -48,6 +48,18 @@ struct Args {
     /// Skip the Python peer (it needs python3 and PyPI).
     #[arg(long)]
     no_peer: bool,
+    /// Run only these sections (a partial report, for iterating on one);
+    /// `server` includes the ceiling it is a ratio to.
+    #[arg(long, value_delimiter = ',', value_parser = ["ceiling", "server", "spinning", "4k", "overload", "faults", "peer"])]
+    only: Vec<String>,
+}
+
+impl Args {
+    fn runs(&self, section: &str) -> bool {
+        self.only.is_empty()
+            || self.only.iter().any(|s| s == section)
+            || (section == "ceiling" && self.only.iter().any(|s| s == "server"))
+    }
 }
 
 #[tokio::main]
@@ -55,21 +67,33 @@ async fn main() -> Result<(), BoxError> {
     let a = Args::parse();
     let mut md = String::new();
     header(&mut md, &a)?;
-    eprintln!("benchmark: model ceiling");
-    let ceiling = model_ceiling(&mut md, &a)?;
-    eprintln!("benchmark: server end to end");
-    end_to_end(&mut md, &a, &ceiling).await?;
-    eprintln!("benchmark: onnxruntime spinning");
-    spinning(&mut md, &a).await?;
-    eprintln!("benchmark: 4K frames");
-    frames_4k(&mut md, &a).await?;
-    eprintln!("benchmark: overload");
-    overload(&mut md, &a).await?;
-    eprintln!("benchmark: faults under load");
-    faults(&mut md, &a).await?;
+    if a.runs("ceiling") {
+        eprintln!("benchmark: model ceiling");
+        let ceiling = model_ceiling(&mut md, &a)?;
+        if a.runs("server") {
+            eprintln!("benchmark: server end to end");
+            end_to_end(&mut md, &a, &ceiling).await?;
+        }
+    }
+    if a.runs("spinning") {
+        eprintln!("benchmark: onnxruntime spinning");
+        spinning(&mut md, &a).await?;
+    }
+    if a.runs("4k") {
+        eprintln!("benchmark: 4K frames");
+        frames_4k(&mut md, &a).await?;
+    }
+    if a.runs("overload") {
+        eprintln!("benchmark: overload");
+        overload(&mut md, &a).await?;
+    }
+    if a.runs("faults") {
+        eprintln!("benchmark: faults under load");
+        faults(&mut md, &a).await?;
+    }
     if a.no_peer {
         writeln!(md, "## Python peer\n\nSkipped (`--no-peer`).\n")?;
-    } else {
+    } else if a.runs("peer") {
         eprintln!("benchmark: Python peer");
         peer(&mut md, &a).await?;
     }
@@ -431,7 +455,8 @@ async fn spinning(md: &mut String, a: &Args) -> Result<(), BoxError> {
 /// the entropy decoder has real work, as with a camera frame. One is
 /// written by the image crate (no restart markers, like most files), one by
 /// jpeg-encoder with a restart marker after every MCU row (as cameras and
-/// MJPEG streams write them), which the server decodes by bands.
+/// MJPEG streams write them), which the server decodes by bands; the first
+/// by skipping rows.
 fn jpegs_4k() -> Result<[(&'static str, Vec<u8>); 2], BoxError> {
     let (w, h) = (3840u32, 2160u32);
     let mut state = 0x2545_f491_u32;
@@ -466,43 +491,171 @@ fn jpegs_4k() -> Result<[(&'static str, Vec<u8>); 2], BoxError> {
     ])
 }
 
+/// Where the 4K section puts its 1–4 boxes of 48×30 px: across the middle
+/// of the frame, or with the last box on the bottom edge. Without restart
+/// markers every row above the lowest box must be entropy-decoded, so the
+/// second is the worst case.
+const PLACEMENTS: [(&str, [(f32, f32); 4]); 2] = [
+    (
+        "mid-frame",
+        [
+            (500.0, 900.0),
+            (1200.0, 1000.0),
+            (1900.0, 1100.0),
+            (2600.0, 1200.0),
+        ],
+    ),
+    (
+        "bottom edge",
+        [
+            (500.0, 2130.0),
+            (1200.0, 2030.0),
+            (1900.0, 1930.0),
+            (2600.0, 1830.0),
+        ],
+    ),
+];
+
+/// Crop-rect rows of `boxes` boxes at `placement`, as the server computes them.
+fn box_rows(placement: &[(f32, f32); 4], boxes: usize) -> Result<Vec<(u32, u32)>, BoxError> {
+    let frame = dronedar_core::geometry::FrameSize::new(3840, 2160)?;
+    placement[..boxes]
+        .iter()
+        .map(|&(x, y)| {
+            let r = dronedar_core::geometry::BoxPx {
+                x_min: x,
+                y_min: y,
+                width: 48.0,
+                height: 30.0,
+            }
+            .crop_rect(frame)?;
+            Ok((r.y, r.y + r.height))
+        })
+        .collect()
+}
+
+/// Median milliseconds of `reps` calls of `f`.
+fn median_ms(reps: usize, mut f: impl FnMut() -> Result<(), BoxError>) -> Result<f64, BoxError> {
+    let mut ms = Vec::with_capacity(reps);
+    for _ in 0..reps {
+        let t = Instant::now();
+        f()?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    ms.sort_by(f64::total_cmp);
+    Ok(ms[ms.len() / 2])
+}
+
+/// The decoders alone, on the same frames: whole (the image crate, which
+/// the server used before, and libjpeg-turbo, what it uses now) against the
+/// rows four boxes need.
+fn decode_4k(md: &mut String, jpegs: &[(&str, Vec<u8>)], reps: usize) -> Result<(), BoxError> {
+    use dronedar_core::{jpeg_bands::RestartIndex, jpeg_rows};
+    const MAX: u64 = 1 << 26;
+    writeln!(
+        md,
+        "Decoding alone (median of {reps} calls each, one thread, 4 boxes). Whole: the image crate \
+         (zune-jpeg, SIMD; what the server ran before) and libjpeg-turbo built from source without SIMD \
+         (what trainer and server decode JPEGs with now, so crops are the same pixels in both). Rows: \
+         libjpeg-turbo skipping the rows between the boxes (`jpeg_rows`, every row above the lowest box is \
+         still entropy-decoded), and for the restart-marker file the bands cut at its markers \
+         (`jpeg_bands`, nothing else read).\n"
+    )?;
+    writeln!(
+        md,
+        "| JPEG | whole, image crate (ms) | whole, libjpeg-turbo (ms) | rows, mid-frame boxes (ms) | rows, bottom-edge boxes (ms) | gain vs whole image crate (mid / bottom) |"
+    )?;
+    writeln!(md, "| --- | ---: | ---: | ---: | ---: | ---: |")?;
+    for (name, jpeg) in jpegs {
+        let zune = median_ms(reps, || {
+            std::hint::black_box(image::load_from_memory_with_format(
+                jpeg,
+                image::ImageFormat::Jpeg,
+            )?);
+            Ok(())
+        })?;
+        let turbo = median_ms(reps, || {
+            std::hint::black_box(jpeg_rows::decode_whole(jpeg, MAX)?);
+            Ok(())
+        })?;
+        let mut rows = [0f64; 2];
+        for (slot, (_, placement)) in rows.iter_mut().zip(&PLACEMENTS) {
+            let spans = box_rows(placement, 4)?;
+            *slot = match RestartIndex::parse(jpeg) {
+                Some(index) => median_ms(reps, || {
+                    for (lo, hi) in index.covering_bands(spans.iter().copied()) {
+                        std::hint::black_box(index.decode_band(lo, hi, MAX)?);
+                    }
+                    Ok(())
+                })?,
+                None => median_ms(reps, || {
+                    std::hint::black_box(jpeg_rows::decode_spans(jpeg, &spans, MAX)?);
+                    Ok(())
+                })?,
+            };
+        }
+        writeln!(
+            md,
+            "| {name} | {zune:.1} | {turbo:.1} | {:.1} | {:.1} | {:.1}× / {:.1}× |",
+            rows[0],
+            rows[1],
+            zune / rows[0],
+            zune / rows[1]
+        )?;
+    }
+    writeln!(md)?;
+    Ok(())
+}
+
 async fn frames_4k(md: &mut String, a: &Args) -> Result<(), BoxError> {
     let jpegs = jpegs_4k()?;
-    let server = Running::start(&a.model, |_| {}).await?;
-    let mut client = server.client().await?;
     writeln!(md, "## Full 4K JPEG frames\n")?;
     writeln!(
         md,
-        "The same 3840×2160 frame as two quality-90 JPEGs: {}. 1–4 boxes of 48×30 px spread over the frame, \
-         {} frames per row, one client, default settings. Mean server-side milliseconds per frame from the \
-         response's `timings`. Without restart markers the whole frame is decoded; with them only the bands of \
-         rows the boxes need (`dronedar_core::jpeg_bands`).\n",
+        "The same 3840×2160 frame as two quality-90 JPEGs: {}. 1–4 boxes of 48×30 px, spread across the \
+         middle of the frame or reaching its bottom edge (the worst case without restart markers).\n",
         jpegs
             .iter()
             .map(|(name, j)| format!("{name} ({:.1} MB)", j.len() as f64 / 1e6))
             .collect::<Vec<_>>()
             .join(", "),
+    )?;
+    decode_4k(md, &jpegs, a.frames.max(5))?;
+    let server = Running::start(&a.model, |_| {}).await?;
+    let mut client = server.client().await?;
+    writeln!(
+        md,
+        "Through the server: {} frames per row, one client, default settings. Mean server-side milliseconds \
+         per frame from the response's `timings`; decode + preprocess is what the frame costs before the \
+         model.\n",
         a.frames
     )?;
     writeln!(
         md,
-        "| JPEG | boxes | decode | preprocess | queue | inference | server total | client round trip |"
+        "| JPEG | boxes at | boxes | decode | preprocess | decode + preprocess | queue | inference | server total | client round trip |"
     )?;
     writeln!(
         md,
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
     )?;
-    for ((name, jpeg), boxes) in jpegs.iter().flat_map(|j| (1..=4usize).map(move |b| (j, b))) {
+    let cells = jpegs.iter().flat_map(|j| {
+        PLACEMENTS
+            .iter()
+            .flat_map(move |p| (1..=4usize).map(move |b| (j, p, b)))
+    });
+    for ((name, jpeg), (at, placement), boxes) in cells {
         let req = EstimateRequest {
             camera_id: "bench-4k".into(),
             image: Some(estimate_request::Image::Encoded(EncodedImage {
                 data: jpeg.clone(),
             })),
-            detections: (0..boxes)
-                .map(|i| Detection {
+            detections: placement[..boxes]
+                .iter()
+                .enumerate()
+                .map(|(i, &(x, y))| Detection {
                     detection_id: i.to_string(),
-                    x_min: 500.0 + 700.0 * i as f32,
-                    y_min: 900.0 + 100.0 * i as f32,
+                    x_min: x,
+                    y_min: y,
                     width: 48.0,
                     height: 30.0,
                     ..Default::default()
@@ -537,9 +690,10 @@ async fn frames_4k(md: &mut String, a: &Args) -> Result<(), BoxError> {
         let n = a.frames as f64;
         writeln!(
             md,
-            "| {name} | {boxes} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            "| {name} | {at} | {boxes} | {:.1} | {:.2} | **{:.1}** | {:.1} | {:.1} | {:.1} | {:.1} |",
             sums[0] / n,
             sums[1] / n,
+            (sums[0] + sums[1]) / n,
             sums[2] / n,
             sums[3] / n,
             sums[4] / n,

@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 secs=${1:-60}
 shift || true
 targets=("$@")
-[[ ${#targets[@]} -gt 0 ]] || targets=(request_bytes request_fields dataset_text jpeg_bands)
+[[ ${#targets[@]} -gt 0 ]] || targets=(request_bytes request_fields dataset_text jpeg_bands jpeg_rows)
 cargo +nightly run --quiet --release --manifest-path fuzz/Cargo.toml --bin make-seeds -- fuzz/corpus/request_bytes
 for t in "${targets[@]}"; do
   mkdir -p "fuzz/corpus/$t"

@@ -1,15 +1,18 @@
 //! Stage 2: decoding. Compressed frames and crops become pixels (through
 //! `dronedar-core`, the same decoder the trainer uses); raw images pass
-//! through untouched. A JPEG frame with usable restart markers is decoded
-//! only in the bands of rows its boxes need (`dronedar_core::jpeg_bands`),
-//! when those are at most half the frame. Runs on the blocking pool.
+//! through untouched. A JPEG frame is decoded only in the rows its boxes
+//! need: by its restart markers where it has them
+//! (`dronedar_core::jpeg_bands`), else by skipping the other rows
+//! (`dronedar_core::jpeg_rows`). Runs on the blocking pool.
 
 use std::time::Instant;
 
+use dronedar_core::decode::{EncodedFormat, sniff};
 use dronedar_core::features::BoxContext;
 use dronedar_core::frame::{FrameView, RgbImage};
 use dronedar_core::geometry::{BoxPx, FrameSize};
 use dronedar_core::jpeg_bands::{Band, RestartIndex};
+use dronedar_core::jpeg_rows;
 use dronedar_core::sample::CropSource;
 
 use crate::error::ServerError;
@@ -64,8 +67,11 @@ impl Pixels {
     }
 }
 
-/// The frame's pixels: the bands its boxes need when the JPEG allows it
-/// and they are at most half the frame, else the whole frame.
+/// The frame's pixels. A JPEG is decoded only in the rows its boxes need:
+/// through its restart markers when it has usable ones and the bands are at
+/// most half the frame (nothing outside them is even entropy-decoded),
+/// otherwise by skipping the rows between the boxes
+/// (`dronedar_core::jpeg_rows`). Anything else is decoded whole.
 fn decode_frame(
     img: ImageInput,
     boxes: &[&BoxPx],
@@ -73,26 +79,37 @@ fn decode_frame(
     max_pixels: u64,
 ) -> Result<Pixels, dronedar_core::Error> {
     if let ImageInput::Encoded(bytes) = &img
-        && let Some(index) = RestartIndex::parse(bytes)
-        && index.dimensions() == (frame.width, frame.height)
+        && sniff(bytes) == Some(EncodedFormat::Jpeg)
     {
-        let merged = index.covering_bands(
-            boxes
-                .iter()
-                .filter_map(|b| b.crop_rect(frame).ok())
-                .map(|r| (r.y, r.y + r.height)),
-        );
-        let rows: u32 = merged.iter().map(|(lo, hi)| hi - lo).sum();
-        if !merged.is_empty() && rows <= frame.height / 2 {
-            let bands: Result<Vec<_>, _> = merged
-                .into_iter()
-                .map(|(lo, hi)| index.decode_band(lo, hi, max_pixels))
-                .collect();
-            // A band that fails is retried as a whole decode, whose verdict
-            // (pixels or the error the client sees) is the reference.
-            if let Ok(bands) = bands {
-                return Ok(Pixels::Bands(bands));
+        let rows: Vec<(u32, u32)> = boxes
+            .iter()
+            .filter_map(|b| b.crop_rect(frame).ok())
+            .map(|r| (r.y, r.y + r.height))
+            .collect();
+        if let Some(index) = RestartIndex::parse(bytes)
+            && index.dimensions() == (frame.width, frame.height)
+        {
+            let merged = index.covering_bands(rows.iter().copied());
+            let banded: u32 = merged.iter().map(|(lo, hi)| hi - lo).sum();
+            if !merged.is_empty() && banded <= frame.height / 2 {
+                let bands: Result<Vec<_>, _> = merged
+                    .into_iter()
+                    .map(|(lo, hi)| index.decode_band(lo, hi, max_pixels))
+                    .collect();
+                // A band that fails falls through to the skipping decoder,
+                // whose verdict (pixels or the error the client sees) is
+                // the reference.
+                if let Ok(bands) = bands {
+                    return Ok(Pixels::Bands(bands));
+                }
             }
+        }
+        // Rows after the last box are never read, so damage there goes
+        // unnoticed: the pixels the boxes need are still exactly right.
+        if !rows.is_empty()
+            && let Some(bands) = jpeg_rows::decode_spans(bytes, &rows, max_pixels)?
+        {
+            return Ok(Pixels::Bands(bands));
         }
     }
     decode_one(img, max_pixels)
@@ -227,21 +244,55 @@ mod tests {
                 Ok(CropSource::Rows { .. })
             ));
         }
-        // Touching bands merge; more than half the frame is decoded whole.
+        // More than half the frame in restart bands: the skipping decoder
+        // takes the box's rows alone.
         let tall = bx(10.0, 300.0);
+        let Pixels::Bands(bands) =
+            decode_frame(ImageInput::Encoded(bytes.clone()), &[&tall], frame, 1 << 20).unwrap()
+        else {
+            panic!("a tall box should still be decoded by rows");
+        };
+        assert_eq!(bands.len(), 1);
+        assert_eq!((bands[0].y, bands[0].image.height), (10, 300));
+    }
+
+    #[test]
+    fn a_jpeg_without_restart_markers_decodes_the_boxes_rows_as_a_whole_decode_would() {
+        let frame = FrameSize::new(256, 512).unwrap();
+        let bytes = jpeg(256, 512, 0);
+        let whole = dronedar_core::decode::decode_rgb8(&bytes, 1 << 20).unwrap();
+        let (a, b) = (bx(20.5, 10.0), bx(400.0, 12.3));
+        let pixels = decode_frame(ImageInput::Encoded(bytes), &[&a, &b], frame, 1 << 20).unwrap();
+        let Pixels::Bands(bands) = &pixels else {
+            panic!("boxes of a plain JPEG should be decoded by rows");
+        };
+        let rows: u32 = bands.iter().map(|b| b.image.height).sum();
+        assert!(rows < 512 / 10, "{rows} rows decoded");
+        let stride = 256 * 3;
+        for want in [&a, &b] {
+            assert!(matches!(
+                pixels.frame_source(want, frame),
+                Ok(CropSource::Rows { .. })
+            ));
+            let r = want.crop_rect(frame).unwrap();
+            let band = bands
+                .iter()
+                .find(|b| b.y <= r.y && r.y + r.height <= b.y + b.image.height)
+                .unwrap();
+            let got =
+                &band.image.data[(r.y - band.y) as usize * stride..][..r.height as usize * stride];
+            assert_eq!(
+                got,
+                &whole.data[r.y as usize * stride..][..r.height as usize * stride]
+            );
+        }
+        // A PNG frame is decoded whole.
+        let mut png = Vec::new();
+        image::RgbImage::new(256, 512)
+            .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .unwrap();
         assert!(matches!(
-            decode_frame(ImageInput::Encoded(bytes.clone()), &[&tall], frame, 1 << 20).unwrap(),
-            Pixels::Decoded(_)
-        ));
-        // No restart markers: whole.
-        assert!(matches!(
-            decode_frame(
-                ImageInput::Encoded(jpeg(256, 512, 0)),
-                &[&a],
-                frame,
-                1 << 20
-            )
-            .unwrap(),
+            decode_frame(ImageInput::Encoded(png), &[&a], frame, 1 << 20).unwrap(),
             Pixels::Decoded(_)
         ));
     }

@@ -76,35 +76,42 @@ async fn unary_estimate_matches_the_model_and_echoes_ids() {
 }
 
 #[tokio::test]
-async fn jpeg_frames_decoded_by_restart_bands_answer_as_if_decoded_whole() {
+async fn jpeg_frames_decoded_by_rows_answer_as_if_decoded_whole() {
     let server = TestServer::start(config(write_model(false))).await;
     let mut client = server.client().await;
-    // 640 px at 16-px MCUs: 40 MCUs a row, one restart segment per row.
     let (w, h) = (640u32, 480u32);
-    let jpeg = jpeg_with_restarts(w, h, 40);
-    let whole = dronedar_core::decode::decode_rgb8(&jpeg, 1 << 20).unwrap();
-    // Boxes far apart, at the top and bottom edges, and half off the frame.
-    let dets = vec![
-        detection("top", 10.4, 0.0, 30.0, 9.5),
-        detection("mid", 300.25, 201.7, 41.0, 23.0),
-        detection("low", 600.0, 470.5, 30.0, 20.0),
-    ];
-    let mut banded = frame_request(1, dets.clone());
-    banded.image = Some(Image::Encoded(encoded(jpeg)));
-    let mut raw = frame_request(1, dets);
-    raw.image = Some(Image::Raw(proto::RawImage {
-        width: w,
-        height: h,
-        format: proto::PixelFormat::Rgb8 as i32,
-        row_stride: 0,
-        data: whole.data,
-    }));
-    let a = client.estimate(banded).await.unwrap().into_inner();
-    let b = client.estimate(raw).await.unwrap().into_inner();
-    assert_eq!(a.estimates.len(), 3);
-    for (x, y) in a.estimates.iter().zip(&b.estimates) {
-        assert_eq!(x.status, DetectionStatus::Ok as i32, "{x:?}");
-        assert_eq!(x.range_ft, y.range_ft, "{}", x.detection_id);
+    // 640 px at 16-px MCUs: 40 MCUs a row, one restart segment per row
+    // (decoded by restart bands); 0: no restart markers (rows skipped).
+    for interval in [40, 0] {
+        let jpeg = jpeg_with_restarts(w, h, interval);
+        let whole = dronedar_core::decode::decode_rgb8(&jpeg, 1 << 20).unwrap();
+        // Boxes far apart, at the top and bottom edges, and half off the frame.
+        let dets = vec![
+            detection("top", 10.4, 0.0, 30.0, 9.5),
+            detection("mid", 300.25, 201.7, 41.0, 23.0),
+            detection("low", 600.0, 470.5, 30.0, 20.0),
+        ];
+        let mut by_rows = frame_request(1, dets.clone());
+        by_rows.image = Some(Image::Encoded(encoded(jpeg)));
+        let mut raw = frame_request(1, dets);
+        raw.image = Some(Image::Raw(proto::RawImage {
+            width: w,
+            height: h,
+            format: proto::PixelFormat::Rgb8 as i32,
+            row_stride: 0,
+            data: whole.data,
+        }));
+        let a = client.estimate(by_rows).await.unwrap().into_inner();
+        let b = client.estimate(raw).await.unwrap().into_inner();
+        assert_eq!(a.estimates.len(), 3);
+        for (x, y) in a.estimates.iter().zip(&b.estimates) {
+            assert_eq!(x.status, DetectionStatus::Ok as i32, "{x:?}");
+            assert_eq!(
+                x.range_ft, y.range_ft,
+                "interval {interval}: {}",
+                x.detection_id
+            );
+        }
     }
     server.stop().await.unwrap();
 }

@@ -1,5 +1,9 @@
 //! JPEG/PNG decoding to RGB8. Trainer and server decode through here so that
-//! a frame becomes the same pixels in both.
+//! a frame becomes the same pixels in both. JPEGs go to libjpeg-turbo
+//! ([`crate::jpeg_rows`]), the decoder the server also uses for the rows of
+//! a frame its boxes need, so that a band and a whole decode agree bit for
+//! bit; PNG, and the rare JPEG that libjpeg build does not handle, go to the
+//! image crate.
 
 use std::io::Cursor;
 
@@ -7,6 +11,7 @@ use image::{ImageFormat, ImageReader};
 
 use crate::error::{Error, Result};
 use crate::frame::RgbImage;
+use crate::jpeg_rows::{self, Support};
 
 /// Encoded formats we accept.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -38,6 +43,11 @@ fn reader(bytes: &[u8]) -> Result<ImageReader<Cursor<&[u8]>>> {
 
 /// Width and height from the header alone, without decoding pixels.
 pub fn dimensions(bytes: &[u8]) -> Result<(u32, u32)> {
+    if sniff(bytes) == Some(EncodedFormat::Jpeg)
+        && let Support::Here { width, height } = jpeg_rows::info(bytes)?
+    {
+        return Ok((width, height));
+    }
     reader(bytes)?
         .into_dimensions()
         .map_err(|e| Error::Decode(e.to_string()))
@@ -47,6 +57,11 @@ pub fn dimensions(bytes: &[u8]) -> Result<(u32, u32)> {
 /// more than `max_pixels` pixels is refused before any pixel buffer exists,
 /// so a hostile header cannot make us allocate gigabytes.
 pub fn decode_rgb8(bytes: &[u8], max_pixels: u64) -> Result<RgbImage> {
+    if sniff(bytes) == Some(EncodedFormat::Jpeg)
+        && let Some(img) = jpeg_rows::decode_whole(bytes, max_pixels)?
+    {
+        return Ok(img);
+    }
     let (width, height) = dimensions(bytes)?;
     if width == 0 || height == 0 {
         return Err(Error::Decode(format!(

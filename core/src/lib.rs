@@ -37,6 +37,7 @@ pub mod features;
 pub mod frame;
 pub mod geometry;
 pub mod jpeg_bands;
+pub mod jpeg_rows;
 pub mod onnx;
 pub mod sample;
 pub mod units;

@@ -141,5 +141,22 @@ fn main() -> std::io::Result<()> {
         std::fs::write(jb.join(format!("seed-{i:02}.jpg")), out)?;
     }
     println!("{} seeds in {}", cases.len(), jb.display());
+
+    // jpeg_rows: whole JPEGs (4:2:0 and 4:4:4; no, aligned and misaligned
+    // restart markers). `Arbitrary` takes the spans from the first bytes,
+    // so a seed starts as a damaged file with a few spans and libFuzzer's
+    // mutations find the rest.
+    let jr = dir.parent().unwrap_or(&dir).join("jpeg_rows");
+    std::fs::create_dir_all(&jr)?;
+    let cases: [(u8, u16); 4] = [(80, 0), (95, 0), (80, 6), (80, 5)];
+    for (i, (quality, interval)) in cases.iter().enumerate() {
+        let mut out = Vec::new();
+        let mut enc = jpeg_encoder::Encoder::new(&mut out, *quality);
+        enc.set_restart_interval(*interval);
+        enc.encode(&rgb, 48, 40, jpeg_encoder::ColorType::Rgb)
+            .map_err(std::io::Error::other)?;
+        std::fs::write(jr.join(format!("seed-{i:02}.bin")), out)?;
+    }
+    println!("{} seeds in {}", cases.len(), jr.display());
     Ok(())
 }

@@ -1,0 +1,304 @@
+//! JPEG decoding through libjpeg-turbo: whole frames, or only the rows that
+//! boxes need.
+//!
+//! A 4K frame costs ≈ 60 ms to decode whole, more than the model spends on
+//! four crops, yet a drone's box covers a few dozen rows. A JPEG without
+//! restart markers cannot be entered in the middle: every MCU's
+//! entropy-coded data has to be read to find where the next one starts.
+//! But the IDCT, chroma upsampling and colour conversion, most of the cost,
+//! are only needed for the rows that are kept. libjpeg-turbo's
+//! `jpeg_skip_scanlines` does exactly that split, and no Rust decoder in the
+//! registry offers it, hence the C library (built from source by
+//! `mozjpeg-sys`) behind a small C shim (`csrc/jpeg_rows.c`) that owns the
+//! setjmp error handling libjpeg requires.
+//!
+//! Every JPEG that trainer and server decode goes through here, whole or in
+//! rows, so the rows a box needs are the same pixels in both (tested bit for
+//! bit against a whole decode). Files libjpeg is not built for (CMYK/YCCK,
+//! arithmetic coding, 12-bit) report [`Support::Elsewhere`] and are decoded
+//! whole by the image crate in [`crate::decode`].
+
+use std::ffi::{CStr, c_char, c_int, c_uint};
+
+// Links the static libjpeg the shim calls into.
+use mozjpeg_sys as _;
+
+use crate::error::{Error, Result};
+use crate::frame::RgbImage;
+use crate::jpeg_bands::Band;
+
+const MSG_LEN: usize = 200;
+const OK: c_int = 0;
+const UNSUPPORTED: c_int = 2;
+
+unsafe extern "C" {
+    fn dd_jpeg_info(
+        data: *const u8,
+        len: usize,
+        width: *mut c_uint,
+        height: *mut c_uint,
+        msg: *mut c_char,
+        msg_len: usize,
+    ) -> c_int;
+    fn dd_jpeg_rows(
+        data: *const u8,
+        len: usize,
+        width: c_uint,
+        height: c_uint,
+        spans: *const c_uint,
+        n_spans: usize,
+        out: *mut u8,
+        out_len: usize,
+        msg: *mut c_char,
+        msg_len: usize,
+    ) -> c_int;
+}
+
+/// Whether this decoder handles a file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Support {
+    /// Yes; the frame's width and height.
+    Here { width: u32, height: u32 },
+    /// A valid JPEG this libjpeg build does not decode.
+    Elsewhere,
+}
+
+fn message(buf: &[c_char; MSG_LEN]) -> String {
+    // SAFETY: the shim always NUL-terminates within `MSG_LEN` (and the
+    // buffer starts zeroed).
+    let s = unsafe { CStr::from_ptr(buf.as_ptr()) };
+    match s.to_string_lossy().trim() {
+        "" => "JPEG decoding failed".to_owned(),
+        m => m.to_owned(),
+    }
+}
+
+/// Reads the header (markers up to the first scan) without decoding pixels.
+pub fn info(bytes: &[u8]) -> Result<Support> {
+    let (mut w, mut h): (c_uint, c_uint) = (0, 0);
+    let mut msg = [0 as c_char; MSG_LEN];
+    // SAFETY: pointers and lengths describe live buffers for the call's
+    // duration; the shim reads `bytes` only and writes `w`, `h` and `msg`.
+    let status = unsafe {
+        dd_jpeg_info(
+            bytes.as_ptr(),
+            bytes.len(),
+            &mut w,
+            &mut h,
+            msg.as_mut_ptr(),
+            MSG_LEN,
+        )
+    };
+    match status {
+        OK => Ok(Support::Here {
+            width: w,
+            height: h,
+        }),
+        UNSUPPORTED => Ok(Support::Elsewhere),
+        _ => Err(Error::Decode(message(&msg))),
+    }
+}
+
+/// The frame's size after the pixel limit, or `None` for [`Support::Elsewhere`].
+fn checked_size(bytes: &[u8], max_pixels: u64) -> Result<Option<(u32, u32)>> {
+    let Support::Here { width, height } = info(bytes)? else {
+        return Ok(None);
+    };
+    if width == 0 || height == 0 {
+        return Err(Error::Decode(format!(
+            "image declares {width}×{height} pixels"
+        )));
+    }
+    if u64::from(width) * u64::from(height) > max_pixels {
+        return Err(Error::TooManyPixels {
+            width,
+            height,
+            limit: max_pixels,
+        });
+    }
+    Ok(Some((width, height)))
+}
+
+/// Decodes only the rows in `spans` (half-open `[y0, y1)`, in any order;
+/// overlapping or touching spans are merged). Each merged span becomes one
+/// [`Band`]. The frame must be within `max_pixels` even though only the
+/// bands are allocated: libjpeg's own buffers grow with the frame
+/// (a progressive file keeps every coefficient). `Ok(None)`: a file for the
+/// whole-image decoder.
+pub fn decode_spans(
+    bytes: &[u8],
+    spans: &[(u32, u32)],
+    max_pixels: u64,
+) -> Result<Option<Vec<Band>>> {
+    let Some((width, height)) = checked_size(bytes, max_pixels)? else {
+        return Ok(None);
+    };
+    let merged = merge(spans);
+    if let Some(&(y0, y1)) = merged.iter().find(|(y0, y1)| y0 >= y1 || *y1 > height) {
+        return Err(Error::Decode(format!(
+            "rows {y0}..{y1} are not inside the {height}-row frame"
+        )));
+    }
+    let rows: usize = merged.iter().map(|(y0, y1)| (y1 - y0) as usize).sum();
+    let row_len = width as usize * 3;
+    let mut out = vec![0u8; rows * row_len];
+    let flat: Vec<c_uint> = merged.iter().flat_map(|&(y0, y1)| [y0, y1]).collect();
+    let mut msg = [0 as c_char; MSG_LEN];
+    // SAFETY: as in `info`; `out` is exactly the spans' rows long, which the
+    // shim checks again before writing.
+    let status = unsafe {
+        dd_jpeg_rows(
+            bytes.as_ptr(),
+            bytes.len(),
+            width,
+            height,
+            flat.as_ptr(),
+            merged.len(),
+            out.as_mut_ptr(),
+            out.len(),
+            msg.as_mut_ptr(),
+            MSG_LEN,
+        )
+    };
+    match status {
+        OK => {}
+        UNSUPPORTED => return Ok(None),
+        _ => return Err(Error::Decode(message(&msg))),
+    }
+    let mut bands = Vec::with_capacity(merged.len());
+    let mut rest = out.as_slice();
+    for (y0, y1) in merged {
+        let (band, tail) = rest.split_at((y1 - y0) as usize * row_len);
+        rest = tail;
+        bands.push(Band {
+            y: y0,
+            image: RgbImage {
+                width,
+                height: y1 - y0,
+                data: band.to_vec(),
+            },
+        });
+    }
+    Ok(Some(bands))
+}
+
+/// Decodes the whole frame; `Ok(None)`: a file for the image crate.
+pub fn decode_whole(bytes: &[u8], max_pixels: u64) -> Result<Option<RgbImage>> {
+    let Some((_, height)) = checked_size(bytes, max_pixels)? else {
+        return Ok(None);
+    };
+    Ok(decode_spans(bytes, &[(0, height)], max_pixels)?
+        .and_then(|mut bands| bands.pop())
+        .map(|b| b.image))
+}
+
+/// Sorted, with overlapping or touching spans joined.
+fn merge(spans: &[(u32, u32)]) -> Vec<(u32, u32)> {
+    let mut sorted = spans.to_vec();
+    sorted.sort_unstable();
+    let mut merged: Vec<(u32, u32)> = Vec::with_capacity(sorted.len());
+    for (lo, hi) in sorted {
+        match merged.last_mut() {
+            Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
+            _ => merged.push((lo, hi)),
+        }
+    }
+    merged
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A textured frame; `sampling` 4:2:0 below quality 90 (the encoder's
+    /// default), `restart` 0 for none.
+    fn jpeg(w: u32, h: u32, quality: u8, restart: u16) -> Vec<u8> {
+        let rgb: Vec<u8> = (0..w * h)
+            .flat_map(|i| {
+                let (x, y) = (i % w, i / w);
+                [(x * 7 + y) as u8, (y * 5) as u8, ((x ^ y) * 3) as u8]
+            })
+            .collect();
+        let mut out = Vec::new();
+        let mut enc = jpeg_encoder::Encoder::new(&mut out, quality);
+        enc.set_restart_interval(restart);
+        enc.encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+            .unwrap();
+        out
+    }
+
+    fn rows(img: &RgbImage, y0: u32, y1: u32) -> &[u8] {
+        let stride = img.width as usize * 3;
+        &img.data[y0 as usize * stride..y1 as usize * stride]
+    }
+
+    #[test]
+    fn spans_are_the_rows_of_a_whole_decode_bit_for_bit() {
+        let (w, h) = (203u32, 157u32);
+        // 4:2:0 (fancy upsampling reads the neighbouring rows) and 4:4:4,
+        // with and without restart markers.
+        for (quality, restart) in [(80u8, 0u16), (95, 0), (80, 13)] {
+            let bytes = jpeg(w, h, quality, restart);
+            let whole = decode_whole(&bytes, 1 << 20).unwrap().unwrap();
+            assert_eq!((whole.width, whole.height), (w, h));
+            let spans = [(0, 1), (15, 17), (37, 52), (61, 62), (140, 157)];
+            let bands = decode_spans(&bytes, &spans, 1 << 20).unwrap().unwrap();
+            assert_eq!(bands.len(), spans.len());
+            for (band, &(y0, y1)) in bands.iter().zip(&spans) {
+                assert_eq!((band.y, band.image.height), (y0, y1 - y0));
+                assert_eq!(
+                    rows(&band.image, 0, y1 - y0),
+                    rows(&whole, y0, y1),
+                    "quality {quality}, restart {restart}, rows {y0}..{y1}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn overlapping_spans_merge_and_bad_ones_are_errors() {
+        let bytes = jpeg(64, 48, 80, 0);
+        let bands = decode_spans(&bytes, &[(30, 40), (5, 9), (8, 12), (40, 41)], 1 << 20)
+            .unwrap()
+            .unwrap();
+        let got: Vec<_> = bands.iter().map(|b| (b.y, b.image.height)).collect();
+        assert_eq!(got, [(5, 7), (30, 11)]);
+        assert!(matches!(
+            decode_spans(&bytes, &[(40, 49)], 1 << 20),
+            Err(Error::Decode(_))
+        ));
+        assert!(matches!(
+            decode_spans(&bytes, &[(3, 3)], 1 << 20),
+            Err(Error::Decode(_))
+        ));
+        assert!(matches!(
+            decode_spans(&bytes, &[(0, 1)], 100),
+            Err(Error::TooManyPixels { .. })
+        ));
+    }
+
+    #[test]
+    fn corrupt_and_truncated_files_are_errors_not_crashes() {
+        let good = jpeg(64, 48, 80, 0);
+        assert_eq!(
+            info(&good).unwrap(),
+            Support::Here {
+                width: 64,
+                height: 48
+            }
+        );
+        for cut in [0, 2, 3, 20, good.len() / 2, good.len() - 2] {
+            let r = decode_whole(&good[..cut], 1 << 20);
+            assert!(matches!(r, Err(Error::Decode(_))), "cut at {cut}: {r:?}");
+        }
+        // Garbage in the entropy-coded data.
+        let mut bad = good.clone();
+        let n = bad.len();
+        for b in &mut bad[n / 2..n - 10] {
+            *b = 0xFF;
+        }
+        assert!(matches!(decode_whole(&bad, 1 << 20), Err(Error::Decode(_))));
+        let msg = decode_whole(&[0xFF, 0xD8, 0xFF, 0xE0, 0, 2], 1 << 20).unwrap_err();
+        assert!(msg.to_string().len() > "image could not be decoded: ".len());
+    }
+}
