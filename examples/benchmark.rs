@@ -1,6 +1,7 @@
 //! The benchmark report: the model's raw onnxruntime ceiling, the server end
-//! to end against that ceiling, full 4K JPEG frames split by stage, and
-//! overload at about 10× the admission limit. Everything is measured in one
+//! to end against that ceiling (a grid, then the two taking turns for the
+//! saturation ratio), full 4K JPEG frames split by stage, and overload at
+//! about 10× the admission limit. Everything is measured in one
 //! run on this machine and printed as Markdown (and written to `--out`).
 //!
 //! ```sh
@@ -48,9 +49,15 @@ struct Args {
     /// Skip the Python peer (it needs python3 and PyPI).
     #[arg(long)]
     no_peer: bool,
+    /// Max batch sizes of the side-by-side saturation rounds.
+    #[arg(long, value_delimiter = ',', default_value = "4,16")]
+    saturation_batches: Vec<usize>,
+    /// Server runs per saturation batch size, each between two raw runs.
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
     /// Run only these sections (a partial report, for iterating on one);
     /// `server` includes the ceiling it is a ratio to.
-    #[arg(long, value_delimiter = ',', value_parser = ["ceiling", "server", "spinning", "4k", "overload", "faults", "peer"])]
+    #[arg(long, value_delimiter = ',', value_parser = ["ceiling", "server", "saturation", "spinning", "4k", "overload", "faults", "peer"])]
     only: Vec<String>,
 }
 
@@ -74,6 +81,10 @@ async fn main() -> Result<(), BoxError> {
             eprintln!("benchmark: server end to end");
             end_to_end(&mut md, &a, &ceiling).await?;
         }
+    }
+    if a.runs("saturation") {
+        eprintln!("benchmark: saturation, side by side");
+        saturation(&mut md, &a).await?;
     }
     if a.runs("spinning") {
         eprintln!("benchmark: onnxruntime spinning");
@@ -158,6 +169,34 @@ fn header(md: &mut String, a: &Args) -> Result<(), BoxError> {
     Ok(())
 }
 
+/// Batches of `b` ready tensors through `backend` for `seconds` (after
+/// one warm-up run for the shape): crops/s and sorted batch latencies.
+fn raw_run(
+    backend: &mut dyn dronedar_server::backend::Backend,
+    b: usize,
+    size: usize,
+    features: usize,
+    seconds: f64,
+) -> Result<(f64, Vec<Duration>), BoxError> {
+    let crops: Vec<f32> = (0..b * 3 * size * size)
+        .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
+        .collect();
+    let feats: Vec<f32> = (0..b * features)
+        .map(|i| 0.01 + (i % 7) as f32 * 0.003)
+        .collect();
+    backend.infer(b, &crops, &feats)?;
+    let mut lat = Vec::new();
+    let t = Instant::now();
+    while lat.len() < 3 || t.elapsed().as_secs_f64() < seconds {
+        let r = Instant::now();
+        backend.infer(b, &crops, &feats)?;
+        lat.push(r.elapsed());
+    }
+    let crops_per_s = (b * lat.len()) as f64 / t.elapsed().as_secs_f64();
+    lat.sort();
+    Ok((crops_per_s, lat))
+}
+
 /// Per batch size: raw session crops/s.
 struct Ceiling {
     batch: usize,
@@ -201,21 +240,7 @@ fn model_ceiling(md: &mut String, a: &Args) -> Result<Vec<Ceiling>, BoxError> {
     for _ in 0..2 {
         let mut pass = Vec::new();
         for &b in &a.batches {
-            let crops: Vec<f32> = (0..b * 3 * s * s)
-                .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
-                .collect();
-            let feats: Vec<f32> = (0..b * f).map(|i| 0.01 + (i % 7) as f32 * 0.003).collect();
-            backend.infer(b, &crops, &feats)?; // warm-up for this shape
-            let mut lat = Vec::new();
-            let t = Instant::now();
-            while lat.len() < 3 || t.elapsed().as_secs_f64() < a.seconds {
-                let r = Instant::now();
-                backend.infer(b, &crops, &feats)?;
-                lat.push(r.elapsed());
-            }
-            let crops_per_s = (b * lat.len()) as f64 / t.elapsed().as_secs_f64();
-            lat.sort();
-            pass.push((crops_per_s, lat));
+            pass.push(raw_run(backend.as_mut(), b, s, f, a.seconds)?);
         }
         passes.push(pass);
     }
@@ -401,11 +426,124 @@ async fn end_to_end(md: &mut String, a: &Args, ceiling: &[Ceiling]) -> Result<()
     best.1 = ceiling.iter().map(|c| c.crops_per_s).fold(0.0, f64::max);
     writeln!(
         md,
-        "\nAt saturation: best server throughput {:.1} crops/s against the best raw ceiling {:.1} crops/s = **{:.2}** of the ceiling.\n",
+        "\nIn this grid: best server throughput {:.1} crops/s against the best raw ceiling {:.1} crops/s = {:.2} of the \
+         ceiling, the two measured minutes apart; the next section measures the ratio with them taking turns.\n",
         best.0,
         best.1,
         best.0 / best.1
     )?;
+    Ok(())
+}
+
+/// Batch-size sum and count and inference seconds, as the server counts them.
+async fn batch_metrics(server: &Running) -> Result<[f64; 3], BoxError> {
+    let mut v = [0f64; 3];
+    for (slot, name) in v.iter_mut().zip([
+        "dronedar_batch_size_sum",
+        "dronedar_batch_size_count",
+        "dronedar_inference_seconds_sum",
+    ]) {
+        *slot = server.metric(name).await?;
+    }
+    Ok(v)
+}
+
+/// The saturation ratio with the raw session and the server taking turns
+/// on the machine: raw, server, raw, server, …, raw. Each server run is
+/// compared with the mean of the raw runs just before and after it, so a
+/// neighbour's load that comes and goes (this host's cores are shared)
+/// lands on both sides of the ratio instead of on one.
+async fn saturation(md: &mut String, a: &Args) -> Result<(), BoxError> {
+    let checked = model::check(&a.model)?;
+    let mut cfg = Config::default().model;
+    cfg.path = a.model.clone();
+    let mut loaded = model::load(&cfg, &checked)?;
+    let backend = loaded
+        .backends
+        .first_mut()
+        .ok_or("the model loaded no session")?;
+    let (s, f) = (
+        checked.contract.input_size as usize,
+        checked.contract.box_features.dim(),
+    );
+    let req = crop_request(checked.contract.input_size);
+    let clients = a.concurrency.iter().copied().max().unwrap_or(64);
+    writeln!(md, "## Saturation, side by side\n")?;
+    writeln!(
+        md,
+        "The raw session (as in the ceiling table) and the server (max batch B, {clients} clients, pre-cut \
+         crops, other settings default) take turns, {:.1} s each: raw, server, raw, …, raw, {} server runs \
+         per B. Ratio = server crops/s ÷ the mean of the raw runs just before and after it, so both sides of \
+         a ratio see the same machine. Model busy = the server's inference seconds ÷ the run's wall time \
+         (`dronedar_inference_seconds`); ms per batch compares the server's mean inference call with the raw \
+         run's median (raw batches are always full).\n",
+        a.seconds, a.rounds
+    )?;
+    writeln!(
+        md,
+        "| max batch B | round | raw before (crops/s) | server (crops/s) | raw after (crops/s) | ratio | mean batch | model busy | ms per batch, server / raw | server p99 (ms) |"
+    )?;
+    writeln!(
+        md,
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    )?;
+    let mut medians = Vec::new();
+    for &b in &a.saturation_batches {
+        let server = Running::start(&a.model, |cfg| cfg.batching.max_batch_size = b).await?;
+        // Warm the server's session for this batch shape.
+        closed_loop(server.addr, clients, &req, 1.0, Duration::from_millis(1)).await?;
+        let raw = |backend: &mut Box<dyn dronedar_server::backend::Backend>| {
+            tokio::task::block_in_place(|| raw_run(backend.as_mut(), b, s, f, a.seconds))
+        };
+        let (mut before, _) = raw(backend)?;
+        let mut ratios = Vec::new();
+        for round in 1..=a.rounds {
+            let m0 = batch_metrics(&server).await?;
+            let l = closed_loop(
+                server.addr,
+                clients,
+                &req,
+                a.seconds,
+                Duration::from_millis(1),
+            )
+            .await?;
+            let m1 = batch_metrics(&server).await?;
+            let batches = (m1[1] - m0[1]).max(1.0);
+            let infer_s = m1[2] - m0[2];
+            if l.shed + l.other_errors > 0 {
+                return Err(format!(
+                    "{} requests failed in a saturation run",
+                    l.shed + l.other_errors
+                )
+                .into());
+            }
+            let (after, raw_lat) = raw(backend)?;
+            let ratio = l.rate() / ((before + after) / 2.0);
+            ratios.push(ratio);
+            writeln!(
+                md,
+                "| {b} | {round} | {before:.1} | {:.1} | {after:.1} | {ratio:.3} | {:.1} | {:.0} % | {:.1} / {:.1} | {:.1} |",
+                l.rate(),
+                (m1[0] - m0[0]) / batches,
+                100.0 * infer_s / l.wall.as_secs_f64(),
+                1e3 * infer_s / batches,
+                ms(pct(&raw_lat, 0.5)),
+                ms(pct(&l.ok, 0.99)),
+            )?;
+            before = after;
+        }
+        server.stop().await?;
+        ratios.sort_by(f64::total_cmp);
+        medians.push((b, ratios[ratios.len() / 2], ratios[0]));
+    }
+    writeln!(md)?;
+    for (b, median, min) in &medians {
+        writeln!(
+            md,
+            "Max batch {b}: median ratio **{median:.2}** (lowest round {min:.2})."
+        )?;
+    }
+    writeln!(md)?;
     Ok(())
 }
 

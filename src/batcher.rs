@@ -8,7 +8,8 @@
 //! queued u8 crop is normalised straight into its row of the batch tensor,
 //! the only f32 write it gets. The batch-to-model channel holds one batch, so
 //! the next batch is assembled (prefetched) while the model runs the current
-//! one.
+//! one; the batch after that is only formed when the model takes the
+//! prefetched one, from everything that arrived meanwhile.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -80,7 +81,19 @@ pub async fn run(
     drops: Arc<Drops>,
 ) {
     let mut next_id = 0u64;
-    while let Some(first) = queue.recv().await {
+    loop {
+        // A batch is formed only once the model can take it: while it runs
+        // one batch and the next already waits in the channel, crops keep
+        // queueing, so a saturated server runs full batches instead of
+        // whatever had arrived when the last one left (Triton's batcher
+        // likewise waits for a free model instance).
+        let Ok(permit) = model.reserve().await else {
+            // The model workers are gone (shutdown after a fatal error).
+            return;
+        };
+        let Some(first) = queue.recv().await else {
+            return;
+        };
         let mut entries = Vec::with_capacity(policy.max_batch_size);
         let until = first.enqueued + policy.max_queue_delay;
         entries.push(first);
@@ -127,11 +140,7 @@ pub async fn run(
         if batch.is_empty() {
             continue;
         }
-        if model.send(batch).await.is_err() {
-            // The model workers are gone (shutdown after a fatal error);
-            // dropping the batch answers its callers with a closed channel.
-            return;
-        }
+        permit.send(batch);
     }
 }
 
@@ -355,12 +364,32 @@ mod tests {
     async fn next_batch_is_prefetched_while_the_model_is_busy() {
         let (q, mut batches, _) = start(2, 0);
         let _r: Vec<Rx> = (0..6).map(|i| push(&q, i as f32)).collect();
-        // Nobody reads: the channel (capacity 1) holds one ready batch and
-        // the batcher waits with the next one assembled.
         tokio::time::sleep(Duration::from_millis(50)).await;
-        let first = batches.recv().await.unwrap();
-        tokio::task::yield_now().await;
-        let second = batches.try_recv().expect("second batch already formed");
+        // The model has not asked yet, and a batch is ready for it.
+        let first = batches
+            .try_recv()
+            .expect("a batch formed ahead of the model");
+        // While the model runs it, the next one is formed and waits.
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        let second = batches
+            .try_recv()
+            .expect("the next batch formed while the model is busy");
         assert_eq!((first.id, second.id), (0, 1));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn crops_that_arrive_while_the_model_is_busy_form_full_batches() {
+        let (q, mut batches, _) = start(4, 0);
+        let _a: Vec<Rx> = (0..2).map(|i| push(&q, i as f32)).collect();
+        // [0, 1] is formed at once (the model can take it) and waits.
+        tokio::time::sleep(Duration::from_millis(10)).await;
+        // The model is busy: one crop, then three more, arrive.
+        let _b = push(&q, 2.0);
+        tokio::time::sleep(Duration::from_millis(10)).await;
+        let _c: Vec<Rx> = (3..6).map(|i| push(&q, i as f32)).collect();
+        tokio::time::sleep(Duration::from_millis(10)).await;
+        assert_eq!(batches.recv().await.unwrap().features, [0.0, 1.0]);
+        // Not [2] and then [3, 4, 5]: one full batch.
+        assert_eq!(batches.recv().await.unwrap().features, [2.0, 3.0, 4.0, 5.0]);
     }
 }

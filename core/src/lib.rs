@@ -11,8 +11,12 @@
 //!
 //! * [`decode`]: JPEG/PNG bytes → RGB8, with a pixel limit checked on the
 //!   header before anything is allocated.
-//! * [`jpeg_bands`]: decoding only the rows boxes need, through a JPEG's
-//!   restart markers (4K frames from cameras that write them).
+//! * [`jpeg_rows`]: libjpeg-turbo (built from source) behind a C shim:
+//!   every JPEG, whole or only the rows boxes need (skipping the IDCT of
+//!   the others).
+//! * [`jpeg_bands`]: decoding only the rows boxes need through a JPEG's
+//!   restart markers, without reading the rest (4K frames from cameras
+//!   that write them).
 //! * [`frame`]: validated views of raw pixel buffers (RGB8, BGR8, GRAY8,
 //!   with row strides).
 //! * [`geometry`]: boxes, frame sizes, intrinsics, and the float box →
