@@ -53,16 +53,8 @@ pub fn dimensions(bytes: &[u8]) -> Result<(u32, u32)> {
         .map_err(|e| Error::Decode(e.to_string()))
 }
 
-/// Decodes to tightly packed RGB8. The header is read first and an image of
-/// more than `max_pixels` pixels is refused before any pixel buffer exists,
-/// so a hostile header cannot make us allocate gigabytes.
-pub fn decode_rgb8(bytes: &[u8], max_pixels: u64) -> Result<RgbImage> {
-    if sniff(bytes) == Some(EncodedFormat::Jpeg)
-        && let Some(img) = jpeg_rows::decode_whole(bytes, max_pixels)?
-    {
-        return Ok(img);
-    }
-    let (width, height) = dimensions(bytes)?;
+/// A header's size, refused when empty or over `max_pixels`.
+pub(crate) fn check_size(width: u32, height: u32, max_pixels: u64) -> Result<()> {
     if width == 0 || height == 0 {
         return Err(Error::Decode(format!(
             "image declares {width}×{height} pixels"
@@ -75,6 +67,20 @@ pub fn decode_rgb8(bytes: &[u8], max_pixels: u64) -> Result<RgbImage> {
             limit: max_pixels,
         });
     }
+    Ok(())
+}
+
+/// Decodes to tightly packed RGB8. The header is read first and an image of
+/// more than `max_pixels` pixels is refused before any pixel buffer exists,
+/// so a hostile header cannot make us allocate gigabytes.
+pub fn decode_rgb8(bytes: &[u8], max_pixels: u64) -> Result<RgbImage> {
+    if sniff(bytes) == Some(EncodedFormat::Jpeg)
+        && let Some(img) = jpeg_rows::decode_whole(bytes, max_pixels)?
+    {
+        return Ok(img);
+    }
+    let (width, height) = dimensions(bytes)?;
+    check_size(width, height, max_pixels)?;
     let mut r = reader(bytes)?;
     let mut limits = image::Limits::default();
     // Decoder-internal buffers are bounded too (16-bit RGBA is the worst case).

@@ -287,11 +287,12 @@ impl<'a> RestartIndex<'a> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    /// A textured frame as a JPEG with a restart interval (and 4:2:0 at
-    /// quality < 90, the encoder's default).
+    /// A textured frame as a JPEG with a restart interval (0: none; and
+    /// 4:2:0 at quality < 90, the encoder's default). Shared with the
+    /// `jpeg_rows` tests.
     pub(crate) fn jpeg_with_restarts(w: u32, h: u32, interval: u16, quality: u8) -> Vec<u8> {
         let rgb: Vec<u8> = (0..w * h)
             .flat_map(|i| {
@@ -307,7 +308,7 @@ mod tests {
         out
     }
 
-    fn rows(img: &RgbImage, y0: u32, y1: u32) -> &[u8] {
+    pub(crate) fn rows(img: &RgbImage, y0: u32, y1: u32) -> &[u8] {
         let stride = img.width as usize * 3;
         &img.data[y0 as usize * stride..y1 as usize * stride]
     }

@@ -104,18 +104,7 @@ fn checked_size(bytes: &[u8], max_pixels: u64) -> Result<Option<(u32, u32)>> {
     let Support::Here { width, height } = info(bytes)? else {
         return Ok(None);
     };
-    if width == 0 || height == 0 {
-        return Err(Error::Decode(format!(
-            "image declares {width}×{height} pixels"
-        )));
-    }
-    if u64::from(width) * u64::from(height) > max_pixels {
-        return Err(Error::TooManyPixels {
-            width,
-            height,
-            limit: max_pixels,
-        });
-    }
+    crate::decode::check_size(width, height, max_pixels)?;
     Ok(Some((width, height)))
 }
 
@@ -209,28 +198,7 @@ fn merge(spans: &[(u32, u32)]) -> Vec<(u32, u32)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// A textured frame; `sampling` 4:2:0 below quality 90 (the encoder's
-    /// default), `restart` 0 for none.
-    fn jpeg(w: u32, h: u32, quality: u8, restart: u16) -> Vec<u8> {
-        let rgb: Vec<u8> = (0..w * h)
-            .flat_map(|i| {
-                let (x, y) = (i % w, i / w);
-                [(x * 7 + y) as u8, (y * 5) as u8, ((x ^ y) * 3) as u8]
-            })
-            .collect();
-        let mut out = Vec::new();
-        let mut enc = jpeg_encoder::Encoder::new(&mut out, quality);
-        enc.set_restart_interval(restart);
-        enc.encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
-            .unwrap();
-        out
-    }
-
-    fn rows(img: &RgbImage, y0: u32, y1: u32) -> &[u8] {
-        let stride = img.width as usize * 3;
-        &img.data[y0 as usize * stride..y1 as usize * stride]
-    }
+    use crate::jpeg_bands::tests::{jpeg_with_restarts, rows};
 
     #[test]
     fn spans_are_the_rows_of_a_whole_decode_bit_for_bit() {
@@ -238,7 +206,7 @@ mod tests {
         // 4:2:0 (fancy upsampling reads the neighbouring rows) and 4:4:4,
         // with and without restart markers.
         for (quality, restart) in [(80u8, 0u16), (95, 0), (80, 13)] {
-            let bytes = jpeg(w, h, quality, restart);
+            let bytes = jpeg_with_restarts(w, h, restart, quality);
             let whole = decode_whole(&bytes, 1 << 20).unwrap().unwrap();
             assert_eq!((whole.width, whole.height), (w, h));
             let spans = [(0, 1), (15, 17), (37, 52), (61, 62), (140, 157)];
@@ -257,7 +225,7 @@ mod tests {
 
     #[test]
     fn overlapping_spans_merge_and_bad_ones_are_errors() {
-        let bytes = jpeg(64, 48, 80, 0);
+        let bytes = jpeg_with_restarts(64, 48, 0, 80);
         let bands = decode_spans(&bytes, &[(30, 40), (5, 9), (8, 12), (40, 41)], 1 << 20)
             .unwrap()
             .unwrap();
@@ -279,7 +247,7 @@ mod tests {
 
     #[test]
     fn corrupt_and_truncated_files_are_errors_not_crashes() {
-        let good = jpeg(64, 48, 80, 0);
+        let good = jpeg_with_restarts(64, 48, 0, 80);
         assert_eq!(
             info(&good).unwrap(),
             Support::Here {
