@@ -674,14 +674,14 @@ fn box_rows(placement: &[(f32, f32); 4], boxes: usize) -> Result<Vec<(u32, u32)>
 
 /// Median milliseconds of `reps` calls of `f`.
 fn median_ms(reps: usize, mut f: impl FnMut() -> Result<(), BoxError>) -> Result<f64, BoxError> {
-    let mut ms = Vec::with_capacity(reps);
+    let mut took = Vec::with_capacity(reps);
     for _ in 0..reps {
         let t = Instant::now();
         f()?;
-        ms.push(t.elapsed().as_secs_f64() * 1e3);
+        took.push(t.elapsed());
     }
-    ms.sort_by(f64::total_cmp);
-    Ok(ms[ms.len() / 2])
+    took.sort();
+    Ok(ms(pct(&took, 0.5)))
 }
 
 /// The decoders alone, on the same frames: whole (the image crate, which

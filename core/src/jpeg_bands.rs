@@ -33,6 +33,21 @@ pub struct Band {
     pub image: RgbImage,
 }
 
+/// Row spans `[lo, hi)` sorted, with overlapping or touching ones joined
+/// (both JPEG row decoders decode each joined span once).
+pub(crate) fn merge_spans(spans: impl IntoIterator<Item = (u32, u32)>) -> Vec<(u32, u32)> {
+    let mut sorted: Vec<(u32, u32)> = spans.into_iter().collect();
+    sorted.sort_unstable();
+    let mut merged: Vec<(u32, u32)> = Vec::with_capacity(sorted.len());
+    for (lo, hi) in sorted {
+        match merged.last_mut() {
+            Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
+            _ => merged.push((lo, hi)),
+        }
+    }
+    merged
+}
+
 /// The restart structure of a baseline, single-scan JPEG.
 #[derive(Debug, Clone)]
 pub struct RestartIndex<'a> {
@@ -199,19 +214,7 @@ impl<'a> RestartIndex<'a> {
     /// [`band_rows`](Self::band_rows), overlapping or touching ones merged,
     /// in order. Each result can go to [`decode_band`](Self::decode_band).
     pub fn covering_bands(&self, rows: impl IntoIterator<Item = (u32, u32)>) -> Vec<(u32, u32)> {
-        let mut spans: Vec<(u32, u32)> = rows
-            .into_iter()
-            .map(|(y0, y1)| self.band_rows(y0, y1))
-            .collect();
-        spans.sort_unstable();
-        let mut merged: Vec<(u32, u32)> = Vec::with_capacity(spans.len());
-        for (lo, hi) in spans {
-            match merged.last_mut() {
-                Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
-                _ => merged.push((lo, hi)),
-            }
-        }
-        merged
+        merge_spans(rows.into_iter().map(|(y0, y1)| self.band_rows(y0, y1)))
     }
 
     /// Decodes the band holding rows `[y0, y1)`; the result starts at

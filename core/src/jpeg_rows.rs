@@ -25,7 +25,7 @@ use mozjpeg_sys as _;
 
 use crate::error::{Error, Result};
 use crate::frame::RgbImage;
-use crate::jpeg_bands::Band;
+use crate::jpeg_bands::{Band, merge_spans};
 
 const MSG_LEN: usize = 200;
 const OK: c_int = 0;
@@ -122,7 +122,16 @@ pub fn decode_spans(
     let Some((width, height)) = checked_size(bytes, max_pixels)? else {
         return Ok(None);
     };
-    let merged = merge(spans);
+    decode_merged(bytes, width, height, merge_spans(spans.iter().copied()))
+}
+
+/// [`decode_spans`] once the header has been read and checked.
+fn decode_merged(
+    bytes: &[u8],
+    width: u32,
+    height: u32,
+    merged: Vec<(u32, u32)>,
+) -> Result<Option<Vec<Band>>> {
     if let Some(&(y0, y1)) = merged.iter().find(|(y0, y1)| y0 >= y1 || *y1 > height) {
         return Err(Error::Decode(format!(
             "rows {y0}..{y1} are not inside the {height}-row frame"
@@ -173,26 +182,12 @@ pub fn decode_spans(
 
 /// Decodes the whole frame; `Ok(None)`: a file for the image crate.
 pub fn decode_whole(bytes: &[u8], max_pixels: u64) -> Result<Option<RgbImage>> {
-    let Some((_, height)) = checked_size(bytes, max_pixels)? else {
+    let Some((width, height)) = checked_size(bytes, max_pixels)? else {
         return Ok(None);
     };
-    Ok(decode_spans(bytes, &[(0, height)], max_pixels)?
+    Ok(decode_merged(bytes, width, height, vec![(0, height)])?
         .and_then(|mut bands| bands.pop())
         .map(|b| b.image))
-}
-
-/// Sorted, with overlapping or touching spans joined.
-fn merge(spans: &[(u32, u32)]) -> Vec<(u32, u32)> {
-    let mut sorted = spans.to_vec();
-    sorted.sort_unstable();
-    let mut merged: Vec<(u32, u32)> = Vec::with_capacity(sorted.len());
-    for (lo, hi) in sorted {
-        match merged.last_mut() {
-            Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
-            _ => merged.push((lo, hi)),
-        }
-    }
-    merged
 }
 
 #[cfg(test)]

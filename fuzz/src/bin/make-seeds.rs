@@ -128,35 +128,36 @@ fn main() -> std::io::Result<()> {
 
     // jpeg_bands: JPEGs with restart intervals (4:2:0 and 4:4:4, aligned
     // with rows, spanning rows, and one that fits neither).
-    let jb = dir.parent().unwrap_or(&dir).join("jpeg_bands");
-    std::fs::create_dir_all(&jb)?;
-    let rgb: Vec<u8> = (0..48u32 * 40 * 3).map(|i| (i * 13 % 251) as u8).collect();
-    let cases: [(u8, u16); 4] = [(80, 3), (80, 6), (95, 6), (80, 5)];
-    for (i, (quality, interval)) in cases.iter().enumerate() {
-        let mut out = Vec::new();
-        let mut enc = jpeg_encoder::Encoder::new(&mut out, *quality);
-        enc.set_restart_interval(*interval);
-        enc.encode(&rgb, 48, 40, jpeg_encoder::ColorType::Rgb)
-            .map_err(std::io::Error::other)?;
-        std::fs::write(jb.join(format!("seed-{i:02}.jpg")), out)?;
-    }
-    println!("{} seeds in {}", cases.len(), jb.display());
+    jpeg_seeds(
+        &dir.parent().unwrap_or(&dir).join("jpeg_bands"),
+        &[(80, 3), (80, 6), (95, 6), (80, 5)],
+        "jpg",
+    )?;
 
     // jpeg_rows: whole JPEGs (4:2:0 and 4:4:4; no, aligned and misaligned
     // restart markers). `Arbitrary` takes the spans from the first bytes,
     // so a seed starts as a damaged file with a few spans and libFuzzer's
     // mutations find the rest.
-    let jr = dir.parent().unwrap_or(&dir).join("jpeg_rows");
-    std::fs::create_dir_all(&jr)?;
-    let cases: [(u8, u16); 4] = [(80, 0), (95, 0), (80, 6), (80, 5)];
+    jpeg_seeds(
+        &dir.parent().unwrap_or(&dir).join("jpeg_rows"),
+        &[(80, 0), (95, 0), (80, 6), (80, 5)],
+        "bin",
+    )?;
+    Ok(())
+}
+
+/// One 48×40 textured JPEG per (quality, restart interval) in `dir`.
+fn jpeg_seeds(dir: &std::path::Path, cases: &[(u8, u16)], ext: &str) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let rgb: Vec<u8> = (0..48u32 * 40 * 3).map(|i| (i * 13 % 251) as u8).collect();
     for (i, (quality, interval)) in cases.iter().enumerate() {
         let mut out = Vec::new();
         let mut enc = jpeg_encoder::Encoder::new(&mut out, *quality);
         enc.set_restart_interval(*interval);
         enc.encode(&rgb, 48, 40, jpeg_encoder::ColorType::Rgb)
             .map_err(std::io::Error::other)?;
-        std::fs::write(jr.join(format!("seed-{i:02}.bin")), out)?;
+        std::fs::write(dir.join(format!("seed-{i:02}.{ext}")), out)?;
     }
-    println!("{} seeds in {}", cases.len(), jr.display());
+    println!("{} seeds in {}", cases.len(), dir.display());
     Ok(())
 }
