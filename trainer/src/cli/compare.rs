@@ -1,0 +1,138 @@
+//! `compare`: runs and the pinhole baseline side by side on one split.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use dronedar_core::features::BoxFeatureSet;
+use dronedar_trainer::dataset::{self, ReadOptions, Split};
+use dronedar_trainer::eval::{self, Predictions};
+use dronedar_trainer::pinhole::Pinhole;
+use dronedar_trainer::train::{CacheSource, RunSummary, Subset, TrainConfig, checkpoint};
+use dronedar_trainer::{Error, Result};
+
+#[derive(Args)]
+pub(crate) struct CompareArgs {
+    /// A finished run directory, optionally labelled and optionally on its
+    /// own cache directory: `[LABEL=]DIR[@CACHE_DIR]`; repeat.
+    #[arg(long = "run")]
+    runs: Vec<String>,
+    /// Directory holding the `prepare` caches (`crops_<size>.ddc`); repeat
+    /// when runs of different input sizes live in different ones.
+    #[arg(long = "caches")]
+    caches: Vec<PathBuf>,
+    /// Also evaluate the pinhole baseline on this dataset root.
+    #[arg(long)]
+    pinhole: Option<PathBuf>,
+    /// train, val or test.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Width of the range bins in the error-by-range plot.
+    #[arg(long, default_value_t = 50.0)]
+    bin_ft: f32,
+    /// TrueType font for the plot (default: DejaVu Sans from the system).
+    #[arg(long)]
+    font: Option<PathBuf>,
+    /// Title of the table and plot.
+    #[arg(long, default_value = "Model comparison")]
+    title: String,
+    /// Output directory (results.md/.csv, error-by-range.png/.csv, predictions).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub(crate) fn run(a: &CompareArgs) -> Result<()> {
+    let split = Split::from_name(&a.split).ok_or_else(|| {
+        Error::Argument(format!(
+            "--split {:?}: expected train, val or test",
+            a.split
+        ))
+    })?;
+    if a.runs.is_empty() && a.pinhole.is_none() {
+        return Err(Error::Argument(
+            "give at least one --run or --pinhole".into(),
+        ));
+    }
+    let font = eval::find_font(a.font.as_deref())?;
+    let mut models = Vec::new();
+    if let Some(root) = &a.pinhole {
+        let ds = dataset::read_dataset(root, &ReadOptions::default())?;
+        let train = ds
+            .split(Split::Train)
+            .map(|s| &s.samples[..])
+            .unwrap_or_default();
+        let span = Pinhole::mean_span_of(train).ok_or_else(|| {
+            Error::Argument(format!(
+                "{}: no span_m in the train metadata",
+                root.display()
+            ))
+        })?;
+        let data = ds.split(split).ok_or_else(|| {
+            Error::Argument(format!("{}: no {} split", root.display(), split.name()))
+        })?;
+        let model = Pinhole {
+            mean_span_m: span,
+            focal_px: None,
+        };
+        models.push(Predictions {
+            label: "pinhole".into(),
+            truth_ft: data.samples.iter().map(|s| s.range_ft).collect(),
+            pred_ft: data
+                .samples
+                .iter()
+                .map(|s| model.predict_ft(s))
+                .collect::<Result<_>>()?,
+            log_var: None,
+            var_scale: None,
+        });
+    }
+    for r in &a.runs {
+        let (label, rest) = match r.split_once('=') {
+            Some((l, d)) => (Some(l.to_owned()), d),
+            None => (None, r.as_str()),
+        };
+        // `DIR@CACHES` evaluates this run on another dataset's caches (a
+        // model trained on one camera, tested on another).
+        let (dir, caches) = match rest.rsplit_once('@') {
+            Some((d, c)) => (PathBuf::from(d), vec![PathBuf::from(c)]),
+            None => (PathBuf::from(rest), a.caches.clone()),
+        };
+        if caches.is_empty() {
+            return Err(Error::Argument(format!(
+                "--run {r}: no cache directory; give --caches DIR or {rest}@CACHE_DIR"
+            )));
+        }
+        let config = TrainConfig::load(&dir.join("config.toml"))?;
+        let summary = RunSummary::load(&dir)?;
+        let set = BoxFeatureSet::from_name(&summary.box_features)
+            .map_err(|e| Error::Argument(format!("{}: {e}", dir.display())))?;
+        let (cache_path, cache) =
+            dronedar_trainer::cache::find_matching(&caches, config.input_size, set)?;
+        let all = CacheSource { cache: &cache };
+        let part = Subset {
+            source: &all,
+            indices: cache.indices(split),
+        };
+        let spec = config.model_spec(cache.feature_dim());
+        let model = checkpoint::load_weights(
+            spec,
+            &dir.join("best.safetensors"),
+            &dronedar_trainer::model::device(),
+        )?;
+        let label = label.unwrap_or_else(|| spec.architecture());
+        println!(
+            "{label}: {} {} samples from {}",
+            part.indices.len(),
+            split.name(),
+            cache_path.display()
+        );
+        let mut p = eval::predict_split(&label, &model, &part, config.batch_size)?;
+        p.var_scale = summary.best_val_var_scale;
+        models.push(p);
+    }
+    let report = eval::write_report(&a.title, &models, a.bin_ft, &font, &a.out)?;
+    println!("{}", report.markdown);
+    for f in &report.files {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
+}

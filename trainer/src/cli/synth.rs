@@ -1,0 +1,82 @@
+//! `synth`: a synthetic dataset in the LRDDv3 layout.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use dronedar_trainer::synth::{self, SynthConfig};
+use dronedar_trainer::{Error, Result};
+
+use super::{parse_size, progress};
+
+#[derive(Args)]
+pub(crate) struct SynthArgs {
+    /// Output dataset root.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 40)]
+    flights: u32,
+    #[arg(long, default_value_t = 50)]
+    frames_per_flight: u32,
+    #[arg(long, default_value_t = 1920)]
+    width: u32,
+    #[arg(long, default_value_t = 1080)]
+    height: u32,
+    /// Horizontal field of view in degrees: one value for a fixed camera, or
+    /// MIN,MAX to draw one per flight.
+    #[arg(long, default_value = "50", value_delimiter = ',', num_args = 1..=2)]
+    hfov_deg: Vec<f64>,
+    /// Frame sizes to draw one per flight from, e.g. 1920x1080,3840x2160
+    /// (overrides --width/--height).
+    #[arg(long, value_delimiter = ',', value_parser = parse_size)]
+    sizes: Vec<(u32, u32)>,
+    /// Label-edge jitter (standard deviation as a fraction of box size).
+    #[arg(long, default_value_t = 0.0)]
+    box_noise: f64,
+    /// Fraction of metadata rows written with a NaN distance.
+    #[arg(long, default_value_t = 0.01)]
+    nan_rate: f64,
+}
+
+pub(crate) fn run(a: &SynthArgs) -> Result<()> {
+    let hfov = match a.hfov_deg[..] {
+        [x] => (x, x),
+        [lo, hi] => (lo, hi),
+        _ => return Err(Error::Argument("--hfov-deg takes one or two values".into())),
+    };
+    let cfg = SynthConfig {
+        seed: a.seed,
+        flights: a.flights,
+        frames_per_flight: a.frames_per_flight,
+        width: a.width,
+        height: a.height,
+        hfov_deg: hfov,
+        frame_sizes: a.sizes.clone(),
+        box_noise: a.box_noise,
+        nan_rate: a.nan_rate,
+        ..SynthConfig::default()
+    };
+    let bar = progress(
+        u64::from(a.flights) * u64::from(a.frames_per_flight),
+        "synth",
+    );
+    let report = synth::generate(&a.out, &cfg, Some(&bar))?;
+    bar.finish_and_clear();
+    let sizes: Vec<String> = if a.sizes.is_empty() {
+        vec![format!("{}×{}", a.width, a.height)]
+    } else {
+        a.sizes.iter().map(|(w, h)| format!("{w}×{h}")).collect()
+    };
+    println!(
+        "synth: {} frames ({}, {} flights, {} NaN-distance rows) in {:.1} s = {:.2} frames/s → {}",
+        report.frames,
+        sizes.join(" or "),
+        a.flights,
+        report.nan_rows,
+        report.seconds,
+        report.frames_per_second(),
+        a.out.display()
+    );
+    Ok(())
+}

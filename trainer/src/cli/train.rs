@@ -1,0 +1,158 @@
+//! `train`: fit a model on a crop cache, then test its best checkpoint.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use dronedar_trainer::cache::CropCache;
+use dronedar_trainer::dataset::Split;
+use dronedar_trainer::metrics;
+use dronedar_trainer::model::Arch;
+use dronedar_trainer::train::{CacheSource, Loss, Subset, TrainConfig};
+use dronedar_trainer::{Error, Result};
+
+#[derive(Args)]
+pub(crate) struct TrainArgs {
+    /// A cache written by `prepare` (DIR/crops_<size>.ddc).
+    #[arg(long)]
+    cache: PathBuf,
+    /// Run directory (created); with --resume, an existing run.
+    #[arg(long)]
+    run: PathBuf,
+    /// TOML training config; flags below override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Continue the run in --run from its last epoch.
+    #[arg(long)]
+    resume: bool,
+    /// resnet18, resnet34, resnet50 or ranger.
+    #[arg(long)]
+    arch: Option<String>,
+    #[arg(long)]
+    epochs: Option<usize>,
+    #[arg(long)]
+    batch_size: Option<usize>,
+    #[arg(long)]
+    lr: Option<f64>,
+    /// huber or mse.
+    #[arg(long)]
+    loss: Option<String>,
+    /// The paper's ungated ablation.
+    #[arg(long)]
+    no_gate: bool,
+    /// Also train a `log_var` output (range variance) with a Gaussian NLL.
+    #[arg(long)]
+    uncertainty: bool,
+    /// Log-standardise the box features inside the model (not in the paper).
+    #[arg(long)]
+    box_norm: bool,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// torchvision-named safetensors backbone weights.
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Hide the progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// `--loss` of `train` and `ablate`.
+pub(crate) fn parse_loss(l: &str) -> Result<Loss> {
+    match l {
+        "huber" => Ok(Loss::Huber),
+        "mse" => Ok(Loss::Mse),
+        other => Err(Error::Argument(format!(
+            "--loss {other:?}: expected huber or mse"
+        ))),
+    }
+}
+
+fn train_config(a: &TrainArgs, cache_size: u32) -> Result<TrainConfig> {
+    let mut c = match &a.config {
+        Some(p) => TrainConfig::load(p)?,
+        None => TrainConfig::default(),
+    };
+    c.input_size = cache_size;
+    if let Some(arch) = &a.arch {
+        c.arch = match arch.as_str() {
+            "resnet18" => Arch::Resnet18,
+            "resnet34" => Arch::Resnet34,
+            "resnet50" => Arch::Resnet50,
+            "ranger" => Arch::Ranger,
+            other => {
+                return Err(Error::Argument(format!(
+                    "--arch {other:?}: expected resnet18, resnet34, resnet50 or ranger"
+                )));
+            }
+        };
+    }
+    if let Some(l) = &a.loss {
+        c.loss = parse_loss(l)?;
+    }
+    if a.no_gate {
+        c.gate = false;
+    }
+    if a.uncertainty {
+        c.uncertainty = true;
+    }
+    if a.box_norm {
+        c.box_norm = true;
+    }
+    if let Some(v) = a.epochs {
+        c.epochs = v;
+    }
+    if let Some(v) = a.batch_size {
+        c.batch_size = v;
+    }
+    if let Some(v) = a.lr {
+        c.lr = v;
+    }
+    if let Some(v) = a.seed {
+        c.seed = v;
+    }
+    if a.init.is_some() {
+        c.init.clone_from(&a.init);
+    }
+    if a.quiet {
+        c.progress = false;
+    }
+    Ok(c)
+}
+
+pub(crate) fn run(a: &TrainArgs) -> Result<()> {
+    let cache = CropCache::open(&a.cache)?;
+    let all = CacheSource { cache: &cache };
+    let split = |s: Split| Subset {
+        source: &all,
+        indices: cache.indices(s),
+    };
+    let (tr, va, te) = (split(Split::Train), split(Split::Val), split(Split::Test));
+    println!(
+        "cache {}: {} train, {} val, {} test samples at {}²",
+        a.cache.display(),
+        tr.indices.len(),
+        va.indices.len(),
+        te.indices.len(),
+        cache.input_size()
+    );
+    let summary = if a.resume {
+        dronedar_trainer::train::resume(&a.run, &tr, &va)?
+    } else {
+        let config = train_config(a, cache.input_size())?;
+        dronedar_trainer::train::run(&config, &tr, &va, &a.run)?
+    };
+    println!(
+        "best epoch {:?}: validation MAE {:?} ft, RMSE {:?} ft",
+        summary.best_epoch, summary.best_val_mae, summary.best_val_rmse
+    );
+    let config = TrainConfig::load(&a.run.join("config.toml"))?;
+    let spec = config.model_spec(cache.feature_dim());
+    let model = dronedar_trainer::train::checkpoint::load_weights(
+        spec,
+        &a.run.join("best.safetensors"),
+        &dronedar_trainer::model::device(),
+    )?;
+    let rows =
+        dronedar_trainer::eval::evaluate(&model, &te, config.batch_size, &a.run.join("test"))?;
+    println!("{}", metrics::markdown(&[(spec.architecture(), rows)]));
+    Ok(())
+}
