@@ -209,3 +209,121 @@ fn flights_are_smooth_and_ranges_look_like_lrddv3() {
     assert!(ranges.iter().any(|&r| r > 300.0), "a long-range tail");
     assert!(ranges.iter().all(|&r| (15.0..=660.0).contains(&r)));
 }
+
+/// Every metadata row of a root: its split and the named columns.
+fn metadata_rows(root: &Path, columns: &[&str]) -> Vec<(String, Vec<String>)> {
+    let mut rows = Vec::new();
+    for split in ["train", "val", "test"] {
+        let dir = root.join("metadata").join(split);
+        let Ok(entries) = fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries {
+            let mut r = csv::Reader::from_path(e.unwrap().path()).unwrap();
+            let header = r.headers().unwrap().clone();
+            let idx: Vec<usize> = columns
+                .iter()
+                .map(|c| header.iter().position(|h| h == *c).unwrap())
+                .collect();
+            for rec in r.records() {
+                let rec = rec.unwrap();
+                rows.push((
+                    split.to_owned(),
+                    idx.iter().map(|&i| rec[i].to_owned()).collect(),
+                ));
+            }
+        }
+    }
+    rows
+}
+
+#[test]
+fn shifted_split_holds_only_held_out_families_and_training_never_sees_them() {
+    use dronedar_trainer::synth::style::{Axis, StylePlan};
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(21, 2);
+    cfg.flights = 6;
+    cfg.shifted_flights = 4;
+    cfg.camera_scale = 0.1;
+    cfg.styles = Some(StylePlan::default());
+    common::generate(dir.path(), &cfg);
+    let plan = StylePlan::default();
+    let axes = [
+        "airframe_family",
+        "background",
+        "lighting",
+        "sensor",
+        "camera",
+    ];
+    let id = metadata_rows(dir.path(), &axes);
+    let shifted_root = dronedar_trainer::synth::shifted_root(dir.path());
+    let shifted = metadata_rows(&shifted_root, &axes);
+    assert_eq!(id.len(), 12);
+    assert_eq!(shifted.len(), 8);
+    for (split, fams) in &shifted {
+        assert!(split == "val" || split == "test", "{split}");
+        for (axis, f) in Axis::ALL.iter().zip(fams) {
+            assert!(plan.held_out(*axis).contains(&f.as_str()), "{axis} {f}");
+        }
+    }
+    for (_, fams) in &id {
+        for (axis, f) in Axis::ALL.iter().zip(fams) {
+            assert!(plan.training(*axis).contains(&f.as_str()), "{axis} {f}");
+        }
+    }
+    // Both roots read as LRDDv3; the in-distribution one never reaches into
+    // shifted/, and the shifted one has no training split.
+    let opts = Default::default();
+    let ds = dronedar_trainer::dataset::read_dataset(dir.path(), &opts).unwrap();
+    let sh = dronedar_trainer::dataset::read_dataset(&shifted_root, &opts).unwrap();
+    assert_eq!(ds.samples().count(), 12);
+    assert_eq!(sh.samples().count(), 8);
+    assert!(sh.split(dronedar_trainer::dataset::Split::Train).is_none());
+    // 4:3 machine-vision frames, scaled: 128×96, 144×108 or 205×154.
+    for s in sh.samples() {
+        let aspect = f64::from(s.frame.width) / f64::from(s.frame.height);
+        assert!((aspect - 4.0 / 3.0).abs() < 0.02, "{aspect}");
+        assert!(s.focal_px.is_some() && s.bbox.width > 0.0);
+    }
+    // Adding shifted flights leaves the in-distribution flights unchanged.
+    let other = tempfile::tempdir().unwrap();
+    cfg.shifted_flights = 0;
+    common::generate(other.path(), &cfg);
+    // (synth.json records the configuration, so it differs.)
+    let frames = |root: &Path| -> BTreeMap<String, Vec<u8>> {
+        all_files(root)
+            .into_iter()
+            .filter(|(k, _)| !k.starts_with("shifted") && k != "synth.json")
+            .collect()
+    };
+    let (a, b) = (frames(dir.path()), frames(other.path()));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    let differing: Vec<&String> = a.keys().filter(|k| a[*k] != b[*k]).collect();
+    assert!(differing.is_empty(), "{differing:?}");
+}
+
+#[test]
+fn family_sets_are_reproducible_and_the_generator_refuses_mixed_camera_flags() {
+    use dronedar_trainer::synth::style::StylePlan;
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let mut cfg = common::tiny_config(5, 1);
+    cfg.flights = 4;
+    cfg.shifted_flights = 2;
+    cfg.camera_scale = 0.1;
+    cfg.styles = Some(StylePlan::default());
+    common::generate(a.path(), &cfg);
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| common::generate(b.path(), &cfg));
+    assert_eq!(all_files(a.path()), all_files(b.path()));
+    let mut bad = cfg.clone();
+    bad.hfov_deg = (30.0, 40.0);
+    let e = dronedar_trainer::synth::generate(a.path(), &bad, None).unwrap_err();
+    assert!(e.to_string().contains("camera family"), "{e}");
+    let mut bad = cfg.clone();
+    bad.styles = None;
+    let e = dronedar_trainer::synth::generate(a.path(), &bad, None).unwrap_err();
+    assert!(e.to_string().contains("--families"), "{e}");
+}

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
+use dronedar_trainer::synth::style::{Axis, StylePlan};
 use dronedar_trainer::synth::{self, SynthConfig};
 use dronedar_trainer::{Error, Result};
 
@@ -37,6 +38,26 @@ pub(crate) struct SynthArgs {
     /// Fraction of metadata rows written with a NaN distance.
     #[arg(long, default_value_t = 0.01)]
     nan_rate: f64,
+    /// Draw every flight from style families (airframe, background,
+    /// lighting, sensor, camera; see docs/datasets.md) instead of the
+    /// original generator's one look.
+    #[arg(long)]
+    families: bool,
+    /// Families reserved for the shifted split, AXIS=FAMILY[,FAMILY…]
+    /// (repeatable; AXIS=none holds nothing out). Default: the documented
+    /// hold-out on every axis.
+    #[arg(long, requires = "families")]
+    hold_out: Vec<String>,
+    /// Flights of held-out families written to OUT/shifted/ (val and test).
+    #[arg(long, default_value_t = 0)]
+    shifted_flights: u32,
+    /// Scale the camera families' frame sizes (field of view kept).
+    #[arg(long, default_value_t = 1.0)]
+    camera_scale: f64,
+    /// With --families: every flight uses the camera of --width/--height
+    /// (or --sizes) and --hfov-deg instead of a camera family.
+    #[arg(long, requires = "families")]
+    fixed_camera: bool,
 }
 
 pub(crate) fn run(a: &SynthArgs) -> Result<()> {
@@ -55,15 +76,30 @@ pub(crate) fn run(a: &SynthArgs) -> Result<()> {
         frame_sizes: a.sizes.clone(),
         box_noise: a.box_noise,
         nan_rate: a.nan_rate,
+        styles: if a.families {
+            Some(StylePlan::from_specs(&a.hold_out)?)
+        } else {
+            None
+        },
+        shifted_flights: a.shifted_flights,
+        camera_scale: a.camera_scale,
+        fixed_camera: a.fixed_camera,
         ..SynthConfig::default()
     };
     let bar = progress(
-        u64::from(a.flights) * u64::from(a.frames_per_flight),
+        u64::from(a.flights + a.shifted_flights) * u64::from(a.frames_per_flight),
         "synth",
     );
     let report = synth::generate(&a.out, &cfg, Some(&bar))?;
     bar.finish_and_clear();
-    let sizes: Vec<String> = if a.sizes.is_empty() {
+    let sizes: Vec<String> = if let Some(plan) = &cfg.styles {
+        let held: Vec<String> = Axis::ALL
+            .iter()
+            .filter(|x| !plan.held_out(**x).is_empty())
+            .map(|x| format!("{x}={}", plan.held_out(*x).join(",")))
+            .collect();
+        vec![format!("style families; held out: {}", held.join(" "))]
+    } else if a.sizes.is_empty() {
         vec![format!("{}×{}", a.width, a.height)]
     } else {
         a.sizes.iter().map(|(w, h)| format!("{w}×{h}")).collect()
@@ -78,5 +114,12 @@ pub(crate) fn run(a: &SynthArgs) -> Result<()> {
         report.frames_per_second(),
         a.out.display()
     );
+    if a.shifted_flights > 0 {
+        println!(
+            "synth: the shifted split ({} flights of held-out families, val and test) → {}",
+            a.shifted_flights,
+            synth::shifted_root(&a.out).display()
+        );
+    }
     Ok(())
 }

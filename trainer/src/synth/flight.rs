@@ -9,12 +9,14 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use super::airframe::{AIRFRAMES, Airframe, Tri};
+use super::airframe::{AIRFRAMES, Drone};
 use super::camera::Camera;
 use super::raster::{self, Extent, Look};
 use super::scene::{self, Scene};
-use super::sensor::{SensorNoise, encode_jpeg};
-use super::{SynthConfig, flight_names, flight_split};
+use super::sensor::{self, Encoder, SensorNoise};
+use super::style::FlightStyle;
+use super::{SynthConfig, flight_names, flight_split, shifted_flight_names};
+use crate::dataset::Split;
 use crate::dataset::labels::YoloBox;
 use crate::dataset::layout;
 use crate::error::{Error, Result};
@@ -55,8 +57,11 @@ impl Wave {
 #[derive(Debug, Clone)]
 pub struct FlightPlan {
     pub camera: Camera,
-    pub airframe: Airframe,
-    mesh: Vec<Tri>,
+    pub drone: Drone,
+    pub style: FlightStyle,
+    /// Camera height above the ground (0: on the ground, the drone always
+    /// in the sky); a drone below the horizon stays above the ground.
+    camera_height_m: f64,
     scene: Scene,
     noise: SensorNoise,
     noise_sigma: f32,
@@ -68,6 +73,54 @@ pub struct FlightPlan {
     yaw_rate: f64,
     tilt: (Wave, Wave),
     exposure_s: f64,
+    finish: Finish,
+}
+
+/// What the camera does to a frame after the optics have formed it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Finish {
+    pub exposure_stops: f32,
+    pub blur_sigma: f32,
+    pub sharpen: f32,
+    pub shake: Option<((f64, f64), f64, f64, f64)>,
+    pub encoder: Encoder,
+    pub quality: (u8, u8),
+}
+
+impl Finish {
+    /// The original generator's: no exposure change, no blur, image-crate
+    /// JPEG at the configured qualities.
+    fn classic(cfg: &SynthConfig) -> Self {
+        Self {
+            exposure_stops: 0.0,
+            blur_sigma: 0.0,
+            sharpen: 0.0,
+            shake: None,
+            encoder: Encoder::ImageCrate,
+            quality: cfg.jpeg_quality,
+        }
+    }
+
+    /// Applies exposure, optics, sensor noise, sharpening and shake to the
+    /// rendered frame, in a camera's order.
+    fn apply(&self, plan: &FlightPlan, rgb: Vec<u8>, rng: &mut impl Rng) -> Vec<u8> {
+        let (w, h) = (plan.camera.width, plan.camera.height);
+        let mut rgb = rgb;
+        if self.exposure_stops != 0.0 {
+            sensor::expose(&mut rgb, self.exposure_stops);
+        }
+        if self.blur_sigma > 0.0 {
+            rgb = sensor::gaussian_blur(&rgb, w, h, self.blur_sigma);
+        }
+        plan.noise.apply(&mut rgb, plan.noise_sigma, rng);
+        if self.sharpen > 0.0 {
+            sensor::unsharp(&mut rgb, w, h, self.sharpen);
+        }
+        if let Some((motion, wobble, period, phase)) = self.shake {
+            rgb = sensor::shake(&rgb, w, h, motion, wobble, period, phase);
+        }
+        rgb
+    }
 }
 
 /// Base range of a flight: most under 200 ft, a tail to about 650 ft.
@@ -101,19 +154,157 @@ impl FlightPlan {
             hfov,
             rng.random_range(3f64..25.0).to_radians(),
         );
-        let airframe = AIRFRAMES[rng.random_range(0..AIRFRAMES.len())];
-        let duration = f64::from(cfg.frames_per_flight) / cfg.fps;
+        let drone = Drone::classic(&AIRFRAMES[rng.random_range(0..AIRFRAMES.len())]);
         let scene = scene::build(&camera, rng);
+        Self::finish_plan(
+            cfg,
+            camera,
+            drone,
+            FlightStyle::CLASSIC,
+            0.0,
+            scene,
+            Finish::classic(cfg),
+            0.25..0.6,
+            rng,
+        )
+    }
+
+    /// A flight drawn from style families: camera, airframe, scenery,
+    /// lighting and sensor each from its family.
+    pub fn styled(cfg: &SynthConfig, mut style: FlightStyle, rng: &mut impl Rng) -> Self {
+        let own = [(cfg.width, cfg.height)];
+        let (sizes, (lo, hi)) = match style.camera_family() {
+            Some(family) if !cfg.fixed_camera => family,
+            _ => {
+                style.camera = "fixed";
+                let sizes: &[(u32, u32)] = if cfg.frame_sizes.is_empty() {
+                    &own
+                } else {
+                    &cfg.frame_sizes
+                };
+                (sizes, cfg.hfov_deg)
+            }
+        };
+        let (width, height) = sizes[rng.random_range(0..sizes.len())];
+        let scaled = |side: u32| ((f64::from(side) * cfg.camera_scale).round() as u32).max(64);
+        let (width, height) = (scaled(width), scaled(height));
+        let hfov = rng.random_range(lo..=hi);
+        let (pitch_deg, camera_height_m, centre_v) = match style.background {
+            "terrain" => (
+                rng.random_range(-2.0..6.0),
+                rng.random_range(15.0..60.0),
+                0.3..0.75,
+            ),
+            "urban" => (
+                rng.random_range(0.0..12.0),
+                rng.random_range(15.0..45.0),
+                0.25..0.7,
+            ),
+            _ => (rng.random_range(3.0..25.0), 0.0, 0.25..0.6),
+        };
+        let camera = Camera::from_hfov(width, height, hfov, f64::to_radians(pitch_deg));
+        let drone = Drone::draw(style.airframe, rng);
+        let scene = scene::build_styled(
+            &camera,
+            camera_height_m,
+            style.background,
+            style.lighting,
+            rng,
+        );
+        let exposure_stops = match style.lighting {
+            "overexposed" => rng.random_range(1.0..2.0),
+            "underexposed" => rng.random_range(-3.0..-1.5),
+            _ => rng.random_range(-0.3..0.3),
+        };
+        let mut finish = Finish {
+            exposure_stops,
+            blur_sigma: 0.0,
+            sharpen: 0.0,
+            shake: None,
+            encoder: Encoder::ImageCrate,
+            quality: (60, 95),
+        };
+        match style.sensor {
+            "soft" => {
+                finish.blur_sigma = rng.random_range(0.6..1.3);
+                finish.encoder = Encoder::JpegEncoder {
+                    sampling: jpeg_encoder::SamplingFactor::R_4_2_0,
+                    progressive: false,
+                };
+                finish.quality = (45, 90);
+            }
+            "shake" => {
+                let (len, dir): (f64, f64) = (
+                    rng.random_range(2.0..7.0),
+                    rng.random_range(0.0..std::f64::consts::PI),
+                );
+                finish.shake = Some((
+                    (len * dir.cos(), len * dir.sin()),
+                    rng.random_range(0.5..2.0),
+                    rng.random_range(150.0..600.0),
+                    rng.random_range(0.0..std::f64::consts::TAU),
+                ));
+                finish.quality = (35, 75);
+            }
+            "noisy-sharpened" => {
+                finish.sharpen = rng.random_range(0.6..1.5);
+                finish.encoder = Encoder::JpegEncoder {
+                    sampling: jpeg_encoder::SamplingFactor::R_4_2_2,
+                    progressive: true,
+                };
+                finish.quality = (20, 50);
+            }
+            _ => {}
+        }
+        let mut plan = Self::finish_plan(
+            cfg,
+            camera,
+            drone,
+            style,
+            camera_height_m,
+            scene,
+            finish,
+            centre_v,
+            rng,
+        );
+        match style.sensor {
+            "soft" => plan.noise_sigma = rng.random_range(2.0..6.0),
+            "shake" => {
+                plan.noise_sigma = rng.random_range(2.0..5.0);
+                plan.exposure_s = 1.0 / rng.random_range(15.0..60.0);
+            }
+            "noisy-sharpened" => plan.noise_sigma = rng.random_range(6.0..12.0),
+            _ => {}
+        }
+        plan
+    }
+
+    /// The draws every flight makes after its camera, airframe and scenery,
+    /// in the original generator's order.
+    #[allow(clippy::too_many_arguments)]
+    fn finish_plan(
+        cfg: &SynthConfig,
+        camera: Camera,
+        drone: Drone,
+        style: FlightStyle,
+        camera_height_m: f64,
+        scene: Scene,
+        finish: Finish,
+        centre_v: std::ops::Range<f64>,
+        rng: &mut impl Rng,
+    ) -> Self {
+        let duration = f64::from(cfg.frames_per_flight) / cfg.fps;
         let noise = SensorNoise::new(rng);
-        let (w, h) = (f64::from(width), f64::from(height));
+        let (w, h) = (f64::from(camera.width), f64::from(camera.height));
         Self {
             camera,
-            airframe,
-            mesh: airframe.mesh(),
+            drone,
+            style,
+            camera_height_m,
             noise_sigma: rng.random_range(1.0..5.0),
             centre: (
                 rng.random_range(0.3..0.7) * w,
-                rng.random_range(0.25..0.6) * h,
+                rng.random_range(centre_v) * h,
             ),
             wander: (
                 Wave::random(rng, 0.0..0.25, w, duration),
@@ -130,6 +321,7 @@ impl FlightPlan {
             exposure_s: 1.0 / rng.random_range(30.0..500.0),
             scene,
             noise,
+            finish,
         }
     }
 
@@ -138,10 +330,19 @@ impl FlightPlan {
     fn track(&self, t: f64) -> (f64, f64, f64) {
         let range_ft =
             (self.range_ft * self.range_wave.at(t).exp()).clamp(MIN_RANGE_FT, MAX_RANGE_FT);
-        let half =
-            self.camera.focal_px * self.airframe.span_m() / (range_ft / FT_PER_M) * 0.6 + 4.0;
+        let half = self.camera.focal_px * self.drone.span_m / (range_ft / FT_PER_M) * 0.6 + 4.0;
         let (w, h) = (f64::from(self.camera.width), f64::from(self.camera.height));
-        let sky_floor = (self.camera.horizon_row() - self.camera.focal_px * 0.01).min(h);
+        let sky_floor = if self.camera_height_m > 0.0 {
+            // Low enough to stand against the ground, high enough to stay
+            // above it: depression δ with range · sin δ < 0.85 · height.
+            let depression = (0.85 * self.camera_height_m / (range_ft / FT_PER_M))
+                .min(0.95)
+                .asin();
+            let angle = (self.camera.pitch + depression).min(1.4);
+            (h / 2.0 + self.camera.focal_px * angle.tan()).min(h)
+        } else {
+            (self.camera.horizon_row() - self.camera.focal_px * 0.01).min(h)
+        };
         let u = (self.centre.0 + self.wander.0.at(t)).clamp(half, (w - half).max(half));
         let v = (self.centre.1 + self.wander.1.at(t)).clamp(half, (sky_floor - half).max(half));
         (u, v, range_ft)
@@ -189,7 +390,7 @@ pub fn render_frame(plan: &FlightPlan, i: u32, fps: f64) -> RenderedFrame {
         &plan.scene.birds,
         f64::from(i),
     );
-    let extent = raster::draw(&mut rgb, cam, &plan.mesh, pos, &rot, &look);
+    let extent = raster::draw(&mut rgb, cam, &plan.drone.mesh, pos, &rot, &look);
     RenderedFrame {
         rgb,
         range_ft,
@@ -198,18 +399,32 @@ pub fn render_frame(plan: &FlightPlan, i: u32, fps: f64) -> RenderedFrame {
     }
 }
 
-/// Writes flight `k`; returns how many rows got a NaN distance.
+/// Writes flight `k` (of the shifted set when `shifted`); returns how many
+/// rows got a NaN distance.
 pub(super) fn write_flight(
     out: &Path,
     cfg: &SynthConfig,
     k: u32,
+    shifted: bool,
     progress: Option<&ProgressBar>,
 ) -> Result<u64> {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    rng.set_stream(u64::from(k));
-    let plan = FlightPlan::new(cfg, &mut rng);
-    let split = flight_split(k);
-    let (date, flight) = flight_names(k);
+    // Shifted flights have streams of their own, so adding them leaves the
+    // in-distribution flights as they were.
+    rng.set_stream(u64::from(k) | (u64::from(shifted) << 32));
+    let plan = match &cfg.styles {
+        None => FlightPlan::new(cfg, &mut rng),
+        Some(styles) => {
+            let style = styles.draw(shifted, &mut rng);
+            FlightPlan::styled(cfg, style, &mut rng)
+        }
+    };
+    let (split, (date, flight)) = if shifted {
+        let split = if k % 2 == 0 { Split::Val } else { Split::Test };
+        (split, shifted_flight_names(k))
+    } else {
+        (flight_split(k), flight_names(k))
+    };
     let dir = layout::flight_dir(out, split, &date, &flight);
     let (images, labels) = (dir.join("images"), dir.join("labels"));
     let meta_path = layout::metadata_path(out, split, &date, &flight);
@@ -239,6 +454,11 @@ pub(super) fn write_flight(
         "true_width",
         "true_height",
         "jpeg_quality",
+        "airframe_family",
+        "background",
+        "lighting",
+        "sensor",
+        "camera",
     ])
     .map_err(csv_err)?;
     let (width, height) = (plan.camera.width, plan.camera.height);
@@ -247,14 +467,18 @@ pub(super) fn write_flight(
     let mut nan_rows = 0;
     for i in 0..cfg.frames_per_flight {
         let mut f = render_frame(&plan, i, cfg.fps);
-        plan.noise.apply(&mut f.rgb, plan.noise_sigma, &mut rng);
-        let quality = rng.random_range(cfg.jpeg_quality.0..=cfg.jpeg_quality.1);
+        f.rgb = plan.finish.apply(&plan, f.rgb, &mut rng);
+        let quality = rng.random_range(plan.finish.quality.0..=plan.finish.quality.1);
         let name = format!("frame_{i:05}.jpg");
         let img_path = images.join(&name);
-        let jpeg = encode_jpeg(&f.rgb, width, height, quality).map_err(|reason| Error::Encode {
-            path: img_path.clone(),
-            reason,
-        })?;
+        let jpeg = plan
+            .finish
+            .encoder
+            .encode(&f.rgb, width, height, quality)
+            .map_err(|reason| Error::Encode {
+                path: img_path.clone(),
+                reason,
+            })?;
         std::fs::write(&img_path, jpeg).map_err(|e| Error::io(&img_path, e))?;
         let label_path = labels.join(format!("frame_{i:05}.txt"));
         let mut label = String::new();
@@ -278,9 +502,9 @@ pub(super) fn write_flight(
         csv.write_record([
             name,
             distance,
-            format!("{:.4}", plan.airframe.span_m()),
+            format!("{:.4}", plan.drone.span_m),
             format!("{:.3}", plan.camera.focal_px),
-            plan.airframe.name.to_owned(),
+            plan.drone.name.to_owned(),
             format!("{:.1}", f.yaw_deg),
             plan.scene.weather.to_owned(),
             format!("{:.3}", truth[0]),
@@ -288,6 +512,11 @@ pub(super) fn write_flight(
             format!("{:.3}", truth[2] - truth[0]),
             format!("{:.3}", truth[3] - truth[1]),
             quality.to_string(),
+            plan.style.airframe.to_owned(),
+            plan.style.background.to_owned(),
+            plan.style.lighting.to_owned(),
+            plan.style.sensor.to_owned(),
+            plan.style.camera.to_owned(),
         ])
         .map_err(csv_err)?;
         if let Some(p) = progress {

@@ -7,6 +7,12 @@
 //! distribution (most under 200 ft, a tail to about 650 ft). A flight is
 //! generated from its own ChaCha stream of the seed, so output is the same
 //! for a seed whatever the thread count.
+//!
+//! With [`SynthConfig::styles`] every flight draws its look from named
+//! style families ([`style`]); the held-out families make a second,
+//! *shifted* LRDDv3 root under `OUT/shifted/` (val and test splits only)
+//! whose frames share no airframe, background, lighting, sensor or camera
+//! family with any training frame.
 
 pub mod airframe;
 pub mod camera;
@@ -14,6 +20,7 @@ mod flight;
 pub mod raster;
 pub mod scene;
 pub mod sensor;
+pub mod style;
 
 use std::path::Path;
 use std::time::Instant;
@@ -48,6 +55,19 @@ pub struct SynthConfig {
     /// JPEG quality drawn per frame from this inclusive range.
     pub jpeg_quality: (u8, u8),
     pub fps: f64,
+    /// Draw every flight from style families (`None`: the original
+    /// generator's one look, byte for byte).
+    pub styles: Option<style::StylePlan>,
+    /// Flights of held-out families written under `OUT/shifted/` (needs
+    /// `styles`), alternating val and test.
+    pub shifted_flights: u32,
+    /// Multiplies the camera families' frame sizes (fields of view are
+    /// kept): small sets for quick looks and tests.
+    pub camera_scale: f64,
+    /// With `styles`: every flight (in-distribution and shifted) uses the
+    /// camera of `width`/`height`/`frame_sizes`/`hfov_deg` instead of a
+    /// camera family, e.g. to test a model on its own training camera.
+    pub fixed_camera: bool,
 }
 
 impl Default for SynthConfig {
@@ -64,6 +84,10 @@ impl Default for SynthConfig {
             nan_rate: 0.01,
             jpeg_quality: (60, 95),
             fps: 5.0,
+            styles: None,
+            shifted_flights: 0,
+            camera_scale: 1.0,
+            fixed_camera: false,
         }
     }
 }
@@ -96,6 +120,25 @@ impl SynthConfig {
         if self.fps.is_nan() || self.fps <= 0.0 {
             return bad("--fps must be > 0");
         }
+        if self.styles.is_some()
+            && !self.fixed_camera
+            && (!self.frame_sizes.is_empty() || self.hfov_deg != (50.0, 50.0))
+        {
+            return bad(
+                "with --families the camera family sets frame size and HFOV: drop --sizes/--hfov-deg, or add --fixed-camera to use them for every flight",
+            );
+        }
+        if self.fixed_camera && self.styles.is_none() {
+            return bad("--fixed-camera only applies with --families");
+        }
+        if !(0.05..=1.0).contains(&self.camera_scale) {
+            return bad("--camera-scale must be within 0.05..=1");
+        }
+        if self.shifted_flights > 0 && self.styles.is_none() {
+            return bad(
+                "--shifted-flights needs --families (the shifted split is made of held-out families)",
+            );
+        }
         Ok(())
     }
 }
@@ -114,6 +157,17 @@ pub fn flight_split(k: u32) -> Split {
 /// Date and flight directory names of flight `k` (eight flights a day).
 pub fn flight_names(k: u32) -> (String, String) {
     (format!("2025{:04}", 601 + k / 8), format!("flight{k:03}"))
+}
+
+/// Date and flight directory names of shifted flight `k`; other dates than
+/// the in-distribution flights', so the two never share a name.
+pub fn shifted_flight_names(k: u32) -> (String, String) {
+    (format!("2025{:04}", 901 + k / 8), format!("shifted{k:03}"))
+}
+
+/// The shifted root written beside an in-distribution one.
+pub fn shifted_root(out: &Path) -> std::path::PathBuf {
+    out.join("shifted")
 }
 
 /// What a run produced.
@@ -139,7 +193,7 @@ pub fn generate(
     cfg.validate()?;
     let start = Instant::now();
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let info = serde_json::json!({
+    let mut info = serde_json::json!({
         "generator": "dronedar-train synth",
         "version": env!("CARGO_PKG_VERSION"),
         "config": cfg,
@@ -147,15 +201,37 @@ pub fn generate(
             "name": a.name, "span_m": a.span_m()
         })).collect::<Vec<_>>(),
     });
-    let info_path = out.join("synth.json");
-    let text = serde_json::to_string_pretty(&info).map_err(|e| Error::Argument(e.to_string()))?;
-    std::fs::write(&info_path, text).map_err(|e| Error::io(&info_path, e))?;
-    let nan_rows: Vec<u64> = (0..cfg.flights)
+    if let Some(plan) = &cfg.styles {
+        info["families"] = serde_json::json!(style::FAMILIES);
+        info["held_out"] =
+            serde_json::json!(style::Axis::ALL.map(|a| (a.name(), plan.held_out(a))));
+    }
+    let write_info = |dir: &Path, info: &serde_json::Value| -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let path = dir.join("synth.json");
+        let text =
+            serde_json::to_string_pretty(info).map_err(|e| Error::Argument(e.to_string()))?;
+        std::fs::write(&path, text).map_err(|e| Error::io(&path, e))
+    };
+    write_info(out, &info)?;
+    let shifted = shifted_root(out);
+    if cfg.shifted_flights > 0 {
+        info["shifted"] = serde_json::json!(true);
+        write_info(&shifted, &info)?;
+    }
+    let jobs: Vec<(u32, bool)> = (0..cfg.flights)
+        .map(|k| (k, false))
+        .chain((0..cfg.shifted_flights).map(|k| (k, true)))
+        .collect();
+    let nan_rows: Vec<u64> = jobs
         .into_par_iter()
-        .map(|k| flight::write_flight(out, cfg, k, progress))
+        .map(|(k, is_shifted)| {
+            let root = if is_shifted { &shifted } else { out };
+            flight::write_flight(root, cfg, k, is_shifted, progress)
+        })
         .collect::<Result<_>>()?;
     Ok(SynthReport {
-        frames: u64::from(cfg.flights) * u64::from(cfg.frames_per_flight),
+        frames: u64::from(cfg.flights + cfg.shifted_flights) * u64::from(cfg.frames_per_flight),
         nan_rows: nan_rows.iter().sum(),
         seconds: start.elapsed().as_secs_f64(),
     })

@@ -5,7 +5,7 @@
 //! the silhouette's bounding box (the union of the triangles' extents), at
 //! sub-pixel precision and independent of the supersampling.
 
-use super::airframe::{Tri, normal};
+use super::airframe::{Skin, Tri, normal};
 use super::camera::{Camera, Vec3, add, dot, scale};
 
 /// Row-major 3×3 rotation, body → world.
@@ -93,10 +93,14 @@ pub fn draw(
     let mut alpha = vec![0f32; sw * sh];
     for (t, p) in mesh.iter().zip(&projected) {
         let shade = shade(t, rot, pos, look.sun);
-        let c = t.colour.map(|x| x * shade);
-        let c = std::array::from_fn::<f32, 3, _>(|i| {
-            c[i] * (1.0 - look.haze) + look.haze_colour[i] * look.haze
-        });
+        let hazed = |tone: f32| {
+            let c = t.colour.map(|x| x * shade * tone);
+            std::array::from_fn::<f32, 3, _>(|i| {
+                c[i] * (1.0 - look.haze) + look.haze_colour[i] * look.haze
+            })
+        };
+        let c = hazed(1.0);
+        let skinned = t.skin != Skin::Plain;
         // Triangle corners in sample coordinates.
         let s = p.map(|q| {
             [
@@ -137,7 +141,14 @@ pub fn draw(
                 if t.alpha >= 1.0 {
                     if z < depth[i] {
                         depth[i] = z;
-                        colour[i] = c;
+                        colour[i] = if skinned {
+                            let p = std::array::from_fn(|k| {
+                                w0 * t.v[0][k] + w1 * t.v[1][k] + w2 * t.v[2][k]
+                            });
+                            hazed(t.skin.tone(p))
+                        } else {
+                            c
+                        };
                         alpha[i] = 1.0;
                     }
                 } else if z < depth[i] {

@@ -77,11 +77,9 @@ impl Noise {
     }
 }
 
-/// Draws a flight's scenery.
-pub fn build(cam: &Camera, rng: &mut impl Rng) -> Scene {
-    let (w, h) = (cam.width as usize, cam.height as usize);
-    let weather = ["clear", "clear", "hazy", "overcast", "dusk"][rng.random_range(0..5)];
-    let (zenith, horizon, cover, visibility_m) = match weather {
+/// Sky colours, cloud cover and visibility of a weather.
+fn atmosphere(weather: &str, rng: &mut impl Rng) -> ([f32; 3], [f32; 3], f32, f64) {
+    match weather {
         "clear" => (
             [0.16, 0.36, 0.72],
             [0.62, 0.76, 0.92],
@@ -106,7 +104,62 @@ pub fn build(cam: &Camera, rng: &mut impl Rng) -> Scene {
             rng.random_range(0.1..0.5),
             3000.0,
         ),
-    };
+    }
+}
+
+/// Everything the sky above the horizon needs per pixel: gradient ends,
+/// clouds and the sun's glare.
+struct Sky {
+    zenith: [f32; 3],
+    horizon: [f32; 3],
+    cover: f32,
+    noise: Noise,
+    cloud_scale: f32,
+    cloud_tint: f32,
+    sun_px: Option<(f64, f64)>,
+    glare: f32,
+}
+
+impl Sky {
+    fn row(&self, cam: &Camera, y: usize) -> [f32; 3] {
+        let el = cam.elevation_of_row(y as f64 + 0.5);
+        let t = ((el / 1.0).clamp(0.0, 1.0) as f32).powf(0.6);
+        lerp3(self.horizon, self.zenith, t)
+    }
+
+    /// Clouds and glare over the row colour `c` at pixel `(x, y)`.
+    fn pixel(&self, cam: &Camera, x: usize, y: usize, mut c: [f32; 3]) -> [f32; 3] {
+        let (xf, yf) = (x as f32, y as f32);
+        let n = self
+            .noise
+            .fbm(xf / self.cloud_scale, yf / (self.cloud_scale * 0.45), 5);
+        let density = smoothstep(1.0 - self.cover - 0.08, 1.0 - self.cover + 0.25, n);
+        if density > 0.0 {
+            let shadow = self.noise.fbm(
+                xf / (self.cloud_scale * 0.5) + 31.0,
+                yf / (self.cloud_scale * 0.3),
+                3,
+            );
+            let cloud = [self.cloud_tint; 3].map(|v| v * (0.78 + 0.22 * shadow));
+            c = lerp3(c, cloud, density * 0.95);
+        }
+        if let Some((sx, sy)) = self.sun_px {
+            let d = ((x as f64 - sx).hypot(y as f64 - sy) / f64::from(cam.width)) as f32;
+            let g = self.glare * ((-d * 6.0).exp() * 0.35 + (-d * 60.0).exp());
+            c = c.map(|v| v + g * (1.0 - v));
+        }
+        c
+    }
+}
+
+/// Draws the sun, sky and clouds of a weather (the draws every background
+/// family shares, in the original generator's order).
+fn sky(
+    cam: &Camera,
+    weather: &'static str,
+    rng: &mut impl Rng,
+) -> (Sky, Vec3, f64, [f32; 3], Noise) {
+    let (zenith, horizon, cover, visibility_m) = atmosphere(weather, rng);
     let jitter: [f32; 3] = std::array::from_fn(|_| rng.random_range(-0.04..0.04));
     let zenith = std::array::from_fn(|i| (zenith[i] + jitter[i]).clamp(0.0, 1.0));
     let sun_az: f64 = rng.random_range(-1.2..1.2);
@@ -125,6 +178,28 @@ pub fn build(cam: &Camera, rng: &mut impl Rng) -> Scene {
     let noise = Noise(rng.random());
     let cloud_scale = rng.random_range(150.0..500.0f32) * cam.width as f32 / 1920.0;
     let cloud_tint: f32 = rng.random_range(0.85..1.0);
+    let sky = Sky {
+        zenith,
+        horizon,
+        cover,
+        noise,
+        cloud_scale,
+        cloud_tint,
+        sun_px,
+        glare,
+    };
+    (sky, sun, visibility_m, horizon, noise)
+}
+
+fn to_u8(c: [f32; 3]) -> [u8; 3] {
+    c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+}
+
+/// Draws a flight's scenery: the original generator's sky background.
+pub fn build(cam: &Camera, rng: &mut impl Rng) -> Scene {
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let weather = ["clear", "clear", "hazy", "overcast", "dusk"][rng.random_range(0..5)];
+    let (sky, sun, visibility_m, horizon, noise) = sky(cam, weather, rng);
     let horizon_row = cam.horizon_row();
     let skyline = skyline(cam, rng, &noise);
     let ground = [
@@ -134,26 +209,12 @@ pub fn build(cam: &Camera, rng: &mut impl Rng) -> Scene {
     ];
     let mut bg = vec![0u8; w * h * 3];
     for (y, row) in bg.chunks_exact_mut(w * 3).enumerate() {
-        let el = cam.elevation_of_row(y as f64 + 0.5);
-        let t = ((el / 1.0).clamp(0.0, 1.0) as f32).powf(0.6);
-        let sky_row = lerp3(horizon, zenith, t);
+        let sky_row = sky.row(cam, y);
         for (x, px) in row.chunks_exact_mut(3).enumerate() {
             let (xf, yf) = (x as f32, y as f32);
             let mut c = sky_row;
             if (y as f64) < horizon_row {
-                let n = noise.fbm(xf / cloud_scale, yf / (cloud_scale * 0.45), 5);
-                let density = smoothstep(1.0 - cover - 0.08, 1.0 - cover + 0.25, n);
-                if density > 0.0 {
-                    let shadow =
-                        noise.fbm(xf / (cloud_scale * 0.5) + 31.0, yf / (cloud_scale * 0.3), 3);
-                    let cloud = [cloud_tint; 3].map(|v| v * (0.78 + 0.22 * shadow));
-                    c = lerp3(c, cloud, density * 0.95);
-                }
-                if let Some((sx, sy)) = sun_px {
-                    let d = ((x as f64 - sx).hypot(y as f64 - sy) / f64::from(cam.width)) as f32;
-                    let g = glare * ((-d * 6.0).exp() * 0.35 + (-d * 60.0).exp());
-                    c = c.map(|v| v + g * (1.0 - v));
-                }
+                c = sky.pixel(cam, x, y, c);
             }
             let top = horizon_row - skyline[x].0;
             if (y as f64) >= top {
@@ -170,10 +231,176 @@ pub fn build(cam: &Camera, rng: &mut impl Rng) -> Scene {
                     )
                 };
             }
-            px.copy_from_slice(&c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8));
+            px.copy_from_slice(&to_u8(c));
         }
     }
-    let birds = (0..[0usize, 0, 1, 1, 2, 3][rng.random_range(0..6)])
+    let birds = birds(cam, rng, horizon_row);
+    Scene {
+        background: bg,
+        sun,
+        haze_colour: horizon,
+        visibility_m,
+        birds,
+        weather,
+    }
+}
+
+/// Draws a flight's scenery for a background and lighting family, seen by
+/// a camera `height_m` above the ground (terrain and urban scenes are
+/// watched from a mast, hill or rooftop, so the ground lies behind a drone
+/// below the horizon).
+pub fn build_styled(
+    cam: &Camera,
+    height_m: f64,
+    background: &str,
+    lighting: &str,
+    rng: &mut impl Rng,
+) -> Scene {
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let weather = if lighting == "haze" {
+        "hazy"
+    } else {
+        ["clear", "clear", "hazy", "overcast", "dusk"][rng.random_range(0..5)]
+    };
+    let (mut sky, sun, mut visibility_m, mut horizon, noise) = sky(cam, weather, rng);
+    if lighting == "haze" {
+        visibility_m = rng.random_range(500.0..1200.0);
+        horizon = lerp3(horizon, [0.86, 0.86, 0.85], 0.5);
+        sky.horizon = horizon;
+        sky.cover = sky.cover.min(0.2);
+    }
+    let horizon_row = cam.horizon_row();
+    let skyline = skyline(cam, rng, &noise);
+    let urban = background == "urban";
+    let palette: Vec<[f32; 3]> = if urban {
+        vec![[0.36, 0.36, 0.37], [0.42, 0.41, 0.4], [0.3, 0.31, 0.33]]
+    } else {
+        (0..5)
+            .map(|_| {
+                [
+                    rng.random_range(0.18..0.55),
+                    rng.random_range(0.25..0.5),
+                    rng.random_range(0.1..0.28),
+                ]
+            })
+            .collect()
+    };
+    let field_m: f64 = rng.random_range(40.0..160.0);
+    let mut bg = vec![0u8; w * h * 3];
+    for (y, row) in bg.chunks_exact_mut(w * 3).enumerate() {
+        let sky_row = sky.row(cam, y);
+        for (x, px) in row.chunks_exact_mut(3).enumerate() {
+            let mut c = sky_row;
+            if (y as f64) < horizon_row {
+                c = sky.pixel(cam, x, y, c);
+                if background == "terrain" && (y as f64) >= horizon_row - skyline[x].0 {
+                    let tex = noise.value(x as f32 / 3.0, y as f32 / 3.0) * 0.25 + 0.85;
+                    c = lerp3(skyline[x].1.map(|v| v * tex), horizon, 0.35);
+                }
+            } else {
+                let ray = cam.to_world(cam.unproject(x as f64 + 0.5, y as f64 + 0.5, 1.0));
+                if ray[2] < -1e-6 {
+                    let d = height_m / -ray[2];
+                    let (gx, gy) = ((ray[0] * d) as f32, (ray[1] * d) as f32);
+                    let cell = Noise(noise.0 ^ 0x5eed).lattice(
+                        (f64::from(gx) / field_m).floor() as i32,
+                        (f64::from(gy) / field_m).floor() as i32,
+                    );
+                    let mut g = palette[(cell * palette.len() as f32) as usize % palette.len()];
+                    let detail = noise.fbm(gx / 6.0, gy / 6.0, 2) * 0.3 + 0.85;
+                    g = g.map(|v| v * detail);
+                    if !urban && noise.fbm(gx / 150.0 + 100.0, gy / 150.0, 3) > 0.6 {
+                        g = [0.1, 0.17, 0.09].map(|v| v * detail);
+                    }
+                    let haze = (1.0 - (-d / visibility_m).exp()) as f32;
+                    c = lerp3(g, horizon, haze);
+                } else {
+                    c = horizon;
+                }
+            }
+            px.copy_from_slice(&to_u8(c));
+        }
+    }
+    if urban {
+        buildings(&mut bg, cam, height_m, visibility_m, horizon, rng);
+    }
+    let birds = birds(cam, rng, horizon_row);
+    Scene {
+        background: bg,
+        sun,
+        haze_colour: horizon,
+        visibility_m,
+        birds,
+        weather,
+    }
+}
+
+/// Paints 8–24 buildings 250–900 m away, far to near, each a facade with a
+/// grid of windows (3 m bays, 3.5 m floors) standing on the ground plane.
+fn buildings(
+    bg: &mut [u8],
+    cam: &Camera,
+    height_m: f64,
+    visibility_m: f64,
+    haze_colour: [f32; 3],
+    rng: &mut impl Rng,
+) {
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let mut list: Vec<(f64, f64, f64, f64, [f32; 3])> = (0..rng.random_range(8..25))
+        .map(|_| {
+            let grey: f32 = rng.random_range(0.35..0.8);
+            let tint = [
+                grey,
+                grey * rng.random_range(0.92..1.0),
+                grey * rng.random_range(0.85..1.05),
+            ];
+            (
+                rng.random_range(250.0..900.0),
+                rng.random_range(-0.1..1.1) * w as f64,
+                rng.random_range(15.0..60.0),
+                rng.random_range(15.0..150.0),
+                tint,
+            )
+        })
+        .collect();
+    list.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let horizon_row = cam.horizon_row();
+    for (dist, cx, width_m, tall_m, tint) in list {
+        let px_per_m = cam.focal_px / dist;
+        let x0 = (cx - width_m * px_per_m / 2.0).max(0.0) as usize;
+        let x1 = ((cx + width_m * px_per_m / 2.0).max(0.0) as usize).min(w);
+        let top = horizon_row - (tall_m - height_m) * px_per_m;
+        let base = horizon_row + height_m * px_per_m;
+        let (y0, y1) = (top.max(0.0) as usize, (base.max(0.0) as usize).min(h));
+        let haze = (1.0 - (-dist / visibility_m).exp()) as f32;
+        let lit: f32 = rng.random_range(0.0..0.15);
+        for y in y0..y1 {
+            let up_m = (base - y as f64) / px_per_m;
+            for x in x0..x1 {
+                let across_m = (x as f64 - (cx - width_m * px_per_m / 2.0)) / px_per_m;
+                let window = (across_m / 3.0).rem_euclid(1.0) > 0.25
+                    && (up_m / 3.5).rem_euclid(1.0) > 0.3
+                    && (up_m / 3.5).rem_euclid(1.0) < 0.8;
+                let c = if window {
+                    let on = Noise(0x77).lattice((across_m / 3.0) as i32, (up_m / 3.5) as i32);
+                    if on < lit {
+                        [0.95, 0.85, 0.55]
+                    } else {
+                        [0.18, 0.22, 0.28]
+                    }
+                } else {
+                    tint
+                };
+                let o = (y * w + x) * 3;
+                bg[o..o + 3].copy_from_slice(&to_u8(lerp3(c, haze_colour, haze)));
+            }
+        }
+    }
+}
+
+fn birds(cam: &Camera, rng: &mut impl Rng, horizon_row: f64) -> Vec<Bird> {
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    (0..[0usize, 0, 1, 1, 2, 3][rng.random_range(0..6)])
         .map(|_| Bird {
             start: (
                 rng.random_range(0.0..w as f64),
@@ -184,15 +411,7 @@ pub fn build(cam: &Camera, rng: &mut impl Rng) -> Scene {
             flap_rate: rng.random_range(1.0..3.0),
             grey: rng.random_range(0.08..0.3),
         })
-        .collect();
-    Scene {
-        background: bg,
-        sun,
-        haze_colour: horizon,
-        visibility_m,
-        birds,
-        weather,
-    }
+        .collect()
 }
 
 /// Height above the horizon (pixels) and colour of the tree/building line
