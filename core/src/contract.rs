@@ -35,6 +35,30 @@ pub fn range_variance_ft2(log_var: f32) -> Option<f32> {
     (!log_var.is_nan()).then(|| log_var.clamp(LOG_VAR_MIN, LOG_VAR_MAX).exp())
 }
 
+/// Optional member of the `dronedar.training` JSON: the span of range
+/// labels the model was trained on, `"range_ft": {"min": 15.0, "max": 660.0}`
+/// (ft, 0 < min < max, finite). The server treats an answer far outside it
+/// as no answer, so an exporter that knows its labels should write it.
+pub const TRAINING_RANGE_FT: &str = "range_ft";
+
+/// The `range_ft` span of a training summary; `Ok(None)` when absent.
+fn training_range_ft(
+    summary: &serde_json::Value,
+) -> std::result::Result<Option<(f64, f64)>, String> {
+    let Some(r) = summary.get(TRAINING_RANGE_FT) else {
+        return Ok(None);
+    };
+    let bound = |k: &str| r.get(k).and_then(serde_json::Value::as_f64);
+    match (bound("min"), bound("max")) {
+        (Some(lo), Some(hi)) if lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi => {
+            Ok(Some((lo, hi)))
+        }
+        _ => Err(format!(
+            "{TRAINING_RANGE_FT} must be {{\"min\": a, \"max\": b}} with finite 0 < a < b (got {r})"
+        )),
+    }
+}
+
 /// Version of this contract, stored in `dronedar.contract`.
 pub const CONTRACT_VERSION: u32 = 1;
 
@@ -159,8 +183,9 @@ impl ModelContract {
         let training = match meta.get(keys::TRAINING) {
             None => None,
             Some(text) => {
-                serde_json::from_str::<serde_json::Value>(text)
+                let summary = serde_json::from_str::<serde_json::Value>(text)
                     .map_err(|e| invalid(keys::TRAINING, text, format!("not JSON: {e}")))?;
+                training_range_ft(&summary).map_err(|e| invalid(keys::TRAINING, text, e))?;
                 Some(text.clone())
             }
         };
@@ -173,6 +198,13 @@ impl ModelContract {
             output_unit,
             training,
         })
+    }
+
+    /// The span of range labels the model was trained on (ft), when its
+    /// training summary records one (see [`TRAINING_RANGE_FT`]).
+    pub fn training_range_ft(&self) -> Option<(f64, f64)> {
+        let summary = serde_json::from_str(self.training.as_deref()?).ok()?;
+        training_range_ft(&summary).ok().flatten()
     }
 
     /// The metadata entries that declare this contract (for the exporter).
@@ -321,6 +353,24 @@ mod tests {
             name: name.into(),
             elem: ElemType::F32,
             dims: dims.to_vec(),
+        }
+    }
+
+    #[test]
+    fn training_range_is_read_and_checked() {
+        let mut c = contract();
+        assert_eq!(c.training_range_ft(), None);
+        c.training = Some(r#"{"range_ft":{"min":15.0,"max":660.0}}"#.into());
+        assert_eq!(c.training_range_ft(), Some((15.0, 660.0)));
+        for bad in [
+            r#"{"range_ft":{"min":0,"max":660}}"#,
+            r#"{"range_ft":{"min":700,"max":660}}"#,
+            r#"{"range_ft":[1,2]}"#,
+        ] {
+            let mut m = c.to_metadata();
+            m.insert(keys::TRAINING.into(), bad.into());
+            let err = ModelContract::from_metadata(&m).unwrap_err().to_string();
+            assert!(err.contains("range_ft"), "{err}");
         }
     }
 

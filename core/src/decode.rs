@@ -53,6 +53,52 @@ pub fn dimensions(bytes: &[u8]) -> Result<(u32, u32)> {
         .map_err(|e| Error::Decode(e.to_string()))
 }
 
+/// The size a JPEG's SOF or a PNG's IHDR declares, read straight from the
+/// header bytes without a decoder. Decoders refuse some sizes outright
+/// (libjpeg above 65,500 px a side, PNG sides above 2³¹ − 1) with an error
+/// that would read as "undecodable"; a caller that wants to tell "too big"
+/// from "broken" looks here first. `None` when no size can be found.
+pub fn declared_size(bytes: &[u8]) -> Option<(u32, u32)> {
+    let be16 = |i: usize| {
+        Some(u32::from(u16::from_be_bytes([
+            *bytes.get(i)?,
+            *bytes.get(i + 1)?,
+        ])))
+    };
+    match sniff(bytes)? {
+        EncodedFormat::Png => {
+            // Signature (8), IHDR length (4) and type (4), then width, height.
+            if bytes.get(12..16)? != b"IHDR" {
+                return None;
+            }
+            let be32 = |i: usize| Some(u32::from_be_bytes(bytes.get(i..i + 4)?.try_into().ok()?));
+            Some((be32(16)?, be32(20)?))
+        }
+        EncodedFormat::Jpeg => {
+            let mut i = 2;
+            loop {
+                if *bytes.get(i)? != 0xFF {
+                    return None;
+                }
+                let marker = *bytes.get(i + 1)?;
+                match marker {
+                    // Fill byte before a marker.
+                    0xFF => i += 1,
+                    // Markers without a length.
+                    0x01 | 0xD0..=0xD7 => i += 2,
+                    0xD9 | 0xDA => return None,
+                    // SOF0..SOF15 except DHT (C4), JPG (C8) and DAC (CC):
+                    // length, precision, height, width.
+                    0xC0..=0xCF if !matches!(marker, 0xC4 | 0xC8 | 0xCC) => {
+                        return Some((be16(i + 7)?, be16(i + 5)?));
+                    }
+                    _ => i += 2 + usize::try_from(be16(i + 2)?).ok()?,
+                }
+            }
+        }
+    }
+}
+
 /// A header's size, refused when empty or over `max_pixels`.
 pub(crate) fn check_size(width: u32, height: u32, max_pixels: u64) -> Result<()> {
     if width == 0 || height == 0 {
@@ -135,6 +181,17 @@ mod tests {
         for px in img.data.chunks(3) {
             assert!((i32::from(px[0]) - 200).abs() <= 3, "{px:?}");
         }
+    }
+
+    #[test]
+    fn declared_size_reads_headers_without_decoding() {
+        assert_eq!(declared_size(&png_bytes(5, 3)), Some((5, 3)));
+        assert_eq!(declared_size(&jpeg_bytes(16, 9)), Some((16, 9)));
+        let mut huge = png_bytes(5, 3);
+        huge[16..20].copy_from_slice(&0x7FFF_FFFFu32.to_be_bytes());
+        assert_eq!(declared_size(&huge), Some((0x7FFF_FFFF, 3)));
+        assert_eq!(declared_size(b"GIF89a"), None);
+        assert_eq!(declared_size(&[0xFF, 0xD8, 0xFF]), None);
     }
 
     #[test]
