@@ -16,6 +16,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         .build_server(true)
         .build_client(true)
+        // tonic-prost's codec with parse errors as INVALID_ARGUMENT (src/codec.rs).
+        .codec_path("crate::codec::ProstCodec")
         .file_descriptor_set_path(out.join("dronedar_descriptor.bin"))
         .compile_protos(&[proto], &["proto"])?;
     Ok(())

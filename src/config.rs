@@ -89,6 +89,22 @@ pub struct Limits {
     pub max_detections: usize,
     /// Most pixels an image (frame or crop) may declare.
     pub max_pixels: u64,
+    /// Longest `camera_id`, `detection_id` or `track_id`, bytes. Ids are
+    /// echoed and streams key track state on them, so an unbounded id is
+    /// unbounded memory and an unbounded answer.
+    pub max_id_bytes: usize,
+    /// A box wider or taller than this many frame widths or heights is
+    /// INVALID_BOX: no detector draws one, and the model was never shown
+    /// box features that large.
+    pub max_box_frame_ratio: f64,
+    /// Answers are accepted within [min ÷ margin, max × margin] of the
+    /// training range the model's metadata records.
+    pub range_margin: f64,
+    /// Plausible answers for a model whose metadata records no training
+    /// range, ft.
+    pub fallback_min_range_ft: f64,
+    /// See `fallback_min_range_ft`.
+    pub fallback_max_range_ft: f64,
 }
 
 /// Logging.
@@ -160,6 +176,13 @@ impl Default for Limits {
             max_detections: 64,
             // Two 4K frames' worth: room for 4K plus odd sensor sizes.
             max_pixels: 2 * 3840 * 2160,
+            max_id_bytes: 256,
+            max_box_frame_ratio: 4.0,
+            range_margin: 2.0,
+            // 0.3 m to 6 km: beyond what a camera detector resolves a
+            // drone at, either way.
+            fallback_min_range_ft: 1.0,
+            fallback_max_range_ft: 20_000.0,
         }
     }
 }
@@ -267,6 +290,27 @@ impl Config {
         if self.limits.max_pixels == 0 {
             return Err(bad("limits.max_pixels", "must be ≥ 1"));
         }
+        let l = &self.limits;
+        if l.max_id_bytes == 0 || l.max_id_bytes > 65_536 {
+            return Err(bad("limits.max_id_bytes", "must be within 1..=65536"));
+        }
+        if !(l.max_box_frame_ratio.is_finite() && l.max_box_frame_ratio >= 1.0) {
+            return Err(bad("limits.max_box_frame_ratio", "must be ≥ 1"));
+        }
+        if !(l.range_margin.is_finite() && l.range_margin >= 1.0) {
+            return Err(bad("limits.range_margin", "must be ≥ 1"));
+        }
+        if !(l.fallback_min_range_ft.is_finite() && l.fallback_min_range_ft > 0.0) {
+            return Err(bad("limits.fallback_min_range_ft", "must be > 0"));
+        }
+        if !(l.fallback_max_range_ft.is_finite()
+            && l.fallback_max_range_ft > l.fallback_min_range_ft)
+        {
+            return Err(bad(
+                "limits.fallback_max_range_ft",
+                "must be finite and > limits.fallback_min_range_ft",
+            ));
+        }
         let t = &self.tracking;
         if t.max_tracks == 0 {
             return Err(bad("tracking.max_tracks", "must be ≥ 1"));
@@ -279,6 +323,23 @@ impl Config {
         }
         if !(t.relative_sigma.is_finite() && t.relative_sigma > 0.0) {
             return Err(bad("tracking.relative_sigma", "must be > 0"));
+        }
+        if !(t.max_time_jump_s.is_finite() && t.max_time_jump_s > 0.0) {
+            return Err(bad("tracking.max_time_jump_s", "must be > 0"));
+        }
+        // At least one track with ids of the longest allowed size must fit.
+        let one = crate::tracking::track_bytes(l.max_id_bytes, l.max_id_bytes);
+        if t.max_stream_track_bytes < one {
+            return Err(bad(
+                "tracking.max_stream_track_bytes",
+                format!("must be ≥ {one} (one track whose ids are limits.max_id_bytes long)"),
+            ));
+        }
+        if t.max_total_track_bytes < t.max_stream_track_bytes {
+            return Err(bad(
+                "tracking.max_total_track_bytes",
+                "must be ≥ tracking.max_stream_track_bytes",
+            ));
         }
         if !(0.0..1.0).contains(&t.persistent_error_fraction) {
             return Err(bad(
@@ -384,6 +445,32 @@ mod tests {
             (
                 |c| c.tracking.relative_sigma = 0.0,
                 "tracking.relative_sigma",
+            ),
+            (|c| c.limits.max_id_bytes = 0, "limits.max_id_bytes"),
+            (
+                |c| c.limits.max_box_frame_ratio = f64::NAN,
+                "limits.max_box_frame_ratio",
+            ),
+            (|c| c.limits.range_margin = 0.5, "limits.range_margin"),
+            (
+                |c| c.limits.fallback_min_range_ft = 0.0,
+                "limits.fallback_min_range_ft",
+            ),
+            (
+                |c| c.limits.fallback_max_range_ft = 0.5,
+                "limits.fallback_max_range_ft",
+            ),
+            (
+                |c| c.tracking.max_time_jump_s = -1.0,
+                "tracking.max_time_jump_s",
+            ),
+            (
+                |c| c.tracking.max_stream_track_bytes = 1,
+                "tracking.max_stream_track_bytes",
+            ),
+            (
+                |c| c.tracking.max_total_track_bytes = 1,
+                "tracking.max_total_track_bytes",
             ),
         ];
         for (mutate, key) in cases {

@@ -25,6 +25,10 @@ pub enum ServerError {
     #[error("{0}")]
     ResourceExhausted(String),
 
+    /// A message (request or answer) larger than `limits.max_message_bytes`.
+    #[error("{0}")]
+    OutOfRange(String),
+
     /// Not ready (model loading) or shutting down.
     #[error("{0}")]
     Unavailable(String),
@@ -49,6 +53,7 @@ impl ServerError {
         match self {
             ServerError::InvalidArgument(_) => Code::InvalidArgument,
             ServerError::ResourceExhausted(_) => Code::ResourceExhausted,
+            ServerError::OutOfRange(_) => Code::OutOfRange,
             ServerError::Unavailable(_) => Code::Unavailable,
             ServerError::DeadlineExceeded => Code::DeadlineExceeded,
             ServerError::Config { .. }

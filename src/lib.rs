@@ -16,13 +16,15 @@
 //! Around them: [`config`] (typed, validated), [`model`] (loading and
 //! contract check), [`server`] (`run(config, listeners, shutdown)`),
 //! [`metrics`] (Prometheus), [`error`] (one enum, mapped to gRPC statuses in
-//! one place) and [`proto`] (the generated `dronedar.v1` API).
+//! one place), [`proto`] (the generated `dronedar.v1` API) and [`codec`]
+//! (its protobuf codec).
 //!
 //! Crops, box features, units and the model contract are not implemented
 //! here but in `dronedar-core`, which the trainer uses too.
 
 pub mod backend;
 pub mod batcher;
+pub mod codec;
 pub mod config;
 pub mod decode;
 pub mod error;

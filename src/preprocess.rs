@@ -91,10 +91,12 @@ pub fn request(decoded: DecodedRequest, spec: &InputSpec) -> PreparedRequest {
             slots.push(match result {
                 Ok(()) => Slot::Ready(sample),
                 Err(e) => Slot::Skipped(Skip {
-                    status: if d.crop.is_some() {
-                        proto::DetectionStatus::InvalidCrop
-                    } else {
-                        proto::DetectionStatus::DegenerateBox
+                    status: match (&e, d.crop.is_some()) {
+                        (_, true) => proto::DetectionStatus::InvalidCrop,
+                        (dronedar_core::Error::NonFiniteBox { .. }, false) => {
+                            proto::DetectionStatus::InvalidBox
+                        }
+                        _ => proto::DetectionStatus::DegenerateBox,
                     },
                     message: e.to_string(),
                 }),

@@ -4,6 +4,7 @@
 use dronedar_core::contract::range_variance_ft2;
 use dronedar_core::units::{ft_to_m, variance_ft2_to_m2};
 
+use crate::config::Limits;
 use crate::error::ServerError;
 use crate::preprocess::DetectionIds;
 use crate::proto;
@@ -32,7 +33,65 @@ pub struct ModelIdentity {
     pub version: String,
 }
 
-fn estimate(ids: DetectionIds, outcome: Outcome) -> proto::RangeEstimate {
+/// Model answers accepted as ranges, ft. A model answers something for any
+/// input, including boxes and pixels far from anything it was trained on;
+/// an answer outside these bounds is reported as no range at all.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RangeBounds {
+    pub min_ft: f64,
+    pub max_ft: f64,
+    /// Where the bounds come from, for the status message.
+    pub source: &'static str,
+}
+
+impl RangeBounds {
+    /// The training span (from the model's metadata) widened by
+    /// `limits.range_margin`, else the configured fallback.
+    pub fn new(training_range_ft: Option<(f64, f64)>, limits: &Limits) -> Self {
+        match training_range_ft {
+            Some((lo, hi)) => Self {
+                min_ft: lo / limits.range_margin,
+                max_ft: hi * limits.range_margin,
+                source: "the model's training range widened by limits.range_margin",
+            },
+            None => Self {
+                min_ft: limits.fallback_min_range_ft,
+                max_ft: limits.fallback_max_range_ft,
+                source: "limits.fallback_*_range_ft; the model records no training range",
+            },
+        }
+    }
+
+    fn reject(&self, range_ft: f32) -> Option<Skip> {
+        let r = f64::from(range_ft);
+        // NaN fails both comparisons, so it is caught by the negation.
+        if r.is_finite() && r >= self.min_ft && r <= self.max_ft {
+            return None;
+        }
+        Some(Skip {
+            status: proto::DetectionStatus::ImplausibleRange,
+            message: format!(
+                "the model answered {range_ft} ft, outside the plausible {}..={} ft ({})",
+                self.min_ft, self.max_ft, self.source
+            ),
+        })
+    }
+}
+
+impl Default for RangeBounds {
+    fn default() -> Self {
+        Self::new(None, &Limits::default())
+    }
+}
+
+fn estimate(ids: DetectionIds, outcome: Outcome, bounds: &RangeBounds) -> proto::RangeEstimate {
+    let outcome = match outcome {
+        Outcome::Ranged(inf) => match bounds.reject(inf.range_ft) {
+            Some(skip) => Outcome::Skipped(skip),
+            None => Outcome::Ranged(inf),
+        },
+        skipped => skipped,
+    };
     match outcome {
         Outcome::Ranged(inf) => proto::RangeEstimate {
             detection_id: ids.detection_id,
@@ -69,6 +128,7 @@ fn estimate(ids: DetectionIds, outcome: Outcome) -> proto::RangeEstimate {
 pub fn build(
     meta: RequestMeta,
     model: &ModelIdentity,
+    bounds: &RangeBounds,
     ids: Vec<DetectionIds>,
     outcomes: Vec<Outcome>,
     times: StageTimes,
@@ -90,7 +150,7 @@ pub fn build(
         estimates: ids
             .into_iter()
             .zip(outcomes)
-            .map(|(i, o)| estimate(i, o))
+            .map(|(i, o)| estimate(i, o, bounds))
             .collect(),
         model_name: model.name.clone(),
         model_version: model.version.clone(),
@@ -129,6 +189,31 @@ pub fn failed(
 mod tests {
     use super::*;
 
+    #[test]
+    fn answers_that_are_no_range_get_their_own_status() {
+        let bounds = RangeBounds::new(Some((15.0, 660.0)), &Limits::default());
+        assert_eq!((bounds.min_ft, bounds.max_ft), (7.5, 1320.0));
+        for bad in [f32::NAN, f32::INFINITY, -9.83, 0.0, 7.0, 1400.0, 1e30] {
+            let e = estimate(ids("a"), Outcome::Ranged(inf(bad, 1, 0)), &bounds);
+            assert_eq!(
+                e.status,
+                proto::DetectionStatus::ImplausibleRange as i32,
+                "{bad}"
+            );
+            assert_eq!(
+                (e.range_ft, e.range_m, e.range_variance_m2),
+                (0.0, 0.0, None)
+            );
+            assert!(
+                e.status_message.contains("plausible"),
+                "{}",
+                e.status_message
+            );
+        }
+        let e = estimate(ids("a"), Outcome::Ranged(inf(8.0, 1, 0)), &bounds);
+        assert_eq!(e.status, proto::DetectionStatus::Ok as i32);
+    }
+
     fn ids(d: &str) -> DetectionIds {
         DetectionIds {
             detection_id: d.into(),
@@ -159,6 +244,7 @@ mod tests {
                 name: "m".into(),
                 version: "1".into(),
             },
+            &RangeBounds::default(),
             vec![ids("a"), ids("b"), ids("c")],
             vec![
                 Outcome::Ranged(inf(100.0, 3, 50)),

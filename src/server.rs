@@ -151,6 +151,10 @@ async fn start_engine(
             name: info.name.clone(),
             version: info.version.clone(),
         },
+        bounds: crate::response::RangeBounds::new(
+            checked.contract.training_range_ft(),
+            &config.limits,
+        ),
         info,
     };
     Ok((engine, workers))
@@ -187,6 +191,9 @@ pub async fn run(
         limits: config.limits.clone(),
         stream_depth: config.server.stream_pipeline_depth,
         tracking: config.tracking.clone(),
+        track_budget: Arc::new(crate::tracking::TrackBudget::new(
+            config.tracking.max_total_track_bytes,
+        )),
         draining: draining_rx.clone(),
     });
 
@@ -251,9 +258,12 @@ pub async fn run(
             reason: e.to_string(),
         })?;
     }
-    let ranging = RangingServer::new(RangingService::new(shared.clone()))
-        .max_decoding_message_size(config.limits.max_message_bytes)
-        .max_encoding_message_size(config.limits.max_message_bytes);
+    let ranging = tonic::service::interceptor::InterceptedService::new(
+        RangingServer::new(RangingService::new(shared.clone()))
+            .max_decoding_message_size(config.limits.max_message_bytes)
+            .max_encoding_message_size(config.limits.max_message_bytes),
+        crate::service::refuse_expired,
+    );
     let serve = builder
         .add_service(health_service)
         .add_service(reflection_v1)

@@ -18,7 +18,7 @@ use crate::error::ServerError;
 use crate::preprocess::{PreparedRequest, Slot};
 use crate::proto::{self, ranging_server::Ranging};
 use crate::queue::Queue;
-use crate::response::{self, ModelIdentity, Outcome, StageTimes};
+use crate::response::{self, ModelIdentity, Outcome, RangeBounds, StageTimes};
 use crate::validate::{self, RequestMeta};
 use crate::{decode, preprocess};
 
@@ -29,6 +29,8 @@ pub struct Engine {
     pub spec: InputSpec,
     pub identity: ModelIdentity,
     pub info: proto::ModelInfo,
+    /// Model answers accepted as ranges.
+    pub bounds: RangeBounds,
 }
 
 /// State shared by every handler.
@@ -38,6 +40,8 @@ pub struct Shared {
     pub limits: Limits,
     pub stream_depth: usize,
     pub tracking: crate::tracking::TrackingConfig,
+    /// Track state of every stream together (`tracking.max_total_track_bytes`).
+    pub track_budget: Arc<crate::tracking::TrackBudget>,
     /// Flips to true when shutdown starts.
     pub draining: watch::Receiver<bool>,
 }
@@ -64,6 +68,20 @@ impl Shared {
         self.engine
             .get()
             .ok_or_else(|| ServerError::Unavailable("the model is still loading".into()))
+    }
+
+    /// OUT_OF_RANGE when `resp` would not fit `limits.max_message_bytes`.
+    /// tonic would refuse to encode it too, but on a stream that ends the
+    /// whole stream; checked here, it fails only its own request.
+    fn check_size(&self, resp: &proto::EstimateResponse) -> Result<(), ServerError> {
+        let len = prost::Message::encoded_len(resp);
+        if len > self.limits.max_message_bytes {
+            return Err(ServerError::OutOfRange(format!(
+                "the answer would be {len} bytes, above the limit of {} (limits.max_message_bytes)",
+                self.limits.max_message_bytes
+            )));
+        }
+        Ok(())
     }
 
     /// One request through every stage.
@@ -111,6 +129,7 @@ impl Shared {
         Ok(response::build(
             meta,
             &engine.identity,
+            &engine.bounds,
             ids,
             outcomes,
             StageTimes {
@@ -122,15 +141,15 @@ impl Shared {
     }
 }
 
-/// The caller's deadline from the `grpc-timeout` header ("100m" = 100 ms).
-fn deadline<T>(req: &Request<T>) -> Option<Instant> {
-    let v = req.metadata().get("grpc-timeout")?.to_str().ok()?;
+/// The caller's timeout from the `grpc-timeout` header ("100m" = 100 ms).
+fn timeout(metadata: &tonic::metadata::MetadataMap) -> Option<Duration> {
+    let v = metadata.get("grpc-timeout")?.to_str().ok()?;
     if v.len() < 2 {
         return None;
     }
     let (digits, unit) = v.split_at(v.len() - 1);
     let n: u64 = digits.parse().ok()?;
-    let d = match unit {
+    Some(match unit {
         "H" => Duration::from_secs(n.checked_mul(3600)?),
         "M" => Duration::from_secs(n.checked_mul(60)?),
         "S" => Duration::from_secs(n),
@@ -138,8 +157,29 @@ fn deadline<T>(req: &Request<T>) -> Option<Instant> {
         "u" => Duration::from_micros(n),
         "n" => Duration::from_nanos(n),
         _ => return None,
-    };
-    Instant::now().checked_add(d)
+    })
+}
+
+/// The caller's deadline, from the `grpc-timeout` header.
+fn deadline<T>(req: &Request<T>) -> Option<Instant> {
+    Instant::now().checked_add(timeout(req.metadata())?)
+}
+
+/// tonic's server enforces `grpc-timeout` itself, but answers CANCELLED
+/// ("Timeout expired") when it fires, where gRPC and this API say
+/// DEADLINE_EXCEEDED. The server therefore gives up this much before the
+/// caller's deadline, so that its own DEADLINE_EXCEEDED comes first; the
+/// caller, whose deadline it is, loses nothing.
+pub const DEADLINE_MARGIN: Duration = Duration::from_millis(5);
+
+/// Interceptor of the Ranging service: a call whose deadline is (all but)
+/// past on arrival is DEADLINE_EXCEEDED at once, before tonic reads the
+/// body and while its own timer could still win.
+pub fn refuse_expired(req: Request<()>) -> Result<Request<()>, Status> {
+    match timeout(req.metadata()) {
+        Some(t) if t <= DEADLINE_MARGIN => Err(ServerError::DeadlineExceeded.into()),
+        _ => Ok(req),
+    }
 }
 
 fn record(method: &'static str, code: tonic::Code, started: std::time::Instant) {
@@ -160,9 +200,16 @@ impl Ranging for RangingService {
         let started = std::time::Instant::now();
         let deadline = deadline(&request);
         let req = request.into_inner();
-        let span =
-            tracing::info_span!("estimate", camera_id = %req.camera_id, frame_id = req.frame_id);
-        let result = self.shared.estimate(req, deadline).instrument(span).await;
+        let camera_id = validate::echoable_id(&req.camera_id, &self.shared.limits);
+        let span = tracing::info_span!("estimate", camera_id = %camera_id, frame_id = req.frame_id);
+        let work = self.shared.estimate(req, deadline).instrument(span);
+        let result = match deadline.and_then(|d| d.checked_sub(DEADLINE_MARGIN)) {
+            Some(give_up) => tokio::time::timeout_at(give_up, work)
+                .await
+                .unwrap_or(Err(ServerError::DeadlineExceeded)),
+            None => work.await,
+        }
+        .and_then(|r| self.shared.check_size(&r).map(|()| r));
         if let Err(e) = &result {
             tracing::debug!(error = %e, "estimate failed");
         }
@@ -195,7 +242,7 @@ impl Ranging for RangingService {
                     let started = std::time::Instant::now();
                     let req = item?;
                     let meta = RequestMeta {
-                        camera_id: req.camera_id.clone(),
+                        camera_id: validate::echoable_id(&req.camera_id, &shared.limits),
                         frame_id: req.frame_id,
                         capture_time: req.capture_time,
                     };
@@ -217,11 +264,29 @@ impl Ranging for RangingService {
             .buffered(depth);
         // Filtering runs after `buffered`, which yields in request order, so
         // each track sees its measurements in capture order.
-        let mut tracker = crate::tracking::Tracker::new(self.shared.tracking.clone());
+        let mut tracker = crate::tracking::Tracker::with_budget(
+            self.shared.tracking.clone(),
+            self.shared.track_budget.clone(),
+        );
+        let shared = self.shared.clone();
         let out = out.map(move |r: Result<proto::EstimateResponse, Status>| {
             r.map(|mut resp| {
                 tracker.apply(&mut resp);
-                resp
+                match shared.check_size(&resp) {
+                    Ok(()) => resp,
+                    Err(e) => {
+                        let meta = RequestMeta {
+                            camera_id: resp.camera_id,
+                            frame_id: resp.frame_id,
+                            capture_time: resp.capture_time,
+                        };
+                        let model = ModelIdentity {
+                            name: resp.model_name,
+                            version: resp.model_version,
+                        };
+                        response::failed(meta, &model, &e)
+                    }
+                }
             })
         });
         Ok(Response::new(Box::pin(out)))

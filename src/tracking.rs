@@ -17,10 +17,20 @@
 //! measurement variance R: the filter runs on the white part (1 − ρ)·R and
 //! the reported variance adds the persistent part back, P + ρ·R. ρ = 0 is
 //! the textbook filter. Memory is bounded: tracks
-//! idle longer than `idle_timeout` are forgotten and at most `max_tracks`
-//! are kept (the least recently seen is evicted).
+//! idle longer than `idle_timeout` are forgotten, and at most `max_tracks`
+//! tracks and `max_stream_track_bytes` bytes are kept per stream (the least
+//! recently seen is evicted). Ids make a track's size, not its count, so
+//! bytes are charged per track ([`track_bytes`]) and all streams together
+//! draw on one [`TrackBudget`] of `max_total_track_bytes`.
+//!
+//! A track whose capture time jumps by more than `max_time_jump_s` is
+//! restarted from the new measurement: a filter cannot predict backwards,
+//! so one frame stamped far in the future would otherwise leave every later
+//! frame "in the past" and the track frozen at that instant.
 
 use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use serde::Deserialize;
 
@@ -43,6 +53,55 @@ pub struct TrackingConfig {
     /// Fraction ρ ∈ [0, 1) of each measurement's variance that persists
     /// along a track instead of averaging out (see the module docs).
     pub persistent_error_fraction: f64,
+    /// A capture time this far (seconds) before or after a track's last
+    /// one restarts the track from the new measurement.
+    pub max_time_jump_s: f64,
+    /// Track state one stream may hold, bytes ([`track_bytes`] per track).
+    pub max_stream_track_bytes: usize,
+    /// Track state all streams together may hold, bytes.
+    pub max_total_track_bytes: usize,
+}
+
+/// Fixed cost charged per track beside its ids: the key's two `String`
+/// headers, the filter state and the hash table's slack.
+pub const TRACK_OVERHEAD_BYTES: usize = 128;
+
+/// Bytes one track is charged, from the lengths of its two ids.
+pub const fn track_bytes(camera_id_len: usize, track_id_len: usize) -> usize {
+    camera_id_len + track_id_len + TRACK_OVERHEAD_BYTES
+}
+
+/// Track bytes held by every stream of the server together.
+#[derive(Debug)]
+pub struct TrackBudget {
+    used: AtomicUsize,
+    limit: usize,
+}
+
+impl TrackBudget {
+    pub fn new(limit: usize) -> Self {
+        Self {
+            used: AtomicUsize::new(0),
+            limit,
+        }
+    }
+
+    /// Bytes currently charged.
+    pub fn used(&self) -> usize {
+        self.used.load(Ordering::Relaxed)
+    }
+
+    fn try_take(&self, n: usize) -> bool {
+        self.used
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |u| {
+                u.checked_add(n).filter(|&v| v <= self.limit)
+            })
+            .is_ok()
+    }
+
+    fn give(&self, n: usize) {
+        self.used.fetch_sub(n, Ordering::AcqRel);
+    }
 }
 
 impl Default for TrackingConfig {
@@ -54,6 +113,9 @@ impl Default for TrackingConfig {
             accel_sigma_mps2: 3.0,
             relative_sigma: 0.15,
             persistent_error_fraction: 0.0,
+            max_time_jump_s: 5.0,
+            max_stream_track_bytes: 1 << 20,
+            max_total_track_bytes: 64 << 20,
         }
     }
 }
@@ -114,8 +176,15 @@ impl Track {
 pub struct Tracker {
     cfg: TrackingConfig,
     tracks: HashMap<(String, String), Track>,
+    /// Bytes charged for `tracks`, also taken from `budget`.
+    bytes: usize,
+    budget: Arc<TrackBudget>,
     /// Server clock at the first frame without capture_time, as a fallback.
     epoch: std::time::Instant,
+}
+
+fn key_bytes(k: &(String, String)) -> usize {
+    track_bytes(k.0.len(), k.1.len())
 }
 
 fn seconds(ts: Option<&prost_types::Timestamp>, epoch: std::time::Instant) -> f64 {
@@ -126,12 +195,26 @@ fn seconds(ts: Option<&prost_types::Timestamp>, epoch: std::time::Instant) -> f6
 }
 
 impl Tracker {
+    /// A tracker with a server-wide budget of its own.
     pub fn new(cfg: TrackingConfig) -> Self {
+        let budget = Arc::new(TrackBudget::new(cfg.max_total_track_bytes));
+        Self::with_budget(cfg, budget)
+    }
+
+    /// A stream's tracker, drawing on the server's shared budget.
+    pub fn with_budget(cfg: TrackingConfig, budget: Arc<TrackBudget>) -> Self {
         Self {
             cfg,
             tracks: HashMap::new(),
+            bytes: 0,
+            budget,
             epoch: std::time::Instant::now(),
         }
+    }
+
+    /// Bytes charged for this stream's tracks.
+    pub fn bytes(&self) -> usize {
+        self.bytes
     }
 
     /// Tracks currently held.
@@ -150,8 +233,18 @@ impl Tracker {
             return;
         }
         let t = seconds(resp.capture_time.as_ref(), self.epoch);
-        let idle = self.cfg.idle_timeout_s;
-        self.tracks.retain(|_, tr| t - tr.t <= idle);
+        let (idle, jump) = (self.cfg.idle_timeout_s, self.cfg.max_time_jump_s);
+        // A track stamped further ahead than a jump would be restarted when
+        // seen anyway; dropping it now keeps it from outliving idle_timeout.
+        let mut freed = 0;
+        self.tracks.retain(|k, tr| {
+            let keep = t - tr.t <= idle && tr.t - t <= jump;
+            if !keep {
+                freed += key_bytes(k);
+            }
+            keep
+        });
+        self.release(freed);
         let q = self.cfg.accel_sigma_mps2 * self.cfg.accel_sigma_mps2;
         for e in &mut resp.estimates {
             if e.track_id.is_empty() || e.status != proto::DetectionStatus::Ok as i32 {
@@ -165,22 +258,57 @@ impl Tracker {
             let rho = self.cfg.persistent_error_fraction;
             let white = (1.0 - rho) * var;
             let key = (resp.camera_id.clone(), e.track_id.clone());
-            if !self.tracks.contains_key(&key) && self.tracks.len() >= self.cfg.max_tracks {
-                self.evict_oldest();
-            }
-            let track = self
-                .tracks
-                .entry(key)
-                .and_modify(|tr| {
+            let track = if let Some(tr) = self.tracks.get_mut(&key) {
+                if (t - tr.t).abs() > jump {
+                    *tr = Track::new(z, white, t);
+                } else {
                     tr.predict(t - tr.t, q);
                     tr.update(z, white);
                     tr.t = tr.t.max(t);
-                })
-                .or_insert_with(|| Track::new(z, white, t));
+                }
+                *tr
+            } else {
+                if !self.make_room(key_bytes(&key)) {
+                    // Every byte of the server-wide budget is held by other
+                    // streams: this detection goes unfiltered.
+                    continue;
+                }
+                let tr = Track::new(z, white, t);
+                self.tracks.insert(key, tr);
+                tr
+            };
             e.filtered_range_m = Some(track.r as f32);
             e.filtered_range_variance_m2 = Some((track.p00 + rho * var) as f32);
             e.filtered_range_rate_mps = Some(track.v as f32);
         }
+    }
+
+    /// Evicts this stream's least recently seen tracks until a new track of
+    /// `cost` bytes fits its own limits and the server-wide budget; false
+    /// when it cannot fit even with this stream's tracks all gone.
+    fn make_room(&mut self, cost: usize) -> bool {
+        while !self.tracks.is_empty()
+            && (self.tracks.len() >= self.cfg.max_tracks
+                || self.bytes + cost > self.cfg.max_stream_track_bytes)
+        {
+            self.evict_oldest();
+        }
+        if self.bytes + cost > self.cfg.max_stream_track_bytes {
+            return false;
+        }
+        while !self.budget.try_take(cost) {
+            if self.tracks.is_empty() {
+                return false;
+            }
+            self.evict_oldest();
+        }
+        self.bytes += cost;
+        true
+    }
+
+    fn release(&mut self, n: usize) {
+        self.bytes -= n;
+        self.budget.give(n);
     }
 
     fn evict_oldest(&mut self) {
@@ -191,7 +319,14 @@ impl Tracker {
             .map(|(k, _)| k.clone())
         {
             self.tracks.remove(&k);
+            self.release(key_bytes(&k));
         }
+    }
+}
+
+impl Drop for Tracker {
+    fn drop(&mut self) {
+        self.budget.give(self.bytes);
     }
 }
 
@@ -319,6 +454,69 @@ mod tests {
         let mut one = response(5.0, vec![("new", 10.0, Some(100.0))]);
         Tracker::new(cfg(0.5)).apply(&mut one);
         assert_eq!(one.estimates[0].filtered_range_variance_m2, Some(100.0));
+    }
+
+    #[test]
+    fn a_time_jump_restarts_the_track_instead_of_freezing_it() {
+        let mut tracker = Tracker::new(TrackingConfig::default());
+        for i in 0..10 {
+            let t = f64::from(i) * 0.1;
+            tracker.apply(&mut response(100.0 + t, vec![("a", 50.0 + t as f32, None)]));
+        }
+        // Year 9999, then back to the real clock.
+        let mut far = response(253_402_300_000.0, vec![("a", 51.0, None)]);
+        tracker.apply(&mut far);
+        assert_eq!(far.estimates[0].filtered_range_m, Some(51.0));
+        let mut back = response(101.1, vec![("a", 61.0, None)]);
+        tracker.apply(&mut back);
+        let e = &back.estimates[0];
+        assert_eq!(
+            e.filtered_range_m,
+            Some(61.0),
+            "restarted from the measurement"
+        );
+        assert_eq!(e.filtered_range_rate_mps, Some(0.0));
+        let mut next = response(102.1, vec![("a", 71.0, None)]);
+        tracker.apply(&mut next);
+        let rate = next.estimates[0].filtered_range_rate_mps.unwrap();
+        assert!(rate > 1.0, "the filter moves on: rate {rate}");
+        assert_eq!(tracker.len(), 1);
+    }
+
+    #[test]
+    fn track_bytes_are_bounded_per_stream_and_server_wide() {
+        let cfg = TrackingConfig {
+            max_stream_track_bytes: 3 * track_bytes(3, 100),
+            max_total_track_bytes: 4 * track_bytes(3, 100),
+            ..Default::default()
+        };
+        let budget = Arc::new(TrackBudget::new(cfg.max_total_track_bytes));
+        let id = |i: usize| format!("{i:0100}");
+        let mut a = Tracker::with_budget(cfg.clone(), budget.clone());
+        for i in 0..10 {
+            let name = id(i);
+            a.apply(&mut response(
+                f64::from(i as u32),
+                vec![(name.as_str(), 10.0, None)],
+            ));
+        }
+        assert_eq!(a.len(), 3, "per-stream bytes evict the oldest");
+        assert_eq!(budget.used(), 3 * track_bytes(3, 100));
+        let mut b = Tracker::with_budget(cfg.clone(), budget.clone());
+        let mut r = response(1.0, vec![(id(1).as_str(), 10.0, None)]);
+        b.apply(&mut r);
+        assert_eq!(r.estimates[0].filtered_range_m, Some(10.0));
+        // The server-wide budget is spent: a third stream goes unfiltered.
+        let mut c = Tracker::with_budget(cfg, budget.clone());
+        let mut r = response(1.0, vec![(id(1).as_str(), 10.0, None)]);
+        c.apply(&mut r);
+        assert_eq!(r.estimates[0].filtered_range_m, None);
+        assert_eq!((c.len(), c.bytes()), (0, 0));
+        assert_eq!(budget.used(), 4 * track_bytes(3, 100));
+        drop(a);
+        assert_eq!(budget.used(), track_bytes(3, 100));
+        drop(b);
+        assert_eq!(budget.used(), 0);
     }
 
     #[test]

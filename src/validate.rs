@@ -89,6 +89,52 @@ fn invalid(msg: impl Into<String>) -> ServerError {
     ServerError::InvalidArgument(msg.into())
 }
 
+/// libjpeg's largest side; a larger declared side is a size limit, not a
+/// broken file.
+const MAX_JPEG_SIDE: u32 = 65_500;
+
+/// protobuf's Timestamp range: 0001-01-01T00:00:00Z ..= 9999-12-31T23:59:59Z.
+const TIMESTAMP_SECONDS: std::ops::RangeInclusive<i64> = -62_135_596_800..=253_402_300_799;
+
+/// Why `id` is too long for `field`, or None.
+fn id_too_long(field: &str, id: &str, limits: &Limits) -> Option<String> {
+    (id.len() > limits.max_id_bytes).then(|| {
+        format!(
+            "{field} is {} bytes, above the limit of {} (limits.max_id_bytes)",
+            id.len(),
+            limits.max_id_bytes
+        )
+    })
+}
+
+/// `id` if it is within the limit, else empty: what is safe to echo or log.
+pub fn echoable_id(id: &str, limits: &Limits) -> String {
+    if id.len() > limits.max_id_bytes {
+        String::new()
+    } else {
+        id.to_owned()
+    }
+}
+
+fn check_timestamp(t: Option<&prost_types::Timestamp>) -> Result<(), ServerError> {
+    match t {
+        Some(t)
+            if !TIMESTAMP_SECONDS.contains(&t.seconds)
+                || !(0..1_000_000_000).contains(&t.nanos) =>
+        {
+            Err(invalid(format!(
+                "capture_time {{seconds: {}, nanos: {}}} is outside google.protobuf.Timestamp's valid range \
+                 (seconds {}..={}, nanos 0..=999999999)",
+                t.seconds,
+                t.nanos,
+                TIMESTAMP_SECONDS.start(),
+                TIMESTAMP_SECONDS.end()
+            )))
+        }
+        _ => Ok(()),
+    }
+}
+
 fn check_pixels(what: &str, width: u32, height: u32, limits: &Limits) -> Result<(), ServerError> {
     let pixels = u64::from(width) * u64::from(height);
     if pixels > limits.max_pixels {
@@ -110,6 +156,16 @@ fn image(
     if let Some(e) = encoded {
         if e.data.is_empty() {
             return Err(invalid(format!("{what}.encoded.data is empty")));
+        }
+        // Sizes the decoders refuse outright are still "too large", so the
+        // header's own declaration is checked before a decoder sees it.
+        if let Some((w, h)) = dronedar_core::decode::declared_size(&e.data) {
+            check_pixels(what, w, h, limits)?;
+            if w > MAX_JPEG_SIDE || h > MAX_JPEG_SIDE {
+                return Err(ServerError::ResourceExhausted(format!(
+                    "{what} declares {w}×{h} pixels, above the decoder's limit of {MAX_JPEG_SIDE} a side"
+                )));
+            }
         }
         let (w, h) = dronedar_core::decode::dimensions(&e.data)
             .map_err(|err| invalid(format!("{what}.encoded: {err}")))?;
@@ -171,18 +227,33 @@ fn intrinsics(i: Option<proto::CameraIntrinsics>) -> Result<Option<Intrinsics>, 
     }))
 }
 
-fn box_skip(bx: &BoxPx, frame: FrameSize) -> Option<Skip> {
+fn box_skip(bx: &BoxPx, ctx: &BoxContext, spec: &InputSpec, limits: &Limits) -> Option<Skip> {
     use dronedar_core::Error as E;
-    let status = match bx.crop_rect(frame) {
-        Ok(_) => return None,
+    let skip = |status, message: String| Some(Skip { status, message });
+    let status = match bx.crop_rect(ctx.frame) {
+        Ok(_) => {
+            let (fw, fh) = (f64::from(ctx.frame.width), f64::from(ctx.frame.height));
+            let ratio = limits.max_box_frame_ratio;
+            if f64::from(bx.width) > ratio * fw || f64::from(bx.height) > ratio * fh {
+                return skip(
+                    proto::DetectionStatus::InvalidBox,
+                    format!(
+                        "box {}×{} is more than {ratio} times the {}×{} frame on a side (limits.max_box_frame_ratio)",
+                        bx.width, bx.height, ctx.frame.width, ctx.frame.height
+                    ),
+                );
+            }
+            // Features that overflow f32 are a bad box, not a small one.
+            return match spec.box_features.compute(bx, ctx) {
+                Ok(_) => None,
+                Err(e) => skip(proto::DetectionStatus::InvalidBox, e.to_string()),
+            };
+        }
         Err(e @ E::NonFiniteBox { .. }) => (proto::DetectionStatus::InvalidBox, e),
         Err(e @ E::DegenerateBox { .. }) => (proto::DetectionStatus::DegenerateBox, e),
         Err(e) => (proto::DetectionStatus::BoxOutsideFrame, e),
     };
-    Some(Skip {
-        status: status.0,
-        message: status.1.to_string(),
-    })
+    skip(status.0, status.1.to_string())
 }
 
 /// Validates a request against the limits and the model's input spec.
@@ -198,6 +269,10 @@ pub fn request(
             limits.max_detections
         )));
     }
+    if let Some(msg) = id_too_long("camera_id", &req.camera_id, limits) {
+        return Err(invalid(msg));
+    }
+    check_timestamp(req.capture_time.as_ref())?;
     let meta = RequestMeta {
         camera_id: req.camera_id,
         frame_id: req.frame_id,
@@ -243,15 +318,35 @@ pub fn request(
             spec.box_features.name()
         )));
     }
+    let ctx = BoxContext {
+        frame: frame_size,
+        intrinsics,
+    };
     let mut detections = Vec::with_capacity(req.detections.len());
-    for d in req.detections {
+    for mut d in req.detections {
         let bx = BoxPx {
             x_min: d.x_min,
             y_min: d.y_min,
             width: d.width,
             height: d.height,
         };
-        let mut skip = box_skip(&bx, frame_size);
+        let mut skip = None;
+        for (field, id) in [
+            ("detection_id", &mut d.detection_id),
+            ("track_id", &mut d.track_id),
+        ] {
+            if let Some(message) = id_too_long(field, id, limits) {
+                // Not echoed: an answer must not grow with what it refuses.
+                id.clear();
+                skip.get_or_insert(Skip {
+                    status: proto::DetectionStatus::InvalidId,
+                    message,
+                });
+            }
+        }
+        if skip.is_none() {
+            skip = box_skip(&bx, &ctx, spec, limits);
+        }
         // A crop is only looked at for detections that reach the model; a
         // bad crop spoils its own detection, never the request.
         let crop = match (d.crop.and_then(|c| c.kind), &skip) {
@@ -290,10 +385,7 @@ pub fn request(
     Ok(ValidRequest {
         meta,
         frame,
-        ctx: BoxContext {
-            frame: frame_size,
-            intrinsics,
-        },
+        ctx,
         detections,
     })
 }

@@ -1,0 +1,682 @@
+//! Hostile clients: each case from the "hostile clients" issue gets its
+//! documented status, memory stays bounded, and a normal request is still
+//! answered afterwards. Fixtures are generated here; no binary blobs.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::*;
+use dronedar_core::contract::ModelContract;
+use dronedar_server::proto::{
+    self, DetectionStatus, EstimateRequest, EstimateResponse, PixelFormat, RawImage,
+    estimate_request::Image,
+};
+use prost_types::Timestamp;
+use tonic::Code;
+
+const W: u32 = 64;
+const H: u32 = 48;
+
+fn frame_request(dets: Vec<proto::Detection>) -> EstimateRequest {
+    EstimateRequest {
+        camera_id: "cam".into(),
+        image: Some(Image::Raw(RawImage {
+            width: W,
+            height: H,
+            format: PixelFormat::Rgb8 as i32,
+            row_stride: 0,
+            data: raw_frame(W, H),
+        })),
+        detections: dets,
+        ..Default::default()
+    }
+}
+
+fn normal() -> EstimateRequest {
+    frame_request(vec![detection("ok", 4.0, 4.0, 16.0, 12.0)])
+}
+
+/// A normal request is answered OK on a fresh connection.
+async fn still_answers(server: &TestServer) {
+    let r = server
+        .client()
+        .await
+        .estimate(normal())
+        .await
+        .expect("a normal request after the hostile ones")
+        .into_inner();
+    assert_eq!(r.estimates[0].status, DetectionStatus::Ok as i32);
+}
+
+async fn expect_code(server: &TestServer, req: EstimateRequest, code: Code, needles: &[&str]) {
+    let err = server.client().await.estimate(req).await.unwrap_err();
+    assert_eq!(err.code(), code, "{err:?}");
+    for n in needles {
+        assert!(err.message().contains(n), "{:?} lacks {n:?}", err.message());
+    }
+}
+
+/// Sends `reqs` on one stream and collects every answer.
+async fn stream(server: &TestServer, reqs: Vec<EstimateRequest>) -> Vec<EstimateResponse> {
+    let mut out = server
+        .client()
+        .await
+        .estimate_stream(tokio_stream::iter(reqs))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut got = Vec::new();
+    while let Some(r) = out.message().await.unwrap() {
+        got.push(r);
+    }
+    got
+}
+
+fn status_of(e: &proto::RangeEstimate) -> DetectionStatus {
+    DetectionStatus::try_from(e.status).unwrap_or(DetectionStatus::Unspecified)
+}
+
+// (4) Ids have a length limit; track state is bounded in bytes.
+
+#[tokio::test]
+async fn over_long_ids_are_refused_and_never_echoed() {
+    let server = TestServer::start(config(write_model(false))).await;
+    let long = "x".repeat(257);
+    expect_code(
+        &server,
+        EstimateRequest {
+            camera_id: long.clone(),
+            ..normal()
+        },
+        Code::InvalidArgument,
+        &["camera_id", "257 bytes", "256"],
+    )
+    .await;
+    let mut by_det = detection("d", 4.0, 4.0, 16.0, 12.0);
+    by_det.detection_id = long.clone();
+    let mut by_track = detection("t", 4.0, 4.0, 16.0, 12.0);
+    by_track.track_id = long.clone();
+    let r = server
+        .client()
+        .await
+        .estimate(frame_request(vec![
+            by_det,
+            by_track,
+            detection("fine", 4.0, 4.0, 16.0, 12.0),
+        ]))
+        .await
+        .unwrap()
+        .into_inner();
+    let e = &r.estimates;
+    assert_eq!(status_of(&e[0]), DetectionStatus::InvalidId);
+    assert!(
+        e[0].status_message.contains("detection_id"),
+        "{}",
+        e[0].status_message
+    );
+    assert!(e[0].detection_id.is_empty());
+    assert_eq!(status_of(&e[1]), DetectionStatus::InvalidId);
+    assert!(
+        e[1].status_message.contains("track_id"),
+        "{}",
+        e[1].status_message
+    );
+    assert_eq!(
+        (e[1].detection_id.as_str(), e[1].track_id.as_str()),
+        ("t", "")
+    );
+    assert_eq!(status_of(&e[2]), DetectionStatus::Ok);
+
+    // The tester's case: 1 MiB camera_ids and 64 new track ids on a stream.
+    let huge = "c".repeat(1 << 20);
+    let reqs: Vec<EstimateRequest> = (0..6)
+        .map(|i| EstimateRequest {
+            camera_id: huge.clone(),
+            frame_id: i,
+            ..frame_request(
+                (0..16)
+                    .map(|j| detection(&format!("{i}-{j}"), 4.0, 4.0, 16.0, 12.0))
+                    .collect(),
+            )
+        })
+        .chain([EstimateRequest {
+            frame_id: 6,
+            ..normal()
+        }])
+        .collect();
+    let got = stream(&server, reqs).await;
+    assert_eq!(got.len(), 7);
+    for r in &got[..6] {
+        let err = r.error.as_ref().expect("an error response");
+        assert_eq!(err.code, Code::InvalidArgument as i32);
+        assert!(err.message.contains("camera_id"), "{}", err.message);
+        assert!(
+            r.camera_id.is_empty(),
+            "the over-long camera_id is not echoed"
+        );
+    }
+    assert!(got[6].error.is_none());
+    assert_eq!(status_of(&got[6].estimates[0]), DetectionStatus::Ok);
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn track_state_is_bounded_in_bytes_per_stream_and_server_wide() {
+    let one = dronedar_server::tracking::track_bytes(3, 256);
+    let mut cfg = config(write_model(false));
+    cfg.tracking.max_stream_track_bytes = 4 * one;
+    cfg.tracking.max_total_track_bytes = 4 * one;
+    let server = TestServer::start(cfg).await;
+    let tracked = |frame_id: u64, track: String| {
+        let mut d = detection("d", 4.0, 4.0, 16.0, 12.0);
+        d.track_id = track;
+        EstimateRequest {
+            frame_id,
+            capture_time: Some(Timestamp {
+                seconds: 1000 + frame_id as i64,
+                nanos: 0,
+            }),
+            ..frame_request(vec![d])
+        }
+    };
+    // Stream A stays open holding the whole server-wide budget: 64 new
+    // 256-byte track ids, of which it keeps the last 4.
+    let (tx, rx) = tokio::sync::mpsc::channel(8);
+    let mut a = server
+        .client()
+        .await
+        .estimate_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
+    for i in 0..64u64 {
+        tx.send(tracked(i, format!("{i:0256}"))).await.unwrap();
+        let r = a.message().await.unwrap().unwrap();
+        let e = &r.estimates[0];
+        assert_eq!(status_of(e), DetectionStatus::Ok);
+        assert!(
+            e.filtered_range_m.is_some(),
+            "stream A tracks within its own bound"
+        );
+    }
+    // Stream B gets no room while A holds it all: answered, unfiltered.
+    let got = stream(&server, vec![tracked(0, format!("{:0256}", 1))]).await;
+    assert_eq!(status_of(&got[0].estimates[0]), DetectionStatus::Ok);
+    assert_eq!(got[0].estimates[0].filtered_range_m, None);
+    // Once A closes its budget is returned.
+    drop(tx);
+    assert!(a.message().await.unwrap().is_none());
+    drop(a);
+    let mut filtered = None;
+    for _ in 0..100 {
+        let got = stream(&server, vec![tracked(0, format!("{:0256}", 2))]).await;
+        filtered = got[0].estimates[0].filtered_range_m;
+        if filtered.is_some() {
+            break;
+        }
+        // The server drops A's tracker when it notices the stream ended.
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(filtered.is_some(), "budget returned after stream A closed");
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
+
+// (7) Timestamps are validated; a time jump restarts a track.
+
+#[tokio::test]
+async fn timestamps_outside_protobufs_range_are_invalid_argument() {
+    let server = TestServer::start(config(write_model(false))).await;
+    for (seconds, nanos) in [
+        (0, -1),
+        (0, 2_000_000_000),
+        (i64::MAX, 0),
+        (i64::MIN, 0),
+        (253_402_300_800, 0),
+        (-62_135_596_801, 0),
+    ] {
+        expect_code(
+            &server,
+            EstimateRequest {
+                capture_time: Some(Timestamp { seconds, nanos }),
+                ..normal()
+            },
+            Code::InvalidArgument,
+            &["capture_time", "valid range"],
+        )
+        .await;
+    }
+    // The ends of the range are valid.
+    for (seconds, nanos) in [(253_402_300_799, 999_999_999), (-62_135_596_800, 0)] {
+        let r = server
+            .client()
+            .await
+            .estimate(EstimateRequest {
+                capture_time: Some(Timestamp { seconds, nanos }),
+                ..normal()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(status_of(&r.estimates[0]), DetectionStatus::Ok);
+    }
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn a_far_future_frame_restarts_the_track_instead_of_freezing_it() {
+    let server = TestServer::start(config(write_model(false))).await;
+    // A receding target: the box shrinks frame by frame, 10 fps.
+    let frame = |i: u64, seconds: i64, nanos: i32| {
+        let side = 30.0 - i as f32;
+        let mut d = detection("d", 2.0, 2.0, side, side * 0.75);
+        d.track_id = "target".into();
+        EstimateRequest {
+            frame_id: i,
+            capture_time: Some(Timestamp { seconds, nanos }),
+            ..frame_request(vec![d])
+        }
+    };
+    let at = |i: u64| {
+        frame(
+            i,
+            1_700_000_000 + (i / 10) as i64,
+            (i % 10) as i32 * 100_000_000,
+        )
+    };
+    let mut reqs: Vec<EstimateRequest> = (0..10).map(at).collect();
+    // Year 9999, valid but absurd.
+    reqs.push(frame(10, 253_402_300_000, 0));
+    reqs.extend((11..16).map(at));
+    let got = stream(&server, reqs).await;
+    assert_eq!(got.len(), 16);
+    assert!(got.iter().all(|r| r.error.is_none()));
+    let est = |i: usize| &got[i].estimates[0];
+    // Frame 11, back on the real clock, restarts from its own measurement.
+    assert_eq!(est(11).filtered_range_m, Some(est(11).range_m));
+    assert_eq!(est(11).filtered_range_rate_mps, Some(0.0));
+    // And the filter runs again instead of sitting frozen in year 9999.
+    for i in 12..16 {
+        let e = est(i);
+        assert_ne!(
+            e.filtered_range_rate_mps,
+            Some(0.0),
+            "frame {i} is filtered"
+        );
+        assert_ne!(e.filtered_range_m, est(i - 1).filtered_range_m);
+    }
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
+
+// (8) Model answers are checked; absurd boxes are refused.
+
+/// A linear model whose answer, 100 − 1000·(w/W) + 100·aspect ft (aspect
+/// = (w/W) ÷ (h/H)), goes
+/// negative for wide boxes and far above its training range for flat ones.
+fn signed_model() -> std::path::PathBuf {
+    let contract = ModelContract {
+        training: Some(r#"{"dataset":"none","range_ft":{"min":15.0,"max":660.0}}"#.into()),
+        ..contract()
+    };
+    let weights = [0.0, 0.0, 0.0, -1000.0, 0.0, 0.0, 100.0];
+    let bytes = dronedar_core::onnx::tiny_range_model(&contract, &weights, 100.0, None).unwrap();
+    let p = temp_dir("signed").join("model.onnx");
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+#[tokio::test]
+async fn answers_that_are_no_range_are_never_ok() {
+    let server = TestServer::start(config(signed_model())).await;
+    let r = server
+        .client()
+        .await
+        .estimate(frame_request(vec![
+            // 100 − 62.5 + 75 = 112.5 ft: within 7.5 ..= 1320.
+            detection("fine", 0.0, 0.0, 4.0, 4.0),
+            // 100 − 937.5 + 75 < 0.
+            detection("negative", 0.0, 0.0, 60.0, 60.0),
+            // 100 − 500 + 2400 = 2000 ft > 660 × 2.
+            detection("too-far", 0.0, 0.0, 32.0, 1.0),
+            // The tester's box: 20×4800 on a 64×48 frame.
+            detection("tall", 0.0, 0.0, 20.0, 4800.0),
+            // Features that overflow f32 (item 11).
+            detection("overflow", 0.0, 0.0, 3.4e38, 3.4e38),
+        ]))
+        .await
+        .unwrap()
+        .into_inner();
+    let got: Vec<(&str, DetectionStatus)> = r
+        .estimates
+        .iter()
+        .map(|e| (e.detection_id.as_str(), status_of(e)))
+        .collect();
+    use DetectionStatus as S;
+    assert_eq!(
+        got,
+        [
+            ("fine", S::Ok),
+            ("negative", S::ImplausibleRange),
+            ("too-far", S::ImplausibleRange),
+            ("tall", S::InvalidBox),
+            ("overflow", S::InvalidBox),
+        ]
+    );
+    assert!(
+        (r.estimates[0].range_ft - 112.5).abs() < 0.01,
+        "{:?}",
+        r.estimates[0]
+    );
+    for e in &r.estimates[1..] {
+        assert_eq!((e.range_ft, e.range_m), (0.0, 0.0));
+        assert!(!e.status_message.is_empty());
+    }
+    assert!(
+        r.estimates[1]
+            .status_message
+            .contains("plausible 7.5..=1320"),
+        "{}",
+        r.estimates[1].status_message
+    );
+    assert!(
+        r.estimates[3]
+            .status_message
+            .contains("max_box_frame_ratio")
+    );
+    // The model's own normal answer, afterwards.
+    let r = server
+        .client()
+        .await
+        .estimate(frame_request(vec![detection("fine", 0.0, 0.0, 4.0, 4.0)]))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(status_of(&r.estimates[0]), DetectionStatus::Ok);
+    server.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn the_pinhole_model_answers_no_absurd_ranges() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/pinhole-hfov50.onnx");
+    let server = TestServer::start(config(path)).await;
+    let r = server
+        .client()
+        .await
+        .estimate(frame_request(vec![
+            detection("tiny", 1.0, 1.0, 1e-31, 4.0),
+            detection("huge", 0.0, 0.0, 1e38, 4.0),
+            detection("fine", 0.0, 0.0, 4.0, 4.0),
+        ]))
+        .await
+        .unwrap()
+        .into_inner();
+    let e = &r.estimates;
+    assert_eq!(
+        status_of(&e[0]),
+        DetectionStatus::ImplausibleRange,
+        "{}",
+        e[0].status_message
+    );
+    assert_eq!(status_of(&e[1]), DetectionStatus::InvalidBox);
+    assert_eq!(status_of(&e[2]), DetectionStatus::Ok);
+    server.stop().await.unwrap();
+}
+
+/// The issue's sweep on the shipped model: no OK answer is a non-positive
+/// or non-finite range. 40 × 40 (w, h) pairs, log-spaced over 0.01 ..= 5000
+/// px, plus the tester's 20×4800: 1,601 shapes, not the issue's 3,000, as
+/// 3,250 took 72–117 s in a debug build on the shared 2-core machine
+/// (the crop resampling in dronedar-core is unoptimised there).
+#[tokio::test]
+async fn shipped_model_sweep_has_no_impossible_ok_range() {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/dronedar-default.onnx");
+    let mut cfg = config(path);
+    cfg.limits.max_detections = 64;
+    cfg.batching.max_in_flight_crops = 512;
+    // onnxruntime's own thread count: the sweep is the model's work.
+    cfg.model.intra_threads = 0;
+    let server = TestServer::start(cfg).await;
+    const N: i32 = 40;
+    let sides: Vec<f32> = (0..N)
+        .map(|i| (0.01f64 * (5000.0f64 / 0.01).powf(f64::from(i) / f64::from(N - 1))) as f32)
+        .collect();
+    let mut shapes: Vec<(f32, f32)> = sides
+        .iter()
+        .flat_map(|&w| sides.iter().map(move |&h| (w, h)))
+        .collect();
+    shapes.push((20.0, 4800.0));
+    assert_eq!(shapes.len(), 1601);
+    let reqs: Vec<EstimateRequest> = shapes
+        .chunks(64)
+        .enumerate()
+        .map(|(i, c)| EstimateRequest {
+            frame_id: i as u64,
+            ..frame_request(
+                c.iter()
+                    .map(|&(w, h)| detection(&format!("{w}x{h}"), 0.0, 0.0, w, h))
+                    .collect(),
+            )
+        })
+        .collect();
+    let started = Instant::now();
+    let got = stream(&server, reqs).await;
+    let mut counts = std::collections::BTreeMap::<&str, usize>::new();
+    for r in &got {
+        assert!(r.error.is_none(), "{:?}", r.error);
+        for e in &r.estimates {
+            let s = status_of(e);
+            if s == DetectionStatus::Ok {
+                assert!(
+                    e.range_m.is_finite() && e.range_m > 0.0,
+                    "{} answered OK with {} m",
+                    e.detection_id,
+                    e.range_m
+                );
+            }
+            *counts.entry(s.as_str_name()).or_default() += 1;
+        }
+    }
+    assert_eq!(counts.values().sum::<usize>(), shapes.len());
+    println!(
+        "sweep of {} shapes in {:.1} s: {counts:?}",
+        shapes.len(),
+        started.elapsed().as_secs_f64()
+    );
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
+
+// (9) An oversized answer fails only its own request.
+
+#[tokio::test]
+async fn an_oversized_answer_fails_its_request_and_the_stream_goes_on() {
+    let long = |c: char, i: usize| format!("{i:03}{}", c.to_string().repeat(253));
+    // Boxes outside the frame: each answer carries a status message the
+    // request did not, so the answer outgrows the request.
+    // A 2×2 frame, so the request is mostly ids.
+    let small = |dets: Vec<proto::Detection>| EstimateRequest {
+        camera_id: "cam".into(),
+        image: Some(Image::Raw(RawImage {
+            width: 2,
+            height: 2,
+            format: PixelFormat::Gray8 as i32,
+            row_stride: 0,
+            data: vec![0; 4],
+        })),
+        detections: dets,
+        ..Default::default()
+    };
+    let big = small(
+        (0..16)
+            .map(|i| {
+                let mut d = detection(&long('d', i), 500.0, 500.0, 4.0, 4.0);
+                d.track_id = long('t', i);
+                d
+            })
+            .collect(),
+    );
+    let fine = || small(vec![detection("ok", 0.0, 0.0, 2.0, 2.0)]);
+    let mut cfg = config(write_model(false));
+    cfg.limits.max_message_bytes = prost::Message::encoded_len(&big) + 256;
+    let server = TestServer::start(cfg).await;
+    expect_code(
+        &server,
+        big.clone(),
+        Code::OutOfRange,
+        &["answer", "max_message_bytes"],
+    )
+    .await;
+    let got = stream(
+        &server,
+        vec![
+            EstimateRequest { frame_id: 1, ..big },
+            EstimateRequest {
+                frame_id: 2,
+                ..fine()
+            },
+        ],
+    )
+    .await;
+    assert_eq!(got.len(), 2);
+    let err = got[0].error.as_ref().expect("an error response");
+    assert_eq!(err.code, Code::OutOfRange as i32);
+    assert_eq!(got[0].frame_id, 1);
+    assert!(got[1].error.is_none());
+    assert_eq!(status_of(&got[1].estimates[0]), DetectionStatus::Ok);
+    let r = server
+        .client()
+        .await
+        .estimate(fine())
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(status_of(&r.estimates[0]), DetectionStatus::Ok);
+    server.stop().await.unwrap();
+}
+
+// (11) Statuses as the proto documents them.
+
+/// A small JPEG whose SOF declares `w`×`h` instead of its real size.
+fn jpeg_declaring(w: u16, h: u16) -> Vec<u8> {
+    let mut out = Vec::new();
+    jpeg_encoder::Encoder::new(&mut out, 80)
+        .encode(&[128; 16 * 16 * 3], 16, 16, jpeg_encoder::ColorType::Rgb)
+        .unwrap();
+    let sof = out
+        .windows(2)
+        .position(|m| m[0] == 0xFF && matches!(m[1], 0xC0 | 0xC2))
+        .expect("a SOF marker");
+    out[sof + 5..sof + 7].copy_from_slice(&h.to_be_bytes());
+    out[sof + 7..sof + 9].copy_from_slice(&w.to_be_bytes());
+    out
+}
+
+#[tokio::test]
+async fn oversize_image_headers_are_resource_exhausted() {
+    let server = TestServer::start(config(write_model(false))).await;
+    let mut png = png_frame(8, 8);
+    png[16..20].copy_from_slice(&0x7FFF_FFFFu32.to_be_bytes());
+    png[20..24].copy_from_slice(&0x7FFF_FFFFu32.to_be_bytes());
+    for bytes in [
+        jpeg_declaring(65_535, 8),
+        jpeg_declaring(65_535, 65_535),
+        png,
+    ] {
+        expect_code(
+            &server,
+            EstimateRequest {
+                camera_id: "c".into(),
+                image: Some(Image::Encoded(encoded(bytes))),
+                detections: vec![detection("d", 1.0, 1.0, 4.0, 4.0)],
+                ..Default::default()
+            },
+            Code::ResourceExhausted,
+            &["frame"],
+        )
+        .await;
+    }
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
+
+/// Sends `body` as the request message of Estimate, unparsed.
+#[derive(Debug, Clone, Default)]
+struct RawBytes;
+
+impl tonic::codec::Codec for RawBytes {
+    type Encode = Vec<u8>;
+    type Decode = EstimateResponse;
+    type Encoder = RawBytes;
+    type Decoder = tonic_prost::ProstDecoder<EstimateResponse>;
+    fn encoder(&mut self) -> Self::Encoder {
+        RawBytes
+    }
+    fn decoder(&mut self) -> Self::Decoder {
+        tonic_prost::ProstDecoder::default()
+    }
+}
+
+impl tonic::codec::Encoder for RawBytes {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn encode(
+        &mut self,
+        item: Vec<u8>,
+        buf: &mut tonic::codec::EncodeBuf<'_>,
+    ) -> Result<(), tonic::Status> {
+        use prost::bytes::BufMut;
+        buf.put_slice(&item);
+        Ok(())
+    }
+}
+
+#[tokio::test]
+async fn malformed_protobuf_is_invalid_argument() {
+    let server = TestServer::start(config(write_model(false))).await;
+    let mut grpc = tonic::client::Grpc::new(server.channel().await);
+    grpc.ready().await.unwrap();
+    // Field 1 (camera_id) as a length-delimited value that runs past the end.
+    let err = grpc
+        .unary(
+            tonic::Request::new(vec![0x0A, 0x7F, b'x']),
+            "/dronedar.v1.Ranging/Estimate".parse().unwrap(),
+            RawBytes,
+        )
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), Code::InvalidArgument, "{err:?}");
+    assert!(err.message().contains("protobuf"), "{err:?}");
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
+
+#[tokio::test]
+async fn a_jpeg_truncated_below_its_boxes_is_answered_and_above_them_refused() {
+    let server = TestServer::start(config(write_model(false))).await;
+    // No restart markers: the server reads the rows down to the lowest box.
+    let full = jpeg_with_restarts(64, 64, 0);
+    let mut cut = full.clone();
+    cut.truncate(full.len() * 6 / 10);
+    let req = |bytes: Vec<u8>, y: f32| EstimateRequest {
+        camera_id: "c".into(),
+        image: Some(Image::Encoded(encoded(bytes))),
+        detections: vec![detection("d", 2.0, y, 8.0, 8.0)],
+        ..Default::default()
+    };
+    let r = server
+        .client()
+        .await
+        .estimate(req(cut.clone(), 2.0))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(status_of(&r.estimates[0]), DetectionStatus::Ok);
+    expect_code(&server, req(cut, 54.0), Code::InvalidArgument, &["frame"]).await;
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
