@@ -655,6 +655,61 @@ async fn malformed_protobuf_is_invalid_argument() {
     server.stop().await.unwrap();
 }
 
+/// The grpc-status the server itself answers Estimate with under
+/// `grpc-timeout`, over bare HTTP/2: a tonic client would give up on its own
+/// timer first and report its local CANCELLED.
+async fn status_with_timeout(server: &TestServer, timeout: &str) -> String {
+    use tonic::codegen::http;
+    let tcp = tokio::net::TcpStream::connect(server.addr).await.unwrap();
+    let (client, conn) = h2::client::handshake(tcp).await.unwrap();
+    tokio::spawn(conn);
+    let mut client = client.ready().await.unwrap();
+    let req = http::Request::post(format!(
+        "http://{}/dronedar.v1.Ranging/Estimate",
+        server.addr
+    ))
+    .header("content-type", "application/grpc")
+    .header("te", "trailers")
+    .header("grpc-timeout", timeout)
+    .body(())
+    .unwrap();
+    let (resp, mut send) = client.send_request(req, false).unwrap();
+    let msg = prost::Message::encode_to_vec(&normal());
+    let mut frame = vec![0u8];
+    frame.extend((msg.len() as u32).to_be_bytes());
+    frame.extend(msg);
+    send.send_data(frame.into(), true).unwrap();
+    let resp = resp.await.unwrap();
+    if let Some(s) = resp.headers().get("grpc-status") {
+        return s.to_str().unwrap().to_owned();
+    }
+    let mut body = resp.into_body();
+    while let Some(d) = body.data().await {
+        d.unwrap();
+    }
+    let trailers = body.trailers().await.unwrap().expect("trailers");
+    trailers["grpc-status"].to_str().unwrap().to_owned()
+}
+
+#[tokio::test]
+async fn an_expired_grpc_timeout_is_deadline_exceeded() {
+    let server = TestServer::start(config(write_model(false))).await;
+    let deadline_exceeded = (Code::DeadlineExceeded as i32).to_string();
+    for timeout in ["1n", "1u", "1m", "5m"] {
+        for _ in 0..10 {
+            assert_eq!(
+                status_with_timeout(&server, timeout).await,
+                deadline_exceeded,
+                "{timeout}"
+            );
+        }
+    }
+    // A deadline the server can meet is answered.
+    assert_eq!(status_with_timeout(&server, "10S").await, "0");
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
+
 #[tokio::test]
 async fn a_jpeg_truncated_below_its_boxes_is_answered_and_above_them_refused() {
     let server = TestServer::start(config(write_model(false))).await;
