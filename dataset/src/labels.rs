@@ -5,6 +5,7 @@ use std::path::Path;
 
 use dronedar_core::geometry::{BoxPx, FrameSize};
 
+use crate::SkippedLine;
 use crate::error::{Error, Result};
 
 /// Normalised coordinates a little outside [0, 1] occur in hand labels of
@@ -105,7 +106,7 @@ impl YoloBox {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct LabelFile {
     pub boxes: Vec<YoloBox>,
-    pub malformed_lines: u64,
+    pub skipped: Vec<SkippedLine>,
 }
 
 /// Reads a label file. A malformed line is an error naming file and line,
@@ -124,7 +125,11 @@ pub fn parse_labels(text: &str, path: &Path, lenient: bool) -> Result<LabelFile>
         }
         match YoloBox::parse(line) {
             Ok(b) => out.boxes.push(b),
-            Err(_) if lenient => out.malformed_lines += 1,
+            Err(reason) if lenient => out.skipped.push(SkippedLine {
+                path: path.to_owned(),
+                line: i as u64 + 1,
+                reason,
+            }),
             Err(reason) => {
                 return Err(Error::Label {
                     path: path.to_owned(),
@@ -170,7 +175,15 @@ mod tests {
         let ok = parse_labels(text, p, true).unwrap();
         assert_eq!(ok.boxes.len(), 2);
         assert_eq!(ok.boxes[1].class, 1);
-        assert_eq!(ok.malformed_lines, 2);
+        assert_eq!(
+            ok.skipped.iter().map(|s| s.line).collect::<Vec<_>>(),
+            [4, 5]
+        );
+        assert!(
+            ok.skipped[0].reason.contains("cy \"abc\""),
+            "{:?}",
+            ok.skipped
+        );
         for bad in [
             "0 0.5 0.5 0.1",
             "x 0.5 0.5 0.1 0.1",

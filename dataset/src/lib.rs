@@ -176,6 +176,16 @@ impl DropCounts {
     }
 }
 
+/// A label or metadata line skipped under [`ReadOptions::lenient`], kept
+/// (not only counted) so that a report can say which file to fix.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct SkippedLine {
+    pub path: PathBuf,
+    /// 1-based; 0 where the CSV parser could not tell.
+    pub line: u64,
+    pub reason: String,
+}
+
 /// Everything read from one split.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SplitData {
@@ -184,6 +194,8 @@ pub struct SplitData {
     pub flights: usize,
     pub samples: Vec<Sample>,
     pub drops: DropCounts,
+    /// The lines behind the `malformed_*_line` drops, in file order.
+    pub skipped_lines: Vec<SkippedLine>,
 }
 
 /// A whole dataset root.

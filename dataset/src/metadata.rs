@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use crate::SkippedLine;
 use crate::error::{Error, Result};
 
 /// Column naming the image a row describes.
@@ -52,7 +53,7 @@ pub struct MetaRow {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct MetadataFile {
     pub rows: Vec<MetaRow>,
-    pub malformed_lines: u64,
+    pub skipped: Vec<SkippedLine>,
 }
 
 /// Reads a metadata CSV. A missing required column is always an error; a
@@ -96,7 +97,11 @@ pub fn parse_metadata(
             Err(e) => {
                 let line = e.position().map_or(0, |p| p.line());
                 if lenient {
-                    out.malformed_lines += 1;
+                    out.skipped.push(SkippedLine {
+                        path: path.to_owned(),
+                        line,
+                        reason: e.to_string(),
+                    });
                     continue;
                 }
                 return Err(csv_err(line, e.to_string()));
@@ -116,7 +121,11 @@ pub fn parse_metadata(
         };
         if let Some(reason) = problem {
             if lenient {
-                out.malformed_lines += 1;
+                out.skipped.push(SkippedLine {
+                    path: path.to_owned(),
+                    line,
+                    reason,
+                });
                 continue;
             }
             return Err(csv_err(line, reason));
@@ -160,7 +169,12 @@ mod tests {
         let err = read_metadata(&p, false).unwrap_err().to_string();
         assert!(err.contains("d_f_metadata.csv:4:"), "{err}");
         let m = read_metadata(&p, true).unwrap();
-        assert_eq!(m.malformed_lines, 2);
+        assert_eq!(m.skipped.iter().map(|s| s.line).collect::<Vec<_>>(), [4, 5]);
+        assert!(
+            m.skipped[1].reason.contains("empty `img_name`"),
+            "{:?}",
+            m.skipped
+        );
         assert_eq!(m.rows.len(), 2);
         assert_eq!(m.rows[0].img_name, "a.jpg");
         assert_eq!(m.rows[0].distance, Distance::Feet(100.5));

@@ -10,7 +10,9 @@ use rayon::prelude::*;
 use super::labels::read_labels;
 use super::layout::{self, is_image, stem};
 use super::metadata::{Distance, read_metadata};
-use super::{Dataset, DropCounts, DropReason, Provenance, ReadOptions, Sample, Split, SplitData};
+use super::{
+    Dataset, DropCounts, DropReason, Provenance, ReadOptions, Sample, SkippedLine, Split, SplitData,
+};
 use crate::error::{Error, Result};
 
 /// Image headers sit near the start of the file; reading a prefix keeps a
@@ -57,7 +59,7 @@ pub fn read_dataset(root: &Path, opts: &ReadOptions) -> Result<Dataset> {
             reason: "no train/, val/ or test/ directory".into(),
         });
     }
-    let per_flight: Vec<(Vec<Sample>, DropCounts)> = flights
+    let per_flight: Vec<FlightData> = flights
         .par_iter()
         .map(|f| read_flight(root, f, opts))
         .collect::<Result<_>>()?;
@@ -70,12 +72,14 @@ pub fn read_dataset(root: &Path, opts: &ReadOptions) -> Result<Dataset> {
                 flights: 0,
                 samples: Vec::new(),
                 drops: DropCounts::default(),
+                skipped_lines: Vec::new(),
             };
-            for (f, (samples, drops)) in flights.iter().zip(&per_flight) {
+            for (f, read) in flights.iter().zip(&per_flight) {
                 if f.split == split {
                     data.flights += 1;
-                    data.samples.extend_from_slice(samples);
-                    data.drops.merge(drops);
+                    data.samples.extend_from_slice(&read.samples);
+                    data.drops.merge(&read.drops);
+                    data.skipped_lines.extend_from_slice(&read.skipped_lines);
                 }
             }
             data
@@ -101,11 +105,15 @@ fn sorted_subdirs(dir: &Path) -> Result<Vec<String>> {
     Ok(out)
 }
 
-fn read_flight(
-    root: &Path,
-    f: &FlightRef,
-    opts: &ReadOptions,
-) -> Result<(Vec<Sample>, DropCounts)> {
+/// What one flight contributes to its split.
+#[derive(Default)]
+struct FlightData {
+    samples: Vec<Sample>,
+    drops: DropCounts,
+    skipped_lines: Vec<SkippedLine>,
+}
+
+fn read_flight(root: &Path, f: &FlightRef, opts: &ReadOptions) -> Result<FlightData> {
     let images_dir = f.dir.join("images");
     let mut images: BTreeMap<String, String> = BTreeMap::new();
     for entry in std::fs::read_dir(&images_dir).map_err(|e| Error::io(&images_dir, e))? {
@@ -116,15 +124,20 @@ fn read_flight(
             images.insert(stem(name).to_owned(), name.to_owned());
         }
     }
-    let mut drops = DropCounts::default();
-    let mut samples = Vec::new();
+    let mut out = FlightData::default();
+    let FlightData {
+        samples,
+        drops,
+        skipped_lines,
+    } = &mut out;
     let meta_path = layout::metadata_path(root, f.split, &f.date, &f.flight);
     if !meta_path.is_file() {
         drops.add(DropReason::NoMetadataRow, images.len() as u64);
-        return Ok((samples, drops));
+        return Ok(out);
     }
     let meta = read_metadata(&meta_path, opts.lenient)?;
-    drops.add(DropReason::MalformedCsvLine, meta.malformed_lines);
+    drops.add(DropReason::MalformedCsvLine, meta.skipped.len() as u64);
+    skipped_lines.extend(meta.skipped);
     let label_dir = layout::label_dir(&f.dir);
     let mut seen = std::collections::HashSet::new();
     for row in &meta.rows {
@@ -155,7 +168,8 @@ fn read_flight(
             continue;
         }
         let label = read_labels(&label_path, opts.lenient)?;
-        drops.add(DropReason::MalformedLabelLine, label.malformed_lines);
+        drops.add(DropReason::MalformedLabelLine, label.skipped.len() as u64);
+        skipped_lines.extend(label.skipped);
         let drones: Vec<_> = label
             .boxes
             .iter()
@@ -195,7 +209,7 @@ fn read_flight(
     }
     let unlisted = images.keys().filter(|s| !seen.contains(*s)).count();
     drops.add(DropReason::NoMetadataRow, unlisted as u64);
-    Ok((samples, drops))
+    Ok(out)
 }
 
 /// The frame size from the image header, or `None` for an unreadable file.

@@ -67,6 +67,14 @@ pub enum Error {
     /// A tensor operation failed (shape or dtype).
     #[error("tensor: {0}")]
     Tensor(String),
+
+    /// An ONNX model that onnxruntime refuses, or whose outputs are unusable.
+    #[error("{}: {reason}", path.display())]
+    Model { path: PathBuf, reason: String },
+
+    /// The onnxruntime library itself could not be loaded.
+    #[error("onnxruntime: {0}")]
+    Runtime(String),
 }
 
 /// Result with the trainer's error.

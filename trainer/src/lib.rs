@@ -16,6 +16,8 @@
 //! * [`train`]: the training loop, checkpoints, resume, benchmarks.
 //! * [`eval`]: evaluation tables, per-sample predictions, side-by-side
 //!   comparison with an error-by-range plot.
+//! * [`onnx_eval`]: exported ONNX models through onnxruntime on a dataset
+//!   root, the server's preprocessing, with box-jitter sensitivity.
 //! * [`ablate`]: the backbone × loss × size × gate grid in one table.
 //! * [`export`]: the eval graph as ONNX through `dronedar-core`'s writer.
 //!
@@ -32,6 +34,7 @@ mod error;
 pub mod eval;
 pub mod export;
 pub mod model;
+pub mod onnx_eval;
 pub mod pinhole;
 pub mod prepare;
 pub mod synth;

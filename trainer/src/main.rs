@@ -38,6 +38,9 @@ enum Command {
     /// Evaluate runs and the pinhole baseline side by side on one split:
     /// table, CSV, error-by-range plot.
     Compare(cli::compare::CompareArgs),
+    /// Evaluate exported ONNX models through onnxruntime on a dataset root,
+    /// with the pinhole row and optional box-jitter levels.
+    Eval(cli::eval::EvalArgs),
     /// Train and test every cell of a backbone × loss × size × gate grid
     /// and write one combined table (resumable: finished cells are reused).
     Ablate(cli::ablate::AblateArgs),
@@ -52,6 +55,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train(a) => cli::train::run(&a),
         Command::Export(a) => cli::export::run(&a),
         Command::Compare(a) => cli::compare::run(&a),
+        Command::Eval(a) => cli::eval::run(&a),
         Command::Ablate(a) => cli::ablate::run(&a),
     }
 }

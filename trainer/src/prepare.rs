@@ -43,7 +43,7 @@ pub fn cache_file_name(size: u32) -> String {
 
 /// Runs of consecutive samples from the same image (the reader emits a
 /// frame's drones together), so each frame is decoded once.
-fn frames_of(samples: &[&Sample]) -> Vec<std::ops::Range<usize>> {
+pub(crate) fn frames_of(samples: &[&Sample]) -> Vec<std::ops::Range<usize>> {
     let mut out: Vec<std::ops::Range<usize>> = Vec::new();
     for (i, s) in samples.iter().enumerate() {
         match out.last_mut() {
@@ -89,7 +89,7 @@ pub fn prepare(
     let mut features = vec![0f32; samples.len() * dim];
     let mut boxes = Vec::with_capacity(samples.len() * BOX_VALUES);
     for (s, slot) in samples.iter().zip(features.chunks_exact_mut(dim.max(1))) {
-        let ctx = context(s);
+        let ctx = context(s, None);
         feature_set
             .compute_into(&s.bbox, &ctx, slot)
             .map_err(|e| Error::core(&s.image, e))?;
@@ -142,7 +142,7 @@ pub fn prepare(
             let view = img.view();
             for i in range.clone() {
                 let s = samples[i];
-                let ctx = context(s);
+                let ctx = context(s, None);
                 for (path, layout, file) in &outputs {
                     buf.resize(layout.crop_len(), 0);
                     pre.crop_u8(layout.input_size, &view, &s.bbox, &ctx, buf)
@@ -169,11 +169,12 @@ pub fn prepare(
 }
 
 /// What features may use of a sample's frame: its size and, where the
-/// metadata gives a focal length, a centred pinhole lens.
-fn context(s: &Sample) -> BoxContext {
+/// metadata (or else `fallback_focal_px`) gives a focal length, a centred
+/// pinhole lens.
+pub(crate) fn context(s: &Sample, fallback_focal_px: Option<f64>) -> BoxContext {
     BoxContext {
         frame: s.frame,
-        intrinsics: s.focal_px.map(|f| Intrinsics {
+        intrinsics: s.focal_px.or(fallback_focal_px).map(|f| Intrinsics {
             fx: f,
             fy: f,
             cx: f64::from(s.frame.width) / 2.0,

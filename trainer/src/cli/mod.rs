@@ -12,6 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 pub(crate) mod ablate;
 pub(crate) mod compare;
 pub(crate) mod data;
+pub(crate) mod eval;
 pub(crate) mod export;
 pub(crate) mod pinhole;
 pub(crate) mod prepare;

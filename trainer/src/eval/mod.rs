@@ -6,6 +6,7 @@
 
 mod plot;
 
+use std::collections::HashSet;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -18,7 +19,7 @@ use crate::model::{RangeModel, device};
 use crate::train::data::SampleSource;
 use crate::train::predict::{predict_all, targets};
 
-pub use plot::{find_font, plot_error_by_range};
+pub use plot::{NoisePoint, find_font, plot_box_noise, plot_error_by_range};
 
 /// One model's predictions on a split, in sample order.
 #[derive(Debug, Clone, PartialEq)]
@@ -123,11 +124,58 @@ pub struct Report {
     pub files: Vec<PathBuf>,
 }
 
+/// The regime rows, calibration rows and the Markdown of a comparison.
+struct Tables {
+    rows: Vec<(String, Vec<RegimeMetrics>)>,
+    calibration: Vec<(String, Vec<CalibrationMetrics>)>,
+    /// Title and regime table.
+    results: String,
+    /// Title and calibration table, when any model predicts its uncertainty.
+    calibration_md: Option<String>,
+}
+
+fn tables(title: &str, models: &[Predictions]) -> Result<Tables> {
+    if models.is_empty() {
+        return Err(Error::Argument("nothing to compare".into()));
+    }
+    let rows = models
+        .iter()
+        .map(|m| Ok((m.label.clone(), m.regimes()?)))
+        .collect::<Result<Vec<_>>>()?;
+    let mut cal = Vec::new();
+    for m in models {
+        cal.extend(m.calibration()?);
+    }
+    let calibration_md = (!cal.is_empty()).then(|| {
+        format!(
+            "{title}: calibration of the predicted σ (a calibrated Gaussian puts 68.3 % \
+             within ±1σ and 95.4 % within ±2σ)\n\n{}",
+            calibration::markdown(&cal)
+        )
+    });
+    Ok(Tables {
+        results: format!("{title}\n\n{}", metrics::markdown(&rows)),
+        rows,
+        calibration: cal,
+        calibration_md,
+    })
+}
+
+/// What [`write_report`] prints, without writing anything: the title and
+/// regime table, then the calibration table for uncertainty models.
+pub fn report_markdown(title: &str, models: &[Predictions]) -> Result<String> {
+    let t = tables(title, models)?;
+    Ok(match t.calibration_md {
+        Some(cal) => format!("{}\n{cal}", t.results),
+        None => t.results,
+    })
+}
+
 /// Writes the comparison of `models` into `out_dir`: `results.md` (title +
 /// regime table), `results.csv`, `error-by-range.csv`,
-/// `error-by-range.png` (drawn with `font`), `predictions-<label>.csv` and,
-/// when any model predicts its uncertainty, `calibration.md` and
-/// `calibration.csv`.
+/// `error-by-range.png` (drawn with `font`), `predictions-<label>.csv`
+/// (numbered where two labels make the same file name) and, when any model
+/// predicts its uncertainty, `calibration.md` and `calibration.csv`.
 pub fn write_report(
     title: &str,
     models: &[Predictions],
@@ -135,32 +183,23 @@ pub fn write_report(
     font: &Path,
     out_dir: &Path,
 ) -> Result<Report> {
-    if models.is_empty() {
-        return Err(Error::Argument("nothing to compare".into()));
-    }
-    let mut rows = Vec::with_capacity(models.len());
-    let mut bins = Vec::with_capacity(models.len());
-    for m in models {
-        rows.push((m.label.clone(), m.regimes()?));
-        bins.push((m.label.clone(), m.bins(bin_ft)?));
-    }
-    let mut markdown = format!("{title}\n\n{}", metrics::markdown(&rows));
+    let t = tables(title, models)?;
+    let bins = models
+        .iter()
+        .map(|m| Ok((m.label.clone(), m.bins(bin_ft)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let mut markdown = t.results.clone();
     let mut files = vec![
-        write(out_dir, "results.md", &markdown)?,
-        write(out_dir, "results.csv", &metrics::csv(&rows))?,
+        write(out_dir, "results.md", &t.results)?,
+        write(out_dir, "results.csv", &metrics::csv(&t.rows))?,
     ];
-    let mut cal = Vec::new();
-    for m in models {
-        cal.extend(m.calibration()?);
-    }
-    if !cal.is_empty() {
-        let table = format!(
-            "{title}: calibration of the predicted σ (a calibrated Gaussian puts 68.3 % \
-             within ±1σ and 95.4 % within ±2σ)\n\n{}",
-            calibration::markdown(&cal)
-        );
-        files.push(write(out_dir, "calibration.md", &table)?);
-        files.push(write(out_dir, "calibration.csv", &calibration::csv(&cal))?);
+    if let Some(table) = &t.calibration_md {
+        files.push(write(out_dir, "calibration.md", table)?);
+        files.push(write(
+            out_dir,
+            "calibration.csv",
+            &calibration::csv(&t.calibration),
+        )?);
         markdown = format!("{markdown}\n{table}");
     }
     let mut s = String::from("model,lo_ft,hi_ft,count,mae_ft,rmse_ft\n");
@@ -177,9 +216,18 @@ pub fn write_report(
     let png = out_dir.join("error-by-range.png");
     plot_error_by_range(title, &bins, font, &png)?;
     files.push(png);
+    let mut used = HashSet::new();
     for m in models {
-        let name = format!("predictions-{}.csv", file_safe(&m.label));
-        files.push(write(out_dir, &name, &m.csv())?);
+        let base = file_safe(&m.label);
+        let mut name = base.clone();
+        for k in 2.. {
+            if used.insert(name.clone()) {
+                break;
+            }
+            name = format!("{base}-{k}");
+        }
+        let file = format!("predictions-{name}.csv");
+        files.push(write(out_dir, &file, &m.csv())?);
     }
     Ok(Report { markdown, files })
 }
@@ -266,5 +314,17 @@ mod tests {
             "{preds}"
         );
         assert!(write_report("# t", &[], 100.0, &font, dir.path()).is_err());
+        // Two labels with one file name get two files.
+        let twins = [models[0].clone(), models[0].clone()];
+        let r = write_report("# t", &twins, 100.0, &font, dir.path()).unwrap();
+        assert!(
+            r.files
+                .contains(&dir.path().join("predictions-pinhole.csv"))
+        );
+        assert!(
+            r.files
+                .contains(&dir.path().join("predictions-pinhole-2.csv"))
+        );
+        assert_eq!(report_markdown("# t", &twins).unwrap(), r.markdown);
     }
 }

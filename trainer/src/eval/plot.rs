@@ -73,6 +73,14 @@ const COLOURS: [RGBColor; 10] = [
     RGBColor(188, 189, 34),
 ];
 
+/// One chart of a figure: its caption, axis titles and one line per model.
+struct Panel {
+    caption: String,
+    x_desc: &'static str,
+    y_desc: String,
+    series: Vec<(String, Vec<(f64, f64)>)>,
+}
+
 /// Draws MAE (left) and RMSE (right) against the bin centre for every
 /// model and writes the PNG to `out`.
 pub fn plot_error_by_range(
@@ -81,15 +89,81 @@ pub fn plot_error_by_range(
     font: &Path,
     out: &Path,
 ) -> Result<()> {
-    register(font)?;
-    let fail = |e: &dyn std::fmt::Display| Error::Encode {
-        path: out.to_owned(),
-        reason: e.to_string(),
+    let panel = |name: &str, pick: fn(&BinMetrics) -> f64| Panel {
+        caption: format!("{name} by true range"),
+        x_desc: "true range (ft), bin centre",
+        y_desc: format!("{name} (ft)"),
+        series: models
+            .iter()
+            .map(|(label, bins)| {
+                let points = bins
+                    .iter()
+                    .map(|b| (f64::from(b.lo_ft + b.hi_ft) / 2.0, pick(b)))
+                    .collect();
+                (label.clone(), points)
+            })
+            .collect(),
     };
     let x_max = models
         .iter()
         .flat_map(|(_, b)| b.iter().map(|b| b.hi_ft))
         .fold(1.0f32, f32::max);
+    let panels = [panel("MAE", |b| b.mae_ft), panel("RMSE", |b| b.rmse_ft)];
+    draw(title, &panels, f64::from(x_max), font, out)
+}
+
+/// One model at one box-jitter level, as [`plot_box_noise`] draws it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NoisePoint {
+    pub box_noise: f64,
+    pub full_mae_ft: f64,
+    /// `None` when no sample lies within 100 ft (a gap in the line).
+    pub mae_0_100_ft: Option<f64>,
+}
+
+/// MAE against box jitter, one line per model: over the full range (left)
+/// and within 100 ft (right).
+pub fn plot_box_noise(
+    title: &str,
+    models: &[(String, Vec<NoisePoint>)],
+    font: &Path,
+    out: &Path,
+) -> Result<()> {
+    let panel = |caption: &str, pick: fn(&NoisePoint) -> Option<f64>| Panel {
+        caption: caption.to_owned(),
+        x_desc: "box jitter (± fraction of box size per edge)",
+        y_desc: "MAE (ft)".into(),
+        series: models
+            .iter()
+            .map(|(label, levels)| {
+                let points = levels
+                    .iter()
+                    .filter_map(|l| pick(l).map(|y| (l.box_noise, y)))
+                    .collect();
+                (label.clone(), points)
+            })
+            .collect(),
+    };
+    let x_max = models
+        .iter()
+        .flat_map(|(_, l)| l.iter().map(|l| l.box_noise))
+        .fold(0.0f64, f64::max);
+    let panels = [
+        panel("MAE, full range", |l| Some(l.full_mae_ft)),
+        panel("MAE, 0-100 ft", |l| l.mae_0_100_ft),
+    ];
+    // A little room right of the last level so its markers are not cut.
+    draw(title, &panels, (x_max * 1.05).max(0.01), font, out)
+}
+
+/// Draws `panels` side by side under `title` (x from 0 to `x_max`, y from 0
+/// to a tenth above the largest value) and writes the PNG to `out`.
+fn draw(title: &str, panels: &[Panel], x_max: f64, font: &Path, out: &Path) -> Result<()> {
+    register(font)?;
+    let fail = |e: &dyn std::fmt::Display| Error::Encode {
+        path: out.to_owned(),
+        reason: e.to_string(),
+    };
     let mut buf = vec![0u8; (WIDTH * HEIGHT * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buf, (WIDTH, HEIGHT)).into_drawing_area();
@@ -98,40 +172,30 @@ pub fn plot_error_by_range(
         let root = root
             .titled(title, ("sans-serif", 22))
             .map_err(|e| fail(&e))?;
-        let (left, right) = root.split_horizontally(WIDTH / 2);
-        for (area, name, pick) in [
-            (
-                left,
-                "MAE",
-                (|b: &BinMetrics| b.mae_ft) as fn(&BinMetrics) -> f64,
-            ),
-            (right, "RMSE", |b: &BinMetrics| b.rmse_ft),
-        ] {
-            let y_max = models
+        let areas = root.split_evenly((1, panels.len().max(1)));
+        for (area, panel) in areas.iter().zip(panels) {
+            let y_max = panel
+                .series
                 .iter()
-                .flat_map(|(_, b)| b.iter().map(pick))
+                .flat_map(|(_, p)| p.iter().map(|p| p.1))
                 .fold(1.0f64, f64::max)
                 * 1.1;
-            let mut chart = ChartBuilder::on(&area)
+            let mut chart = ChartBuilder::on(area)
                 .margin(16)
-                .caption(format!("{name} by true range"), ("sans-serif", 18))
+                .caption(&panel.caption, ("sans-serif", 18))
                 .x_label_area_size(44)
                 .y_label_area_size(60)
-                .build_cartesian_2d(0f32..x_max, 0f64..y_max)
+                .build_cartesian_2d(0f64..x_max, 0f64..y_max)
                 .map_err(|e| fail(&e))?;
             chart
                 .configure_mesh()
-                .x_desc("true range (ft), bin centre")
-                .y_desc(format!("{name} (ft)"))
+                .x_desc(panel.x_desc)
+                .y_desc(&panel.y_desc)
                 .label_style(("sans-serif", 14))
                 .draw()
                 .map_err(|e| fail(&e))?;
-            for (i, (label, bins)) in models.iter().enumerate() {
+            for (i, (label, points)) in panel.series.iter().enumerate() {
                 let colour = COLOURS[i % COLOURS.len()];
-                let points: Vec<(f32, f64)> = bins
-                    .iter()
-                    .map(|b| ((b.lo_ft + b.hi_ft) / 2.0, pick(b)))
-                    .collect();
                 chart
                     .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
                     .map_err(|e| fail(&e))?
