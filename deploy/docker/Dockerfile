@@ -3,24 +3,28 @@
 #   docker run -p 50051:50051 -p 9090:9090 dronedar:cpu
 # Override the model by mounting a file and setting DRONEDAR_MODEL__PATH, or
 # the whole config by mounting /etc/dronedar/server.toml.
+# `bash scripts/check-dockerfiles.sh` (CI) checks this file without a Docker
+# engine: COPY sources exist, every workspace member reaches the cargo steps.
 
-FROM rust:1.95-bookworm AS build
+FROM rust:1.95-bookworm AS chef
+# hadolint ignore=DL3008
 RUN apt-get update && apt-get install -y --no-install-recommends python3-pip && rm -rf /var/lib/apt/lists/*
+RUN cargo install cargo-chef --locked --version 0.1.78
 WORKDIR /src
-# Dependency layer: manifests and build scripts only, with stub sources, so
-# source edits do not rebuild the dependency graph.
-COPY Cargo.toml Cargo.lock build.rs ./
-COPY core/Cargo.toml core/build.rs core/
-COPY trainer/Cargo.toml trainer/
-COPY proto proto
-RUN mkdir -p src/bin core/src trainer/src examples \
- && echo 'fn main() {}' > src/main.rs && echo 'fn main() {}' > src/bin/dronedar-client.rs \
- && echo 'fn main() {}' > examples/pinhole_model.rs && touch src/lib.rs core/src/lib.rs \
- && echo 'fn main() {}' > trainer/src/main.rs && touch trainer/src/lib.rs \
- && cargo build --release --locked -p dronedar-server --bin dronedar-server || true
+
+# Dependency layer, cargo-chef: the recipe holds every workspace member's
+# manifest and targets (read from the whole context, so a member added to
+# Cargo.toml needs no edit here) and changes only when a manifest or
+# Cargo.lock does; source edits do not rebuild the dependency graph.
+FROM chef AS planner
 COPY . .
-RUN touch src/main.rs src/lib.rs core/src/lib.rs \
- && bash deploy/stage-rootfs.sh /rootfs --variant cpu
+RUN cargo chef prepare --recipe-path recipe.json
+
+FROM chef AS build
+COPY --from=planner /src/recipe.json recipe.json
+RUN cargo chef cook --release --locked -p dronedar-server --bin dronedar-server --recipe-path recipe.json
+COPY . .
+RUN bash deploy/stage-rootfs.sh /rootfs --variant cpu
 
 FROM debian:bookworm-slim
 RUN useradd --system --uid 10001 --no-create-home --shell /usr/sbin/nologin dronedar
