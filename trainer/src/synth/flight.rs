@@ -420,7 +420,11 @@ pub(super) fn write_flight(
         }
     };
     let (split, (date, flight)) = if shifted {
-        let split = if k % 2 == 0 { Split::Val } else { Split::Test };
+        let split = if k.is_multiple_of(2) {
+            Split::Val
+        } else {
+            Split::Test
+        };
         (split, shifted_flight_names(k))
     } else {
         (flight_split(k), flight_names(k))

@@ -203,16 +203,18 @@ pub const FAMILIES: [Family; 19] = [
     ),
 ];
 
+/// A camera family's frame sizes and HFOV range (degrees).
+pub type CameraFamily = (&'static [(u32, u32)], (f64, f64));
+
 /// Camera families: frame sizes and the HFOV range (degrees) each draws from.
 /// Together the training cameras span 20–90° and 720p–4K.
-pub const CAMERAS: [(&str, &[(u32, u32)], (f64, f64)); 4] = [
-    ("wide", &[(1280, 720), (1920, 1080)], (60.0, 90.0)),
-    ("standard", &[(1920, 1080), (2560, 1440)], (35.0, 60.0)),
-    ("tele", &[(2560, 1440), (3840, 2160)], (20.0, 35.0)),
+pub const CAMERAS: [(&str, CameraFamily); 4] = [
+    ("wide", (&[(1280, 720), (1920, 1080)], (60.0, 90.0))),
+    ("standard", (&[(1920, 1080), (2560, 1440)], (35.0, 60.0))),
+    ("tele", (&[(2560, 1440), (3840, 2160)], (20.0, 35.0))),
     (
         "machine-vision",
-        &[(1280, 960), (1440, 1080), (2048, 1536)],
-        (25.0, 75.0),
+        (&[(1280, 960), (1440, 1080), (2048, 1536)], (25.0, 75.0)),
     ),
 ];
 
@@ -339,11 +341,8 @@ impl FlightStyle {
     };
 
     /// Frame sizes and HFOV range of this flight's camera family.
-    pub fn camera_family(&self) -> Option<(&'static [(u32, u32)], (f64, f64))> {
-        CAMERAS
-            .iter()
-            .find(|c| c.0 == self.camera)
-            .map(|c| (c.1, c.2))
+    pub fn camera_family(&self) -> Option<CameraFamily> {
+        CAMERAS.iter().find(|c| c.0 == self.camera).map(|c| c.1)
     }
 }
 
