@@ -186,6 +186,16 @@ fn resnet18_loss_decreases_and_checkpoints_round_trip() {
         serde_json::from_str(read.training.as_deref().unwrap()).unwrap();
     assert_eq!(training["train_samples"], 64);
     assert_eq!(training["dataset"], "generated-64");
+    // The training range goes out for the server's plausibility check.
+    let truth: Vec<f64> = train
+        .samples
+        .iter()
+        .map(|s| f64::from(s.range_ft))
+        .collect();
+    let (lo, hi) = truth
+        .iter()
+        .fold((f64::INFINITY, 0f64), |(lo, hi), &t| (lo.min(t), hi.max(t)));
+    assert_eq!(read.training_range_ft(), Some((lo, hi)));
     assert_eq!(training["best_epoch"], best.epoch);
     assert!(
         training["config_hash"]

@@ -37,6 +37,15 @@ struct Training<'a> {
     config_hash: String,
     git_revision: String,
     config: &'a TrainConfig,
+    /// The contract's training range (`dronedar_core::contract::TRAINING_RANGE_FT`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    range_ft: Option<RangeFt>,
+}
+
+#[derive(Serialize)]
+struct RangeFt {
+    min: f64,
+    max: f64,
 }
 
 /// FNV-1a (64-bit) of the configuration's TOML: a stable short id of the
@@ -70,6 +79,10 @@ pub fn training_json(
         config_hash: config_hash(config)?,
         git_revision: crate::train::config::git_revision(),
         config,
+        range_ft: run
+            .train_range_ft
+            .filter(|(lo, hi)| *lo > 0.0 && lo <= hi)
+            .map(|(min, max)| RangeFt { min, max }),
     };
     serde_json::to_string(&t).map_err(|e| Error::Data(e.to_string()))
 }

@@ -62,6 +62,10 @@ pub struct RunSummary {
     /// The box feature set the model was trained on (metadata name).
     #[serde(default = "default_feature_set")]
     pub box_features: String,
+    /// Smallest and largest finite training range (ft): exported so the
+    /// server can refuse answers far outside what the model was fitted on.
+    #[serde(default)]
+    pub train_range_ft: Option<(f64, f64)>,
 }
 
 impl RunSummary {
@@ -392,9 +396,21 @@ fn fit(
         best_val_rmse: state.best_val_rmse,
         best_val_var_scale: state.best_val_var_scale,
         box_features: train.box_features().name().to_owned(),
+        train_range_ft: finite_span(&targets(train)?),
     };
     write_json(&run_dir.join("summary.json"), &summary)?;
     Ok(summary)
+}
+
+/// (min, max) of the finite values; `None` when there are none.
+fn finite_span(values: &[f32]) -> Option<(f64, f64)> {
+    values
+        .iter()
+        .filter(|v| v.is_finite())
+        .fold(None, |acc: Option<(f64, f64)>, &v| {
+            let v = f64::from(v);
+            Some(acc.map_or((v, v), |(lo, hi)| (lo.min(v), hi.max(v))))
+        })
 }
 
 /// The median of finite values; `None` when there are none.
@@ -429,7 +445,7 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::{gaussian_nll, median};
+    use super::{finite_span, gaussian_nll, median};
     use burn::tensor::{Tensor, TensorData};
 
     #[test]
@@ -450,6 +466,16 @@ mod tests {
         );
         let got = l.into_data().try_to_vec::<f32>().unwrap()[0];
         assert!(got.is_finite(), "{got}");
+    }
+
+    #[test]
+    fn training_span_skips_non_finite_values() {
+        assert_eq!(finite_span(&[]), None);
+        assert_eq!(finite_span(&[f32::NAN]), None);
+        assert_eq!(
+            finite_span(&[30.0, f32::INFINITY, 15.0, 660.0]),
+            Some((15.0, 660.0))
+        );
     }
 
     #[test]
