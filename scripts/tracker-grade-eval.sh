@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Reproduces the tracker-grade tables from nothing: the calibration table
 # (docs/uncertainty/), the cross-camera table (docs/cameras/) and the
-# filtered-vs-raw table (docs/tracking/). About 75 minutes on 2 cores, most
-# of it the four trainings (≈17 min each); finished steps are skipped when run again.
+# filtered-vs-raw table (docs/tracking/), and the four models on camera A's
+# test split beside the shifted split of held-out style families
+# (docs/shifted/tracker-grade-*). About 80 minutes on 2 cores, most of it the
+# four trainings (≈17 min each); finished steps are skipped when run again.
 #
 #   bash scripts/tracker-grade-eval.sh            # work files under /tmp
 #   WORK=/data/dd bash scripts/tracker-grade-eval.sh
@@ -34,6 +36,8 @@ synth() { # name, flags…
 synth dd_camA --seed 2026 --flights 40 --frames-per-flight 50 --hfov-deg 40,60
 synth dd_camA_jitter --seed 2026 --flights 40 --frames-per-flight 50 --hfov-deg 40,60 --box-noise 0.05
 synth dd_camB --seed 2027 --flights 40 --frames-per-flight 25 --hfov-deg 20,30 --sizes 1280x720,2560x1440
+# The shifted split of scripts/shifted-eval.sh (same command, same frames).
+synth dd_families --families --seed 2026 --flights 40 --frames-per-flight 20 --shifted-flights 30
 
 for cam in A B; do
     for fs in wh_area_aspect angular_size; do
@@ -51,11 +55,14 @@ for fs in angular_size wh_area_aspect; do
     done
 done
 
-# The two camera-aware models, as the server loads them.
-for m in A-angular_size-boxnorm A-angular_size; do
-    $T export --run "$W/runs/$m" --out "$W/models/$m.onnx" \
-        --name "dronedar-r18-96-${m#A-}-uncertainty" --version 0.2.0 \
-        --cache "$W/prep_A_angular_size/crops_$SIZE.ddc"
+# All four models, as the server loads them.
+for fs in angular_size wh_area_aspect; do
+    for norm in "" -boxnorm; do
+        m=A-$fs$norm
+        [ -f "$W/models/$m.onnx" ] || $T export --run "$W/runs/$m" --out "$W/models/$m.onnx" \
+            --name "dronedar-r18-96-${m#A-}-uncertainty" --version 0.2.0 \
+            --cache "$W/prep_A_$fs/crops_$SIZE.ddc"
+    done
 done
 
 runs() { # camera…: one --run per model and camera
@@ -84,3 +91,20 @@ target/release/examples/tracking_eval --model "$W/models/A-angular_size-boxnorm.
 target/release/examples/tracking_eval --model "$W/models/A-angular_size.onnx" \
     --data "$W/dd_camA" --data "$W/dd_camA_jitter" --split test \
     --out docs/tracking/filtered-vs-raw-paper-head.md
+
+# In-distribution (camera A's test flights) beside shifted (held-out
+# airframes, backgrounds, lighting, sensors and cameras), through onnxruntime
+# with the server's preprocessing; the pinhole row uses each frame's true
+# focal length and camera A's mean training span.
+SPAN_A=$(python3 -c 'import csv,glob,sys
+v=[float(r["span_m"]) for f in glob.glob(sys.argv[1]+"/metadata/train/*.csv")
+   for r in csv.DictReader(open(f)) if r["distance_3d_ft"]!="nan"]
+print(f"{sum(v)/len(v):.4f}")' "$W/dd_camA")
+MODELS=()
+for m in A-wh_area_aspect A-angular_size A-wh_area_aspect-boxnorm A-angular_size-boxnorm; do
+    MODELS+=(--model "$W/models/$m.onnx")
+done
+$T eval "${MODELS[@]}" "$W/dd_camA" --split test --span-m "$SPAN_A" --quiet \
+    --out docs/shifted/tracker-grade-camA
+$T eval "${MODELS[@]}" "$W/dd_families/shifted" --split test --span-m "$SPAN_A" --quiet \
+    --out docs/shifted/tracker-grade-shifted
