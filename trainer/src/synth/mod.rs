@@ -16,11 +16,14 @@
 
 pub mod airframe;
 pub mod camera;
+pub mod drone;
 mod flight;
+mod landscape;
 pub mod raster;
 pub mod scene;
 pub mod sensor;
 pub mod style;
+mod writer;
 
 use std::path::Path;
 use std::time::Instant;
@@ -227,7 +230,7 @@ pub fn generate(
         .into_par_iter()
         .map(|(k, is_shifted)| {
             let root = if is_shifted { &shifted } else { out };
-            flight::write_flight(root, cfg, k, is_shifted, progress)
+            writer::write_flight(root, cfg, k, is_shifted, progress)
         })
         .collect::<Result<_>>()?;
     Ok(SynthReport {
