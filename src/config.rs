@@ -3,6 +3,7 @@
 //! double underscore between section and key), then command-line flags.
 //! [`Config::validate`] runs at start-up and names the bad key.
 
+use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -22,6 +23,9 @@ pub struct Config {
     pub log: LogConfig,
     pub tracking: crate::tracking::TrackingConfig,
     pub tls: Option<TlsConfig>,
+    /// Focal length per `camera_id` (`[cameras.<id>]`), for requests that
+    /// send no intrinsics; see [`crate::cameras`].
+    pub cameras: BTreeMap<String, crate::cameras::CameraConfig>,
 }
 
 /// Network endpoints.
@@ -349,7 +353,13 @@ impl Config {
         }
         tracing_subscriber::EnvFilter::try_new(&self.log.filter)
             .map_err(|e| bad("log.filter", e.to_string()))?;
+        self.camera_table()?;
         Ok(())
+    }
+
+    /// The checked camera table (what [`Config::validate`] checks).
+    pub fn camera_table(&self) -> Result<crate::cameras::CameraTable, ServerError> {
+        crate::cameras::CameraTable::new(&self.cameras, &self.limits)
     }
 
     pub fn max_queue_delay(&self) -> Duration {
@@ -415,6 +425,133 @@ mod tests {
         )];
         let e = Config::load_from(None, bad).unwrap_err().to_string();
         assert!(e.contains("max_batch_size"), "{e}");
+    }
+
+    fn write(tag: &str, toml: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("dronedar-cfg-{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("a.toml");
+        std::fs::write(&f, toml).unwrap();
+        f
+    }
+
+    #[test]
+    fn cameras_load_from_the_file_and_the_environment() {
+        let f = write(
+            "cameras",
+            "[cameras.north-mast]\nhfov_deg = 50.0\nwidth = 1920\nheight = 1080\n\
+             [cameras.\"Gate 2.east\"]\nfx = 800\nfy = 810.5\ncx = 320\ncy = 240\n\
+             [cameras.cam7]\nwidth = 1280\nheight = 720\n",
+        );
+        // Env keys: DRONEDAR_CAMERAS__<ID>__<KEY>; the config crate
+        // lowercases the whole name, and `-` survives.
+        let env = [
+            ("DRONEDAR_CAMERAS__CAM7__HFOV_DEG", "60"),
+            ("DRONEDAR_CAMERAS__DOCK_1__FX", "1200.5"),
+            ("DRONEDAR_CAMERAS__SOUTH-MAST__FX", "900"),
+            ("DRONEDAR_CAMERAS__NORTH-MAST__WIDTH", "3840"),
+            ("DRONEDAR_CAMERAS__NORTH-MAST__HEIGHT", "2160"),
+        ]
+        .map(|(k, v)| (k.to_owned(), v.to_owned()));
+        let c = Config::load_from(Some(&f), env).unwrap();
+        c.validate().unwrap();
+        let ids: Vec<&str> = c.cameras.keys().map(String::as_str).collect();
+        assert_eq!(
+            ids,
+            ["Gate 2.east", "cam7", "dock_1", "north-mast", "south-mast"]
+        );
+        let north = &c.cameras["north-mast"];
+        assert_eq!(north.hfov_deg, Some(50.0));
+        assert_eq!((north.width, north.height), (Some(3840), Some(2160)));
+        let gate = &c.cameras["Gate 2.east"];
+        assert_eq!(
+            (gate.fx, gate.fy, gate.cx),
+            (Some(800.0), Some(810.5), Some(320.0))
+        );
+        // The file's size and the environment's field of view merge.
+        let cam7 = &c.cameras["cam7"];
+        assert_eq!((cam7.hfov_deg, cam7.width), (Some(60.0), Some(1280)));
+        assert_eq!(c.cameras["dock_1"].fx, Some(1200.5));
+        let t = c.camera_table().unwrap();
+        let k = t
+            .get("cam7")
+            .unwrap()
+            .intrinsics(
+                "cam7",
+                dronedar_core::geometry::FrameSize::new(1280, 720).unwrap(),
+            )
+            .unwrap();
+        assert!((k.fx - 640.0 * 3f64.sqrt()).abs() < 1e-9, "{}", k.fx);
+
+        // An upper-case id in the environment becomes lower case: it is a
+        // new camera, not the file's `Gate`.
+        let f = write("cameras-case", "[cameras.Gate]\nfx = 800\n");
+        let env =
+            [("DRONEDAR_CAMERAS__GATE__FX", "900")].map(|(k, v)| (k.to_owned(), v.to_owned()));
+        let c = Config::load_from(Some(&f), env).unwrap();
+        assert_eq!(c.cameras["Gate"].fx, Some(800.0));
+        assert_eq!(c.cameras["gate"].fx, Some(900.0));
+    }
+
+    #[test]
+    fn bad_camera_entries_fail_loading_or_validation_naming_the_key() {
+        let validate = |toml: &str, env: &[(&str, &str)]| {
+            let f = write("cameras-bad", toml);
+            let env: Vec<(String, String)> = env
+                .iter()
+                .map(|(k, v)| ((*k).to_owned(), (*v).to_owned()))
+                .collect();
+            Config::load_from(Some(&f), env)
+                .and_then(|c| c.validate())
+                .unwrap_err()
+                .to_string()
+        };
+        /// TOML file, environment, what the error must say.
+        type Case<'a> = (&'a str, &'a [(&'a str, &'a str)], &'a str);
+        let cases: [Case; 8] = [
+            (
+                "[cameras.north-mast]\nhfov_deg = 190\nwidth = 1920\nheight = 1080\n",
+                &[],
+                "cameras.north-mast.hfov_deg: must be in (0, 180)",
+            ),
+            (
+                "[cameras.north-mast]\nhfov_deg = 50\nfx = 800\nwidth = 1920\nheight = 1080\n",
+                &[],
+                "cameras.north-mast.hfov_deg: given together with fx",
+            ),
+            (
+                "[cameras.north-mast]\nhfov_deg = 50\n",
+                &[],
+                "cameras.north-mast.hfov_deg: needs width and height",
+            ),
+            (
+                "[cameras.north-mast]\nfx = nan\n",
+                &[],
+                "cameras.north-mast.fx: must be finite",
+            ),
+            (
+                "",
+                &[("DRONEDAR_CAMERAS__CAM7__FX", "inf")],
+                "cameras.cam7.fx: must be finite",
+            ),
+            (
+                "",
+                &[("DRONEDAR_CAMERAS__CAM7__HFOV_DEG", "NaN")],
+                "cameras.cam7.hfov_deg: must be in (0, 180)",
+            ),
+            // Typos and wrong types are the config crate's errors, naming
+            // the field.
+            ("[cameras.north-mast]\nhfov = 50\n", &[], "hfov"),
+            (
+                "[cameras.north-mast]\nfx = 800\nwidth = -4\nheight = 3\n",
+                &[],
+                "width",
+            ),
+        ];
+        for (toml, env, want) in cases {
+            let e = validate(toml, env);
+            assert!(e.contains(want), "{e:?} should contain {want:?}");
+        }
     }
 
     #[test]

@@ -4,7 +4,8 @@
 //! Every stage of the request path is one module, and data flows one way:
 //!
 //! 1. [`service`]: the gRPC handler, which runs the stages below in order.
-//! 2. [`validate`]: limits, frame layout and boxes checked; typed errors.
+//! 2. [`validate`]: limits, frame layout and boxes checked, the focal
+//!    length resolved (request, else the [`cameras`] table); typed errors.
 //! 3. [`decode`]: JPEG/PNG frames and crops to pixels (blocking pool).
 //! 4. [`preprocess`]: crops and box features through `dronedar-core`.
 //! 5. [`queue`]: admission (semaphore) and a oneshot per crop.
@@ -13,7 +14,8 @@
 //! 8. [`response`]: results back in request order, with timings.
 //! 9. [`tracking`]: on streams, per-track Kalman filtering of the ranges.
 //!
-//! Around them: [`config`] (typed, validated), [`model`] (loading and
+//! Around them: [`config`] (typed, validated), [`cameras`] (the per-camera
+//! focal lengths, checked once at start-up), [`model`] (loading and
 //! contract check), [`server`] (`run(config, listeners, shutdown)`),
 //! [`metrics`] (Prometheus), [`error`] (one enum, mapped to gRPC statuses in
 //! one place), [`proto`] (the generated `dronedar.v1` API) and [`codec`]
@@ -24,6 +26,7 @@
 
 pub mod backend;
 pub mod batcher;
+pub mod cameras;
 pub mod codec;
 pub mod config;
 pub mod decode;
