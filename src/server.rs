@@ -19,6 +19,7 @@ use tonic_health::ServingStatus;
 use tonic_health::server::HealthReporter;
 
 use crate::batcher::{self, Drops, Policy};
+use crate::cameras::CameraTable;
 use crate::config::Config;
 use crate::error::ServerError;
 use crate::model::{self, CheckedModel};
@@ -90,7 +91,12 @@ fn tls(config: &Config) -> Result<Option<ServerTlsConfig>, ServerError> {
     Ok(Some(tls))
 }
 
-fn model_info(m: &CheckedModel, provider: &str, max_batch_size: usize) -> proto::ModelInfo {
+fn model_info(
+    m: &CheckedModel,
+    provider: &str,
+    max_batch_size: usize,
+    cameras: &CameraTable,
+) -> proto::ModelInfo {
     let c = &m.contract;
     proto::ModelInfo {
         name: c.name.clone(),
@@ -104,6 +110,8 @@ fn model_info(m: &CheckedModel, provider: &str, max_batch_size: usize) -> proto:
         execution_provider: provider.into(),
         max_batch_size: max_batch_size as u32,
         training_summary: c.training.clone().unwrap_or_default(),
+        needs_focal_length: c.box_features.needs_intrinsics(),
+        camera_ids: cameras.ids(),
     }
 }
 
@@ -135,7 +143,12 @@ async fn start_engine(
         Arc::new(Drops::default()),
     ));
     let workers = crate::worker::spawn(loaded.backends, batch_rx)?;
-    let info = model_info(&checked, loaded.provider, config.batching.max_batch_size);
+    let info = model_info(
+        &checked,
+        loaded.provider,
+        config.batching.max_batch_size,
+        &config.camera_table()?,
+    );
     tracing::info!(
         model = %checked.path.display(),
         name = %info.name,
@@ -168,7 +181,21 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
     config.validate()?;
+    let cameras = config.camera_table()?;
     let checked = model::check(&config.model.path)?;
+    if !cameras.is_empty() {
+        let needs = checked.contract.box_features.needs_intrinsics();
+        tracing::info!(
+            cameras = cameras.len(),
+            used = needs,
+            "camera table loaded{}",
+            if needs {
+                ""
+            } else {
+                " (unused: the model's box features need no focal length)"
+            }
+        );
+    }
     let tls = tls(&config)?;
     let prometheus = crate::metrics::handle()?;
 
@@ -189,6 +216,7 @@ pub async fn run(
     let shared = Arc::new(Shared {
         engine: OnceLock::new(),
         limits: config.limits.clone(),
+        cameras,
         stream_depth: config.server.stream_pipeline_depth,
         tracking: config.tracking.clone(),
         track_budget: Arc::new(crate::tracking::TrackBudget::new(

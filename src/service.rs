@@ -38,6 +38,8 @@ pub struct Engine {
 pub struct Shared {
     pub engine: OnceLock<Engine>,
     pub limits: Limits,
+    /// Focal lengths per camera for requests without intrinsics.
+    pub cameras: crate::cameras::CameraTable,
     pub stream_depth: usize,
     pub tracking: crate::tracking::TrackingConfig,
     /// Track state of every stream together (`tracking.max_total_track_bytes`).
@@ -92,7 +94,7 @@ impl Shared {
     ) -> Result<proto::EstimateResponse, ServerError> {
         let started = std::time::Instant::now();
         let engine = self.engine()?;
-        let valid = validate::request(req, &self.limits, &engine.spec)?;
+        let valid = validate::request(req, &self.limits, &self.cameras, &engine.spec)?;
         let admission = engine.queue.admit(valid.crops_needed())?;
         let (spec, max_pixels) = (engine.spec, self.limits.max_pixels);
         let prepared = tokio::task::spawn_blocking(move || {

@@ -1,6 +1,7 @@
 //! Stage 1: validation. Turns a decoded protobuf request into typed, checked
 //! inputs before any expensive work: limits first (nothing is allocated for
-//! an oversize declaration), then the frame's layout, then each box. Errors
+//! an oversize declaration), then the frame's layout and the focal length
+//! (the request's intrinsics, else the camera table), then each box. Errors
 //! that spoil the whole request are returned; problems with one detection
 //! become that detection's status.
 
@@ -9,6 +10,7 @@ use dronedar_core::frame::{FrameView, PixelFormat};
 use dronedar_core::geometry::{BoxPx, FrameSize, Intrinsics};
 use dronedar_core::sample::InputSpec;
 
+use crate::cameras::{CameraTable, toml_key};
 use crate::config::Limits;
 use crate::error::ServerError;
 use crate::proto;
@@ -227,6 +229,36 @@ fn intrinsics(i: Option<proto::CameraIntrinsics>) -> Result<Option<Intrinsics>, 
     }))
 }
 
+/// Where the focal length comes from: (1) the request's intrinsics; else,
+/// for a model whose box features need one, (2) the camera table's entry for
+/// `camera_id`, scaled to the frame; else (3) INVALID_ARGUMENT naming the
+/// camera and the config key that would fix it. The table is not consulted
+/// for models that need no intrinsics.
+fn resolve_intrinsics(
+    given: Option<proto::CameraIntrinsics>,
+    camera_id: &str,
+    frame: FrameSize,
+    cameras: &CameraTable,
+    spec: &InputSpec,
+) -> Result<Option<Intrinsics>, ServerError> {
+    if let Some(k) = intrinsics(given)? {
+        return Ok(Some(k));
+    }
+    if !spec.box_features.needs_intrinsics() {
+        return Ok(None);
+    }
+    match cameras.get(camera_id) {
+        Some(cam) => cam.intrinsics(camera_id, frame).map(Some),
+        None => Err(invalid(format!(
+            "the model's box feature set {} needs a focal length: camera {camera_id:?} has no \
+             intrinsics in the request and no [cameras.{}] entry in the server config \
+             (fx/fy or hfov_deg)",
+            spec.box_features.name(),
+            toml_key(camera_id)
+        ))),
+    }
+}
+
 fn box_skip(bx: &BoxPx, ctx: &BoxContext, spec: &InputSpec, limits: &Limits) -> Option<Skip> {
     use dronedar_core::Error as E;
     let skip = |status, message: String| Some(Skip { status, message });
@@ -256,10 +288,12 @@ fn box_skip(bx: &BoxPx, ctx: &BoxContext, spec: &InputSpec, limits: &Limits) -> 
     skip(status.0, status.1.to_string())
 }
 
-/// Validates a request against the limits and the model's input spec.
+/// Validates a request against the limits, the camera table and the
+/// model's input spec.
 pub fn request(
     req: proto::EstimateRequest,
     limits: &Limits,
+    cameras: &CameraTable,
     spec: &InputSpec,
 ) -> Result<ValidRequest, ServerError> {
     if req.detections.len() > limits.max_detections {
@@ -311,13 +345,8 @@ pub fn request(
             req.frame_width, req.frame_height, frame_size.width, frame_size.height
         )));
     }
-    let intrinsics = intrinsics(req.intrinsics)?;
-    if spec.box_features.needs_intrinsics() && intrinsics.is_none() {
-        return Err(invalid(format!(
-            "the model's box feature set {} needs camera intrinsics",
-            spec.box_features.name()
-        )));
-    }
+    let intrinsics =
+        resolve_intrinsics(req.intrinsics, &meta.camera_id, frame_size, cameras, spec)?;
     let ctx = BoxContext {
         frame: frame_size,
         intrinsics,
@@ -388,4 +417,89 @@ pub fn request(
         ctx,
         detections,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use dronedar_core::features::BoxFeatureSet;
+
+    use super::*;
+    use crate::cameras::CameraConfig;
+
+    const ANGULAR: InputSpec = InputSpec {
+        size: 32,
+        box_features: BoxFeatureSet::AngularSize,
+    };
+    const PLAIN: InputSpec = InputSpec {
+        size: 32,
+        box_features: BoxFeatureSet::WhAreaAspect,
+    };
+
+    fn table() -> CameraTable {
+        let mut entries = BTreeMap::new();
+        entries.insert(
+            "north-mast".to_owned(),
+            CameraConfig {
+                hfov_deg: Some(90.0),
+                width: Some(640),
+                height: Some(480),
+                ..CameraConfig::default()
+            },
+        );
+        CameraTable::new(&entries, &Limits::default()).unwrap()
+    }
+
+    fn resolve(
+        given: Option<proto::CameraIntrinsics>,
+        camera_id: &str,
+        spec: &InputSpec,
+    ) -> Result<Option<Intrinsics>, ServerError> {
+        let frame = FrameSize::new(320, 240).unwrap();
+        resolve_intrinsics(given, camera_id, frame, &table(), spec)
+    }
+
+    #[test]
+    fn the_request_wins_then_the_table_then_a_named_refusal() {
+        let given = proto::CameraIntrinsics {
+            fx: 1234.0,
+            fy: 1234.0,
+            cx: 1.0,
+            cy: 2.0,
+        };
+        let k = resolve(Some(given), "north-mast", &ANGULAR)
+            .unwrap()
+            .unwrap();
+        assert_eq!(k.fx, 1234.0);
+        // 90° across 640 px is fx = 320; the 320×240 frame is half that.
+        let k = resolve(None, "north-mast", &ANGULAR).unwrap().unwrap();
+        assert!((k.fx - 160.0).abs() < 1e-9 && (k.fy - 160.0).abs() < 1e-9);
+        assert_eq!((k.cx, k.cy), (160.0, 120.0));
+
+        let e = resolve(None, "cam-7", &ANGULAR).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        assert_eq!(
+            e.to_string(),
+            "the model's box feature set angular_size needs a focal length: camera \"cam-7\" has \
+             no intrinsics in the request and no [cameras.cam-7] entry in the server config \
+             (fx/fy or hfov_deg)"
+        );
+        let e = resolve(None, "gate 2", &ANGULAR).unwrap_err().to_string();
+        assert!(e.contains("[cameras.\"gate 2\"]"), "{e}");
+        // Ids are matched exactly.
+        assert!(resolve(None, "North-Mast", &ANGULAR).is_err());
+    }
+
+    #[test]
+    fn models_without_intrinsics_never_consult_the_table() {
+        assert_eq!(resolve(None, "cam-7", &PLAIN).unwrap(), None);
+        assert_eq!(resolve(None, "north-mast", &PLAIN).unwrap(), None);
+        // Broken request intrinsics are refused for any model, as before.
+        let bad = proto::CameraIntrinsics {
+            fx: f64::NAN,
+            ..Default::default()
+        };
+        assert!(resolve(Some(bad), "north-mast", &PLAIN).is_err());
+    }
 }

@@ -5,6 +5,7 @@
 
 use dronedar_core::features::BoxFeatureSet;
 use dronedar_core::sample::InputSpec;
+use dronedar_server::cameras::CameraTable;
 use dronedar_server::config::Limits;
 use dronedar_server::proto::EstimateRequest;
 use dronedar_server::{decode, preprocess, validate};
@@ -26,7 +27,7 @@ pub fn limits() -> Limits {
 /// Runs one request through every pre-model stage.
 pub fn run(req: EstimateRequest) {
     let limits = limits();
-    let Ok(valid) = validate::request(req, &limits, &SPEC) else {
+    let Ok(valid) = validate::request(req, &limits, &CameraTable::default(), &SPEC) else {
         return;
     };
     let Ok(decoded) = decode::request(valid, limits.max_pixels) else {
