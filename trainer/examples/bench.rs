@@ -29,6 +29,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 gate: true,
                 uncertainty: false,
                 box_norm: false,
+                anchored: false,
             };
             let r = measure(spec, batch, 1, steps)?;
             println!(

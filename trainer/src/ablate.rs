@@ -58,6 +58,7 @@ impl Grid {
                         let loss_name = match loss {
                             Loss::Huber => "huber",
                             Loss::Mse => "mse",
+                            Loss::Log => "log",
                         };
                         let gate_name = if gate { "gate" } else { "nogate" };
                         cells.push(Cell {

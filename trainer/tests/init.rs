@@ -82,6 +82,7 @@ fn model(arch: Arch) -> RangeModel {
         gate: true,
         uncertainty: false,
         box_norm: false,
+        anchored: false,
     };
     RangeModel::new(spec, &device()).unwrap()
 }

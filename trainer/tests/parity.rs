@@ -66,6 +66,17 @@ fn trained_like(spec: ModelSpec, seed: u64) -> RangeModel {
         bn.running_mean = RunningState::new(uniform([c], -0.5, 0.5));
         bn.running_var = RunningState::new(uniform([c], 0.5, 2.0));
     }
+    if spec.anchored {
+        // A prior of 40 ft per unit box (67–4000 ft over the test boxes),
+        // width-weighted, and a correction with real say: fc2 back at its
+        // initial scale and a bound of ×e³.
+        m.head = m.head.with_prior(0.3, 40f64.ln(), &dev);
+        m.head.fc2.weight = Param::from_tensor(m.head.fc2.weight.val() * 30.0);
+        if let Some(a) = &mut m.head.anchor {
+            a.bound = RunningState::new(Tensor::from_data(TensorData::new(vec![3.0], [1]), &dev));
+        }
+        return m.valid();
+    }
     // Scale the output layer so that a calibration batch spreads over
     // 50 ft around 250 ft.
     let s = spec.input_size as usize;
@@ -226,6 +237,7 @@ fn spec(arch: Arch, gate: bool) -> ModelSpec {
         gate,
         uncertainty: false,
         box_norm: false,
+        anchored: false,
     }
 }
 
@@ -284,6 +296,49 @@ fn box_norm_matches_onnxruntime() {
 }
 
 #[test]
+fn anchored_head_matches_onnxruntime() {
+    // Prior (Gemm on the logged box), bounded correction and the relative
+    // log-variance plus 2·ln r, with box norm on the MLP's input.
+    let mut sp = spec(Arch::Resnet18, true);
+    sp.anchored = true;
+    sp.uncertainty = true;
+    sp.box_norm = true;
+    let p = parity(sp, 6, 8);
+    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
+    assert!(
+        p.max_log_var <= 1e-4,
+        "log_var difference {}",
+        p.max_log_var
+    );
+}
+
+#[test]
+fn anchored_correction_is_real_and_bounded() {
+    // The parity test above would pass on a graph that dropped the
+    // correction if the correction were negligible: show it is not, and
+    // that it never leaves exp(±bound).
+    let mut sp = spec(Arch::Resnet18, true);
+    sp.anchored = true;
+    let model = trained_like(sp, 9);
+    let bbox = uniform([16, 4], 0.01, 0.6);
+    let crop: Tensor<4> =
+        Tensor::random([16, 3, 64, 64], Distribution::Normal(0.0, 1.0), &device());
+    let range = model.forward(crop, bbox.clone());
+    let prior = model.head.anchor.as_ref().unwrap().prior(bbox).exp();
+    let ratio = (range / prior).into_data().try_to_vec::<f32>().unwrap();
+    let (lo, hi) = ratio
+        .iter()
+        .fold((f32::INFINITY, 0f32), |(l, h), &r| (l.min(r), h.max(r)));
+    println!("range / prior over 16 inputs: {lo:.3}–{hi:.3}");
+    assert!(hi / lo > 1.02, "the correction barely varies: {ratio:?}");
+    let b = 3f32.exp();
+    assert!(
+        lo >= 1.0 / b * 0.999 && hi <= b * 1.001,
+        "{lo}–{hi} outside ×e^±3"
+    );
+}
+
+#[test]
 fn dronedar_resnet18_without_gate_matches_onnxruntime() {
     let p = parity(spec(Arch::Resnet18, false), 4, 2);
     assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
@@ -330,6 +385,12 @@ fn onnx_checker_accepts_the_exports() {
         ModelSpec {
             uncertainty: true,
             ..spec(Arch::Ranger, false)
+        },
+        ModelSpec {
+            uncertainty: true,
+            anchored: true,
+            box_norm: true,
+            ..spec(Arch::Resnet18, true)
         },
     ]
     .into_iter()

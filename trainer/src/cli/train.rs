@@ -7,7 +7,7 @@ use dronedar_trainer::cache::CropCache;
 use dronedar_trainer::dataset::Split;
 use dronedar_trainer::metrics;
 use dronedar_trainer::model::Arch;
-use dronedar_trainer::train::{CacheSource, Loss, Subset, TrainConfig};
+use dronedar_trainer::train::{BoxJitter, CacheSource, Loss, Subset, TrainConfig};
 use dronedar_trainer::{Error, Result};
 
 #[derive(Args)]
@@ -33,7 +33,7 @@ pub(crate) struct TrainArgs {
     batch_size: Option<usize>,
     #[arg(long)]
     lr: Option<f64>,
-    /// huber or mse.
+    /// huber (δ in feet, the paper's), mse, or log (Huber on log range).
     #[arg(long)]
     loss: Option<String>,
     /// The paper's ungated ablation.
@@ -45,6 +45,17 @@ pub(crate) struct TrainArgs {
     /// Log-standardise the box features inside the model (not in the paper).
     #[arg(long)]
     box_norm: bool,
+    /// The anchored head: the MLP corrects a fitted pinhole prior within
+    /// ±--anchor-bound in log range (not in the paper).
+    #[arg(long)]
+    anchored: bool,
+    /// Bound of the anchored head's correction, in log units (default ln 3).
+    #[arg(long)]
+    anchor_bound: Option<f32>,
+    /// Detector-like box jitter in training, CENTER,SIZE: σ of the box
+    /// centre shift and of each edge's size change, as fractions of the box.
+    #[arg(long, value_parser = parse_jitter)]
+    box_jitter: Option<BoxJitter>,
     #[arg(long)]
     seed: Option<u64>,
     /// torchvision-named safetensors backbone weights.
@@ -60,10 +71,27 @@ pub(crate) fn parse_loss(l: &str) -> Result<Loss> {
     match l {
         "huber" => Ok(Loss::Huber),
         "mse" => Ok(Loss::Mse),
+        "log" => Ok(Loss::Log),
         other => Err(Error::Argument(format!(
-            "--loss {other:?}: expected huber or mse"
+            "--loss {other:?}: expected huber, mse or log"
         ))),
     }
+}
+
+fn parse_jitter(s: &str) -> std::result::Result<BoxJitter, String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    let [c, z] = parts[..] else {
+        return Err(format!("expected CENTER,SIZE (two fractions), got {s:?}"));
+    };
+    let num = |v: &str| {
+        v.trim()
+            .parse::<f32>()
+            .map_err(|e| format!("{v:?} is not a number: {e}"))
+    };
+    Ok(BoxJitter {
+        center_sigma: num(c)?,
+        size_sigma: num(z)?,
+    })
 }
 
 fn train_config(a: &TrainArgs, cache_size: u32) -> Result<TrainConfig> {
@@ -96,6 +124,15 @@ fn train_config(a: &TrainArgs, cache_size: u32) -> Result<TrainConfig> {
     }
     if a.box_norm {
         c.box_norm = true;
+    }
+    if a.anchored {
+        c.anchored = true;
+    }
+    if let Some(b) = a.anchor_bound {
+        c.anchor_bound = b;
+    }
+    if a.box_jitter.is_some() {
+        c.box_jitter = a.box_jitter;
     }
     if let Some(v) = a.epochs {
         c.epochs = v;

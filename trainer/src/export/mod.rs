@@ -19,7 +19,7 @@ use dronedar_core::onnx::{Dim, GraphBuilder, attr_int, to_bytes};
 
 use crate::error::{Error, Result};
 use crate::model::RangeModel;
-use crate::model::head::BoxNorm;
+use crate::model::head::{Anchor, BoxNorm};
 use emit::Emitter;
 pub use summary::{TestMetrics, export_run, training_json};
 
@@ -37,6 +37,11 @@ pub fn export_onnx(model: &RangeModel, contract: &ModelContract) -> Result<Vec<u
         )));
     }
     let f = contract.box_features.dim();
+    if spec.anchored && f < 2 {
+        return Err(Error::Config(
+            "an anchored head needs box width and height as its first two features".into(),
+        ));
+    }
     if f != spec.box_features {
         return Err(Error::Config(format!(
             "contract box feature set {} has {f} features, the model takes {}",
@@ -95,12 +100,62 @@ pub fn export_onnx(model: &RangeModel, contract: &ModelContract) -> Result<Vec<u
     );
     let h = e.linear(&joined, &head.fc1, "head.fc1")?;
     let h = e.unary("Relu", &h);
-    e.linear_to(&h, &head.fc2, "head.fc2", OUTPUT_RANGE)?;
-    if let Some(lv) = &head.log_var {
-        e.linear_to(&h, lv, "head.log_var", OUTPUT_LOG_VAR)?;
+    match &head.anchor {
+        None => {
+            e.linear_to(&h, &head.fc2, "head.fc2", OUTPUT_RANGE)?;
+            if let Some(lv) = &head.log_var {
+                e.linear_to(&h, lv, "head.log_var", OUTPUT_LOG_VAR)?;
+            }
+        }
+        Some(anchor) => {
+            let ln_r = anchored_log_range(&mut e, anchor, &h, &head.fc2, f)?;
+            e.g.node("Exp", &[&ln_r], &[OUTPUT_RANGE], vec![]);
+            if let Some(lv) = &head.log_var {
+                let rel = e.linear(&h, lv, "head.log_var")?;
+                let two = e.g.weight("head.anchor.two", &[1], &[2.0]);
+                let scaled = e.binary("Mul", &ln_r, &two);
+                e.g.node("Add", &[&rel, &scaled], &[OUTPUT_LOG_VAR], vec![]);
+            }
+        }
     }
     let model_proto = e.g.finish(PRODUCER, &contract.to_metadata());
     Ok(to_bytes(&model_proto))
+}
+
+/// The anchored head's `ln r` `[N, 1]`: the prior as one Gemm on the logged
+/// raw box (weights `−p`, `−(1−p)`, 0… and bias `ln S`) plus the bounded
+/// correction `b·tanh(fc2(h))`, so the server runs it like any other graph.
+fn anchored_log_range(
+    e: &mut Emitter,
+    anchor: &Anchor,
+    hidden: &str,
+    fc2: &burn::nn::Linear,
+    features: usize,
+) -> Result<String> {
+    let first = |t: burn::tensor::Tensor<1>| -> Result<f32> {
+        emit::values(t)?
+            .first()
+            .copied()
+            .ok_or_else(|| Error::Config("an empty anchor parameter".into()))
+    };
+    let p = first(burn::tensor::activation::sigmoid(anchor.mix_logit.val()))?;
+    let log_span = first(anchor.log_span.val())?;
+    let bound = first(anchor.bound.value())?;
+    let floor = e.g.weight("head.anchor.floor", &[1], &[BoxNorm::FLOOR]);
+    let clamped = e.binary("Max", INPUT_BBOX, &floor);
+    let logged = e.unary("Log", &clamped);
+    let mut w = vec![0.0; features];
+    w[0] = -p;
+    w[1] = -(1.0 - p);
+    let w = e.g.weight("head.anchor.mix", &[features as i64, 1], &w);
+    let s = e.g.weight("head.anchor.log_span", &[1], &[log_span]);
+    let prior = e.g.fresh("prior");
+    e.g.node("Gemm", &[&logged, &w, &s], &[&prior], vec![]);
+    let z = e.linear(hidden, fc2, "head.fc2")?;
+    let t = e.unary("Tanh", &z);
+    let b = e.g.weight("head.anchor.bound", &[1], &[bound]);
+    let c = e.binary("Mul", &t, &b);
+    Ok(e.binary("Add", &prior, &c))
 }
 
 /// [`export_onnx`] to a file, then re-reads it and checks it against the

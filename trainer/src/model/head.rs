@@ -2,10 +2,13 @@
 //! on the image features, concatenation with the box features, and a
 //! two-layer MLP to the range in feet, and optionally a second output from
 //! the same hidden layer: the log of the range variance (ft²).
+//!
+//! The *anchored* head (not in the paper, see [`Anchor`]) keeps that MLP but
+//! reads its output as a bounded log-space correction to a pinhole prior.
 
 use burn::module::{Module, Param, RunningState};
 use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
-use burn::tensor::activation::{relu, sigmoid};
+use burn::tensor::activation::{relu, sigmoid, tanh};
 use burn::tensor::{Device, Tensor, TensorData};
 
 /// Hidden width of the MLP (paper).
@@ -37,6 +40,91 @@ impl BoxNorm {
     }
 }
 
+/// The geometric prior of the anchored head and the bound on the
+/// network's say over it:
+///
+/// `ln r = ln S − (p·ln w + (1−p)·ln h) + b·tanh(z)`,
+///
+/// with `w`, `h` the first two box features (angular width and height for
+/// `angular_size`, frame fractions for `wh_area_aspect`), `S = exp(log_span)`
+/// the learned prior span, `p = sigmoid(mix_logit)` how much of the box
+/// size is read off its width, `z` the MLP's output and `b` the bound.
+///
+/// Why this form: the prior's exponents sum to one, so doubling the box
+/// halves the range whatever the weights are. The image branch can only
+/// move the answer by a factor within `exp(±b)`, so on a drone, sky or
+/// sensor it never saw the answer stays within that factor of geometry
+/// instead of wherever the features happen to point, which is how the
+/// paper head failed off its generator (range stuck in 85–357 ft).
+#[derive(Module, Debug)]
+pub struct Anchor {
+    /// `ln S` in the range unit per unit of box feature (ft·rad⁻¹ … ft).
+    pub log_span: Param<Tensor<1>>,
+    pub mix_logit: Param<Tensor<1>>,
+    /// `b`, fixed at construction and saved with the weights.
+    pub bound: RunningState<Tensor<1>>,
+}
+
+impl Anchor {
+    /// The default bound, `ln 3`: a correction of up to ×3 either way covers
+    /// a 0.25–1.3 m airframe family against a ~0.5 m prior and foreshortening
+    /// to a third, and no more.
+    pub const DEFAULT_BOUND: f32 = 1.098_612_3;
+
+    fn new(bound: f32, device: &Device) -> Self {
+        let scalar = |v: f32| Tensor::from_data(TensorData::new(vec![v], [1]), device);
+        Self {
+            log_span: Param::from_tensor(scalar(0.0)),
+            mix_logit: Param::from_tensor(scalar(0.0)),
+            bound: RunningState::new(scalar(bound)),
+        }
+    }
+
+    /// `[N, F]` raw box features → the prior `ln r` `[N, 1]`.
+    pub fn prior(&self, bbox: Tensor<2>) -> Tensor<2> {
+        let [n, _] = bbox.dims();
+        let logs = bbox.narrow(1, 0, 2).clamp_min(BoxNorm::FLOOR).log();
+        let p = sigmoid(self.mix_logit.val()).unsqueeze::<2>();
+        let ones = Tensor::<2>::ones([1, 1], &p.device());
+        let mix = Tensor::cat(vec![p.clone(), ones - p], 1);
+        let size = (logs * mix).sum_dim(1);
+        self.log_span.val().unsqueeze::<2>().expand([n, 1]) - size
+    }
+}
+
+/// The least-squares pinhole fit that starts an anchored head:
+/// `ln r = s − p·ln w − (1−p)·ln h` over `(w, h, range)` triples, `p`
+/// limited to [0.05, 0.95] (a box whose width and height never vary apart
+/// says nothing about `p`), returned with the residual variance of `ln r`.
+pub fn fit_prior(rows: &[(f32, f32, f32)]) -> Option<(f64, f64, f64)> {
+    let pts: Vec<(f64, f64)> = rows
+        .iter()
+        .filter(|(w, h, r)| *w > 0.0 && *h > 0.0 && *r > 0.0 && r.is_finite())
+        .map(|&(w, h, r)| {
+            let (lw, lh, lr) = (f64::from(w).ln(), f64::from(h).ln(), f64::from(r).ln());
+            (lw - lh, lr + lh)
+        })
+        .collect();
+    if pts.is_empty() {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let (mx, my) = pts
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (x, y)| (a + x / n, b + y / n));
+    let (sxx, sxy) = pts.iter().fold((0.0, 0.0), |(a, b), (x, y)| {
+        (a + (x - mx).powi(2), b + (x - mx) * (y - my))
+    });
+    let p = if sxx > 1e-9 { -sxy / sxx } else { 0.5 }.clamp(0.05, 0.95);
+    let s = my + p * mx;
+    let var = pts
+        .iter()
+        .map(|(x, y)| (y - (s - p * x)).powi(2))
+        .sum::<f64>()
+        / n;
+    Some((p, s, var))
+}
+
 #[derive(Module, Debug)]
 pub struct Head {
     /// Log-standardisation of the box features; `None` feeds them raw, as
@@ -48,7 +136,12 @@ pub struct Head {
     pub fc1: Linear,
     pub fc2: Linear,
     /// `log σ²` (ft²) from the hidden layer; `None` for range-only models.
+    /// Anchored heads predict the *relative* variance, `log (σ/r)²`, and
+    /// add `2·ln r`, so an uncertainty grows with the range it belongs to.
     pub log_var: Option<Linear>,
+    /// The pinhole prior that `fc2` corrects; `None` is the paper's head,
+    /// whose `fc2` is the range itself.
+    pub anchor: Option<Anchor>,
 }
 
 impl Head {
@@ -70,7 +163,30 @@ impl Head {
             fc1: LinearConfig::new(features + box_features, HIDDEN).init(device),
             fc2: LinearConfig::new(HIDDEN, 1).init(device),
             log_var: uncertainty.then(|| LinearConfig::new(HIDDEN, 1).init(device)),
+            anchor: None,
         }
+    }
+
+    /// Turns the head into the anchored one with correction bound `bound`
+    /// (log units). `fc2` starts at a tenth of its random scale with no
+    /// bias, so training starts from the prior itself.
+    pub fn anchored(mut self, bound: f32, device: &Device) -> Self {
+        self.anchor = Some(Anchor::new(bound, device));
+        self.fc2.weight = Param::from_tensor(self.fc2.weight.val().mul_scalar(0.1).detach());
+        self.fc2.bias = Some(Param::from_tensor(Tensor::zeros([1], device)));
+        self
+    }
+
+    /// Sets the anchored head's prior to `p` and `ln S` (a no-op for the
+    /// paper head).
+    pub fn with_prior(mut self, p: f64, log_span: f64, device: &Device) -> Self {
+        if let Some(a) = &mut self.anchor {
+            let scalar = |v: f64| Tensor::from_data(TensorData::new(vec![v as f32], [1]), device);
+            let logit = (p / (1.0 - p)).ln();
+            a.mix_logit = Param::from_tensor(scalar(logit));
+            a.log_span = Param::from_tensor(scalar(log_span));
+        }
+        self
     }
 
     /// Starts the log-variance bias at `log_var` (the log of the spread of
@@ -151,6 +267,7 @@ impl Head {
     /// `features` `[N, C]`, `bbox` `[N, F]` → range `[N, 1]` and, when the
     /// head has one, `log σ²` `[N, 1]`.
     pub fn forward(&self, features: Tensor<2>, bbox: Tensor<2>) -> (Tensor<2>, Option<Tensor<2>>) {
+        let raw = bbox.clone();
         let bbox = match &self.box_norm {
             Some(n) => n.forward(bbox),
             None => bbox,
@@ -162,6 +279,94 @@ impl Head {
         let x = self.dropout.forward(Tensor::cat(vec![c, bbox], 1));
         let hidden = relu(self.fc1.forward(x));
         let log_var = self.log_var.as_ref().map(|l| l.forward(hidden.clone()));
-        (self.fc2.forward(hidden), log_var)
+        let out = self.fc2.forward(hidden);
+        match &self.anchor {
+            None => (out, log_var),
+            Some(a) => {
+                let bound = a.bound.value().unsqueeze::<2>();
+                let ln_r = a.prior(raw) + tanh(out) * bound;
+                // Detached: the variance is trained to fit the range's
+                // errors, and must not pull the range to where they are
+                // cheap to excuse (as the NLL's detached mean in training).
+                let log_var = log_var.map(|lv| lv + ln_r.clone().detach().mul_scalar(2.0));
+                (ln_r.exp(), log_var)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::device;
+
+    #[test]
+    fn fit_prior_recovers_a_pinhole_and_limits_p() {
+        // r = 1300 / (w^0.7 · h^0.3) exactly, over boxes whose aspect varies.
+        let rows: Vec<(f32, f32, f32)> = (1..40)
+            .map(|i| {
+                let w = 0.001 * i as f32;
+                let h = w * (0.4 + 0.03 * (i % 7) as f32);
+                (w, h, 1300.0 / (w.powf(0.7) * h.powf(0.3)))
+            })
+            .collect();
+        let (p, s, var) = fit_prior(&rows).unwrap();
+        assert!((p - 0.7).abs() < 1e-3, "p {p}");
+        assert!((s - 1300f64.ln()).abs() < 1e-3, "ln S {s}");
+        assert!(var < 1e-6, "residual {var}");
+        // A fixed aspect says nothing about p: the midpoint, still exact.
+        let square: Vec<_> = (1..10)
+            .map(|i| (0.01 * i as f32, 0.01 * i as f32, 5.0 / (0.01 * i as f32)))
+            .collect();
+        let (p, s, _) = fit_prior(&square).unwrap();
+        assert_eq!(p, 0.5);
+        assert!((s - 5f64.ln()).abs() < 1e-5);
+        // Width alone explains range: p is held at 0.95, not beyond.
+        let wide: Vec<_> = (1..30)
+            .map(|i| {
+                let w = 0.002 * i as f32;
+                (w, 0.01 + 0.003 * (i % 5) as f32, 2.0 / (w * w))
+            })
+            .collect();
+        assert_eq!(fit_prior(&wide).unwrap().0, 0.95);
+        assert!(fit_prior(&[(0.0, 0.1, 10.0), (0.1, 0.1, f32::NAN)]).is_none());
+    }
+
+    #[test]
+    fn anchored_head_starts_at_its_prior_and_stays_within_its_bound() {
+        let dev = device();
+        let head = Head::new(8, 4, true, true, true, &dev)
+            .anchored(0.5, &dev)
+            .with_prior(0.6, 3.0, &dev);
+        let bbox = Tensor::from_data(
+            TensorData::new(
+                vec![0.02f32, 0.01, 0.0002, 2.0, 0.3, 0.5, 0.15, 0.6],
+                [2, 4],
+            ),
+            &dev,
+        );
+        let features: Tensor<2> = Tensor::ones([2, 8], &dev);
+        let want: Vec<f32> = [(0.02f32, 0.01f32), (0.3, 0.5)]
+            .iter()
+            .map(|(w, h)| 3f32.exp() / (w.powf(0.6) * h.powf(0.4)))
+            .collect();
+        let (r, lv) = head.forward(features.clone(), bbox.clone());
+        let r = r.into_data().try_to_vec::<f32>().unwrap();
+        for (g, w) in r.iter().zip(&want) {
+            // fc2 starts at a tenth of its scale: within a few % of the prior.
+            assert!((g / w - 1.0).abs() < 0.2, "{g} vs prior {w}");
+        }
+        assert_eq!(lv.map(|t| t.dims()), Some([2, 1]));
+        // However large the network's output, the answer stays within e^±b.
+        let mut loud = head;
+        loud.fc2.weight = Param::from_tensor(loud.fc2.weight.val().mul_scalar(1e4));
+        let (r, _) = loud.forward(features, bbox);
+        for (g, w) in r.into_data().try_to_vec::<f32>().unwrap().iter().zip(&want) {
+            let k = g / w;
+            assert!(
+                (0.5f32.exp().recip() * 0.999..=0.5f32.exp() * 1.001).contains(&k),
+                "{k}"
+            );
+        }
     }
 }

@@ -95,6 +95,10 @@ pub struct ModelSpec {
     /// Log-standardise the box features inside the model ([`head::BoxNorm`]).
     #[serde(default)]
     pub box_norm: bool,
+    /// The MLP corrects a pinhole prior within a bound ([`head::Anchor`])
+    /// instead of being the range.
+    #[serde(default)]
+    pub anchored: bool,
 }
 
 impl ModelSpec {
@@ -105,10 +109,15 @@ impl ModelSpec {
             Arch::Ranger => "droneranger".to_owned(),
             a => format!("dronedar-{}", a.name()),
         };
-        if self.gate {
+        let base = if self.gate {
             base
         } else {
             format!("{base}-nogate")
+        };
+        if self.anchored {
+            format!("{base}-anchored")
+        } else {
+            base
         }
     }
 
@@ -166,6 +175,11 @@ impl RangeModel {
             spec.box_norm,
             device,
         );
+        let head = if spec.anchored {
+            head.anchored(head::Anchor::DEFAULT_BOUND, device)
+        } else {
+            head
+        };
         Ok(Self {
             backbone,
             ranger,
@@ -231,6 +245,7 @@ mod tests {
             gate,
             uncertainty: false,
             box_norm: false,
+            anchored: false,
         }
     }
 

@@ -15,7 +15,14 @@ pub enum Loss {
     /// Huber with `huber_delta` in feet.
     Huber,
     Mse,
+    /// Huber on `ln(pred / truth)` with δ = [`LOG_HUBER_DELTA`]: every range
+    /// weighs by its relative error, where Huber in feet lets the far
+    /// samples, with errors of tens of feet, drown the near ones.
+    Log,
 }
+
+/// δ of [`Loss::Log`], in log units (≈ 10 % relative error).
+pub const LOG_HUBER_DELTA: f32 = 0.1;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -39,6 +46,11 @@ pub struct TrainConfig {
     /// Log-standardise the box features inside the model (not in the
     /// paper; see `model::head::BoxNorm`).
     pub box_norm: bool,
+    /// The anchored head ([`crate::model::head::Anchor`]): the MLP corrects
+    /// a pinhole prior fitted to the training set, within `±anchor_bound`
+    /// in log range.
+    pub anchored: bool,
+    pub anchor_bound: f32,
     /// Draw a progress bar (off in tests and when stderr is not a terminal).
     pub progress: bool,
 }
@@ -59,6 +71,8 @@ impl Default for TrainConfig {
             box_jitter: None,
             uncertainty: false,
             box_norm: false,
+            anchored: false,
+            anchor_bound: crate::model::head::Anchor::DEFAULT_BOUND,
             progress: true,
         }
     }
@@ -93,6 +107,12 @@ impl TrainConfig {
                 self.huber_delta
             ));
         }
+        if !(self.anchor_bound.is_finite() && self.anchor_bound > 0.0 && self.anchor_bound <= 5.0) {
+            return bad(format!(
+                "anchor_bound must be in (0, 5] (log units), got {}",
+                self.anchor_bound
+            ));
+        }
         if let Some(j) = self.box_jitter
             && !(j.center_sigma >= 0.0 && j.size_sigma >= 0.0 && j.size_sigma < 1.0)
         {
@@ -109,6 +129,7 @@ impl TrainConfig {
             gate: self.gate,
             uncertainty: self.uncertainty,
             box_norm: self.box_norm,
+            anchored: self.anchored,
         }
     }
 

@@ -22,7 +22,7 @@ use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint;
-use super::config::{CONFIG_FILE, Loss, TrainConfig};
+use super::config::{CONFIG_FILE, LOG_HUBER_DELTA, Loss, TrainConfig};
 use super::data::{Batch, SampleSource, make_batch};
 use super::predict::{mae_rmse, predict_all, targets};
 use crate::calibration::{self, LOG_VAR_MAX, LOG_VAR_MIN};
@@ -111,6 +111,11 @@ pub fn loss(config: &TrainConfig, pred: Tensor<2>, target: Tensor<2>) -> Tensor<
                 .forward(pred, target, Reduction::Mean)
         }
         Loss::Mse => MseLoss::new().forward(pred, target, Reduction::Mean),
+        Loss::Log => HuberLossConfig::new(LOG_HUBER_DELTA).init().forward(
+            pred.clamp_min(1e-3).log(),
+            target.clamp_min(1e-3).log(),
+            Reduction::Mean,
+        ),
     }
 }
 
@@ -215,7 +220,9 @@ pub fn run(
         model.head = model.head.with_box_stats(&all, spec.box_features, &dev);
     }
     let train_truth = targets(train)?;
-    if let Some(median) = median(&train_truth) {
+    if spec.anchored {
+        model.head = anchor_head(config, model.head, train, &train_truth, &dev)?;
+    } else if let Some(median) = median(&train_truth) {
         model.head = model.head.with_output_bias(median, &dev);
         // The spread about the starting output, as the starting variance.
         let finite = train_truth.iter().filter(|t| t.is_finite());
@@ -234,6 +241,36 @@ pub fn run(
         history: Vec::new(),
     };
     fit(config, train, val, run_dir, model, optimizer(), state)
+}
+
+/// Starts an anchored head at the training set's least-squares pinhole
+/// (so epoch 1 begins where geometry is) with the configured bound, and its
+/// relative variance at the prior's residual spread.
+fn anchor_head(
+    config: &TrainConfig,
+    mut head: crate::model::head::Head,
+    train: &dyn SampleSource,
+    truth: &[f32],
+    dev: &Device,
+) -> Result<crate::model::head::Head> {
+    let mut rows = Vec::with_capacity(train.len());
+    for (i, &t) in truth.iter().enumerate() {
+        let f = train.features(i)?;
+        if let [w, h, ..] = f[..] {
+            rows.push((w, h, t));
+        }
+    }
+    let (p, log_span, var) = crate::model::head::fit_prior(&rows).ok_or_else(|| {
+        Error::Data("no training sample with a positive box and range to fit the prior".into())
+    })?;
+    if let Some(a) = &mut head.anchor {
+        a.bound = burn::module::RunningState::new(Tensor::from_data(
+            burn::tensor::TensorData::new(vec![config.anchor_bound], [1]),
+            dev,
+        ));
+    }
+    let lv = var.max(1e-4).ln() as f32;
+    Ok(head.with_prior(p, log_span, dev).with_log_var_bias(lv, dev))
 }
 
 /// Continues the run in `run_dir` from its last completed epoch up to the
