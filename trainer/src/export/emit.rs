@@ -133,6 +133,19 @@ impl Emitter {
         Ok(())
     }
 
+    /// `Clip(x, min, max)` with the bounds as graph inputs (opset ≥ 11),
+    /// e.g. ReLU6 with `min` = 0 and `max` = 6 from [`Self::scalar`].
+    pub fn clip(&mut self, x: &str, min: &str, max: &str) -> String {
+        let y = self.g.fresh("clip");
+        self.g.node("Clip", &[x, min, max], &[&y], vec![]);
+        y
+    }
+
+    /// A rank-0 f32 initializer (Clip's bounds must be scalars).
+    pub fn scalar(&mut self, name: &str, v: f32) -> String {
+        self.g.weight(name, &[], &[v])
+    }
+
     pub fn resnet(&mut self, net: &ResNet, x: &str) -> Result<String> {
         let y = self.conv_bn(x, &net.conv1, Some(&net.bn1), "backbone.conv1")?;
         let y = self.unary("Relu", &y);
@@ -191,7 +204,7 @@ impl Emitter {
         Ok(self.flatten(&x))
     }
 
-    fn flatten(&mut self, x: &str) -> String {
+    pub(super) fn flatten(&mut self, x: &str) -> String {
         let y = self.g.fresh("flat");
         self.g
             .node("Flatten", &[x], &[&y], vec![attr_int("axis", 1)]);
