@@ -261,6 +261,33 @@ impl EfficientNet {
     }
 }
 
+/// Rewrites the stem so that the pretrained network, fed input normalised
+/// with the ImageNet mean and standard deviation (`(x/255 − m_c)/s_c`, the
+/// `dronedar-core` crop contract), computes what it computes on TensorFlow
+/// EfficientNet-Lite's `(x − 127)/128`, which the checkpoint was trained on.
+///
+/// Per input channel `t_c = a_c·u_c + b_c` with `a_c = 255·s_c/128` and
+/// `b_c = (255·m_c − 127)/128`, so the stem weights are scaled by `a_c` and
+/// the constant `Σ W·b_c` is moved into the stem BatchNorm's running mean.
+/// Exact at every output position whose window lies inside the image; only
+/// where "same" padding adds zeros (the stem's last row and column for even
+/// sides) does the padded value differ (0 in `u` is the mean colour, 0 in
+/// `t` is grey 127).
+pub fn adopt_imagenet_normalisation(net: &mut EfficientNet) {
+    use dronedar_core::crop::{IMAGENET_MEAN, IMAGENET_STD};
+    let dev = net.conv_stem.weight.device();
+    let a: [f32; 3] = std::array::from_fn(|c| 255.0 * IMAGENET_STD[c] / 128.0);
+    let b: [f32; 3] = std::array::from_fn(|c| (255.0 * IMAGENET_MEAN[c] - 127.0) / 128.0);
+    let a = Tensor::<1>::from_floats(a, &dev).reshape([1, 3, 1, 1]);
+    let b = Tensor::<1>::from_floats(b, &dev).reshape([1, 3, 1, 1]);
+    let w = net.conv_stem.weight.val();
+    let cout = w.dims()[0];
+    let shift: Tensor<1> = (w * b).sum_dim(3).sum_dim(2).sum_dim(1).reshape([cout]);
+    net.conv_stem.weight = net.conv_stem.weight.clone().map(|w| w * a);
+    let mean = net.bn0.running_mean.value();
+    net.bn0.running_mean = burn::module::RunningState::new(mean - shift);
+}
+
 /// Loads ImageNet weights written by `scripts/efficientnet-lite0.sh` (or any
 /// safetensors file with these parameter paths and PyTorch's BatchNorm
 /// names `weight`/`bias`/`running_mean`/`running_var`) into `net`.
@@ -380,6 +407,52 @@ mod tests {
     }
 
     #[test]
+    fn imagenet_fold_is_exact_where_no_padding_is_read() {
+        use burn::module::{Param, RunningState};
+        use burn::tensor::Distribution;
+        use dronedar_core::crop::{IMAGENET_MEAN, IMAGENET_STD};
+
+        let dev = device();
+        let s = 64;
+        let mut net = EfficientNet::lite0(s, &dev);
+        let uniform = |lo, hi| Tensor::<1>::random([32], Distribution::Uniform(lo, hi), &dev);
+        net.bn0.gamma = Param::from_tensor(uniform(0.5, 1.5));
+        net.bn0.beta = Param::from_tensor(uniform(-0.5, 0.5));
+        net.bn0.running_mean = RunningState::new(uniform(-0.5, 0.5));
+        net.bn0.running_var = RunningState::new(uniform(0.5, 2.0));
+        let pixels: Vec<f32> =
+            Tensor::<1>::random([3 * s * s], Distribution::Uniform(0.0, 255.0), &dev)
+                .into_data()
+                .try_to_vec()
+                .unwrap();
+        let input = |f: &dyn Fn(f32, usize) -> f32| {
+            let v: Vec<f32> = pixels
+                .iter()
+                .enumerate()
+                .map(|(i, &p)| f(p, i / (s * s)))
+                .collect();
+            Tensor::<4>::from_data(TensorData::new(v, [1, 3, s, s]), &dev)
+        };
+        let t = input(&|p, _| (p - 127.0) / 128.0);
+        let u = input(&|p, c| (p / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c]);
+        let stem = |n: &EfficientNet, x| n.bn0.forward(n.conv_stem.forward(x));
+        let want = stem(&net.clone().valid(), t);
+        adopt_imagenet_normalisation(&mut net);
+        let got = stem(&net.valid(), u);
+        // Side 64 pads 0 before and 1 after: the last output row and column
+        // read padding.
+        let o = s / 2 - 1;
+        let diff: Vec<f32> = (got - want)
+            .slice([0..1, 0..32, 0..o, 0..o])
+            .abs()
+            .into_data()
+            .try_to_vec()
+            .unwrap();
+        let max = diff.iter().copied().fold(0f32, f32::max);
+        assert!(max < 1e-4, "fold off by {max} inside the padding");
+    }
+
+    #[test]
     fn load_pretrained_refuses_files_without_the_backbone() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("fc-only.safetensors");
@@ -489,7 +562,12 @@ mod tests {
 
         let norms: [(&str, Normalise); 2] =
             [("(x-127)/128", tf_lite), ("imagenet mean/std", imagenet)];
+        let mut folded = EfficientNet::lite0(224, &dev);
+        load_pretrained(&mut folded, &weights).unwrap();
+        adopt_imagenet_normalisation(&mut folded);
+        let folded = folded.valid();
         let mut hits = [0usize; 2];
+        let (mut folded_diff, mut folded_same) = (0f32, true);
         for (photo_name, want) in [
             ("chelsea.png", &[281, 282, 285][..]),
             ("coffee.png", &[967]),
@@ -502,6 +580,27 @@ mod tests {
                     .map(|(i, &v)| norm(v, i / (224 * 224)))
                     .collect();
                 let logits = logits(&net, &fc, x);
+                if k == 0 {
+                    // The same photo through the folded stem on ImageNet input.
+                    let u: Vec<f32> = raw
+                        .iter()
+                        .enumerate()
+                        .map(|(i, &v)| imagenet(v, i / (224 * 224)))
+                        .collect();
+                    let f = self::logits(&folded, &fc, u);
+                    let diff = f
+                        .iter()
+                        .zip(&logits)
+                        .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+                    let top_f = (0..f.len()).max_by(|&a, &b| f[a].total_cmp(&f[b])).unwrap();
+                    println!(
+                        "{photo_name} under imagenet mean/std with the stem folded \
+                         (adopt_imagenet_normalisation): top-1 {top_f}, max |logit − \
+                         (x-127)/128 logit| {diff:.3}"
+                    );
+                    folded_diff = folded_diff.max(diff);
+                    folded_same &= want.contains(&top_f);
+                }
                 let mut order: Vec<usize> = (0..logits.len()).collect();
                 order.sort_by(|&a, &b| logits[b].total_cmp(&logits[a]));
                 let top1 = order[0];
@@ -524,6 +623,8 @@ mod tests {
         // Both normalisations get both photos (the margins, printed, are
         // what tells them apart).
         assert_eq!(hits, [2, 2], "photos classified per normalisation");
+        assert!(folded_same, "the folded stem misclassified a photo");
+        assert!(folded_diff < 0.2, "folded stem: logits {folded_diff} off");
     }
 
     /// Forward (eval) and forward+backward time per crop, batch 16, at 96²
