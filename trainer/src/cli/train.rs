@@ -7,7 +7,7 @@ use dronedar_trainer::cache::CropCache;
 use dronedar_trainer::dataset::Split;
 use dronedar_trainer::metrics;
 use dronedar_trainer::model::Arch;
-use dronedar_trainer::train::{BoxJitter, CacheSource, Loss, Subset, TrainConfig};
+use dronedar_trainer::train::{BoxJitter, CacheSource, Loss, Photometric, Subset, TrainConfig};
 use dronedar_trainer::{Error, Result};
 
 #[derive(Args)]
@@ -56,6 +56,11 @@ pub(crate) struct TrainArgs {
     /// centre shift and of each edge's size change, as fractions of the box.
     #[arg(long, value_parser = parse_jitter)]
     box_jitter: Option<BoxJitter>,
+    /// Photometric augmentation of the training crops (gain, contrast,
+    /// blur, noise, JPEG re-encode) at the default strengths; a config
+    /// file's `[augment]` table sets others.
+    #[arg(long)]
+    augment: bool,
     #[arg(long)]
     seed: Option<u64>,
     /// torchvision-named safetensors backbone weights.
@@ -130,6 +135,9 @@ fn train_config(a: &TrainArgs, cache_size: u32) -> Result<TrainConfig> {
     }
     if let Some(b) = a.anchor_bound {
         c.anchor_bound = b;
+    }
+    if a.augment && c.augment.is_none() {
+        c.augment = Some(Photometric::default());
     }
     if a.box_jitter.is_some() {
         c.box_jitter = a.box_jitter;

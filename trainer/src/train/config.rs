@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::augment::Photometric;
 use super::data::BoxJitter;
 use crate::error::{Error, Result};
 use crate::model::{Arch, ModelSpec};
@@ -40,6 +41,8 @@ pub struct TrainConfig {
     /// torchvision-named safetensors backbone weights (`--init`).
     pub init: Option<PathBuf>,
     pub box_jitter: Option<BoxJitter>,
+    /// Photometric augmentation of the training crops ([`Photometric`]).
+    pub augment: Option<Photometric>,
     /// Train a second output, `log_var`, with a Gaussian NLL on the
     /// (detached) range residual beside the range loss.
     pub uncertainty: bool,
@@ -69,6 +72,7 @@ impl Default for TrainConfig {
             seed: 0,
             init: None,
             box_jitter: None,
+            augment: None,
             uncertainty: false,
             box_norm: false,
             anchored: false,
@@ -117,6 +121,9 @@ impl TrainConfig {
             && !(j.center_sigma >= 0.0 && j.size_sigma >= 0.0 && j.size_sigma < 1.0)
         {
             return bad(format!("box_jitter sigmas out of range: {j:?}"));
+        }
+        if let Some(a) = &self.augment {
+            a.validate().map_err(Error::Config)?;
         }
         self.model_spec(4).validate()
     }

@@ -269,6 +269,15 @@ fn anchor_head(
             dev,
         ));
     }
+    // Said once per run: the prior is half the model, and what it was fitted
+    // to (`S` is a span in feet for angular features) is worth a line.
+    eprintln!(
+        "anchored prior: p = {p:.3} (width's share), S = {:.4} per unit box feature, \
+         σ(ln r) about it {:.3}, correction bound ×{:.2}",
+        log_span.exp(),
+        var.sqrt(),
+        config.anchor_bound.exp()
+    );
     let lv = var.max(1e-4).ln() as f32;
     Ok(head.with_prior(p, log_span, dev).with_log_var_bias(lv, dev))
 }
@@ -336,16 +345,23 @@ fn fit(
             config.seed ^ (epoch as u64) << 32,
         ));
         let mut jitter_rng = StdRng::seed_from_u64(config.seed.wrapping_add(epoch as u64));
+        let mut augment_rng =
+            StdRng::seed_from_u64(config.seed.wrapping_add(epoch as u64) ^ 0xA5A5_5A5A);
         let bar = progress(config, order.len(), epoch);
         let (mut loss_sum, mut abs_sum, mut seen, mut steps) = (0.0, 0.0, 0usize, 0usize);
         for chunk in order.chunks(config.batch_size) {
-            let samples = chunk
+            let mut samples = chunk
                 .iter()
                 .map(|&i| match config.box_jitter {
                     Some(j) => train.get_jittered(i, j, &mut jitter_rng),
                     None => train.get(i),
                 })
                 .collect::<Result<Vec<_>>>()?;
+            if let Some(aug) = &config.augment {
+                for s in &mut samples {
+                    aug.apply(&mut s.crop, spec.input_size, &mut augment_rng);
+                }
+            }
             let batch = make_batch(&samples, spec.input_size, spec.box_features, &dev)?;
             let truth = batch.targets.clone();
             let (m, l, pred) = train_step(config, model, &mut optim, batch)?;
