@@ -313,6 +313,23 @@ fn anchored_head_matches_onnxruntime() {
 }
 
 #[test]
+fn efficientnet_lite0_anchored_matches_onnxruntime() {
+    // The whole model: depthwise convs, Clip, TF-same pads at this side,
+    // and the anchored head.
+    let mut sp = spec(Arch::EfficientnetLite0, true);
+    sp.anchored = true;
+    sp.uncertainty = true;
+    sp.box_norm = true;
+    let p = parity(sp, 4, 12);
+    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
+    assert!(
+        p.max_log_var <= 1e-4,
+        "log_var difference {}",
+        p.max_log_var
+    );
+}
+
+#[test]
 fn anchored_correction_is_real_and_bounded() {
     // The parity test above would pass on a graph that dropped the
     // correction if the correction were negligible: show it is not, and

@@ -24,7 +24,7 @@ pub(crate) struct TrainArgs {
     /// Continue the run in --run from its last epoch.
     #[arg(long)]
     resume: bool,
-    /// resnet18, resnet34, resnet50 or ranger.
+    /// resnet18, resnet34, resnet50, efficientnet-lite0 or ranger.
     #[arg(long)]
     arch: Option<String>,
     #[arg(long)]
@@ -63,7 +63,8 @@ pub(crate) struct TrainArgs {
     augment: bool,
     #[arg(long)]
     seed: Option<u64>,
-    /// torchvision-named safetensors backbone weights.
+    /// Backbone weights: torchvision-named safetensors for a ResNet, the
+    /// file `scripts/efficientnet-lite0.sh` prints for efficientnet-lite0.
     #[arg(long)]
     init: Option<PathBuf>,
     /// Hide the progress bar.
@@ -106,17 +107,7 @@ fn train_config(a: &TrainArgs, cache_size: u32) -> Result<TrainConfig> {
     };
     c.input_size = cache_size;
     if let Some(arch) = &a.arch {
-        c.arch = match arch.as_str() {
-            "resnet18" => Arch::Resnet18,
-            "resnet34" => Arch::Resnet34,
-            "resnet50" => Arch::Resnet50,
-            "ranger" => Arch::Ranger,
-            other => {
-                return Err(Error::Argument(format!(
-                    "--arch {other:?}: expected resnet18, resnet34, resnet50 or ranger"
-                )));
-            }
-        };
+        c.arch = Arch::from_name(arch).map_err(|e| Error::Argument(format!("--arch: {e}")))?;
     }
     if let Some(l) = &a.loss {
         c.loss = parse_loss(l)?;

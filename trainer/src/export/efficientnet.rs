@@ -4,9 +4,6 @@
 //! `Clip` with scalar bounds, the shortcut `Add`s, `GlobalAveragePool` and
 //! `Flatten` to `[N, 1280]`.
 
-// Dead until `export_onnx` dispatches to it (the Arch/RangeModel wiring).
-#![allow(dead_code)]
-
 use super::emit::Emitter;
 use crate::error::Result;
 use crate::model::efficientnet::EfficientNet;

@@ -7,6 +7,7 @@
 //! conv's weight and bias — fewer ops and no separate BN pass at serving
 //! time), Dropout is dropped, and the batch dimension `N` is dynamic.
 
+mod efficientnet;
 mod emit;
 pub mod summary;
 
@@ -63,10 +64,11 @@ pub fn export_onnx(model: &RangeModel, contract: &ModelContract) -> Result<Vec<u
     }
 
     let mut e = Emitter::new(g);
-    let features = match (&model.backbone, &model.ranger) {
-        (Some(b), _) => e.resnet(b, INPUT_CROP)?,
-        (None, Some(r)) => e.ranger(r, INPUT_CROP)?,
-        (None, None) => return Err(Error::Config("the model has no backbone".into())),
+    let features = match (&model.backbone, &model.backbone_effnet, &model.ranger) {
+        (Some(b), _, _) => e.resnet(b, INPUT_CROP)?,
+        (None, Some(net), _) => efficientnet::efficientnet(&mut e, net, INPUT_CROP)?,
+        (None, None, Some(r)) => e.ranger(r, INPUT_CROP)?,
+        (None, None, None) => return Err(Error::Config("the model has no backbone".into())),
     };
     let head = &model.head;
     let bbox = match &head.box_norm {

@@ -283,9 +283,12 @@ pub fn adopt_imagenet_normalisation(net: &mut EfficientNet) {
     let w = net.conv_stem.weight.val();
     let cout = w.dims()[0];
     let shift: Tensor<1> = (w * b).sum_dim(3).sum_dim(2).sum_dim(1).reshape([cout]);
-    net.conv_stem.weight = net.conv_stem.weight.clone().map(|w| w * a);
+    // Detached: on an autodiff device these would otherwise be graph nodes
+    // whose tape the first backward pass consumes, failing the second.
+    net.conv_stem.weight =
+        burn::module::Param::from_tensor((net.conv_stem.weight.val() * a).detach());
     let mean = net.bn0.running_mean.value();
-    net.bn0.running_mean = burn::module::RunningState::new(mean - shift);
+    net.bn0.running_mean = burn::module::RunningState::new((mean - shift.detach()).detach());
 }
 
 /// Loads ImageNet weights written by `scripts/efficientnet-lite0.sh` (or any
@@ -347,6 +350,53 @@ mod tests {
 
     use super::*;
     use crate::model::device;
+
+    #[test]
+    fn an_adopted_stem_keeps_training_after_the_first_step() {
+        // adopt_imagenet_normalisation runs on the autodiff device before
+        // training; parameters built from graph nodes there made the
+        // second backward pass fail ("graph tape has already been consumed").
+        use crate::model::{Arch, ModelSpec, RangeModel, train_device};
+        use crate::train::data::{Sample, make_batch};
+        use crate::train::fit::{optimizer, train_step};
+        let dev = train_device();
+        let spec = ModelSpec {
+            arch: Arch::EfficientnetLite0,
+            input_size: 64,
+            box_features: 4,
+            gate: true,
+            uncertainty: false,
+            box_norm: false,
+            anchored: true,
+        };
+        let mut m = RangeModel::new(spec, &dev).unwrap();
+        adopt_imagenet_normalisation(m.backbone_effnet.as_mut().unwrap());
+        let stem = |m: &RangeModel| {
+            let w = m.backbone_effnet.as_ref().unwrap().conv_stem.weight.val();
+            w.into_data().try_to_vec::<f32>().unwrap()
+        };
+        let before = stem(&m);
+        let config = crate::train::TrainConfig {
+            arch: spec.arch,
+            input_size: 64,
+            anchored: true,
+            progress: false,
+            ..Default::default()
+        };
+        let samples: Vec<Sample> = (0..2)
+            .map(|i| Sample {
+                crop: vec![40 + 60 * i as u8; 64 * 64 * 3],
+                features: vec![0.01, 0.005, 5e-5, 2.0],
+                range_ft: 150.0 + 50.0 * i as f32,
+            })
+            .collect();
+        let mut optim = optimizer();
+        for _ in 0..3 {
+            let batch = make_batch(&samples, 64, 4, &dev).unwrap();
+            m = train_step(&config, m, &mut optim, batch).unwrap().0;
+        }
+        assert_ne!(stem(&m), before, "the stem must be trained, not frozen");
+    }
 
     #[test]
     fn lite0_has_the_checkpoints_parameter_count() {

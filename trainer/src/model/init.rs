@@ -23,6 +23,21 @@ pub struct InitReport {
     pub ignored: Vec<String>,
 }
 
+/// `--init`: the converted EfficientNet-Lite0 checkpoint
+/// (`scripts/efficientnet-lite0.sh`) for that backbone, with its
+/// `(x − 127)/128` input folded into the stem so it serves under the
+/// contract's ImageNet normalisation; torchvision weights for a ResNet.
+pub fn load_init(model: &mut RangeModel, path: &Path) -> Result<InitReport> {
+    match model.backbone_effnet.as_mut() {
+        Some(net) => {
+            let report = super::efficientnet::load_pretrained(net, path)?;
+            super::efficientnet::adopt_imagenet_normalisation(net);
+            Ok(report)
+        }
+        None => load_torchvision(model, path),
+    }
+}
+
 /// Loads torchvision-named weights into the model's ResNet backbone.
 pub fn load_torchvision(model: &mut RangeModel, path: &Path) -> Result<InitReport> {
     let fail = |reason: String| Error::Checkpoint {

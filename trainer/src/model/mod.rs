@@ -1,10 +1,11 @@
-//! The paper's models: DroneDAR (a ResNet backbone with the gated range
-//! head) and the DroneRanger baseline (a small flattened CNN with the same
+//! The paper's models: DroneDAR (a ResNet or EfficientNet-Lite0 backbone
+//! with the gated range head) and the DroneRanger baseline (a small flattened CNN with the same
 //! head), built from a [`ModelSpec`].
 //!
 //! Every tensor here lives on a [`burn::tensor::Device`]; [`device`] and
 //! [`train_device`] are the one place that picks the backend.
 
+pub mod efficientnet;
 pub mod head;
 pub mod init;
 pub mod ranger;
@@ -15,6 +16,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use efficientnet::EfficientNet;
 use head::Head;
 use ranger::Ranger;
 use resnet::{ResNet, ResNetShape};
@@ -44,6 +46,8 @@ pub enum Arch {
     Resnet18,
     Resnet34,
     Resnet50,
+    /// EfficientNet-Lite0 ([`efficientnet`]), ImageNet weights via `--init`.
+    EfficientnetLite0,
     /// The DroneRanger baseline.
     Ranger,
 }
@@ -54,19 +58,27 @@ impl Arch {
             Self::Resnet18 => "resnet18",
             Self::Resnet34 => "resnet34",
             Self::Resnet50 => "resnet50",
+            Self::EfficientnetLite0 => "efficientnet-lite0",
             Self::Ranger => "ranger",
         }
     }
 
     pub fn from_name(name: &str) -> Result<Self> {
-        [Self::Resnet18, Self::Resnet34, Self::Resnet50, Self::Ranger]
-            .into_iter()
-            .find(|a| a.name() == name)
-            .ok_or_else(|| {
-                Error::Config(format!(
-                    "unknown architecture {name:?}; expected resnet18, resnet34, resnet50 or ranger"
-                ))
-            })
+        [
+            Self::Resnet18,
+            Self::Resnet34,
+            Self::Resnet50,
+            Self::EfficientnetLite0,
+            Self::Ranger,
+        ]
+        .into_iter()
+        .find(|a| a.name() == name)
+        .ok_or_else(|| {
+            Error::Config(format!(
+                "unknown architecture {name:?}; expected resnet18, resnet34, resnet50, \
+                 efficientnet-lite0 or ranger"
+            ))
+        })
     }
 
     fn resnet_shape(self) -> Option<ResNetShape> {
@@ -74,7 +86,7 @@ impl Arch {
             Self::Resnet18 => Some(ResNetShape::RESNET18),
             Self::Resnet34 => Some(ResNetShape::RESNET34),
             Self::Resnet50 => Some(ResNetShape::RESNET50),
-            Self::Ranger => None,
+            Self::EfficientnetLite0 | Self::Ranger => None,
         }
     }
 }
@@ -123,9 +135,10 @@ impl ModelSpec {
 
     /// Length of the image feature vector C that the head sees.
     pub fn feature_dim(&self) -> usize {
-        match self.arch.resnet_shape() {
-            Some(s) => s.feature_dim(),
-            None => ranger::feature_dim(self.input_size as usize),
+        match (self.arch, self.arch.resnet_shape()) {
+            (Arch::EfficientnetLite0, _) => efficientnet::FEATURE_DIM,
+            (_, Some(s)) => s.feature_dim(),
+            (_, None) => ranger::feature_dim(self.input_size as usize),
         }
     }
 
@@ -145,13 +158,15 @@ impl ModelSpec {
     }
 }
 
-/// A range model: exactly one of `backbone` (DroneDAR) and `ranger`
+/// A range model: exactly one of `backbone` (DroneDAR, ResNet),
+/// `backbone_effnet` (DroneDAR, EfficientNet-Lite0) and `ranger`
 /// (DroneRanger) is present. Options rather than an enum keep the
 /// parameter paths torchvision's (`backbone.layer1.0.conv1.weight`), since
 /// burn puts an enum's variant name into every path.
 #[derive(Module, Debug)]
 pub struct RangeModel {
     pub backbone: Option<ResNet>,
+    pub backbone_effnet: Option<EfficientNet>,
     pub ranger: Option<Ranger>,
     pub head: Head,
     #[module(skip)]
@@ -163,10 +178,14 @@ impl RangeModel {
     /// first for reproducible weights).
     pub fn new(spec: ModelSpec, device: &Device) -> Result<Self> {
         spec.validate()?;
-        let (backbone, ranger) = match spec.arch.resnet_shape() {
-            Some(shape) => (Some(ResNet::new(shape, device)), None),
-            None => (None, Some(Ranger::new(device))),
-        };
+        let (mut backbone, mut backbone_effnet, mut ranger) = (None, None, None);
+        match (spec.arch, spec.arch.resnet_shape()) {
+            (Arch::EfficientnetLite0, _) => {
+                backbone_effnet = Some(EfficientNet::lite0(spec.input_size as usize, device));
+            }
+            (_, Some(shape)) => backbone = Some(ResNet::new(shape, device)),
+            (_, None) => ranger = Some(Ranger::new(device)),
+        }
         let head = Head::new(
             spec.feature_dim(),
             spec.box_features,
@@ -182,6 +201,7 @@ impl RangeModel {
         };
         Ok(Self {
             backbone,
+            backbone_effnet,
             ranger,
             head,
             spec,
@@ -196,11 +216,12 @@ impl RangeModel {
 
     /// [`Self::forward`] plus `log_var` `[N, 1]` when the spec asks for it.
     pub fn forward_all(&self, crop: Tensor<4>, bbox: Tensor<2>) -> (Tensor<2>, Option<Tensor<2>>) {
-        let features = match (&self.backbone, &self.ranger) {
-            (Some(b), _) => b.forward(crop),
-            (None, Some(r)) => r.forward(crop),
+        let features = match (&self.backbone, &self.backbone_effnet, &self.ranger) {
+            (Some(b), _, _) => b.forward(crop),
+            (None, Some(e), _) => e.forward(crop),
+            (None, None, Some(r)) => r.forward(crop),
             // An invariant of `new`, which checkpoints are loaded onto.
-            (None, None) => panic!("RangeModel without a backbone"),
+            (None, None, None) => panic!("RangeModel without a backbone"),
         };
         self.head.forward(features, bbox)
     }
@@ -225,6 +246,9 @@ impl RangeModel {
                     }
                 }
             }
+        }
+        if let Some(e) = &mut self.backbone_effnet {
+            out.extend(e.batch_norms_mut());
         }
         if let Some(r) = &mut self.ranger {
             out.extend(r.stages.iter_mut().map(|s| &mut s.bn));

@@ -210,7 +210,7 @@ pub fn run(
     let spec = config.model_spec(train.box_features().dim());
     let mut model = RangeModel::new(spec, &dev)?;
     if let Some(path) = &config.init {
-        init::load_torchvision(&mut model, path)?;
+        init::load_init(&mut model, path)?;
     }
     if spec.box_norm {
         let mut all = Vec::with_capacity(train.len() * spec.box_features);
