@@ -25,12 +25,19 @@
 //! # File format (little-endian)
 //!
 //! A 128-byte header — magic `DDCROPS1`, then u32 version, input size,
-//! feature dim, endianness marker, u64 count, and the u64 offsets of the
-//! sections — followed by 64-byte-aligned sections: crops (`count·S·S·3`
+//! feature dim, endianness marker, u64 count, the u64 offsets of the
+//! sections, and at byte 80 the completion record (magic `DDCDONE1`, u64
+//! count, u64 file length, u32 CRC-32 of every byte after the header) —
+//! followed by 64-byte-aligned sections: crops (`count·S·S·3`
 //! u8), features (`count·F` f32), ranges (`count` f32), boxes (`count·6`
 //! f32: x_min, y_min, width, height, frame width, frame height), splits
 //! (`count` u8) and a JSON trailer (feature set name, preprocessing
 //! identifier, source root, provenance per sample).
+//!
+//! `prepare` writes a cache as `crops_<S>.ddc.partial` with a zeroed
+//! header, fills it, and only then writes the header (completion record
+//! included) and renames it to `crops_<S>.ddc`; [`CropCache::open`] checks
+//! the record, so an interrupted, truncated or damaged file is refused.
 
 use std::path::{Path, PathBuf};
 
@@ -43,7 +50,11 @@ use crate::dataset::{Provenance, Split};
 use crate::error::{Error, Result};
 
 pub const MAGIC: &[u8; 8] = b"DDCROPS1";
-pub const VERSION: u32 = 1;
+/// 2 added the completion record; version 1 files had none.
+pub const VERSION: u32 = 2;
+/// Marks a cache whose every section was written (header offset 80).
+pub const DONE_MAGIC: &[u8; 8] = b"DDCDONE1";
+const DONE_OFFSET: usize = 80;
 pub const HEADER_LEN: u64 = 128;
 /// Written as a native u32; reads back as this only on a little-endian host.
 const ENDIAN_MARK: u32 = 0x0102_0304;
@@ -94,8 +105,14 @@ impl Layout {
         3 * self.input_size as usize * self.input_size as usize
     }
 
-    /// The 128-byte header.
-    pub fn header(&self) -> Vec<u8> {
+    /// Length of the whole file, given the trailer's length in bytes.
+    pub fn file_len(&self, trailer_len: u64) -> u64 {
+        self.trailer + trailer_len
+    }
+
+    /// The 128-byte header with its completion record: `crc` is the CRC-32
+    /// of bytes `HEADER_LEN..file_len`; see [`body_crc`].
+    pub fn header(&self, file_len: u64, crc: u32) -> Vec<u8> {
         let mut h = Vec::with_capacity(HEADER_LEN as usize);
         h.extend_from_slice(MAGIC);
         for v in [VERSION, self.input_size, self.feature_dim, ENDIAN_MARK] {
@@ -112,9 +129,19 @@ impl Layout {
         ] {
             h.extend_from_slice(&v.to_le_bytes());
         }
+        debug_assert_eq!(h.len(), DONE_OFFSET);
+        h.extend_from_slice(DONE_MAGIC);
+        h.extend_from_slice(&self.count.to_le_bytes());
+        h.extend_from_slice(&file_len.to_le_bytes());
+        h.extend_from_slice(&crc.to_le_bytes());
         h.resize(HEADER_LEN as usize, 0);
         h
     }
+}
+
+/// The completion record's checksum: CRC-32 of everything after the header.
+pub fn body_crc(file: &[u8]) -> u32 {
+    crc32fast::hash(file.get(HEADER_LEN as usize..).unwrap_or(&[]))
 }
 
 /// The JSON trailer.
@@ -200,6 +227,10 @@ pub fn find_matching(
     )))
 }
 
+fn u32_at_le(map: &[u8], o: usize) -> u32 {
+    u32::from_le_bytes([map[o], map[o + 1], map[o + 2], map[o + 3]])
+}
+
 impl CropCache {
     /// Maps and checks a cache file; every section must lie inside it.
     pub fn open(path: &Path) -> Result<Self> {
@@ -213,7 +244,11 @@ impl CropCache {
         // back is the one hazard, as with any memory-mapped data loader.
         let map = unsafe { Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
         if map.len() < HEADER_LEN as usize || &map[..8] != MAGIC {
-            return Err(bad("missing DDCROPS1 magic".into()));
+            return Err(bad(
+                "missing DDCROPS1 magic (an unfinished `prepare` leaves its header \
+                 unwritten; re-run `dronedar-train prepare`)"
+                    .into(),
+            ));
         }
         let u32_at = |o: usize| u32::from_ne_bytes([map[o], map[o + 1], map[o + 2], map[o + 3]]);
         let u64_at = |o: usize| {
@@ -224,11 +259,45 @@ impl CropCache {
         if u32_at(20) != ENDIAN_MARK {
             return Err(bad("written on a host of other endianness".into()));
         }
+        if u32_at(8) == 1 {
+            return Err(bad(
+                "version 1 cache, written before caches carried a completion record, so \
+                 it may be incomplete; re-run `dronedar-train prepare`"
+                    .into(),
+            ));
+        }
         if u32_at(8) != VERSION {
             return Err(bad(format!(
                 "version {}, this build reads {VERSION}",
                 u32_at(8)
             )));
+        }
+        if &map[DONE_OFFSET..DONE_OFFSET + 8] != DONE_MAGIC {
+            return Err(bad(
+                "no completion record: `prepare` did not finish writing it; \
+                 re-run `dronedar-train prepare`"
+                    .into(),
+            ));
+        }
+        let (done_count, file_len) = (u64_at(DONE_OFFSET + 8), u64_at(DONE_OFFSET + 16));
+        if done_count != u64_at(24) {
+            return Err(bad(format!(
+                "completion record counts {done_count} samples, the header {}",
+                u64_at(24)
+            )));
+        }
+        if file_len != map.len() as u64 {
+            return Err(bad(format!(
+                "{} bytes, but the completion record says {file_len} (truncated or \
+                 appended to); re-run `dronedar-train prepare`",
+                map.len()
+            )));
+        }
+        let crc = u32_at_le(&map, DONE_OFFSET + 24);
+        if body_crc(&map) != crc {
+            return Err(bad(
+                "checksum mismatch: the file is damaged; re-run `dronedar-train prepare`".into(),
+            ));
         }
         let (size, dim, count) = (u32_at(12), u32_at(16), u64_at(24));
         // Bound the header's sizes before any arithmetic on them, so a
@@ -291,6 +360,11 @@ impl CropCache {
         cache.f32_section(layout.ranges, 1)?;
         cache.f32_section(layout.boxes, BOX_VALUES as u64)?;
         Ok(cache)
+    }
+
+    /// The file this cache was opened from.
+    pub fn path(&self) -> &Path {
+        &self.path
     }
 
     fn f32_section(&self, offset: u64, per_sample: u64) -> Result<&[f32]> {

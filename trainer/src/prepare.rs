@@ -82,7 +82,6 @@ pub fn prepare(
     let start = Instant::now();
     std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
     let samples: Vec<&Sample> = ds.samples().collect();
-    let count = samples.len() as u64;
     let dim = feature_set.dim();
 
     // Features, ranges, boxes and splits are small: computed here, in order.
@@ -113,25 +112,95 @@ pub fn prepare(
     };
     let trailer = serde_json::to_vec(&trailer).map_err(|e| Error::Argument(e.to_string()))?;
 
+    // Each cache is written as `<name>.partial` with a zeroed header and
+    // renamed only once complete (see `crate::cache`); a failure removes
+    // the partial files, and an older cache of the same name is removed
+    // first so that a failed run never leaves one that `train` accepts.
     let mut outputs = Vec::new();
+    let result = write_caches(
+        out_dir,
+        sizes,
+        dim,
+        &samples,
+        &[
+            bytemuck::cast_slice(&features),
+            bytemuck::cast_slice(&ranges),
+            bytemuck::cast_slice(&boxes),
+            &splits,
+            &trailer,
+        ],
+        progress,
+        &mut outputs,
+    );
+    let frames = match result {
+        Ok(frames) => frames,
+        Err(e) => {
+            for (partial, _) in &outputs {
+                let _ = std::fs::remove_file(partial);
+            }
+            return Err(e);
+        }
+    };
+    let mut files = Vec::new();
+    for (partial, path) in outputs {
+        std::fs::rename(&partial, &path).map_err(|e| Error::io(&partial, e))?;
+        files.push(path);
+    }
+    Ok(PrepareReport {
+        files,
+        frames,
+        samples: samples.len(),
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// Writes every size's `.partial` file completely (header last) and
+/// returns the frame count; `outputs` collects (partial, final) paths as
+/// they are created, so the caller can remove them on error.
+fn write_caches(
+    out_dir: &Path,
+    sizes: &[u32],
+    dim: usize,
+    samples: &[&Sample],
+    [features, ranges, boxes, splits, trailer]: &[&[u8]; 5],
+    progress: Option<&ProgressBar>,
+    outputs: &mut Vec<(PathBuf, PathBuf)>,
+) -> Result<usize> {
+    let count = samples.len() as u64;
+    let mut files = Vec::new();
     for &size in sizes {
         let path = out_dir.join(cache_file_name(size));
+        let partial = out_dir.join(format!("{}.partial", cache_file_name(size)));
+        match std::fs::remove_file(&path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(Error::io(&path, e)),
+        }
         let layout = Layout::new(size, dim as u32, count);
-        let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
+        // Readable too: the checksum is computed from a map of the file.
+        let file = File::options()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(&partial)
+            .map_err(|e| Error::io(&partial, e))?;
+        outputs.push((partial.clone(), path));
         let write = |bytes: &[u8], at: u64| {
             file.write_all_at(bytes, at)
-                .map_err(|e| Error::io(&path, e))
+                .map_err(|e| Error::io(&partial, e))
         };
-        write(&layout.header(), 0)?;
-        write(bytemuck::cast_slice(&features), layout.features)?;
-        write(bytemuck::cast_slice(&ranges), layout.ranges)?;
-        write(bytemuck::cast_slice(&boxes), layout.boxes)?;
-        write(&splits, layout.splits)?;
-        write(&trailer, layout.trailer)?;
-        outputs.push((path, layout, file));
+        // The header stays zero (no magic) until the file is complete.
+        write(&[0u8; crate::cache::HEADER_LEN as usize], 0)?;
+        write(features, layout.features)?;
+        write(ranges, layout.ranges)?;
+        write(boxes, layout.boxes)?;
+        write(splits, layout.splits)?;
+        write(trailer, layout.trailer)?;
+        files.push((partial, layout, file));
     }
 
-    let frames = frames_of(&samples);
+    let frames = frames_of(samples);
     frames.par_iter().try_for_each_init(
         || (Preprocessor::new(), Vec::new()),
         |(pre, buf), range| -> Result<()> {
@@ -143,7 +212,7 @@ pub fn prepare(
             for i in range.clone() {
                 let s = samples[i];
                 let ctx = context(s, None);
-                for (path, layout, file) in &outputs {
+                for (path, layout, file) in &files {
                     buf.resize(layout.crop_len(), 0);
                     pre.crop_u8(layout.input_size, &view, &s.bbox, &ctx, buf)
                         .map_err(|e| Error::core(&s.image, e))?;
@@ -157,15 +226,25 @@ pub fn prepare(
             Ok(())
         },
     )?;
-    for (path, _, file) in &outputs {
+    for (path, layout, file) in &files {
+        file.sync_all().map_err(|e| Error::io(path, e))?;
+        let file_len = layout.file_len(trailer.len() as u64);
+        // SAFETY: the partial file is ours, written above and not resized
+        // while mapped.
+        let map = unsafe { memmap2::Mmap::map(file) }.map_err(|e| Error::io(path, e))?;
+        if map.len() as u64 != file_len {
+            return Err(Error::Cache {
+                path: path.clone(),
+                reason: format!("wrote {} bytes, expected {file_len}", map.len()),
+            });
+        }
+        let crc = crate::cache::body_crc(&map);
+        drop(map);
+        file.write_all_at(&layout.header(file_len, crc), 0)
+            .map_err(|e| Error::io(path, e))?;
         file.sync_all().map_err(|e| Error::io(path, e))?;
     }
-    Ok(PrepareReport {
-        files: outputs.into_iter().map(|(p, _, _)| p).collect(),
-        frames: frames.len(),
-        samples: samples.len(),
-        seconds: start.elapsed().as_secs_f64(),
-    })
+    Ok(frames.len())
 }
 
 /// What features may use of a sample's frame: its size and, where the

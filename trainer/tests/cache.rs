@@ -102,6 +102,21 @@ fn damaged_caches_are_refused_with_the_path() {
             "count",
             [&bytes[..24], &u64::MAX.to_le_bytes()[..], &bytes[32..]].concat(),
         ),
+        ("one byte short", bytes[..bytes.len() - 1].to_vec()),
+        ("crop byte flipped", {
+            let mut b = bytes.clone();
+            b[200] ^= 0x55;
+            b
+        }),
+        ("no completion record", {
+            let mut b = bytes.clone();
+            b[80..128].fill(0);
+            b
+        }),
+        (
+            "version 1",
+            [&bytes[..8], &1u32.to_ne_bytes()[..], &bytes[12..]].concat(),
+        ),
     ] {
         std::fs::write(&bad, damaged).unwrap();
         let err = CropCache::open(&bad).unwrap_err().to_string();
@@ -110,4 +125,60 @@ fn damaged_caches_are_refused_with_the_path() {
             "{what}: {err}"
         );
     }
+}
+
+#[test]
+fn hand_truncated_cache_is_refused_naming_path_and_cause() {
+    let data = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    common::generate(data.path(), &common::tiny_config(4, 2));
+    let ds = read_dataset(data.path(), &ReadOptions::default()).unwrap();
+    prepare(&ds, out.path(), &[32], BoxFeatureSet::WhAreaAspect, None).unwrap();
+    let path = out.path().join(cache_file_name(32));
+    assert!(CropCache::open(&path).is_ok());
+    let len = std::fs::metadata(&path).unwrap().len();
+    let f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+    f.set_len(len - 100).unwrap();
+    drop(f);
+    let err = CropCache::open(&path).unwrap_err().to_string();
+    assert!(
+        err.contains(&path.display().to_string()) && err.contains("truncated"),
+        "{err}"
+    );
+}
+
+#[test]
+fn prepare_failing_midway_leaves_no_cache() {
+    let data = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    common::generate(data.path(), &common::tiny_config(5, 3));
+    let ds = read_dataset(data.path(), &ReadOptions::default()).unwrap();
+    // A complete cache from an earlier run must not survive a failed one.
+    prepare(
+        &ds,
+        out.path(),
+        &[32, 48],
+        BoxFeatureSet::WhAreaAspect,
+        None,
+    )
+    .unwrap();
+    let frames: Vec<_> = ds.samples().map(|s| s.image.clone()).collect();
+    let victim = &frames[frames.len() / 2];
+    let bytes = std::fs::read(victim).unwrap();
+    std::fs::write(victim, &bytes[..bytes.len() / 3]).unwrap();
+    let err = prepare(
+        &ds,
+        out.path(),
+        &[32, 48],
+        BoxFeatureSet::WhAreaAspect,
+        None,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains(&victim.display().to_string()), "{err}");
+    let left: Vec<_> = std::fs::read_dir(out.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
 }
