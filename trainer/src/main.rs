@@ -60,7 +60,25 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
+/// Rust ignores SIGPIPE, so a `println!` into a closed pipe
+/// (`dronedar-train … | head`) panics with "failed printing to stdout:
+/// Broken pipe" and exit 101. Restoring the default action makes the
+/// process end quietly when its reader goes away, as every Unix filter
+/// does, and covers every print site (ours, clap's help, indicatif) in one
+/// place; catching `BrokenPipe` instead would mean replacing each
+/// `println!` with a fallible write, or a panic hook matching message text.
+/// Files are written through `std::fs`, which SIGPIPE does not concern.
+fn restore_default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called first thing in main, before any thread exists;
+    // SIG_DFL is a valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
+    restore_default_sigpipe();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

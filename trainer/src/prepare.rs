@@ -41,6 +41,18 @@ pub fn cache_file_name(size: u32) -> String {
     format!("crops_{size}.ddc")
 }
 
+/// Crop sides `prepare` can cut: at least one, each within 1..=2048.
+pub fn check_sizes(sizes: &[u32]) -> Result<()> {
+    let max = dronedar_core::contract::MAX_INPUT_SIZE;
+    match sizes.iter().find(|&&s| s == 0 || s > max) {
+        _ if sizes.is_empty() => Err(Error::Argument("--size: no crop size given".into())),
+        Some(s) => Err(Error::Argument(format!(
+            "--size {s}: crop sizes must be within 1..={max}"
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// Runs of consecutive samples from the same image (the reader emits a
 /// frame's drones together), so each frame is decoded once.
 pub(crate) fn frames_of(samples: &[&Sample]) -> Vec<std::ops::Range<usize>> {
@@ -62,13 +74,7 @@ pub fn prepare(
     feature_set: BoxFeatureSet,
     progress: Option<&ProgressBar>,
 ) -> Result<PrepareReport> {
-    if sizes.is_empty()
-        || sizes
-            .iter()
-            .any(|&s| s == 0 || s > dronedar_core::contract::MAX_INPUT_SIZE)
-    {
-        return Err(Error::Argument("crop sizes must be within 1..=2048".into()));
-    }
+    check_sizes(sizes)?;
     if feature_set.needs_intrinsics()
         && let Some(s) = ds.samples().find(|s| s.focal_px.is_none())
     {

@@ -119,13 +119,92 @@ fn bad_arguments_fail_with_a_message() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("no train/, val/ or test/"));
 }
 
+/// Fails, and says `expect` on stderr.
+fn refused(args: &[&str], expect: &str) {
+    let out = Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
+        .args(args)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{args:?} succeeded");
+    assert!(err.contains(expect), "{args:?}: {err}");
+}
+
+#[test]
+fn bad_values_are_refused_before_any_data_is_read() {
+    // Nonexistent cache and root: the flag is what is reported.
+    let train = [
+        "train",
+        "--cache",
+        "/nonexistent-never/c.ddc",
+        "--run",
+        "/nonexistent-never/r",
+    ];
+    refused(
+        &[&train[..], &["--epochs", "0"]].concat(),
+        "--epochs 0: train at least one epoch",
+    );
+    refused(
+        &[&train[..], &["--arch", "vgg16"]].concat(),
+        "unknown architecture \"vgg16\"",
+    );
+    refused(
+        &[
+            "prepare",
+            "/nonexistent-never",
+            "--out",
+            "/nonexistent-never/p",
+            "--size",
+            "64,0",
+        ],
+        "--size 0: crop sizes must be within 1..=2048",
+    );
+}
+
+#[test]
+fn a_closed_stdout_pipe_does_not_panic() {
+    use std::process::Stdio;
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    let r = root.to_str().unwrap();
+    run(&[
+        "synth",
+        "--out",
+        r,
+        "--flights",
+        "3",
+        "--frames-per-flight",
+        "2",
+        "--width",
+        "128",
+        "--height",
+        "96",
+    ]);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
+        .args(["data", "inspect", r])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Close the reading end before the command prints, as `| head -0` would.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !err.contains("panicked") && !err.contains("Broken pipe"),
+        "{err}"
+    );
+    assert_ne!(out.status.code(), Some(101), "{err}");
+}
+
 #[test]
 fn train_evaluate_and_export_from_a_prepared_cache() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("data");
     let prep = dir.path().join("prep");
     let runs = dir.path().join("run");
-    let onnx = dir.path().join("model.onnx");
+    // A parent directory that does not exist yet: export creates it.
+    let onnx = dir.path().join("models").join("sub").join("model.onnx");
     let (r, p) = (root.to_str().unwrap(), prep.to_str().unwrap());
     run(&[
         "synth",
@@ -165,6 +244,8 @@ fn train_evaluate_and_export_from_a_prepared_cache() {
         "{out}"
     );
     assert!(out.contains("| dronedar-resnet18 |"), "{out}");
+    assert!(out.contains("best epoch 1: validation MAE "), "{out}");
+    assert!(!out.contains("Some(") && !out.contains("None"), "{out}");
     assert!(runs.join("best.safetensors").is_file());
     assert!(runs.join("test").join("predictions.csv").is_file() || runs.join("test").is_dir());
 

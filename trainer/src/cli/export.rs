@@ -72,6 +72,10 @@ fn test_metrics(run: &Path, cache: &Path) -> Result<TestMetrics> {
 }
 
 pub(crate) fn run(a: &ExportArgs) -> Result<()> {
+    // Before the test-split evaluation, which can take minutes.
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
     let test = a
         .cache
         .as_deref()

@@ -28,6 +28,8 @@ pub(crate) struct PrepareArgs {
 pub(crate) fn run(a: &PrepareArgs) -> Result<()> {
     let set =
         BoxFeatureSet::from_name(&a.box_features).map_err(|e| Error::Argument(e.to_string()))?;
+    // Refused before the (slow) dataset read.
+    prepare::check_sizes(&a.sizes)?;
     let ds = dataset::read_dataset(&a.read.root, &a.read.options())?;
     let st = stats::dataset_stats(&ds);
     let text = stats::render(&st);

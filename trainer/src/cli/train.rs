@@ -100,12 +100,13 @@ fn parse_jitter(s: &str) -> std::result::Result<BoxJitter, String> {
     })
 }
 
-fn train_config(a: &TrainArgs, cache_size: u32) -> Result<TrainConfig> {
+/// The run's config from --config and the flags; the input size is the
+/// cache's, set once it is open.
+fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
     let mut c = match &a.config {
         Some(p) => TrainConfig::load(p)?,
         None => TrainConfig::default(),
     };
-    c.input_size = cache_size;
     if let Some(arch) = &a.arch {
         c.arch = Arch::from_name(arch).map_err(|e| Error::Argument(format!("--arch: {e}")))?;
     }
@@ -151,10 +152,26 @@ fn train_config(a: &TrainArgs, cache_size: u32) -> Result<TrainConfig> {
     if a.quiet {
         c.progress = false;
     }
+    if c.epochs == 0 {
+        return Err(Error::Argument(
+            "--epochs 0: train at least one epoch (best.safetensors is written after each)".into(),
+        ));
+    }
     Ok(c)
 }
 
+/// `Some(x)` as `x` to 2 decimals, `None` as `absent`.
+fn or_absent(v: Option<f64>, absent: &str) -> String {
+    v.map_or_else(|| absent.to_owned(), |x| format!("{x:.2}"))
+}
+
 pub(crate) fn run(a: &TrainArgs) -> Result<()> {
+    // Flags are checked before the cache is opened and verified.
+    let fresh = if a.resume {
+        None
+    } else {
+        Some(train_config(a)?)
+    };
     let cache = CropCache::open(&a.cache)?;
     let all = CacheSource { cache: &cache };
     let split = |s: Split| Subset {
@@ -170,16 +187,23 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
         te.indices.len(),
         cache.input_size()
     );
-    let summary = if a.resume {
-        dronedar_trainer::train::resume(&a.run, &tr, &va)?
-    } else {
-        let config = train_config(a, cache.input_size())?;
-        dronedar_trainer::train::run(&config, &tr, &va, &a.run)?
+    let summary = match fresh {
+        None => dronedar_trainer::train::resume(&a.run, &tr, &va)?,
+        Some(mut config) => {
+            config.input_size = cache.input_size();
+            dronedar_trainer::train::run(&config, &tr, &va, &a.run)?
+        }
     };
-    println!(
-        "best epoch {:?}: validation MAE {:?} ft, RMSE {:?} ft",
-        summary.best_epoch, summary.best_val_mae, summary.best_val_rmse
-    );
+    match (summary.best_epoch, summary.best_val_mae) {
+        (Some(epoch), Some(mae)) => println!(
+            "best epoch {epoch}: validation MAE {mae:.2} ft, RMSE {} ft",
+            or_absent(summary.best_val_rmse, "none")
+        ),
+        (epoch, _) => println!(
+            "best epoch {}: no validation MAE (empty validation split; the last epoch is kept)",
+            epoch.map_or_else(|| "none".to_owned(), |e| e.to_string())
+        ),
+    }
     let config = TrainConfig::load(&a.run.join("config.toml"))?;
     let spec = config.model_spec(cache.feature_dim());
     let model = dronedar_trainer::train::checkpoint::load_weights(

@@ -99,6 +99,9 @@ impl TrainConfig {
 
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::Config(m));
+        if self.epochs == 0 {
+            return bad("epochs must be at least 1".into());
+        }
         if self.batch_size == 0 {
             return bad("batch_size must be at least 1".into());
         }
@@ -191,6 +194,7 @@ mod tests {
         for (text, needle) in [
             ("input_size = 32", "below the supported minimum"),
             ("batch_size = 0", "batch_size"),
+            ("epochs = 0", "epochs must be at least 1"),
             ("lr = -1.0", "lr must be positive"),
             ("colour = 3", "unknown field"),
             ("arch = \"vgg\"", "unknown variant"),
