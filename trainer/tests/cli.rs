@@ -523,3 +523,64 @@ fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
     }
     out
 }
+
+#[test]
+fn a_run_interrupted_before_its_first_epoch_is_explained_and_restartable() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    let prep = dir.path().join("prep");
+    let runs = dir.path().join("run");
+    let (r, p) = (root.to_str().unwrap(), prep.to_str().unwrap());
+    run(&[
+        "synth",
+        "--out",
+        r,
+        "--seed",
+        "3",
+        "--flights",
+        "3",
+        "--frames-per-flight",
+        "2",
+        "--width",
+        "128",
+        "--height",
+        "96",
+        "--nan-rate",
+        "0",
+    ]);
+    run(&["prepare", r, "--out", p, "--size", "64"]);
+    let cache = prep.join("crops_64.ddc");
+    let train = [
+        "train",
+        "--cache",
+        cache.to_str().unwrap(),
+        "--run",
+        runs.to_str().unwrap(),
+        "--arch",
+        "ranger",
+        "--epochs",
+        "1",
+        "--batch-size",
+        "2",
+        "--quiet",
+    ];
+    run(&train);
+    // What an interrupt during the first epoch leaves: config, no resume state.
+    std::fs::remove_dir_all(runs.join("resume")).unwrap();
+    refused(
+        &[&train[..5], &["--resume"]].concat(),
+        "was interrupted before its first epoch finished",
+    );
+    refused(&train, "--restart to start it over");
+    let out = run(&[&train[..], &["--restart"]].concat());
+    assert!(
+        out.contains("--restart: deleted the unfinished run"),
+        "{out}"
+    );
+    assert!(runs.join("resume").join("state.json").is_file());
+    // A run with a finished epoch is not deleted by --restart.
+    refused(
+        &[&train[..], &["--restart"]].concat(),
+        "is not a run interrupted",
+    );
+}

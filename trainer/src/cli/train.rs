@@ -24,6 +24,11 @@ pub(crate) struct TrainArgs {
     /// Continue the run in --run from its last epoch.
     #[arg(long)]
     resume: bool,
+    /// Start over in a --run directory whose run was interrupted before
+    /// its first epoch finished (its files are deleted); refused for a run
+    /// with finished epochs.
+    #[arg(long, conflicts_with = "resume")]
+    restart: bool,
     /// resnet18, resnet34, resnet50, efficientnet-lite0 or ranger.
     #[arg(long)]
     arch: Option<String>,
@@ -173,6 +178,17 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
         Some(train_config(a)?)
     };
     let cache = CropCache::open(&a.cache)?;
+    if a.restart {
+        if !dronedar_trainer::train::interrupted_before_first_epoch(&a.run) {
+            return Err(Error::Argument(format!(
+                "--restart: {} is not a run interrupted before its first epoch; \
+                 resume it with --resume, or choose another --run",
+                a.run.display()
+            )));
+        }
+        std::fs::remove_dir_all(&a.run).map_err(|e| Error::io(&a.run, e))?;
+        println!("--restart: deleted the unfinished run {}", a.run.display());
+    }
     let all = CacheSource { cache: &cache };
     let split = |s: Split| Subset {
         source: &all,

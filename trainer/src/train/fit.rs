@@ -187,6 +187,12 @@ fn check_sources(
     Ok(())
 }
 
+/// Whether `run_dir` holds a run that never finished an epoch: its config
+/// was written but no resume state.
+pub fn interrupted_before_first_epoch(run_dir: &Path) -> bool {
+    run_dir.join(CONFIG_FILE).is_file() && !run_dir.join("resume").join("state.json").is_file()
+}
+
 /// Trains a fresh model per `config` into `run_dir` (created; must not hold
 /// a previous run).
 pub fn run(
@@ -197,6 +203,13 @@ pub fn run(
 ) -> Result<RunSummary> {
     config.validate()?;
     check_sources(config, train, val)?;
+    if interrupted_before_first_epoch(run_dir) {
+        return Err(Error::Config(format!(
+            "{} holds a run interrupted before its first epoch finished; delete it, \
+             or train with --restart to start it over",
+            run_dir.display()
+        )));
+    }
     if run_dir.join(CONFIG_FILE).exists() {
         return Err(Error::Config(format!(
             "{} already holds a run; resume it or choose another directory",
@@ -289,9 +302,23 @@ pub fn resume(
     train: &dyn SampleSource,
     val: &dyn SampleSource,
 ) -> Result<RunSummary> {
+    if !run_dir.join(CONFIG_FILE).is_file() {
+        return Err(Error::Config(format!(
+            "{} holds no run to resume (no {CONFIG_FILE})",
+            run_dir.display()
+        )));
+    }
     let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
     check_sources(&config, train, val)?;
     let state_path = run_dir.join("resume").join("state.json");
+    if !state_path.is_file() {
+        return Err(Error::Config(format!(
+            "run {} was interrupted before its first epoch finished (no {}), so there is \
+             nothing to resume; delete it, or train with --restart to start it over",
+            run_dir.display(),
+            state_path.display()
+        )));
+    }
     let text = std::fs::read_to_string(&state_path).map_err(Error::io_at(&state_path))?;
     let state: ResumeState = serde_json::from_str(&text).map_err(|e| Error::Checkpoint {
         path: state_path.clone(),

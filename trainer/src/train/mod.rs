@@ -14,4 +14,4 @@ pub use augment::Photometric;
 pub use cached::CacheSource;
 pub use config::{Loss, TrainConfig};
 pub use data::{BoxJitter, Sample, SampleSource, Subset, VecSource};
-pub use fit::{EpochMetrics, RunSummary, resume, run};
+pub use fit::{EpochMetrics, RunSummary, interrupted_before_first_epoch, resume, run};
