@@ -576,7 +576,7 @@ mod tests {
     /// ImageNet classes: 281 tabby, 282 tiger cat, 285 Egyptian cat, 967 espresso.
     #[test]
     fn imagenet_weights_classify_the_cat_and_the_coffee() {
-        let weights = std::env::var_os("DRONEDAR_EFFNET_LITE0")
+        let weights = std::env::var_os("EFFNET_LITE0_WEIGHTS")
             .map(PathBuf::from)
             .unwrap_or_else(|| cache_file("efficientnet-lite0.safetensors"));
         let have = weights.is_file()
@@ -588,8 +588,8 @@ mod tests {
                 weights.display()
             );
             assert!(
-                std::env::var_os("DRONEDAR_REQUIRE_EFFNET").is_none(),
-                "DRONEDAR_REQUIRE_EFFNET is set but {why}"
+                std::env::var_os("EFFNET_LITE0_REQUIRED").is_none(),
+                "EFFNET_LITE0_REQUIRED is set but {why}"
             );
             println!("skipping the EfficientNet-Lite0 ImageNet test: {why}");
             return;
