@@ -438,6 +438,15 @@ async fn shipped_model_sweep_has_no_impossible_ok_range() {
     let mut cfg = config(path);
     cfg.limits.max_detections = 64;
     cfg.batching.max_in_flight_crops = 512;
+    // The shipped model ranges from angular size: the camera table gives
+    // `cam` its focal length, as an operator's config would.
+    cfg.cameras.insert(
+        "cam".into(),
+        dronedar_server::cameras::CameraConfig {
+            fx: Some(1000.0),
+            ..Default::default()
+        },
+    );
     // onnxruntime's own thread count: the sweep is the model's work.
     cfg.model.intra_threads = 0;
     let server = TestServer::start(cfg).await;

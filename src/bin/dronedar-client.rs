@@ -7,8 +7,8 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use dronedar_server::proto::{
-    Detection, DetectionStatus, EncodedImage, EstimateRequest, GetModelInfoRequest,
-    estimate_request::Image, ranging_client::RangingClient,
+    CameraIntrinsics, Detection, DetectionStatus, EncodedImage, EstimateRequest,
+    GetModelInfoRequest, estimate_request::Image, ranging_client::RangingClient,
 };
 
 #[derive(Parser, Debug)]
@@ -29,6 +29,19 @@ struct Args {
     /// Camera id to send.
     #[arg(long, default_value = "cli")]
     camera_id: String,
+    /// Focal length along x in pixels, sent as the request's intrinsics
+    /// (principal point at the image centre). Models that range from the
+    /// box's angular size need one (GetModelInfo: needs_focal_length)
+    /// unless the server's camera table knows --camera-id.
+    #[arg(long, conflicts_with = "hfov_deg")]
+    fx: Option<f64>,
+    /// Focal length along y in pixels; defaults to --fx (square pixels).
+    #[arg(long, requires = "fx")]
+    fy: Option<f64>,
+    /// Horizontal field of view in degrees instead of --fx: the focal
+    /// length follows from the image's width.
+    #[arg(long)]
+    hfov_deg: Option<f64>,
     /// Also print the model's description.
     #[arg(long)]
     info: bool,
@@ -42,8 +55,32 @@ fn parse_box(s: &str) -> Result<[f32; 4], String> {
     <[f32; 4]>::try_from(v).map_err(|v| format!("expected 4 numbers x,y,w,h, got {}", v.len()))
 }
 
+/// The request's intrinsics from --fx/--fy or --hfov-deg, with the image
+/// size (read from its header) for the principal point and the fov.
+fn intrinsics(args: &Args, data: &[u8]) -> Result<Option<CameraIntrinsics>, String> {
+    if args.fx.is_none() && args.hfov_deg.is_none() {
+        return Ok(None);
+    }
+    let (w, h) = dronedar_core::decode::dimensions(data)
+        .map_err(|e| format!("{}: {e}", args.image.display()))?;
+    let (w, h) = (f64::from(w), f64::from(h));
+    let fx = match (args.fx, args.hfov_deg) {
+        (Some(fx), _) => fx,
+        (None, Some(d)) if d > 0.0 && d < 180.0 => w / 2.0 / (d.to_radians() / 2.0).tan(),
+        (None, Some(d)) => return Err(format!("--hfov-deg must be in (0, 180), got {d}")),
+        (None, None) => return Ok(None),
+    };
+    Ok(Some(CameraIntrinsics {
+        fx,
+        fy: args.fy.unwrap_or(fx),
+        cx: w / 2.0,
+        cy: h / 2.0,
+    }))
+}
+
 async fn run(args: Args) -> Result<(), String> {
     let data = std::fs::read(&args.image).map_err(|e| format!("{}: {e}", args.image.display()))?;
+    let intrinsics = intrinsics(&args, &data)?;
     let mut client = RangingClient::connect(args.addr.clone())
         .await
         .map_err(|e| format!("cannot connect to {}: {e}", args.addr))?
@@ -64,6 +101,17 @@ async fn run(args: Args) -> Result<(), String> {
             info.box_features,
             info.execution_provider
         );
+        if info.needs_focal_length {
+            println!(
+                "the model ranges from angular size: send --fx or --hfov-deg unless the \
+                 server's [cameras.<id>] table knows this camera ({})",
+                if info.camera_ids.is_empty() {
+                    "the table is empty".to_owned()
+                } else {
+                    format!("it knows {}", info.camera_ids.join(", "))
+                }
+            );
+        }
     }
     let detections = args
         .boxes
@@ -83,6 +131,7 @@ async fn run(args: Args) -> Result<(), String> {
             camera_id: args.camera_id,
             image: Some(Image::Encoded(EncodedImage { data })),
             detections,
+            intrinsics,
             ..Default::default()
         })
         .await

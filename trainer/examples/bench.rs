@@ -30,6 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 uncertainty: false,
                 box_norm: false,
                 anchored: false,
+                size_blind: false,
             };
             let r = measure(spec, batch, 1, steps)?;
             println!(

@@ -83,6 +83,7 @@ fn model(arch: Arch) -> RangeModel {
         uncertainty: false,
         box_norm: false,
         anchored: false,
+        size_blind: false,
     };
     RangeModel::new(spec, &device()).unwrap()
 }

@@ -238,6 +238,7 @@ fn spec(arch: Arch, gate: bool) -> ModelSpec {
         uncertainty: false,
         box_norm: false,
         anchored: false,
+        size_blind: false,
     }
 }
 
@@ -304,6 +305,23 @@ fn anchored_head_matches_onnxruntime() {
     sp.uncertainty = true;
     sp.box_norm = true;
     let p = parity(sp, 6, 8);
+    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
+    assert!(
+        p.max_log_var <= 1e-4,
+        "log_var difference {}",
+        p.max_log_var
+    );
+}
+
+#[test]
+fn size_blind_anchored_ranger_matches_onnxruntime() {
+    // The box mask after box norm (a Mul by a constant) on DroneRanger.
+    let mut sp = spec(Arch::Ranger, true);
+    sp.anchored = true;
+    sp.size_blind = true;
+    sp.uncertainty = true;
+    sp.box_norm = true;
+    let p = parity(sp, 5, 9);
     assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
     assert!(
         p.max_log_var <= 1e-4,
@@ -406,6 +424,7 @@ fn onnx_checker_accepts_the_exports() {
         ModelSpec {
             uncertainty: true,
             anchored: true,
+            size_blind: false,
             box_norm: true,
             ..spec(Arch::Resnet18, true)
         },

@@ -57,6 +57,10 @@ pub(crate) struct TrainArgs {
     /// Bound of the anchored head's correction, in log units (default ln 3).
     #[arg(long)]
     anchor_bound: Option<f32>,
+    /// With --anchored: the correction sees the box's aspect ratio but not
+    /// its size, so it cannot learn the training set's range distribution.
+    #[arg(long)]
+    size_blind: bool,
     /// Detector-like box jitter in training, CENTER,SIZE: σ of the box
     /// centre shift and of each edge's size change, as fractions of the box.
     #[arg(long, value_parser = parse_jitter)]
@@ -132,6 +136,9 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
     }
     if let Some(b) = a.anchor_bound {
         c.anchor_bound = b;
+    }
+    if a.size_blind {
+        c.size_blind = true;
     }
     if a.augment && c.augment.is_none() {
         c.augment = Some(Photometric::default());

@@ -85,6 +85,14 @@ pub fn export_onnx(model: &RangeModel, contract: &ModelContract) -> Result<Vec<u
         }
         None => INPUT_BBOX.to_owned(),
     };
+    let bbox = match &head.box_mask {
+        Some(mask) => {
+            let mask = emit::values(mask.value())?;
+            let mask = e.g.weight("head.box_mask", &[f as i64], &mask);
+            e.binary("Mul", &bbox, &mask)
+        }
+        None => bbox,
+    };
     let gated = match &head.gate {
         Some(gate) => {
             let logits = e.linear(&bbox, gate, "head.gate")?;

@@ -368,6 +368,7 @@ mod tests {
             uncertainty: false,
             box_norm: false,
             anchored: true,
+            size_blind: false,
         };
         let mut m = RangeModel::new(spec, &dev).unwrap();
         adopt_imagenet_normalisation(m.backbone_effnet.as_mut().unwrap());
@@ -380,6 +381,7 @@ mod tests {
             arch: spec.arch,
             input_size: 64,
             anchored: true,
+            size_blind: false,
             progress: false,
             ..Default::default()
         };

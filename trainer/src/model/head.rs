@@ -15,6 +15,9 @@ use burn::tensor::{Device, Tensor, TensorData};
 pub const HIDDEN: usize = 256;
 /// Dropout before the first linear layer (paper); removed in the export.
 pub const DROPOUT: f64 = 0.2;
+/// Index of the aspect ratio `w/h` in both box feature sets
+/// (`[w, h, w·h, w/h]`): the one feature that says nothing about range.
+pub const BOX_ASPECT: usize = 3;
 
 /// `ln(b)` standardised with the training set's mean and spread, per
 /// feature. Box features are a few hundredths beside image features of
@@ -142,6 +145,9 @@ pub struct Head {
     /// The pinhole prior that `fc2` corrects; `None` is the paper's head,
     /// whose `fc2` is the range itself.
     pub anchor: Option<Anchor>,
+    /// 0/1 per box feature, applied after `box_norm`: which features the
+    /// gate and the MLP see. `None` = all of them.
+    pub box_mask: Option<RunningState<Tensor<1>>>,
 }
 
 impl Head {
@@ -164,6 +170,7 @@ impl Head {
             fc2: LinearConfig::new(HIDDEN, 1).init(device),
             log_var: uncertainty.then(|| LinearConfig::new(HIDDEN, 1).init(device)),
             anchor: None,
+            box_mask: None,
         }
     }
 
@@ -174,6 +181,25 @@ impl Head {
         self.anchor = Some(Anchor::new(bound, device));
         self.fc2.weight = Param::from_tensor(self.fc2.weight.val().mul_scalar(0.1).detach());
         self.fc2.bias = Some(Param::from_tensor(Tensor::zeros([1], device)));
+        self
+    }
+
+    /// Hides the box's size from the correction: the gate and the MLP see
+    /// only the aspect ratio ([`BOX_ASPECT`]); the prior still reads the
+    /// raw width and height. Why: given the box size the MLP can learn the
+    /// training set's range distribution (few far samples, so small boxes
+    /// are pulled nearer), a bias that is right on its generator and
+    /// wrong wherever the ranges are distributed otherwise. Without the
+    /// size, the correction can only come from what the drone looks like
+    /// and how it is turned.
+    pub fn size_blind(mut self, box_features: usize, device: &Device) -> Self {
+        let mask: Vec<f32> = (0..box_features)
+            .map(|i| f32::from(u8::from(i == BOX_ASPECT)))
+            .collect();
+        self.box_mask = Some(RunningState::new(Tensor::from_data(
+            TensorData::new(mask, [box_features]),
+            device,
+        )));
         self
     }
 
@@ -272,6 +298,10 @@ impl Head {
             Some(n) => n.forward(bbox),
             None => bbox,
         };
+        let bbox = match &self.box_mask {
+            Some(m) => bbox * m.value().unsqueeze::<2>(),
+            None => bbox,
+        };
         let c = match &self.gate {
             Some(g) => features * sigmoid(g.forward(bbox.clone())),
             None => features,
@@ -368,5 +398,49 @@ mod tests {
                 "{k}"
             );
         }
+    }
+
+    #[test]
+    fn size_blind_correction_ignores_the_box_size() {
+        // Two boxes of the same aspect, the second k times larger: through
+        // a size-blind head the range is exactly the prior's 1/k apart,
+        // whatever the (loud) network says; a head that sees the size
+        // moves them apart by its correction too.
+        let dev = device();
+        let k = 7.0f32;
+        let bbox = Tensor::from_data(
+            TensorData::new(
+                vec![
+                    0.02f32,
+                    0.01,
+                    0.0002,
+                    2.0,
+                    0.02 * k,
+                    0.01 * k,
+                    0.0002 * k * k,
+                    2.0,
+                ],
+                [2, 4],
+            ),
+            &dev,
+        );
+        let features: Tensor<2> = Tensor::ones([2, 8], &dev);
+        let ratio = |blind: bool| {
+            let mut head = Head::new(8, 4, true, false, true, &dev)
+                .anchored(1.0, &dev)
+                .with_prior(0.5, 3.0, &dev)
+                .with_box_stats(&[0.01, 0.01, 1e-4, 1.0, 0.1, 0.05, 5e-3, 2.0], 4, &dev);
+            if blind {
+                head = head.size_blind(4, &dev);
+            }
+            head.fc2.weight = Param::from_tensor(head.fc2.weight.val().mul_scalar(30.0));
+            let (r, _) = head.forward(features.clone(), bbox.clone());
+            let r = r.into_data().try_to_vec::<f32>().unwrap();
+            r[0] / r[1]
+        };
+        let blind = ratio(true);
+        assert!((blind / k - 1.0).abs() < 1e-4, "size-blind ratio {blind}");
+        let sighted = ratio(false);
+        assert!((sighted / k - 1.0).abs() > 1e-2, "sighted ratio {sighted}");
     }
 }

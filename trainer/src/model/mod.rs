@@ -111,6 +111,10 @@ pub struct ModelSpec {
     /// instead of being the range.
     #[serde(default)]
     pub anchored: bool,
+    /// The anchored head's correction sees the box's aspect ratio but not
+    /// its size ([`head::Head::size_blind`]).
+    #[serde(default)]
+    pub size_blind: bool,
 }
 
 impl ModelSpec {
@@ -126,10 +130,10 @@ impl ModelSpec {
         } else {
             format!("{base}-nogate")
         };
-        if self.anchored {
-            format!("{base}-anchored")
-        } else {
-            base
+        match (self.anchored, self.size_blind) {
+            (false, _) => base,
+            (true, false) => format!("{base}-anchored"),
+            (true, true) => format!("{base}-anchored-sizeblind"),
         }
     }
 
@@ -152,6 +156,13 @@ impl ModelSpec {
         if self.box_features == 0 {
             return Err(Error::Config(
                 "the model needs at least one box feature".into(),
+            ));
+        }
+        if self.size_blind && !(self.anchored && self.box_features == head::BOX_ASPECT + 1) {
+            return Err(Error::Config(
+                "size_blind needs the anchored head and the four box features \
+                 [w, h, w·h, w/h] (it keeps the aspect, the fourth)"
+                    .into(),
             ));
         }
         Ok(())
@@ -196,6 +207,11 @@ impl RangeModel {
         );
         let head = if spec.anchored {
             head.anchored(head::Anchor::DEFAULT_BOUND, device)
+        } else {
+            head
+        };
+        let head = if spec.size_blind {
+            head.size_blind(spec.box_features, device)
         } else {
             head
         };
@@ -270,6 +286,7 @@ mod tests {
             uncertainty: false,
             box_norm: false,
             anchored: false,
+            size_blind: false,
         }
     }
 

@@ -54,6 +54,9 @@ pub struct TrainConfig {
     /// in log range.
     pub anchored: bool,
     pub anchor_bound: f32,
+    /// The anchored correction sees the box's aspect, not its size
+    /// ([`crate::model::head::Head::size_blind`]).
+    pub size_blind: bool,
     /// Draw a progress bar (off in tests and when stderr is not a terminal).
     pub progress: bool,
 }
@@ -77,6 +80,7 @@ impl Default for TrainConfig {
             box_norm: false,
             anchored: false,
             anchor_bound: crate::model::head::Anchor::DEFAULT_BOUND,
+            size_blind: false,
             progress: true,
         }
     }
@@ -140,6 +144,7 @@ impl TrainConfig {
             uncertainty: self.uncertainty,
             box_norm: self.box_norm,
             anchored: self.anchored,
+            size_blind: self.size_blind,
         }
     }
 
