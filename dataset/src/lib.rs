@@ -106,7 +106,8 @@ pub enum DropReason {
     NonNumericDistance,
     /// `distance_3d_ft` is below zero.
     NegativeDistance,
-    /// The image header cannot be read.
+    /// The image cannot be read: its header (any read of the dataset), or
+    /// its pixels (`prepare --lenient`, which decodes every frame).
     UnreadableImage,
     /// A drone box the core refuses (outside the frame, degenerate).
     BadBox,
@@ -186,6 +187,14 @@ pub struct SkippedLine {
     pub reason: String,
 }
 
+/// An image behind an `unreadable_image` drop, kept (not only counted) so
+/// that a report can say which file to replace.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct UnreadableImage {
+    pub path: PathBuf,
+    pub reason: String,
+}
+
 /// Everything read from one split.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SplitData {
@@ -196,6 +205,8 @@ pub struct SplitData {
     pub drops: DropCounts,
     /// The lines behind the `malformed_*_line` drops, in file order.
     pub skipped_lines: Vec<SkippedLine>,
+    /// The images behind the `unreadable_image` drops.
+    pub unreadable_images: Vec<UnreadableImage>,
 }
 
 /// A whole dataset root.
@@ -213,6 +224,27 @@ impl Dataset {
     /// All samples, train then val then test, in file order.
     pub fn samples(&self) -> impl Iterator<Item = &Sample> {
         self.splits.iter().flat_map(|s| s.samples.iter())
+    }
+
+    /// Drops every sample of `image` as an `unreadable_image` (one per
+    /// frame, as the reader counts it) when a later stage finds that its
+    /// pixels cannot be decoded; returns how many samples went.
+    pub fn drop_unreadable(&mut self, image: &std::path::Path, reason: &str) -> usize {
+        let mut removed = 0;
+        for data in &mut self.splits {
+            let before = data.samples.len();
+            data.samples.retain(|s| s.image != image);
+            let n = before - data.samples.len();
+            if n > 0 {
+                data.drops.add(DropReason::UnreadableImage, 1);
+                data.unreadable_images.push(UnreadableImage {
+                    path: image.to_owned(),
+                    reason: reason.to_owned(),
+                });
+                removed += n;
+            }
+        }
+        removed
     }
 }
 

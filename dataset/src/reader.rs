@@ -11,7 +11,8 @@ use super::labels::read_labels;
 use super::layout::{self, is_image, stem};
 use super::metadata::{Distance, read_metadata};
 use super::{
-    Dataset, DropCounts, DropReason, Provenance, ReadOptions, Sample, SkippedLine, Split, SplitData,
+    Dataset, DropCounts, DropReason, Provenance, ReadOptions, Sample, SkippedLine, Split,
+    SplitData, UnreadableImage,
 };
 use crate::error::{Error, Result};
 
@@ -73,6 +74,7 @@ pub fn read_dataset(root: &Path, opts: &ReadOptions) -> Result<Dataset> {
                 samples: Vec::new(),
                 drops: DropCounts::default(),
                 skipped_lines: Vec::new(),
+                unreadable_images: Vec::new(),
             };
             for (f, read) in flights.iter().zip(&per_flight) {
                 if f.split == split {
@@ -80,6 +82,8 @@ pub fn read_dataset(root: &Path, opts: &ReadOptions) -> Result<Dataset> {
                     data.samples.extend_from_slice(&read.samples);
                     data.drops.merge(&read.drops);
                     data.skipped_lines.extend_from_slice(&read.skipped_lines);
+                    data.unreadable_images
+                        .extend_from_slice(&read.unreadable_images);
                 }
             }
             data
@@ -111,6 +115,7 @@ struct FlightData {
     samples: Vec<Sample>,
     drops: DropCounts,
     skipped_lines: Vec<SkippedLine>,
+    unreadable_images: Vec<UnreadableImage>,
 }
 
 fn read_flight(root: &Path, f: &FlightRef, opts: &ReadOptions) -> Result<FlightData> {
@@ -129,6 +134,7 @@ fn read_flight(root: &Path, f: &FlightRef, opts: &ReadOptions) -> Result<FlightD
         samples,
         drops,
         skipped_lines,
+        unreadable_images,
     } = &mut out;
     let meta_path = layout::metadata_path(root, f.split, &f.date, &f.flight);
     if !meta_path.is_file() {
@@ -180,9 +186,16 @@ fn read_flight(root: &Path, f: &FlightRef, opts: &ReadOptions) -> Result<FlightD
             continue;
         }
         let image = images_dir.join(file);
-        let Some(frame) = frame_size(&image) else {
-            drops.add(DropReason::UnreadableImage, 1);
-            continue;
+        let frame = match frame_size(&image) {
+            Ok(frame) => frame,
+            Err(reason) => {
+                drops.add(DropReason::UnreadableImage, 1);
+                unreadable_images.push(UnreadableImage {
+                    path: image,
+                    reason,
+                });
+                continue;
+            }
         };
         for (i, yolo) in drones.into_iter().enumerate() {
             let bbox = yolo.to_px(frame);
@@ -212,14 +225,20 @@ fn read_flight(root: &Path, f: &FlightRef, opts: &ReadOptions) -> Result<FlightD
     Ok(out)
 }
 
-/// The frame size from the image header, or `None` for an unreadable file.
-fn frame_size(path: &Path) -> Option<FrameSize> {
-    let file = std::fs::File::open(path).ok()?;
+/// The frame size from the image header, or why it cannot be read.
+fn frame_size(path: &Path) -> std::result::Result<FrameSize, String> {
+    let text = |e: &dyn std::fmt::Display| e.to_string();
+    let file = std::fs::File::open(path).map_err(|e| text(&e))?;
     let mut prefix = Vec::new();
-    file.take(HEADER_PREFIX).read_to_end(&mut prefix).ok()?;
+    file.take(HEADER_PREFIX)
+        .read_to_end(&mut prefix)
+        .map_err(|e| text(&e))?;
     let (w, h) = match dronedar_core::decode::dimensions(&prefix) {
         Ok(d) => d,
-        Err(_) => dronedar_core::decode::dimensions(&std::fs::read(path).ok()?).ok()?,
+        Err(_) => {
+            let whole = std::fs::read(path).map_err(|e| text(&e))?;
+            dronedar_core::decode::dimensions(&whole).map_err(|e| text(&e))?
+        }
     };
-    FrameSize::new(w, h).ok()
+    FrameSize::new(w, h).map_err(|e| text(&e))
 }

@@ -5,7 +5,10 @@ use std::fmt::Write as _;
 
 use serde::Serialize;
 
-use super::{Dataset, DropCounts, DropReason, SplitData};
+use super::{Dataset, DropCounts, DropReason, SplitData, UnreadableImage};
+
+/// Unreadable images named in [`render`]'s text; the JSON names them all.
+pub const NAMED_UNREADABLE: usize = 3;
 
 /// Range bins of the histogram, in feet: the paper's regimes.
 pub const RANGE_BINS: [(f32, f32); 4] = [
@@ -25,6 +28,8 @@ pub struct SplitStats {
     pub flights: usize,
     pub samples: usize,
     pub drops: DropCounts,
+    /// The images behind the `unreadable_image` drops, each with its reason.
+    pub unreadable_images: Vec<UnreadableImage>,
     /// Sample counts per [`RANGE_BINS`] entry.
     pub range_histogram: [usize; 4],
     /// Box width and height percentiles in pixels, per [`PERCENTILES`];
@@ -51,6 +56,7 @@ impl SplitStats {
             flights: data.flights,
             samples: data.samples.len(),
             drops: data.drops.clone(),
+            unreadable_images: data.unreadable_images.clone(),
             range_histogram: hist,
             box_width_px: percentiles(widths),
             box_height_px: percentiles(heights),
@@ -96,6 +102,14 @@ pub fn render(stats: &[SplitStats]) -> String {
             if n > 0 {
                 let _ = writeln!(out, "  drop {:<22} {n}", r.name());
             }
+        }
+        for u in s.unreadable_images.iter().take(NAMED_UNREADABLE) {
+            let _ = writeln!(out, "    unreadable {} ({})", u.path.display(), u.reason);
+        }
+        if let Some(more) = s.unreadable_images.len().checked_sub(NAMED_UNREADABLE)
+            && more > 0
+        {
+            let _ = writeln!(out, "    … and {more} more unreadable image(s)");
         }
         let _ = writeln!(
             out,
