@@ -3,6 +3,8 @@
 //! else, so it is the geometric reference a learned model must beat: the
 //! gap measures what appearance adds over box size.
 
+use std::path::Path;
+
 use dronedar_core::units::METRES_PER_FOOT;
 
 use crate::dataset::Sample;
@@ -47,6 +49,87 @@ impl Pinhole {
             .map(|s| self.predict_ft(s))
             .collect::<Result<Vec<_>>>()?;
         Ok(metrics::evaluate(&truth, &pred)?)
+    }
+}
+
+/// The pinhole's assumptions as the commands take them (`--span-m`,
+/// `--focal-px`, `--hfov-deg`), for data whose metadata lacks the truths
+/// (LRDDv3 records neither `span_m` nor `focal_px`).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PinholeOptions {
+    /// The span prior; default: the mean `span_m` of the train split.
+    pub span_m: Option<f64>,
+    /// Focal length for samples without `focal_px`.
+    pub focal_px: Option<f64>,
+    /// Field of view giving the focal length of samples without
+    /// `focal_px`, from each frame's own width.
+    pub hfov_deg: Option<f64>,
+}
+
+impl PinholeOptions {
+    /// Refuses values no camera or drone has, before any data is read.
+    pub fn check(&self) -> Result<()> {
+        for (flag, v) in [("--span-m", self.span_m), ("--focal-px", self.focal_px)] {
+            if let Some(x) = v
+                && !(x.is_finite() && x > 0.0)
+            {
+                return Err(Error::Argument(format!(
+                    "{flag} {x}: must be a positive number"
+                )));
+            }
+        }
+        if let Some(h) = self.hfov_deg
+            && !(h > 0.0 && h < 180.0)
+        {
+            return Err(Error::Argument(format!(
+                "--hfov-deg {h}: must be within (0, 180)"
+            )));
+        }
+        Ok(())
+    }
+
+    /// `--span-m`, else the mean `span_m` of `train` (of dataset `root`);
+    /// without either the error names the flag.
+    pub fn span_of(&self, root: &Path, train: &[Sample]) -> Result<f64> {
+        self.span_m
+            .or_else(|| Pinhole::mean_span_of(train))
+            .ok_or_else(|| {
+                Error::Argument(format!(
+                    "{}: the train split records no span_m for the pinhole; \
+                     pass --span-m METRES (the prior drone span)",
+                    root.display()
+                ))
+            })
+    }
+
+    /// The focal length for a frame of `frame_width` pixels whose metadata
+    /// has none: `--focal-px`, else from `--hfov-deg`.
+    pub fn fallback_focal_px(&self, frame_width: u32) -> Option<f64> {
+        self.focal_px
+            .or_else(|| self.hfov_deg.map(|h| focal_from_hfov(frame_width, h)))
+    }
+
+    /// The pinhole's range for each sample, with span `span_m`.
+    pub fn predict_ft(&self, span_m: f64, samples: &[Sample]) -> Result<Vec<f32>> {
+        samples
+            .iter()
+            .map(|s| {
+                Pinhole {
+                    mean_span_m: span_m,
+                    focal_px: self.fallback_focal_px(s.frame.width),
+                }
+                .predict_ft(s)
+            })
+            .collect()
+    }
+
+    /// MAE/RMSE per regime over `samples`, with span `span_m`.
+    pub fn evaluate(&self, span_m: f64, samples: &[Sample]) -> Result<Vec<RegimeMetrics>> {
+        let truth: Vec<f32> = samples.iter().map(|s| s.range_ft).collect();
+        Ok(metrics::evaluate(
+            &truth,
+            &self.predict_ft(span_m, samples)?,
+        )?)
     }
 }
 
@@ -126,5 +209,42 @@ mod tests {
         };
         // 960 px × 0.4 m / 5 px = 76.8 m.
         assert!((p.predict_ft(&train[0]).unwrap() - (76.8 / 0.3048) as f32).abs() < 1e-3);
+    }
+
+    #[test]
+    fn options_check_span_and_per_frame_focal() {
+        let bad = [
+            PinholeOptions {
+                span_m: Some(0.0),
+                ..Default::default()
+            },
+            PinholeOptions {
+                focal_px: Some(f64::NAN),
+                ..Default::default()
+            },
+            PinholeOptions {
+                hfov_deg: Some(180.0),
+                ..Default::default()
+            },
+        ];
+        for (o, flag) in bad.iter().zip(["--span-m", "--focal-px", "--hfov-deg"]) {
+            let err = o.check().unwrap_err().to_string();
+            assert!(err.contains(flag), "{err}");
+        }
+        let lrdd = [sample(100.0, 10.0, None, None)];
+        let none = PinholeOptions::default();
+        let err = none.span_of(Path::new("root"), &lrdd).unwrap_err();
+        assert!(err.to_string().contains("--span-m"), "{err}");
+        let o = PinholeOptions {
+            span_m: Some(0.5),
+            hfov_deg: Some(90.0),
+            ..Default::default()
+        };
+        o.check().unwrap();
+        assert_eq!(o.span_of(Path::new("root"), &lrdd).unwrap(), 0.5);
+        // 1920 px at 90°: f = 960 px; 960 × 0.5 / 10 = 48 m.
+        let ft = o.predict_ft(0.5, &lrdd).unwrap();
+        assert!((ft[0] - (48.0 / 0.3048) as f32).abs() < 1e-3, "{ft:?}");
+        assert!(none.predict_ft(0.5, &lrdd).is_err());
     }
 }

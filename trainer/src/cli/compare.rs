@@ -6,9 +6,10 @@ use clap::Args;
 use dronedar_core::features::BoxFeatureSet;
 use dronedar_trainer::dataset::{self, ReadOptions, Split};
 use dronedar_trainer::eval::{self, Predictions};
-use dronedar_trainer::pinhole::Pinhole;
 use dronedar_trainer::train::{CacheSource, RunSummary, Subset, TrainConfig, checkpoint};
 use dronedar_trainer::{Error, Result};
+
+use super::pinhole::PinholePriorArgs;
 
 #[derive(Args)]
 pub(crate) struct CompareArgs {
@@ -23,6 +24,8 @@ pub(crate) struct CompareArgs {
     /// Also evaluate the pinhole baseline on this dataset root.
     #[arg(long)]
     pinhole: Option<PathBuf>,
+    #[command(flatten)]
+    prior: PinholePriorArgs,
     /// train, val or test.
     #[arg(long, default_value = "test")]
     split: String,
@@ -40,7 +43,34 @@ pub(crate) struct CompareArgs {
     out: PathBuf,
 }
 
+/// A `--run` value: its label, run directory and cache directories.
+struct RunArg {
+    label: Option<String>,
+    dir: PathBuf,
+    caches: Vec<PathBuf>,
+}
+
+fn parse_run(r: &str, caches: &[PathBuf]) -> Result<RunArg> {
+    let (label, rest) = match r.split_once('=') {
+        Some((l, d)) => (Some(l.to_owned()), d),
+        None => (None, r),
+    };
+    // `DIR@CACHES` evaluates this run on another dataset's caches (a
+    // model trained on one camera, tested on another).
+    let (dir, caches) = match rest.rsplit_once('@') {
+        Some((d, c)) => (PathBuf::from(d), vec![PathBuf::from(c)]),
+        None => (PathBuf::from(rest), caches.to_vec()),
+    };
+    if caches.is_empty() {
+        return Err(Error::Argument(format!(
+            "--run {r}: no cache directory; give --caches DIR or {rest}@CACHE_DIR"
+        )));
+    }
+    Ok(RunArg { label, dir, caches })
+}
+
 pub(crate) fn run(a: &CompareArgs) -> Result<()> {
+    // Every argument is refused here, before a dataset or cache is read.
     let split = Split::from_name(&a.split).ok_or_else(|| {
         Error::Argument(format!(
             "--split {:?}: expected train, val or test",
@@ -52,6 +82,20 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
             "give at least one --run or --pinhole".into(),
         ));
     }
+    let prior = a.prior.options()?;
+    if a.pinhole.is_none() && prior != Default::default() {
+        return Err(Error::Argument(
+            "--span-m, --focal-px and --hfov-deg set the pinhole row: give --pinhole ROOT".into(),
+        ));
+    }
+    if !(a.bin_ft.is_finite() && a.bin_ft > 0.0) {
+        return Err(Error::Argument("--bin-ft must be > 0".into()));
+    }
+    let runs = a
+        .runs
+        .iter()
+        .map(|r| parse_run(r, &a.caches))
+        .collect::<Result<Vec<_>>>()?;
     let font = eval::find_font(a.font.as_deref())?;
     let mut models = Vec::new();
     if let Some(root) = &a.pinhole {
@@ -60,47 +104,25 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
             .split(Split::Train)
             .map(|s| &s.samples[..])
             .unwrap_or_default();
-        let span = Pinhole::mean_span_of(train).ok_or_else(|| {
-            Error::Argument(format!(
-                "{}: no span_m in the train metadata",
-                root.display()
-            ))
-        })?;
+        let span = prior.span_of(root, train)?;
         let data = ds.split(split).ok_or_else(|| {
             Error::Argument(format!("{}: no {} split", root.display(), split.name()))
         })?;
-        let model = Pinhole {
-            mean_span_m: span,
-            focal_px: None,
-        };
+        println!(
+            "pinhole: {} {} samples from {}, span {span:.4} m",
+            data.samples.len(),
+            split.name(),
+            root.display()
+        );
         models.push(Predictions {
             label: "pinhole".into(),
             truth_ft: data.samples.iter().map(|s| s.range_ft).collect(),
-            pred_ft: data
-                .samples
-                .iter()
-                .map(|s| model.predict_ft(s))
-                .collect::<Result<_>>()?,
+            pred_ft: prior.predict_ft(span, &data.samples)?,
             log_var: None,
             var_scale: None,
         });
     }
-    for r in &a.runs {
-        let (label, rest) = match r.split_once('=') {
-            Some((l, d)) => (Some(l.to_owned()), d),
-            None => (None, r.as_str()),
-        };
-        // `DIR@CACHES` evaluates this run on another dataset's caches (a
-        // model trained on one camera, tested on another).
-        let (dir, caches) = match rest.rsplit_once('@') {
-            Some((d, c)) => (PathBuf::from(d), vec![PathBuf::from(c)]),
-            None => (PathBuf::from(rest), a.caches.clone()),
-        };
-        if caches.is_empty() {
-            return Err(Error::Argument(format!(
-                "--run {r}: no cache directory; give --caches DIR or {rest}@CACHE_DIR"
-            )));
-        }
+    for RunArg { label, dir, caches } in runs {
         let config = TrainConfig::load(&dir.join("config.toml"))?;
         let summary = RunSummary::load(&dir)?;
         let set = BoxFeatureSet::from_name(&summary.box_features)

@@ -1,0 +1,251 @@
+//! The trainer on damaged and real-layout data (issue 19): `prepare` on a
+//! set with a truncated and a zero-byte frame, strict and `--lenient`, and
+//! `compare`'s pinhole row on a set whose metadata lacks `span_m` and
+//! `focal_px`, as LRDDv3's does.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use dronedar_trainer::cache::CropCache;
+use dronedar_trainer::dataset::metadata::{FOCAL_PX, SPAN_M};
+
+fn train_cmd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// Runs the command, which must succeed; returns its stdout.
+fn ok(args: &[&str]) -> String {
+    let out = train_cmd(args);
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{args:?}: {}\n{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+/// Runs the command, which must fail; returns its stderr.
+fn fails(args: &[&str]) -> String {
+    let out = train_cmd(args);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        !out.status.success(),
+        "{args:?} succeeded:\n{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    err
+}
+
+fn entries(dir: &Path) -> Vec<String> {
+    match std::fs::read_dir(dir) {
+        Ok(rd) => rd
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect(),
+        Err(_) => Vec::new(),
+    }
+}
+
+/// The images of the set, in the order `prepare` reads them.
+fn images(root: &Path) -> Vec<PathBuf> {
+    let ds = dronedar_trainer::dataset::read_dataset(root, &Default::default()).unwrap();
+    ds.samples().map(|s| s.image.clone()).collect()
+}
+
+#[test]
+fn prepare_lenient_leaves_undecodable_frames_out_and_names_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    common::generate(&root, &common::tiny_config(19, 4));
+    let r = root.to_str().unwrap();
+    let clean = dir.path().join("clean");
+    ok(&[
+        "prepare",
+        r,
+        "--out",
+        clean.to_str().unwrap(),
+        "--size",
+        "32",
+    ]);
+    let clean = CropCache::open(&clean.join("crops_32.ddc")).unwrap();
+    assert_eq!(clean.len(), 12);
+
+    // A JPEG cut to half its bytes: its header (all `data inspect` reads)
+    // is intact, its pixels are not.
+    let frames = images(&root);
+    let victim = frames[1].clone();
+    let bytes = std::fs::read(&victim).unwrap();
+    std::fs::write(&victim, &bytes[..bytes.len() / 2]).unwrap();
+    let v = victim.display().to_string();
+    let out = ok(&["data", "inspect", r]);
+    assert!(
+        out.contains("[train] flights 1, samples 4, dropped 0"),
+        "{out}"
+    );
+
+    let strict = dir.path().join("strict");
+    let s = strict.to_str().unwrap();
+    let err = fails(&["prepare", r, "--out", s, "--size", "32,40"]);
+    assert!(err.contains(&v) && err.contains("--lenient"), "{err}");
+    assert!(
+        entries(&strict).is_empty(),
+        "left behind: {:?}",
+        entries(&strict)
+    );
+
+    let lenient = dir.path().join("lenient");
+    let l = lenient.to_str().unwrap();
+    let out = ok(&["prepare", r, "--out", l, "--size", "32", "--lenient"]);
+    assert!(out.contains("drop unreadable_image       1"), "{out}");
+    assert!(out.contains(&format!("unreadable {v} (")), "{out}");
+    assert!(
+        out.contains("left out 1 undecodable frame(s) (1 sample(s))"),
+        "{out}"
+    );
+    assert!(out.contains("prepare: 11 frames, 11 samples"), "{out}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(lenient.join("summary.json")).unwrap())
+            .unwrap();
+    let train = &summary[0];
+    assert_eq!(train["split"], "train");
+    assert_eq!(train["drops"]["unreadable_image"], 1, "{train}");
+    assert_eq!(train["unreadable_images"][0]["path"], v.as_str(), "{train}");
+    let total: u64 = (0..3)
+        .map(|i| summary[i]["samples"].as_u64().unwrap())
+        .sum();
+    assert_eq!(total, 11);
+    assert_eq!(train["samples"], 3);
+
+    // The cache holds exactly the other samples, packed, each crop as the
+    // undamaged run cut it.
+    let cache = CropCache::open(&lenient.join("crops_32.ddc")).unwrap();
+    assert_eq!(cache.len(), clean.len() - 1);
+    assert_eq!(entries(&lenient).len(), 3, "{:?}", entries(&lenient));
+    let name = victim.file_name().unwrap().to_str().unwrap();
+    let kept: Vec<usize> = (0..clean.len())
+        .filter(|&i| {
+            let p = clean.get(i).provenance;
+            !(p.img_name == name && clean.split(i) == cache.split(0))
+        })
+        .collect();
+    assert_eq!(kept.len(), cache.len());
+    for (j, &i) in kept.iter().enumerate() {
+        let (a, b) = (clean.get(i), cache.get(j));
+        assert_eq!(a.provenance, b.provenance);
+        assert_eq!(a.crop_u8, b.crop_u8, "crop {j}");
+        assert_eq!(a.features, b.features);
+        assert_eq!(a.range_ft, b.range_ft);
+    }
+
+    // A zero-byte frame has no header: every read drops it, and names it.
+    let empty = frames[6].clone();
+    std::fs::write(&empty, b"").unwrap();
+    let out = ok(&["prepare", r, "--out", l, "--size", "32", "--lenient"]);
+    assert!(
+        out.contains(&format!("unreadable {} (", empty.display())),
+        "{out}"
+    );
+    assert!(out.contains("prepare: 10 frames, 10 samples"), "{out}");
+    let summary = std::fs::read_to_string(lenient.join("summary.json")).unwrap();
+    assert!(summary.contains(&v) && summary.contains(&empty.display().to_string()));
+    assert_eq!(
+        CropCache::open(&lenient.join("crops_32.ddc"))
+            .unwrap()
+            .len(),
+        10
+    );
+}
+
+/// Rewrites every metadata CSV under `root` without `span_m` and
+/// `focal_px`, the generator's truths that LRDDv3 does not record.
+fn strip_truths(root: &Path) {
+    for split in ["train", "val", "test"] {
+        let dir = root.join("metadata").join(split);
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let mut reader = csv::Reader::from_path(&path).unwrap();
+            let headers = reader.headers().unwrap().clone();
+            let keep: Vec<usize> = (0..headers.len())
+                .filter(|&i| headers[i] != *SPAN_M && headers[i] != *FOCAL_PX)
+                .collect();
+            assert!(keep.len() + 2 == headers.len(), "{headers:?}");
+            let mut out = csv::Writer::from_writer(Vec::new());
+            out.write_record(keep.iter().map(|&i| &headers[i])).unwrap();
+            for rec in reader.records() {
+                let rec = rec.unwrap();
+                out.write_record(keep.iter().map(|&i| &rec[i])).unwrap();
+            }
+            std::fs::write(&path, out.into_inner().unwrap()).unwrap();
+        }
+    }
+}
+
+#[test]
+fn compare_pinhole_row_on_a_set_without_span_m() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    let mut cfg = common::tiny_config(23, 4);
+    cfg.hfov_deg = (50.0, 50.0);
+    common::generate(&root, &cfg);
+    strip_truths(&root);
+    let r = root.to_str().unwrap();
+    let o = dir.path().join("cmp");
+    let o = o.to_str().unwrap();
+
+    // Flags are refused before the (nonexistent) root is read.
+    let err = fails(&[
+        "compare",
+        "--pinhole",
+        "/nonexistent-never",
+        "--span-m=-1",
+        "--out",
+        o,
+    ]);
+    assert!(
+        err.contains("--span-m -1: must be a positive number"),
+        "{err}"
+    );
+    let err = fails(&["compare", "--span-m", "0.5", "--run", "x", "--out", o]);
+    assert!(err.contains("give --pinhole ROOT"), "{err}");
+
+    let err = fails(&["compare", "--pinhole", r, "--out", o]);
+    assert!(
+        err.contains("no span_m") && err.contains("--span-m"),
+        "{err}"
+    );
+    let err = fails(&["compare", "--pinhole", r, "--span-m", "0.5", "--out", o]);
+    assert!(err.contains("--focal-px or --hfov-deg"), "{err}");
+
+    let out = ok(&[
+        "compare",
+        "--pinhole",
+        r,
+        "--span-m",
+        "0.5",
+        "--hfov-deg",
+        "50",
+        "--out",
+        o,
+    ]);
+    let row = out
+        .lines()
+        .find(|l| l.starts_with("| pinhole |"))
+        .unwrap_or_else(|| panic!("{out}"));
+    // Every one of the 4 test samples scored (the count column: `4/…`).
+    assert!(row.contains("| 4/"), "{row}\n{out}");
+    assert!(out.contains("span 0.5000 m"), "{out}");
+
+    // `pinhole` takes the same flags and agrees with the row.
+    let p = ok(&["pinhole", r, "--span-m", "0.5", "--hfov-deg", "50"]);
+    let test = p
+        .lines()
+        .find(|l| l.starts_with("| pinhole (test) |"))
+        .unwrap_or_else(|| panic!("{p}"));
+    let cells = |l: &str| l.split('|').nth(2).map(|c| c.trim().to_owned());
+    assert_eq!(cells(test), cells(row), "{test}\n{row}");
+}
