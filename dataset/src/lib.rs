@@ -67,7 +67,7 @@ impl Split {
 }
 
 /// Where a sample came from, enough to find the frame and label again.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, serde::Deserialize)]
 pub struct Provenance {
     pub date: String,
     pub flight: String,
@@ -226,22 +226,42 @@ impl Dataset {
         self.splits.iter().flat_map(|s| s.samples.iter())
     }
 
-    /// Drops every sample of `image` as an `unreadable_image` (one per
-    /// frame, as the reader counts it) when a later stage finds that its
-    /// pixels cannot be decoded; returns how many samples went.
-    pub fn drop_unreadable(&mut self, image: &std::path::Path, reason: &str) -> usize {
+    /// Drops every sample of the given images as `unreadable_image` (one
+    /// per frame, as the reader counts it) when a later stage finds that
+    /// their pixels cannot be decoded; `images` holds (path, reason) pairs,
+    /// an image named twice counts once (with its first reason). Returns
+    /// how many samples went.
+    pub fn drop_unreadable<'a>(
+        &mut self,
+        images: impl IntoIterator<Item = (&'a std::path::Path, &'a str)>,
+    ) -> usize {
+        let mut order = Vec::new();
+        let mut reasons = std::collections::HashMap::new();
+        for (path, reason) in images {
+            if let std::collections::hash_map::Entry::Vacant(e) = reasons.entry(path) {
+                e.insert(reason);
+                order.push(path);
+            }
+        }
         let mut removed = 0;
         for data in &mut self.splits {
+            let mut hit = std::collections::HashSet::new();
             let before = data.samples.len();
-            data.samples.retain(|s| s.image != image);
-            let n = before - data.samples.len();
-            if n > 0 {
+            data.samples.retain(|s| {
+                let gone = reasons.contains_key(s.image.as_path());
+                if gone {
+                    hit.insert(s.image.clone());
+                }
+                !gone
+            });
+            removed += before - data.samples.len();
+            // In the caller's order, so that reports are reproducible.
+            for &path in order.iter().filter(|p| hit.contains(**p)) {
                 data.drops.add(DropReason::UnreadableImage, 1);
                 data.unreadable_images.push(UnreadableImage {
-                    path: image.to_owned(),
-                    reason: reason.to_owned(),
+                    path: path.to_owned(),
+                    reason: reasons[path].to_owned(),
                 });
-                removed += n;
             }
         }
         removed
@@ -255,4 +275,84 @@ pub struct ReadOptions {
     pub drone_class: u32,
     /// Skip and count malformed label/CSV lines instead of failing.
     pub lenient: bool,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn sample(split: Split, image: &str, box_index: u32) -> Sample {
+        Sample {
+            split,
+            image: image.into(),
+            frame: FrameSize::new(64, 64).unwrap(),
+            bbox: BoxPx {
+                x_min: 1.0,
+                y_min: 1.0,
+                width: 4.0,
+                height: 4.0,
+            },
+            range_ft: 100.0,
+            provenance: Provenance {
+                date: "d".into(),
+                flight: "f".into(),
+                img_name: image.into(),
+                box_index,
+            },
+            span_m: None,
+            focal_px: None,
+        }
+    }
+
+    fn split(split: Split, samples: Vec<Sample>) -> SplitData {
+        SplitData {
+            split,
+            flights: 1,
+            samples,
+            drops: DropCounts::default(),
+            skipped_lines: Vec::new(),
+            unreadable_images: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn drop_unreadable_counts_each_frame_once() {
+        // `a` has two drones and is listed twice (and out of order), as when
+        // a metadata file names an image on two rows.
+        let mut ds = Dataset {
+            root: "root".into(),
+            splits: vec![
+                split(
+                    Split::Train,
+                    vec![
+                        sample(Split::Train, "a", 0),
+                        sample(Split::Train, "b", 0),
+                        sample(Split::Train, "a", 1),
+                    ],
+                ),
+                split(Split::Val, vec![sample(Split::Val, "c", 0)]),
+            ],
+        };
+        let gone = [
+            (Path::new("a"), "truncated"),
+            (Path::new("c"), "corrupt"),
+            (Path::new("a"), "again"),
+        ];
+        assert_eq!(ds.drop_unreadable(gone), 3);
+        let train = &ds.splits[0];
+        assert_eq!(train.samples, vec![sample(Split::Train, "b", 0)]);
+        assert_eq!(train.drops.get(DropReason::UnreadableImage), 1);
+        assert_eq!(
+            train.unreadable_images,
+            vec![UnreadableImage {
+                path: "a".into(),
+                reason: "truncated".into()
+            }]
+        );
+        let val = &ds.splits[1];
+        assert!(val.samples.is_empty());
+        assert_eq!(val.drops.get(DropReason::UnreadableImage), 1);
+        assert_eq!(val.unreadable_images[0].reason, "corrupt");
+    }
 }
