@@ -35,6 +35,11 @@ pub enum Error {
         source: dronedar_core::Error,
     },
 
+    /// A frame whose pixels cannot be read or decoded although its header
+    /// could (a truncated or corrupt JPEG, a file gone since the read).
+    #[error("{}: {reason}", path.display())]
+    Undecodable { path: PathBuf, reason: String },
+
     /// The shared core refused a model contract, box or buffer that is not
     /// tied to one file.
     #[error(transparent)]

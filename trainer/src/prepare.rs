@@ -1,10 +1,15 @@
 //! `prepare`: decode every frame once, cut its drones' crops through
 //! `dronedar-core` at each training size, and write one [`crate::cache`]
-//! file per size. Frames are decoded in parallel; crops are written with
-//! positioned writes straight into their slots, so memory stays at a few
-//! frames per thread whatever the dataset size.
+//! file per size. Frames are decoded in parallel a chunk at a time, and
+//! each chunk's crops are written in sample order with positioned writes
+//! before the next is cut. Memory is bounded whatever the dataset size: one
+//! decoded frame per thread, plus a chunk's crops, which
+//! [`CHUNK_BYTES`] caps (a chunk always holds at least one frame, so a
+//! frame whose crops alone exceed it is its own chunk).
 
+use std::collections::HashMap;
 use std::fs::File;
+use std::ops::Range;
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -18,7 +23,7 @@ use rayon::prelude::*;
 
 use crate::cache::{BOX_VALUES, Layout, Trailer};
 use crate::contact_sheet::MAX_PIXELS;
-use crate::dataset::{Dataset, Sample};
+use crate::dataset::{Dataset, Sample, Split};
 use crate::error::{Error, Result};
 
 /// How `prepare` treats a frame it cannot read or decode.
@@ -35,6 +40,7 @@ pub struct PrepareOptions {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SkippedFrame {
     pub image: PathBuf,
+    pub split: Split,
     /// The samples (drones) of the frame that the caches lack.
     pub samples: usize,
     pub reason: String,
@@ -57,6 +63,17 @@ impl PrepareReport {
     }
 }
 
+/// The read summary `prepare` writes beside the caches (by the command
+/// line); removed with the caches when a run starts, since it describes
+/// them.
+pub const SUMMARY_FILES: [&str; 2] = ["summary.txt", "summary.json"];
+
+/// The most bytes of crops (all sizes together) a chunk of frames holds
+/// before they are written: large enough to keep every thread busy on
+/// 220-pixel crops (about 1,700 samples), small enough next to a training
+/// job's memory.
+pub const CHUNK_BYTES: usize = 256 << 20;
+
 /// The cache file name for a crop size.
 pub fn cache_file_name(size: u32) -> String {
     format!("crops_{size}.ddc")
@@ -76,8 +93,8 @@ pub fn check_sizes(sizes: &[u32]) -> Result<()> {
 
 /// Runs of consecutive samples from the same image (the reader emits a
 /// frame's drones together), so each frame is decoded once.
-pub(crate) fn frames_of(samples: &[&Sample]) -> Vec<std::ops::Range<usize>> {
-    let mut out: Vec<std::ops::Range<usize>> = Vec::new();
+pub(crate) fn frames_of(samples: &[&Sample]) -> Vec<Range<usize>> {
+    let mut out: Vec<Range<usize>> = Vec::new();
     for (i, s) in samples.iter().enumerate() {
         match out.last_mut() {
             Some(r) if samples[r.start].image == s.image => r.end = i + 1,
@@ -88,7 +105,7 @@ pub(crate) fn frames_of(samples: &[&Sample]) -> Vec<std::ops::Range<usize>> {
 }
 
 /// Writes `out_dir/crops_<size>.ddc` for each of `sizes`; a frame that
-/// cannot be decoded is an error naming it.
+/// cannot be decoded is an [`Error::Undecodable`] naming it.
 pub fn prepare(
     ds: &Dataset,
     out_dir: &Path,
@@ -143,10 +160,11 @@ pub fn prepare_with(
 
     // Each cache is written as `<name>.partial` with a zeroed header and
     // renamed only once complete (see `crate::cache`); a failure removes
-    // the partial files, and an older cache of the same name is removed
-    // first so that a failed run never leaves one that `train` accepts.
-    let mut outputs = Vec::new();
-    let result = write_caches(
+    // what this run wrote, and an older cache of the same name (and the
+    // summary of it) is removed first, so that a failed run never leaves
+    // one that `train` accepts.
+    let mut outputs = Outputs::default();
+    let written = write_caches(
         out_dir,
         sizes,
         dim,
@@ -157,21 +175,8 @@ pub fn prepare_with(
         opts,
         progress,
         &mut outputs,
-    );
-    let written = match result {
-        Ok(w) => w,
-        Err(e) => {
-            for (partial, _) in &outputs {
-                let _ = std::fs::remove_file(partial);
-            }
-            return Err(e);
-        }
-    };
-    let mut files = Vec::new();
-    for (partial, path) in outputs {
-        std::fs::rename(&partial, &path).map_err(|e| Error::io(&partial, e))?;
-        files.push(path);
-    }
+    )?;
+    let files = outputs.commit()?;
     Ok(PrepareReport {
         files,
         frames: written.frames,
@@ -179,6 +184,62 @@ pub fn prepare_with(
         skipped: written.skipped,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// The files a run writes: each cache's `.partial` until it is renamed,
+/// then the cache. Dropped armed (an error, or a panic in a worker
+/// unwinding through [`prepare_with`]), it removes them all, so that a
+/// failed run leaves neither a partial file nor part of its caches.
+#[derive(Default)]
+struct Outputs {
+    /// (partial, final) paths, in creation order.
+    files: Vec<(PathBuf, PathBuf)>,
+    /// How many of `files` have been renamed to their final path.
+    renamed: usize,
+    done: bool,
+}
+
+impl Outputs {
+    /// Renames every partial file to its final path; on success nothing is
+    /// removed any more.
+    fn commit(mut self) -> Result<Vec<PathBuf>> {
+        while let Some((partial, path)) = self.files.get(self.renamed) {
+            std::fs::rename(partial, path).map_err(|e| Error::io(partial, e))?;
+            self.renamed += 1;
+        }
+        self.done = true;
+        Ok(self.files.iter().map(|(_, p)| p.clone()).collect())
+    }
+}
+
+impl Drop for Outputs {
+    fn drop(&mut self) {
+        if self.done {
+            return;
+        }
+        for (i, (partial, path)) in self.files.iter().enumerate() {
+            let _ = std::fs::remove_file(if i < self.renamed { path } else { partial });
+        }
+    }
+}
+
+/// Consecutive runs of `frames` whose crops (`per_sample` bytes a sample)
+/// fit in `budget` bytes, each of at least one frame.
+fn chunks_by_bytes(frames: &[Range<usize>], per_sample: usize, budget: usize) -> Vec<Range<usize>> {
+    let mut out = Vec::new();
+    let (mut start, mut bytes) = (0, 0usize);
+    for (i, f) in frames.iter().enumerate() {
+        let b = f.len().saturating_mul(per_sample);
+        if i > start && bytes.saturating_add(b) > budget {
+            out.push(start..i);
+            (start, bytes) = (i, 0);
+        }
+        bytes = bytes.saturating_add(b);
+    }
+    if start < frames.len() {
+        out.push(start..frames.len());
+    }
+    out
 }
 
 /// What [`write_caches`] put into the caches.
@@ -193,13 +254,14 @@ struct Written {
 type FrameCrops = std::result::Result<Vec<Vec<u8>>, Error>;
 
 /// Writes every size's `.partial` file completely (header last); `outputs`
-/// collects (partial, final) paths as they are created, so the caller can
-/// remove them on error.
+/// collects (partial, final) paths as they are created, so that they go
+/// on error.
 ///
-/// Frames are decoded and cropped in parallel a chunk at a time and their
-/// crops written in sample order, packed: a frame left out under
-/// `lenient` leaves no gap, and which samples the caches hold (hence
-/// their count and the sections after the crops) is known only at the end.
+/// Frames are decoded and cropped in parallel a chunk (of at most
+/// [`CHUNK_BYTES`] of crops) at a time and their crops written in sample
+/// order, packed: a frame left out under `lenient` leaves no gap, and
+/// which samples the caches hold (hence their count and the sections after
+/// the crops) is known only at the end.
 #[allow(clippy::too_many_arguments)]
 fn write_caches(
     out_dir: &Path,
@@ -211,8 +273,16 @@ fn write_caches(
     root: &Path,
     opts: PrepareOptions,
     progress: Option<&ProgressBar>,
-    outputs: &mut Vec<(PathBuf, PathBuf)>,
+    outputs: &mut Outputs,
 ) -> Result<Written> {
+    for name in SUMMARY_FILES {
+        let path = out_dir.join(name);
+        match std::fs::remove_file(&path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(Error::io(&path, e)),
+        }
+    }
     let mut files = Vec::new();
     for &size in sizes {
         let path = out_dir.join(cache_file_name(size));
@@ -230,7 +300,7 @@ fn write_caches(
             .truncate(true)
             .open(&partial)
             .map_err(|e| Error::io(&partial, e))?;
-        outputs.push((partial.clone(), path));
+        outputs.files.push((partial.clone(), path));
         // The header stays zero (no magic) until the file is complete.
         file.write_all_at(&[0u8; crate::cache::HEADER_LEN as usize], 0)
             .map_err(|e| Error::io(&partial, e))?;
@@ -238,13 +308,15 @@ fn write_caches(
     }
 
     let frames = frames_of(samples);
-    // Enough frames per chunk to keep every thread busy; a chunk holds only
-    // crops (a frame's pixels are dropped once it is cut), not frames.
-    let chunk = rayon::current_num_threads().max(1) * 4;
+    let per_sample: usize = sizes.iter().map(|&s| 3 * s as usize * s as usize).sum();
     let mut kept: Vec<usize> = Vec::with_capacity(samples.len());
-    let mut skipped = Vec::new();
+    let mut skipped: Vec<SkippedFrame> = Vec::new();
+    // A frame whose samples are not all consecutive (an image named on two
+    // metadata rows) comes up more than once; it is one skipped frame.
+    let mut skipped_at: HashMap<&Path, usize> = HashMap::new();
     let mut kept_frames = 0;
-    for part in frames.chunks(chunk) {
+    for chunk in chunks_by_bytes(&frames, per_sample, CHUNK_BYTES) {
+        let part = &frames[chunk];
         let cut: Vec<Result<FrameCrops>> = part
             .par_iter()
             .map_init(Preprocessor::new, |pre, range| {
@@ -272,18 +344,23 @@ fn write_caches(
                     }
                     kept_frames += 1;
                 }
-                Err(e) if opts.lenient => skipped.push(SkippedFrame {
-                    image: first.image.clone(),
-                    samples: range.len(),
-                    reason: root_cause(&e),
-                }),
+                Err(e) if opts.lenient => match skipped_at.get(first.image.as_path()) {
+                    Some(&k) => skipped[k].samples += range.len(),
+                    None => {
+                        skipped_at.insert(&first.image, skipped.len());
+                        skipped.push(SkippedFrame {
+                            image: first.image.clone(),
+                            split: first.split,
+                            samples: range.len(),
+                            reason: root_cause(&e),
+                        });
+                    }
+                },
                 Err(e) => {
-                    return Err(Error::Data(format!(
-                        "{}: {}; prepare --lenient leaves such frames out \
-                         (counted as unreadable_image)",
-                        first.image.display(),
-                        root_cause(&e)
-                    )));
+                    return Err(Error::Undecodable {
+                        path: first.image.clone(),
+                        reason: root_cause(&e),
+                    });
                 }
             }
             if let Some(p) = progress {
@@ -298,6 +375,27 @@ fn write_caches(
             skipped[0].image.display(),
             skipped[0].reason
         )));
+    }
+    // An empty train split cannot be trained on and an empty val split
+    // silently loses model selection, so a split the decoding emptied is
+    // refused; an emptied test split is the caller's to warn about.
+    for split in [Split::Train, Split::Val] {
+        let had = samples.iter().any(|s| s.split == split);
+        let lost: Vec<&SkippedFrame> = skipped.iter().filter(|f| f.split == split).collect();
+        if had
+            && !kept.iter().any(|&i| samples[i].split == split)
+            && let Some(first) = lost.first()
+        {
+            return Err(Error::Data(format!(
+                "none of the {} {} frame(s) could be decoded, which would leave the caches \
+                 without a {} split (the first: {}: {})",
+                lost.len(),
+                split.name(),
+                split.name(),
+                first.image.display(),
+                first.reason
+            )));
+        }
     }
 
     // The small per-sample sections, of the kept samples only.
@@ -431,4 +529,53 @@ pub(crate) fn context(s: &Sample, fallback_focal_px: Option<f64>) -> BoxContext 
 pub fn frame_count(ds: &Dataset) -> usize {
     let samples: Vec<&Sample> = ds.samples().collect();
     frames_of(&samples).len()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chunks_fit_the_budget_and_hold_at_least_one_frame() {
+        // Frames of 1, 3, 1, 1 and 5 samples at 10 bytes a sample.
+        let frames = [0..1, 1..4, 4..5, 5..6, 6..11];
+        assert_eq!(
+            chunks_by_bytes(&frames, 10, 40),
+            vec![0..2, 2..4, 4..5],
+            "the last frame (50 bytes) exceeds the budget alone"
+        );
+        assert_eq!(chunks_by_bytes(&frames, 10, usize::MAX), vec![0..5]);
+        assert_eq!(chunks_by_bytes(&frames, 10, 0).len(), frames.len());
+        assert!(chunks_by_bytes(&[], 10, 40).is_empty());
+    }
+
+    #[test]
+    fn outputs_go_unless_committed() {
+        let dir = tempfile::tempdir().unwrap();
+        let files = |n: &str| {
+            let partial = dir.path().join(format!("{n}.partial"));
+            std::fs::write(&partial, n).unwrap();
+            (partial, dir.path().join(n))
+        };
+        // A run that fails after its first cache was renamed leaves neither.
+        let mut out = Outputs {
+            files: vec![files("a"), files("b")],
+            renamed: 0,
+            done: false,
+        };
+        std::fs::rename(&out.files[0].0, &out.files[0].1).unwrap();
+        out.renamed = 1;
+        drop(out);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+
+        let out = Outputs {
+            files: vec![files("a"), files("b")],
+            renamed: 0,
+            done: false,
+        };
+        let kept = out.commit().unwrap();
+        assert_eq!(kept, vec![dir.path().join("a"), dir.path().join("b")]);
+        assert!(kept.iter().all(|p| p.is_file()));
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+    }
 }

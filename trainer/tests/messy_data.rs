@@ -1,15 +1,17 @@
 //! The trainer on damaged and real-layout data (issue 19): `prepare` on a
-//! set with a truncated and a zero-byte frame, strict and `--lenient`, and
-//! `compare`'s pinhole row on a set whose metadata lacks `span_m` and
-//! `focal_px`, as LRDDv3's does.
+//! set with a truncated (three-drone) and a zero-byte frame, strict and
+//! `--lenient`, splits that lose every frame, and `compare`'s pinhole row
+//! on a set whose metadata lacks `span_m` and `focal_px`, as LRDDv3's does.
 
 mod common;
 
+use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use dronedar_trainer::cache::CropCache;
 use dronedar_trainer::dataset::metadata::{FOCAL_PX, SPAN_M};
+use dronedar_trainer::dataset::{Provenance, layout};
 
 fn train_cmd(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
@@ -51,10 +53,55 @@ fn entries(dir: &Path) -> Vec<String> {
     }
 }
 
-/// The images of the set, in the order `prepare` reads them.
-fn images(root: &Path) -> Vec<PathBuf> {
+/// The frames (distinct images) of the set, in the order `prepare` reads
+/// them.
+fn frames(root: &Path) -> Vec<PathBuf> {
     let ds = dronedar_trainer::dataset::read_dataset(root, &Default::default()).unwrap();
-    ds.samples().map(|s| s.image.clone()).collect()
+    let mut out: Vec<PathBuf> = ds.samples().map(|s| s.image.clone()).collect();
+    out.dedup();
+    out
+}
+
+/// The provenance of every sample of `image`.
+fn provenance_of(root: &Path, image: &Path) -> HashSet<Provenance> {
+    let ds = dronedar_trainer::dataset::read_dataset(root, &Default::default()).unwrap();
+    ds.samples()
+        .filter(|s| s.image == image)
+        .map(|s| s.provenance.clone())
+        .collect()
+}
+
+/// The YOLO label file of a frame.
+fn label_of(image: &Path) -> PathBuf {
+    let flight = image.parent().and_then(Path::parent).unwrap();
+    let stem = image.file_stem().unwrap().to_str().unwrap();
+    layout::label_dir(flight).join(format!("{stem}.txt"))
+}
+
+/// Gives the frame `extra` more drones: its drone box again, shrunk about
+/// the same centre (so inside the frame) to 80 %, 60 %, ….
+fn add_drones(image: &Path, extra: usize) {
+    let path = label_of(image);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let line = text.lines().next().unwrap().to_owned();
+    let v: Vec<f64> = line
+        .split_whitespace()
+        .skip(1)
+        .map(|x| x.parse().unwrap())
+        .collect();
+    let mut out = format!("{line}\n");
+    for k in 1..=extra {
+        let f = 1.0 - 0.2 * k as f64;
+        out += &format!("0 {} {} {} {}\n", v[0], v[1], v[2] * f, v[3] * f);
+    }
+    std::fs::write(&path, out).unwrap();
+}
+
+/// Cuts a JPEG to half its bytes: its header (all a read of the set looks
+/// at) is intact, its pixels are not.
+fn truncate(image: &Path) {
+    let bytes = std::fs::read(image).unwrap();
+    std::fs::write(image, &bytes[..bytes.len() / 2]).unwrap();
 }
 
 #[test]
@@ -63,6 +110,16 @@ fn prepare_lenient_leaves_undecodable_frames_out_and_names_them() {
     let root = dir.path().join("data");
     common::generate(&root, &common::tiny_config(19, 4));
     let r = root.to_str().unwrap();
+    // The frame to damage carries three drones, so that leaving it out
+    // drops three samples and packs the caches across a multi-box gap.
+    let frames = frames(&root);
+    assert_eq!(frames.len(), 12);
+    let victim = frames[1].clone();
+    add_drones(&victim, 2);
+    let lost = provenance_of(&root, &victim);
+    let boxes: HashSet<u32> = lost.iter().map(|p| p.box_index).collect();
+    assert_eq!(boxes, HashSet::from([0, 1, 2]), "{lost:?}");
+
     let clean = dir.path().join("clean");
     ok(&[
         "prepare",
@@ -73,23 +130,22 @@ fn prepare_lenient_leaves_undecodable_frames_out_and_names_them() {
         "32",
     ]);
     let clean = CropCache::open(&clean.join("crops_32.ddc")).unwrap();
-    assert_eq!(clean.len(), 12);
+    assert_eq!(clean.len(), 14);
+    // A folder a successful run prepared, which the strict failure below
+    // must empty (caches and their summary).
+    let strict = dir.path().join("strict");
+    let s = strict.to_str().unwrap();
+    ok(&["prepare", r, "--out", s, "--size", "32,40"]);
+    assert_eq!(entries(&strict).len(), 4, "{:?}", entries(&strict));
 
-    // A JPEG cut to half its bytes: its header (all `data inspect` reads)
-    // is intact, its pixels are not.
-    let frames = images(&root);
-    let victim = frames[1].clone();
-    let bytes = std::fs::read(&victim).unwrap();
-    std::fs::write(&victim, &bytes[..bytes.len() / 2]).unwrap();
+    truncate(&victim);
     let v = victim.display().to_string();
     let out = ok(&["data", "inspect", r]);
     assert!(
-        out.contains("[train] flights 1, samples 4, dropped 0"),
+        out.contains("[train] flights 1, samples 6, dropped 0"),
         "{out}"
     );
 
-    let strict = dir.path().join("strict");
-    let s = strict.to_str().unwrap();
     let err = fails(&["prepare", r, "--out", s, "--size", "32,40"]);
     assert!(err.contains(&v) && err.contains("--lenient"), "{err}");
     assert!(
@@ -104,7 +160,7 @@ fn prepare_lenient_leaves_undecodable_frames_out_and_names_them() {
     assert!(out.contains("drop unreadable_image       1"), "{out}");
     assert!(out.contains(&format!("unreadable {v} (")), "{out}");
     assert!(
-        out.contains("left out 1 undecodable frame(s) (1 sample(s))"),
+        out.contains("left out 1 undecodable frame(s) (3 sample(s))"),
         "{out}"
     );
     assert!(out.contains("prepare: 11 frames, 11 samples"), "{out}");
@@ -124,14 +180,10 @@ fn prepare_lenient_leaves_undecodable_frames_out_and_names_them() {
     // The cache holds exactly the other samples, packed, each crop as the
     // undamaged run cut it.
     let cache = CropCache::open(&lenient.join("crops_32.ddc")).unwrap();
-    assert_eq!(cache.len(), clean.len() - 1);
+    assert_eq!(cache.len(), clean.len() - 3);
     assert_eq!(entries(&lenient).len(), 3, "{:?}", entries(&lenient));
-    let name = victim.file_name().unwrap().to_str().unwrap();
     let kept: Vec<usize> = (0..clean.len())
-        .filter(|&i| {
-            let p = clean.get(i).provenance;
-            !(p.img_name == name && clean.split(i) == cache.split(0))
-        })
+        .filter(|&i| !lost.contains(clean.get(i).provenance))
         .collect();
     assert_eq!(kept.len(), cache.len());
     for (j, &i) in kept.iter().enumerate() {
@@ -142,7 +194,8 @@ fn prepare_lenient_leaves_undecodable_frames_out_and_names_them() {
         assert_eq!(a.range_ft, b.range_ft);
     }
 
-    // A zero-byte frame has no header: every read drops it, and names it.
+    // A zero-byte frame (the val split's third) has no header: every read
+    // drops it, and names it.
     let empty = frames[6].clone();
     std::fs::write(&empty, b"").unwrap();
     let out = ok(&["prepare", r, "--out", l, "--size", "32", "--lenient"]);
@@ -248,4 +301,46 @@ fn compare_pinhole_row_on_a_set_without_span_m() {
         .unwrap_or_else(|| panic!("{p}"));
     let cells = |l: &str| l.split('|').nth(2).map(|c| c.trim().to_owned());
     assert_eq!(cells(test), cells(row), "{test}\n{row}");
+}
+
+#[test]
+fn prepare_refuses_a_val_split_it_cannot_decode_and_warns_of_test() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    common::generate(&root, &common::tiny_config(29, 2));
+    let r = root.to_str().unwrap();
+    // Train, val, test: two frames each.
+    let frames = frames(&root);
+    assert_eq!(frames.len(), 6);
+    let out = dir.path().join("prep");
+    let o = out.to_str().unwrap();
+
+    for f in &frames[2..4] {
+        truncate(f);
+    }
+    let err = fails(&["prepare", r, "--out", o, "--size", "32", "--lenient"]);
+    assert!(
+        err.contains("none of the 2 val frame(s) could be decoded")
+            && err.contains(&frames[2].display().to_string()),
+        "{err}"
+    );
+    assert!(entries(&out).is_empty(), "{:?}", entries(&out));
+
+    let root = dir.path().join("data2");
+    common::generate(&root, &common::tiny_config(29, 2));
+    let r = root.to_str().unwrap();
+    for f in &self::frames(&root)[4..] {
+        truncate(f);
+    }
+    let run = train_cmd(&["prepare", r, "--out", o, "--size", "32", "--lenient"]);
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr),
+    );
+    assert!(run.status.success(), "{stderr}\n{stdout}");
+    assert!(
+        stderr.contains("warning: prepare --lenient: no test frame could be decoded"),
+        "{stderr}"
+    );
+    assert!(stdout.contains("prepare: 4 frames, 4 samples"), "{stdout}");
 }

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 use dronedar_core::features::BoxFeatureSet;
-use dronedar_trainer::dataset::{self, stats};
+use dronedar_trainer::dataset::{self, Split, stats};
 use dronedar_trainer::prepare::{self, PrepareOptions};
 use dronedar_trainer::{Error, Result};
 
@@ -39,26 +39,50 @@ pub(crate) fn run(a: &PrepareArgs) -> Result<()> {
     let opts = PrepareOptions {
         lenient: a.read.lenient,
     };
-    let report = prepare::prepare_with(&ds, &a.out, &a.sizes, set, opts, Some(&bar))?;
+    let report = prepare::prepare_with(&ds, &a.out, &a.sizes, set, opts, Some(&bar)).map_err(
+        |e| match e {
+            Error::Undecodable { path, reason } => Error::Undecodable {
+                path,
+                reason: format!(
+                    "{reason}; prepare --lenient leaves such frames out \
+                     (counted as unreadable_image)"
+                ),
+            },
+            e => e,
+        },
+    )?;
     bar.finish_and_clear();
     // The summary is of what the caches hold, so it is written (and
     // printed) once the frames are decoded, and not at all if that failed.
-    for skip in &report.skipped {
-        ds.drop_unreadable(&skip.image, &skip.reason);
-    }
+    let had_test = ds.split(Split::Test).is_some_and(|d| !d.samples.is_empty());
+    ds.drop_unreadable(
+        report
+            .skipped
+            .iter()
+            .map(|s| (s.image.as_path(), s.reason.as_str())),
+    );
     let st = stats::dataset_stats(&ds);
     let text = stats::render(&st);
     print!("{text}");
-    save(&a.out, "summary.txt", &text)?;
+    let [txt_name, json_name] = prepare::SUMMARY_FILES;
+    save(&a.out, txt_name, &text)?;
     let json = serde_json::to_string_pretty(&st).map_err(|e| Error::Argument(e.to_string()))?;
-    save(&a.out, "summary.json", &json)?;
+    save(&a.out, json_name, &json)?;
+    // The library refuses an emptied train or val split; a test split is
+    // only evaluated, so losing it is worth a warning, not a failed run.
+    if had_test && ds.split(Split::Test).is_some_and(|d| d.samples.is_empty()) {
+        eprintln!(
+            "warning: prepare --lenient: no test frame could be decoded; the caches \
+             have no test split"
+        );
+    }
     if !report.skipped.is_empty() {
         let lost: usize = report.skipped.iter().map(|s| s.samples).sum();
         println!(
             "prepare --lenient: left out {} undecodable frame(s) ({lost} sample(s)), \
              counted as unreadable_image and listed in {}",
             report.skipped.len(),
-            a.out.join("summary.json").display()
+            a.out.join(json_name).display()
         );
     }
     for f in &report.files {
