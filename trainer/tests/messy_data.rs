@@ -1,7 +1,8 @@
 //! The trainer on damaged and real-layout data (issue 19): `prepare` on a
 //! set with a truncated (three-drone) and a zero-byte frame, strict and
 //! `--lenient`, splits that lose every frame, and `compare`'s pinhole row
-//! on a set whose metadata lacks `span_m` and `focal_px`, as LRDDv3's does.
+//! on a set whose metadata lacks `span_m` and `focal_px`, as LRDDv3's does,
+//! and on a set `prepare --lenient` left frames of out.
 
 mod common;
 
@@ -343,4 +344,83 @@ fn prepare_refuses_a_val_split_it_cannot_decode_and_warns_of_test() {
         "{stderr}"
     );
     assert!(stdout.contains("prepare: 4 frames, 4 samples"), "{stdout}");
+}
+
+/// The pinhole row of `compare` scores the samples the model rows do: a
+/// set with a malformed label line (`--lenient` to read) and an
+/// undecodable three-drone test frame, which the caches leave out.
+#[test]
+fn compare_pinhole_row_scores_what_the_caches_hold() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    common::generate(&root, &common::tiny_config(31, 3));
+    let r = root.to_str().unwrap();
+    let frames = frames(&root);
+    let victim = &frames[7];
+    add_drones(victim, 2);
+    truncate(victim);
+    let label = label_of(&frames[0]);
+    let mut text = std::fs::read_to_string(&label).unwrap();
+    text += "not a label line\n";
+    std::fs::write(&label, text).unwrap();
+
+    let caches = dir.path().join("caches");
+    let c = caches.to_str().unwrap();
+    ok(&["prepare", r, "--out", c, "--size", "64", "--lenient"]);
+    let runs = dir.path().join("run");
+    ok(&[
+        "train",
+        "--cache",
+        caches.join("crops_64.ddc").to_str().unwrap(),
+        "--run",
+        runs.to_str().unwrap(),
+        "--arch",
+        "ranger",
+        "--epochs",
+        "1",
+        "--batch-size",
+        "4",
+        "--quiet",
+    ]);
+    let o = dir.path().join("cmp");
+    let run = format!("m={}", runs.display());
+    let args = [
+        "compare",
+        "--caches",
+        c,
+        "--run",
+        &run,
+        "--pinhole",
+        r,
+        "--out",
+        o.to_str().unwrap(),
+    ];
+    let err = fails(&args);
+    assert!(err.contains(&label.display().to_string()), "{err}");
+    let err = fails(&[
+        "compare",
+        "--lenient",
+        "--run",
+        "x",
+        "--out",
+        o.to_str().unwrap(),
+    ]);
+    assert!(err.contains("give --pinhole ROOT"), "{err}");
+
+    let out = ok(&[&args[..], &["--lenient"]].concat());
+    // Test: 3 frames, the last with 3 drones, undecodable → 2 samples.
+    assert!(
+        out.contains("pinhole: 2 test samples from")
+            && out.contains("those in the runs' caches (3 not)"),
+        "{out}"
+    );
+    for row in ["| pinhole |", "| m |"] {
+        let line = out
+            .lines()
+            .find(|l| l.starts_with(row))
+            .unwrap_or_else(|| panic!("{row}: {out}"));
+        assert!(line.contains("| 2/"), "{line}\n{out}");
+    }
+    let preds = std::fs::read_to_string(o.join("predictions-pinhole.csv")).unwrap();
+    assert_eq!(preds.lines().count(), 1 + 2, "{preds}");
 }

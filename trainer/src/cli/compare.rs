@@ -1,10 +1,11 @@
 //! `compare`: runs and the pinhole baseline side by side on one split.
 
-use std::path::PathBuf;
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
 
 use clap::Args;
 use dronedar_core::features::BoxFeatureSet;
-use dronedar_trainer::dataset::{self, ReadOptions, Split};
+use dronedar_trainer::dataset::{self, Provenance, ReadOptions, Split};
 use dronedar_trainer::eval::{self, Predictions};
 use dronedar_trainer::train::{CacheSource, RunSummary, Subset, TrainConfig, checkpoint};
 use dronedar_trainer::{Error, Result};
@@ -26,6 +27,14 @@ pub(crate) struct CompareArgs {
     pinhole: Option<PathBuf>,
     #[command(flatten)]
     prior: PinholePriorArgs,
+    /// YOLO class that is a drone, for the pinhole's read of its root (as
+    /// given to `prepare`).
+    #[arg(long, default_value_t = 0)]
+    drone_class: u32,
+    /// Skip and count malformed label/CSV lines in the pinhole's root
+    /// instead of failing (as `prepare --lenient` did).
+    #[arg(long)]
+    lenient: bool,
     /// train, val or test.
     #[arg(long, default_value = "test")]
     split: String,
@@ -88,6 +97,11 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
             "--span-m, --focal-px and --hfov-deg set the pinhole row: give --pinhole ROOT".into(),
         ));
     }
+    if a.pinhole.is_none() && (a.lenient || a.drone_class != 0) {
+        return Err(Error::Argument(
+            "--lenient and --drone-class read the pinhole's dataset: give --pinhole ROOT".into(),
+        ));
+    }
     if !(a.bin_ft.is_finite() && a.bin_ft > 0.0) {
         return Err(Error::Argument("--bin-ft must be > 0".into()));
     }
@@ -97,31 +111,33 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
         .map(|r| parse_run(r, &a.caches))
         .collect::<Result<Vec<_>>>()?;
     let font = eval::find_font(a.font.as_deref())?;
+    // Read (and the pinhole's flags checked against the data) before any
+    // model runs; the row itself waits for the runs' caches.
+    let pinhole = match &a.pinhole {
+        Some(root) => {
+            let read = ReadOptions {
+                drone_class: a.drone_class,
+                lenient: a.lenient,
+            };
+            let ds = dataset::read_dataset(root, &read)?;
+            let train = ds
+                .split(Split::Train)
+                .map(|s| &s.samples[..])
+                .unwrap_or_default();
+            let span = prior.span_of(root, train)?;
+            let data = ds.split(split).ok_or_else(|| {
+                Error::Argument(format!("{}: no {} split", root.display(), split.name()))
+            })?;
+            let pred = prior.predict_ft(span, &data.samples)?;
+            Some((root, span, data.samples.clone(), pred))
+        }
+        None => None,
+    };
     let mut models = Vec::new();
-    if let Some(root) = &a.pinhole {
-        let ds = dataset::read_dataset(root, &ReadOptions::default())?;
-        let train = ds
-            .split(Split::Train)
-            .map(|s| &s.samples[..])
-            .unwrap_or_default();
-        let span = prior.span_of(root, train)?;
-        let data = ds.split(split).ok_or_else(|| {
-            Error::Argument(format!("{}: no {} split", root.display(), split.name()))
-        })?;
-        println!(
-            "pinhole: {} {} samples from {}, span {span:.4} m",
-            data.samples.len(),
-            split.name(),
-            root.display()
-        );
-        models.push(Predictions {
-            label: "pinhole".into(),
-            truth_ft: data.samples.iter().map(|s| s.range_ft).collect(),
-            pred_ft: prior.predict_ft(span, &data.samples)?,
-            log_var: None,
-            var_scale: None,
-        });
-    }
+    // Provenance of the samples that every run's cache of the pinhole's
+    // root holds on this split; `None` when no run uses such a cache.
+    let mut in_caches: Option<HashSet<Provenance>> = None;
+    let runs_empty = runs.is_empty();
     for RunArg { label, dir, caches } in runs {
         let config = TrainConfig::load(&dir.join("config.toml"))?;
         let summary = RunSummary::load(&dir)?;
@@ -150,6 +166,62 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
         let mut p = eval::predict_split(&label, &model, &part, config.batch_size)?;
         p.var_scale = summary.best_val_var_scale;
         models.push(p);
+        if let Some(root) = &a.pinhole
+            && same_root(cache.source_root(), root)
+        {
+            let ids: HashSet<Provenance> = part
+                .indices
+                .iter()
+                .map(|&i| cache.get(i).provenance.clone())
+                .collect();
+            in_caches = Some(match in_caches {
+                Some(prev) => prev.intersection(&ids).cloned().collect(),
+                None => ids,
+            });
+        }
+    }
+    if let Some((root, span, samples, pred)) = pinhole {
+        // The model rows score what their caches hold, which lacks the
+        // frames `prepare --lenient` could not decode (and whatever else it
+        // left out): the pinhole is scored on those samples only, so that
+        // every row covers the same drones.
+        let keep: Vec<bool> = samples
+            .iter()
+            .map(|s| {
+                in_caches
+                    .as_ref()
+                    .is_none_or(|ids| ids.contains(&s.provenance))
+            })
+            .collect();
+        let n = keep.iter().filter(|&&k| k).count();
+        let whose = match &in_caches {
+            Some(_) => format!(", those in the runs' caches ({} not)", samples.len() - n),
+            None if !runs_empty => {
+                ", every one read (no run's cache was prepared from this root)".to_owned()
+            }
+            None => String::new(),
+        };
+        println!(
+            "pinhole: {n} {} samples from {}{whose}, span {span:.4} m",
+            split.name(),
+            root.display()
+        );
+        let kept = |v: Vec<f32>| -> Vec<f32> {
+            v.into_iter()
+                .zip(&keep)
+                .filter_map(|(x, &k)| k.then_some(x))
+                .collect()
+        };
+        models.insert(
+            0,
+            Predictions {
+                label: "pinhole".into(),
+                truth_ft: kept(samples.iter().map(|s| s.range_ft).collect()),
+                pred_ft: kept(pred),
+                log_var: None,
+                var_scale: None,
+            },
+        );
     }
     let report = eval::write_report(&a.title, &models, a.bin_ft, &font, &a.out)?;
     println!("{}", report.markdown);
@@ -157,4 +229,14 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
         println!("wrote {}", f.display());
     }
     Ok(())
+}
+
+/// Whether a cache's recorded source root is `root` (spelled alike, or the
+/// same directory once links and relative parts are resolved).
+fn same_root(source: &Path, root: &Path) -> bool {
+    source == root
+        || matches!(
+            (source.canonicalize(), root.canonicalize()),
+            (Ok(a), Ok(b)) if a == b
+        )
 }
