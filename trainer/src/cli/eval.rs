@@ -7,6 +7,7 @@ use clap::Args;
 use dronedar_trainer::dataset::{self, ReadOptions, Split};
 use dronedar_trainer::eval::find_font;
 use dronedar_trainer::onnx_eval::{self, EvalOptions, OnnxModel, ReportFiles};
+use dronedar_trainer::pinhole::PinholeOptions;
 use dronedar_trainer::{Error, Result};
 use indicatif::ProgressBar;
 
@@ -79,21 +80,12 @@ fn check_args(a: &EvalArgs) -> Result<Split> {
     for &f in &a.box_noise {
         onnx_eval::check_level(f)?;
     }
-    let positive = |flag: &str, v: Option<f64>| match v {
-        Some(x) if !(x.is_finite() && x > 0.0) => Err(Error::Argument(format!(
-            "{flag} {x}: must be a positive number"
-        ))),
-        _ => Ok(()),
-    };
-    positive("--span-m", a.span_m)?;
-    positive("--focal-px", a.focal_px)?;
-    if let Some(h) = a.hfov_deg
-        && !(h > 0.0 && h < 180.0)
-    {
-        return Err(Error::Argument(format!(
-            "--hfov-deg {h}: must be within (0, 180)"
-        )));
+    PinholeOptions {
+        span_m: a.span_m,
+        focal_px: a.focal_px,
+        hfov_deg: a.hfov_deg,
     }
+    .check()?;
     if a.batch_size == 0 {
         return Err(Error::Argument("--batch-size must be ≥ 1".into()));
     }

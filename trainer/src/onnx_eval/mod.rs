@@ -20,7 +20,7 @@ use serde::Serialize;
 use crate::dataset::{Dataset, DropCounts, Sample, Split};
 use crate::error::{Error, Result};
 use crate::eval::Predictions;
-use crate::pinhole::{self, Pinhole};
+use crate::pinhole::PinholeOptions;
 use crate::prepare::frames_of;
 
 pub use noise::{BoxJitter, MAX_BOX_NOISE, check_level};
@@ -53,6 +53,18 @@ pub struct EvalOptions {
     pub box_noise: Vec<f64>,
     pub seed: u64,
     pub batch_size: usize,
+}
+
+impl EvalOptions {
+    /// The pinhole's flags, checked and applied as `pinhole` and `compare`
+    /// do.
+    pub fn pinhole_options(&self) -> PinholeOptions {
+        PinholeOptions {
+            span_m: self.span_m,
+            focal_px: self.focal_px,
+            hfov_deg: self.hfov_deg,
+        }
+    }
 }
 
 impl Default for EvalOptions {
@@ -154,14 +166,11 @@ fn prerequisites(
     samples: &[Sample],
     opts: &EvalOptions,
 ) -> Result<(Vec<Option<f64>>, Option<f64>)> {
+    let po = opts.pinhole_options();
+    po.check()?;
     let focal: Vec<Option<f64>> = samples
         .iter()
-        .map(|s| {
-            s.focal_px.or(opts.focal_px).or_else(|| {
-                opts.hfov_deg
-                    .map(|h| pinhole::focal_from_hfov(s.frame.width, h))
-            })
-        })
+        .map(|s| s.focal_px.or_else(|| po.fallback_focal_px(s.frame.width)))
         .collect();
     let no_focal = || samples.iter().zip(&focal).find(|(_, f)| f.is_none());
     let span_m = if opts.pinhole {
@@ -169,16 +178,11 @@ fn prerequisites(
             .split(Split::Train)
             .map(|s| &s.samples[..])
             .unwrap_or_default();
-        let span = opts
-            .span_m
-            .or_else(|| Pinhole::mean_span_of(train))
-            .ok_or_else(|| {
-                Error::Argument(format!(
-                    "{}: the train split records no span_m for the pinhole row; \
-                     pass --span-m METRES (or --no-pinhole)",
-                    ds.root.display()
-                ))
-            })?;
+        // The shared message, and the way out that only `eval` has.
+        let span = po.span_of(&ds.root, train).map_err(|e| match e {
+            Error::Argument(m) => Error::Argument(format!("{m}, or --no-pinhole")),
+            e => e,
+        })?;
         if let Some((s, _)) = no_focal() {
             return Err(Error::Argument(format!(
                 "{}: no focal_px in metadata for the pinhole row; pass --focal-px or \
