@@ -6,9 +6,9 @@
 //!
 //! A network's raw variances are usually overconfident on new data (its
 //! training residuals are smaller than held-out ones), so one scalar is
-//! fitted on the validation split — the variance multiplier `s` that makes
-//! the mean squared z-score 1 there — and reported beside the raw figures;
-//! export folds `ln s` into the `log_var` output.
+//! fitted on the validation split — the variance multiplier `s` that puts
+//! 68.3 % of it within ±1σ ([`variance_scale`]) — and reported beside the
+//! raw figures; export folds `ln s` into the `log_var` output.
 
 use std::fmt::Write as _;
 
@@ -27,20 +27,35 @@ pub fn variance(log_var: f32, scale: f64) -> f64 {
     f64::from(log_var.clamp(LOG_VAR_MIN, LOG_VAR_MAX)).exp() * scale
 }
 
-/// The variance multiplier that makes `mean(r²/σ²) = 1` over the samples;
-/// `None` without samples.
+/// Fraction of a Gaussian within ±1σ, the coverage [`variance_scale`] fits.
+pub const ONE_SIGMA_COVERAGE: f64 = 0.682_689_5;
+
+/// The variance multiplier `s` that puts [`ONE_SIGMA_COVERAGE`] of the
+/// samples within ±1σ: `s = q²`, `q` the nearest-rank 68.27th percentile of
+/// `|r|/σ`; `None` without samples.
+///
+/// Why a quantile and not `mean(r²/σ²) = 1`: range errors off a model's
+/// training distribution are heavy-tailed (a few samples tens of σ out),
+/// and the mean of z² follows those few, so the fitted σ came out too wide
+/// for everyone else (±1σ held 87 % of a shifted test split). For a
+/// Gaussian both give the same `s`; the quantile keeps "±1σ" meaning what
+/// a tracker reads it as when the tails are not Gaussian. Floored at 1e-6 so
+/// a split predicted exactly still gives a usable scale.
 pub fn variance_scale(truth_ft: &[f32], pred_ft: &[f32], log_var: &[f32]) -> Result<Option<f64>> {
     check(truth_ft, pred_ft, log_var)?;
     if truth_ft.is_empty() {
         return Ok(None);
     }
-    let sum: f64 = truth_ft
+    let mut z: Vec<f64> = truth_ft
         .iter()
         .zip(pred_ft)
         .zip(log_var)
-        .map(|((&t, &p), &lv)| (f64::from(p) - f64::from(t)).powi(2) / variance(lv, 1.0))
-        .sum();
-    Ok(Some(sum / truth_ft.len() as f64))
+        .map(|((&t, &p), &lv)| (f64::from(p) - f64::from(t)).abs() / variance(lv, 1.0).sqrt())
+        .collect();
+    z.sort_by(f64::total_cmp);
+    let rank = ((ONE_SIGMA_COVERAGE * z.len() as f64).ceil() as usize).clamp(1, z.len());
+    let q = z[rank - 1];
+    Ok(Some((q * q).max(1e-6)))
 }
 
 /// Calibration over one regime; `None` figures where it holds no sample.
@@ -204,9 +219,26 @@ mod tests {
         assert!((m[0].median_sigma_ft.unwrap() - 10.0).abs() < 1e-4);
         // 0–100 holds only the first sample.
         assert_eq!((m[3].count, m[3].within_1sigma), (1, Some(1.0)));
-        // mean z² = (25 + 225 + 625 + 0) / 100 / 4 = 2.1875.
+        // |z| sorted 0, 0.5, 1.5, 2.5: the nearest-rank 68.27th percentile
+        // is the third (ceil(0.683 × 4) = 3), 1.5, so s = 2.25 and ±1σ holds
+        // 3 of 4; mean z² would have said 2.1875 and held only 2.
         let s = variance_scale(&truth, &pred, &lv).unwrap().unwrap();
-        assert!((s - 2.1875).abs() < 1e-4, "{s}");
+        assert!((s - 2.25).abs() < 1e-6, "{s}");
+        assert_eq!(
+            evaluate(&truth, &pred, &lv, s).unwrap()[0].within_1sigma,
+            Some(0.75)
+        );
+        // Heavy tails: 9 samples at z = 1 and one at z = 30. mean z² is
+        // 90.9, whose σ would hold all ten; the quantile stays at 1.
+        let t10 = [100.0f32; 10];
+        let mut p10 = [110.0f32; 10];
+        p10[9] = 400.0;
+        let s10 = variance_scale(&t10, &p10, &[100f32.ln(); 10])
+            .unwrap()
+            .unwrap();
+        assert!((s10 - 1.0).abs() < 1e-6, "{s10}");
+        // Exact predictions: the floor, not a zero that no σ can use.
+        assert_eq!(variance_scale(&[5.0], &[5.0], &[0.0]).unwrap(), Some(1e-6));
         // Scaled by 4 (σ = 20): 5, 15, 0 inside 1σ.
         let m4 = evaluate(&truth, &pred, &lv, 4.0).unwrap();
         assert_eq!(m4[0].within_1sigma, Some(0.75));

@@ -175,7 +175,8 @@ fn resnet18_loss_decreases_and_checkpoints_round_trip() {
     // Export the run and check it on the validation crops with
     // onnxruntime: parity on trained weights and image-like inputs.
     let onnx = dir.path().join("model.onnx");
-    let contract = export_run(dir.path(), "ci", "0.0.1", "generated-64", None, &onnx).unwrap();
+    let contract =
+        export_run(dir.path(), "ci", "0.0.1", "generated-64", None, None, &onnx).unwrap();
     let bytes = std::fs::read(&onnx).unwrap();
     let (read, _) = dronedar_core::onnx::inspect(&bytes)
         .unwrap()
@@ -280,7 +281,7 @@ fn uncertainty_run_records_val_nll_and_a_variance_scale_and_exports_log_var() {
     // The exported log_var carries the validation scale: it equals the
     // checkpoint's log_var plus ln(scale).
     let onnx = dir.path().join("m.onnx");
-    export_run(dir.path(), "u", "1", "generated", None, &onnx).unwrap();
+    export_run(dir.path(), "u", "1", "generated", None, None, &onnx).unwrap();
     let bytes = std::fs::read(&onnx).unwrap();
     let (_, sig) = dronedar_core::onnx::inspect(&bytes)
         .unwrap()

@@ -7,9 +7,9 @@ use clap::Args;
 use dronedar_trainer::cache::CropCache;
 use dronedar_trainer::dataset::Split;
 use dronedar_trainer::export::TestMetrics;
-use dronedar_trainer::metrics;
 use dronedar_trainer::train::{CacheSource, Subset, TrainConfig, checkpoint};
 use dronedar_trainer::{Error, Result};
+use dronedar_trainer::{calibration, metrics};
 
 #[derive(Args)]
 pub(crate) struct ExportArgs {
@@ -27,13 +27,23 @@ pub(crate) struct ExportArgs {
     #[arg(long, default_value = "synthetic")]
     dataset: String,
     /// The run's crop cache: evaluate on its test split and record the
-    /// test MAE/RMSE in the model's training summary.
+    /// test MAE/RMSE in the model's training summary; for uncertainty
+    /// models, also refit the σ scale on its validation split.
     #[arg(long)]
     cache: Option<PathBuf>,
 }
 
+/// What `--cache` gives the export: test figures for the metadata and,
+/// for an uncertainty model, the variance scale refitted on the validation
+/// split with the current [`calibration::variance_scale`] (a run trained
+/// before that estimator changed recorded another).
+struct CacheFigures {
+    test: TestMetrics,
+    var_scale: Option<(f64, usize)>,
+}
+
 /// Full-split test figures of a run's best checkpoint, for the metadata.
-fn test_metrics(run: &Path, cache: &Path) -> Result<TestMetrics> {
+fn cache_figures(run: &Path, cache: &Path) -> Result<CacheFigures> {
     let config = TrainConfig::load(&run.join("config.toml"))?;
     let cache = CropCache::open(cache)?;
     if cache.input_size() != config.input_size {
@@ -56,19 +66,34 @@ fn test_metrics(run: &Path, cache: &Path) -> Result<TestMetrics> {
     )?;
     let p = dronedar_trainer::eval::predict_split("test", &model, &test, config.batch_size)?;
     let full = p.regimes()?.into_iter().next();
-    match full {
+    let test = match full {
         Some(metrics::RegimeMetrics {
             count,
             mae_ft: Some(mae_ft),
             rmse_ft: Some(rmse_ft),
             ..
-        }) => Ok(TestMetrics {
+        }) => TestMetrics {
             samples: count,
             mae_ft,
             rmse_ft,
-        }),
-        _ => Err(Error::Argument("the cache has no test samples".into())),
-    }
+        },
+        _ => return Err(Error::Argument("the cache has no test samples".into())),
+    };
+    let var_scale = if model.head.log_var.is_some() {
+        let val = Subset {
+            source: &all,
+            indices: cache.indices(Split::Val),
+        };
+        let v = dronedar_trainer::eval::predict_split("val", &model, &val, config.batch_size)?;
+        match &v.log_var {
+            Some(lv) => calibration::variance_scale(&v.truth_ft, &v.pred_ft, lv)?
+                .map(|s| (s, v.truth_ft.len())),
+            None => None,
+        }
+    } else {
+        None
+    };
+    Ok(CacheFigures { test, var_scale })
 }
 
 pub(crate) fn run(a: &ExportArgs) -> Result<()> {
@@ -76,19 +101,32 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
-    let test = a
+    let figures = a
         .cache
         .as_deref()
-        .map(|c| test_metrics(&a.run, c))
+        .map(|c| cache_figures(&a.run, c))
         .transpose()?;
-    if let Some(t) = test {
+    if let Some(f) = &figures {
+        let t = f.test;
         println!(
             "test split: {} samples, MAE {:.2} ft, RMSE {:.2} ft",
             t.samples, t.mae_ft, t.rmse_ft
         );
+        if let Some((s, n)) = f.var_scale {
+            println!(
+                "σ scale refitted on the validation split ({n} samples, 68.3 % within ±1σ): \
+                 variance × {s:.4}"
+            );
+        }
     }
     let c = dronedar_trainer::export::export_run(
-        &a.run, &a.name, &a.version, &a.dataset, test, &a.out,
+        &a.run,
+        &a.name,
+        &a.version,
+        &a.dataset,
+        figures.as_ref().map(|f| f.test),
+        figures.as_ref().and_then(|f| f.var_scale.map(|(s, _)| s)),
+        &a.out,
     )?;
     println!(
         "wrote {} ({} {}, {}², {})",

@@ -95,6 +95,7 @@ pub fn export_run(
     version: &str,
     dataset: &str,
     test: Option<TestMetrics>,
+    var_scale: Option<f64>,
     out: &Path,
 ) -> Result<ModelContract> {
     let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
@@ -106,8 +107,12 @@ pub fn export_run(
     let spec = config.model_spec(set.dim());
     let mut model = load_weights(spec, &run_dir.join("best.safetensors"), &device())?;
     // The validation-fitted variance scale ships inside the model, so the
-    // server's σ is the calibrated one.
-    if let Some(scale) = run.best_val_var_scale.filter(|s| s.is_finite() && *s > 0.0) {
+    // server's σ is the calibrated one: `var_scale` (refitted by the
+    // caller) if given, else the one training recorded for the best epoch.
+    if let Some(scale) = var_scale
+        .or(run.best_val_var_scale)
+        .filter(|s| s.is_finite() && *s > 0.0)
+    {
         model.head = model.head.shift_log_var(scale.ln() as f32);
     }
     let contract = ModelContract {
