@@ -31,7 +31,11 @@ use inproc::{BoxError, Running, connect};
 
 #[derive(Parser)]
 struct Args {
-    #[arg(long, default_value = "models/dronedar-default.onnx")]
+    /// The model served. Default: the paper-head ResNet-18 at 220², which
+    /// docs/BENCHMARKS.md was measured with and whose frame-normalised box
+    /// features the Python peer computes (the anchored default needs a
+    /// focal length the benchmark's requests do not carry).
+    #[arg(long, default_value = "models/dronedar-paper-r18-220.onnx")]
     model: PathBuf,
     /// Also write the report here.
     #[arg(long)]

@@ -35,7 +35,7 @@ T=./target/release/dronedar-train
 # training split (classic/train), the same 0.3984 m pinhole-hfov50.onnx holds.
 # Its focal length is each frame's true one (metadata focal_px).
 SPAN=0.3984
-MODELS=(--model models/dronedar-default.onnx --model models/pinhole-hfov50.onnx)
+MODELS=(--model models/dronedar-paper-r18-220.onnx --model models/pinhole-hfov50.onnx)
 for set in classic families families/shifted own-camera own-camera/shifted; do
   name=${set//\//-}
   $T eval "${MODELS[@]}" "$W/$set" --split test --span-m "$SPAN" \

@@ -446,13 +446,13 @@ fn onnx_checker_accepts_the_exports() {
         dronedar_trainer::export::write_onnx(&model, &contract, &path).unwrap();
         paths.push(path);
     }
-    paths.push(
-        concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../models/dronedar-default.onnx"
-        )
-        .into(),
-    );
+    for shipped in ["dronedar-default.onnx", "dronedar-paper-r18-220.onnx"] {
+        paths.push(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../models")
+                .join(shipped),
+        );
+    }
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/check-onnx.sh");
     let out = std::process::Command::new("bash")
         .arg(script)

@@ -8,7 +8,7 @@ model's square input with Pillow's antialiased bilinear filter, scale to
 w, h normalised by the frame size. Each request's crops run as one batch
 (no cross-request batching: the usual thing to write).
 
-    python server.py --model models/dronedar-default.onnx --port 50061 --gen .cache/peer-gen
+    python server.py --model models/dronedar-paper-r18-220.onnx --port 50061 --gen .cache/peer-gen
 
 Only `Estimate` is served: it is what the benchmark compares.
 """

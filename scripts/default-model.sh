@@ -1,0 +1,112 @@
+#!/usr/bin/env bash
+# The candidates for the anchored default model and the ablation that picks
+# one (docs/default-model/): trained on the ≥ 6,000-frame families set,
+# epochs and the σ scale chosen on the *shifted* validation split (1,050
+# samples, 35 flights of held-out families), scored by `dronedar-train eval`
+# on the in-distribution and shifted test splits beside the pinhole (true
+# focal length, the training split's mean span) and the old default.
+#
+#   bash scripts/default-model.sh [WORK_DIR]
+#
+# Idempotent: each step is skipped when its output exists, so an
+# interrupted run goes on where it stopped. On 2 cores: the set ≈ 45 min,
+# each DroneRanger run ≈ 4 min, ResNet-18 ≈ 7 min and EfficientNet-Lite0
+# ≈ 6 min per epoch (3 epochs each).
+# STEPS="synth prepare ranger r18 effnet eval" (the default) picks stages;
+# STEPS=ship then exports the chosen candidate as models/dronedar-default.onnx.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+W=${1:-/tmp/dd_default}
+OUT=docs/default-model
+STEPS=${STEPS:-synth prepare ranger r18 effnet eval}
+has() { [[ " $STEPS " == *" $1 "* ]]; }
+
+make setup >/dev/null
+export ORT_DYLIB_PATH="$PWD/.cache/onnxruntime/1.31.1/cpu/libonnxruntime.so.1.31.1"
+# T=path uses a trainer binary built elsewhere (one that a rebuild of
+# target/ cannot change under a long run).
+if [ -z "${T:-}" ]; then
+  cargo build --release -p dronedar-trainer
+  T=./target/release/dronedar-train
+fi
+FAM="$W/families"
+if has synth && [ ! -f "$FAM/synth.json" ]; then
+  # 300 flights × 30 frames: 210 training flights (6,300 frames), 45
+  # validation and 45 test flights of the training families; 70 shifted
+  # flights (35 val, 35 test). Cameras 20–90° HFOV, 720p–4K (the families).
+  rm -rf "$FAM"
+  $T synth --out "$FAM" --families --seed 2031 --flights 300 --frames-per-flight 30 \
+    --shifted-flights 70
+fi
+
+# Training flights, the *shifted* validation split (for epochs and the σ
+# scale), the in-distribution test split: the shifted test split is never
+# in a cache.
+MIX="$W/mix"
+mkdir -p "$MIX/metadata"
+ln -sfn "$FAM/train" "$MIX/train"
+ln -sfn "$FAM/shifted/val" "$MIX/val"
+ln -sfn "$FAM/test" "$MIX/test"
+ln -sfn "$FAM/metadata/train" "$MIX/metadata/train"
+ln -sfn "$FAM/shifted/metadata/val" "$MIX/metadata/val"
+ln -sfn "$FAM/metadata/test" "$MIX/metadata/test"
+CACHE="$MIX/prep/crops_64.ddc"
+if has prepare && [ ! -f "$CACHE" ]; then
+  $T prepare "$MIX" --out "$MIX/prep" --size 64 --box-features angular_size
+fi
+
+COMMON=(--cache "$CACHE" --batch-size 16 --seed 2031 --quiet)
+run() {
+  local name=$1; shift
+  if [ ! -f "$MIX/runs/$name/summary.json" ]; then
+    /usr/bin/time -f "$name: %e s wall, %M KiB peak RSS" -a -o "$MIX/times.txt" \
+      $T train --run "$MIX/runs/$name" "${COMMON[@]}" "$@"
+  fi
+  # --cache: test figures into the metadata, σ scale refitted on the
+  # (shifted) validation split.
+  [ -f "$MIX/onnx/$name.onnx" ] || $T export --run "$MIX/runs/$name" --out "$MIX/onnx/$name.onnx" --cache "$CACHE"
+  MODELS+=(--model "$MIX/onnx/$name.onnx")
+}
+MODELS=(--model models/dronedar-paper-r18-220.onnx)
+if has ranger; then
+  run ranger-paper --arch ranger --epochs 12 --uncertainty
+  run ranger-boxnorm --arch ranger --epochs 12 --uncertainty --box-norm
+  run ranger-anch-huber --arch ranger --epochs 12 --uncertainty --box-norm --anchored
+  run ranger-anch-log --arch ranger --epochs 12 --uncertainty --box-norm --anchored --loss log
+  run ranger-anch-log-b1.5 --arch ranger --epochs 12 --uncertainty --box-norm --anchored --loss log --anchor-bound 0.405465
+  run ranger-anch-log-blind --arch ranger --epochs 12 --uncertainty --box-norm --anchored --loss log --size-blind
+  run ranger-anch-log-aug --arch ranger --epochs 12 --uncertainty --box-norm --anchored --loss log \
+    --augment --box-jitter 0.05,0.08
+fi
+if has r18; then
+  run r18-anch-log --arch resnet18 --epochs 3 --uncertainty --box-norm --anchored --loss log
+fi
+if has effnet; then
+  bash scripts/efficientnet-lite0.sh >/dev/null
+  run effnet-anch-log --arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors \
+    --epochs 3 --uncertainty --box-norm --anchored --loss log
+  run effnet-anch-log-aug --arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors \
+    --epochs 2 --uncertainty --box-norm --anchored --loss log --augment --box-jitter 0.05,0.08
+fi
+
+if has eval; then
+  mkdir -p "$OUT"
+  $T eval "${MODELS[@]}" "$FAM" --split test --seed 2031 --quiet --out "$OUT/in-distribution"
+  SPAN=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["span_m"])' "$OUT/in-distribution/summary.json")
+  $T eval "${MODELS[@]}" "$FAM/shifted" --split test --span-m "$SPAN" --seed 2031 --quiet \
+    --box-noise 0,0.05,0.1,0.2 --out "$OUT/shifted"
+  cp "$MIX/times.txt" "$OUT/train-times.txt"
+fi
+
+# The shipped default: the candidate with the lowest shifted-validation MAE
+# (docs/default-model/README.md), with its name, version and dataset in the
+# metadata, and the shifted validation split scored on its own.
+if has ship; then
+  $T export --run "$MIX/runs/effnet-anch-log-aug" --out models/dronedar-default.onnx \
+    --name dronedar-effnet-anchored-synthetic --version 2.0.0 \
+    --dataset "synthetic style families: dronedar-train synth --families --seed 2031 --flights 300 --frames-per-flight 30 --shifted-flights 70; validation = the shifted (held-out families) val split" \
+    --cache "$CACHE"
+  SPAN=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["span_m"])' "$OUT/in-distribution/summary.json")
+  $T eval --model models/dronedar-default.onnx "$FAM/shifted" --split val --span-m "$SPAN" --seed 2031 \
+    --quiet --out "$OUT/shifted-val"
+fi
