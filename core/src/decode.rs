@@ -43,14 +43,88 @@ fn reader(bytes: &[u8]) -> Result<ImageReader<Cursor<&[u8]>>> {
 
 /// Width and height from the header alone, without decoding pixels.
 pub fn dimensions(bytes: &[u8]) -> Result<(u32, u32)> {
-    if sniff(bytes) == Some(EncodedFormat::Jpeg)
-        && let Support::Here { width, height } = jpeg_rows::info(bytes)?
-    {
-        return Ok((width, height));
+    match sniff(bytes) {
+        Some(EncodedFormat::Jpeg) => {
+            if let Support::Here { width, height } = jpeg_rows::info(bytes)? {
+                return Ok((width, height));
+            }
+        }
+        // The png crate reads every chunk before the first IDAT to find the
+        // size, inflating an iCCP or zTXt profile up to the allocation limit
+        // (≈ 0.5 GB in 0.3 s for a 1 MiB chunk); IHDR alone holds the size.
+        Some(EncodedFormat::Png) => return png_ihdr_size(bytes),
+        None => {}
     }
     reader(bytes)?
         .into_dimensions()
         .map_err(|e| Error::Decode(e.to_string()))
+}
+
+const PNG_SIGNATURE_LEN: usize = 8;
+
+/// The size in a PNG's IHDR, which the format requires to be the first
+/// chunk and 13 bytes long.
+fn png_ihdr_size(bytes: &[u8]) -> Result<(u32, u32)> {
+    let broken = || Error::Decode("PNG does not start with a 13-byte IHDR chunk".into());
+    let be32 = |i: usize| -> Option<u32> {
+        Some(u32::from_be_bytes(bytes.get(i..i + 4)?.try_into().ok()?))
+    };
+    if be32(PNG_SIGNATURE_LEN) != Some(13) || bytes.get(12..16) != Some(b"IHDR".as_slice()) {
+        return Err(broken());
+    }
+    let (width, height) = be32(16).zip(be32(20)).ok_or_else(broken)?;
+    if width == 0 || height == 0 || width > i32::MAX as u32 || height > i32::MAX as u32 {
+        return Err(Error::Decode(format!(
+            "PNG declares {width}×{height} pixels"
+        )));
+    }
+    Ok((width, height))
+}
+
+/// Chunks that change the RGB8 pixels we return; every other chunk is
+/// metadata (colour profiles, text, EXIF, animation control) that the png
+/// crate would otherwise parse and, for iCCP, zTXt and iTXt, inflate: a
+/// 1 MiB iCCP can inflate to a gigabyte, bounded only by the allocation
+/// limit that must leave room for the pixels.
+const PNG_PIXEL_CHUNKS: [&[u8; 4]; 5] = [b"IHDR", b"PLTE", b"tRNS", b"IDAT", b"IEND"];
+
+/// The PNG with only [`PNG_PIXEL_CHUNKS`] kept, byte for byte (each chunk's
+/// CRC covers only itself). Borrowed when there is nothing to drop, the
+/// usual case for camera frames.
+fn png_pixel_chunks_only(bytes: &[u8]) -> Result<std::borrow::Cow<'_, [u8]>> {
+    let mut spans = Vec::new();
+    let mut dropped = false;
+    let mut i = PNG_SIGNATURE_LEN;
+    while i < bytes.len() {
+        let chunk = bytes
+            .get(i..i + 8)
+            .and_then(|h| {
+                let len = usize::try_from(u32::from_be_bytes(h[..4].try_into().ok()?)).ok()?;
+                // Length, type, data, CRC.
+                let end = i.checked_add(12)?.checked_add(len)?;
+                (end <= bytes.len()).then_some((&h[4..8], end))
+            })
+            .ok_or_else(|| Error::Decode(format!("PNG chunk at byte {i} is truncated")))?;
+        let (kind, end) = chunk;
+        if PNG_PIXEL_CHUNKS.iter().any(|k| k.as_slice() == kind) {
+            spans.push(i..end);
+        } else {
+            dropped = true;
+        }
+        i = end;
+        if kind == b"IEND" {
+            break;
+        }
+    }
+    if !dropped {
+        return Ok(std::borrow::Cow::Borrowed(&bytes[..i]));
+    }
+    let mut out = Vec::with_capacity(spans.iter().map(|s| s.len()).sum::<usize>() + 8);
+    out.extend_from_slice(&bytes[..PNG_SIGNATURE_LEN]);
+    for s in spans {
+        out.extend_from_slice(&bytes[s]);
+    }
+    Ok(std::borrow::Cow::Owned(out))
 }
 
 /// The size a JPEG's SOF or a PNG's IHDR declares, read straight from the
@@ -127,6 +201,13 @@ pub fn decode_rgb8(bytes: &[u8], max_pixels: u64) -> Result<RgbImage> {
     }
     let (width, height) = dimensions(bytes)?;
     check_size(width, height, max_pixels)?;
+    let pixel_chunks;
+    let bytes = if sniff(bytes) == Some(EncodedFormat::Png) {
+        pixel_chunks = png_pixel_chunks_only(bytes)?;
+        &pixel_chunks[..]
+    } else {
+        bytes
+    };
     let mut r = reader(bytes)?;
     let mut limits = image::Limits::default();
     // Decoder-internal buffers are bounded too (16-bit RGBA is the worst case).
@@ -218,5 +299,102 @@ mod tests {
             decode_rgb8(&[0xFF, 0xD8, 0xFF, 0, 1, 2, 3], 1000),
             Err(Error::Decode(_))
         ));
+    }
+
+    fn crc32(data: &[&[u8]]) -> u32 {
+        let mut c = !0u32;
+        for b in data.iter().flat_map(|d| d.iter()) {
+            c ^= u32::from(*b);
+            for _ in 0..8 {
+                c = if c & 1 == 1 {
+                    (c >> 1) ^ 0xEDB8_8320
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+
+    /// A zlib stream of `1 + 258·repeats` zero bytes: one literal, then
+    /// fixed-Huffman matches of 258 at distance 1, 13 bits each (≈ 160×).
+    fn zlib_bomb(repeats: usize) -> Vec<u8> {
+        let mut out = vec![0x78, 0x01];
+        let (mut acc, mut n) = (0u64, 0u32);
+        let mut put = |out: &mut Vec<u8>, v: u32, bits: u32, msb_first: bool| {
+            for k in 0..bits {
+                let bit = if msb_first {
+                    (v >> (bits - 1 - k)) & 1
+                } else {
+                    (v >> k) & 1
+                };
+                acc |= u64::from(bit) << n;
+                n += 1;
+                if n == 8 {
+                    out.push(acc as u8);
+                    (acc, n) = (0, 0);
+                }
+            }
+        };
+        put(&mut out, 0b011, 3, false); // BFINAL, fixed Huffman
+        put(&mut out, 0b0011_0000, 8, true); // literal 0
+        for _ in 0..repeats {
+            put(&mut out, 0b1100_0101, 8, true); // length 258
+            put(&mut out, 0, 5, true); // distance 1
+        }
+        put(&mut out, 0, 7, true); // end of block
+        put(&mut out, 0, 7, false); // pad to a byte
+        let total = 1 + 258 * repeats as u64;
+        let adler = (((total % 65_521) as u32) << 16) | 1;
+        out.extend_from_slice(&adler.to_be_bytes());
+        out
+    }
+
+    /// `png` with a chunk inserted right after IHDR.
+    fn with_chunk(png: &[u8], kind: &[u8; 4], data: &[u8]) -> Vec<u8> {
+        let mut out = png[..33].to_vec();
+        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
+        out.extend_from_slice(kind);
+        out.extend_from_slice(data);
+        out.extend_from_slice(&crc32(&[kind, data]).to_be_bytes());
+        out.extend_from_slice(&png[33..]);
+        out
+    }
+
+    /// The hostile frame: 8×8 pixels and a ≈ 1 MiB iCCP chunk that
+    /// inflates to ≈ 166 MB. Its pixels decode as without the chunk, quickly.
+    #[test]
+    fn an_inflating_iccp_chunk_costs_neither_time_nor_memory() {
+        let plain = png_bytes(8, 8);
+        let mut iccp = b"bomb\0\0".to_vec(); // name, NUL, compression method 0
+        iccp.extend_from_slice(&zlib_bomb(645_000));
+        assert!(iccp.len() > 1_000_000, "{}", iccp.len());
+        let hostile = with_chunk(&plain, b"iCCP", &iccp);
+        let started = std::time::Instant::now();
+        assert_eq!(dimensions(&hostile).unwrap(), (8, 8));
+        let img = decode_rgb8(&hostile, 1 << 20).unwrap();
+        let took = started.elapsed();
+        assert_eq!(img, decode_rgb8(&plain, 1 << 20).unwrap());
+        assert!(took < std::time::Duration::from_millis(100), "{took:?}");
+    }
+
+    #[test]
+    fn only_pixel_chunks_reach_the_decoder() {
+        let plain = png_bytes(3, 2);
+        let texty = with_chunk(&plain, b"tEXt", b"Comment\0hello");
+        assert!(matches!(
+            png_pixel_chunks_only(&plain).unwrap(),
+            std::borrow::Cow::Borrowed(b) if b == plain.as_slice()
+        ));
+        assert_eq!(
+            png_pixel_chunks_only(&texty).unwrap().as_ref(),
+            plain.as_slice()
+        );
+        let mut cut = texty.clone();
+        cut.truncate(40);
+        assert!(matches!(png_pixel_chunks_only(&cut), Err(Error::Decode(_))));
+        let mut not_ihdr = plain.clone();
+        not_ihdr[12..16].copy_from_slice(b"tEXt");
+        assert!(matches!(dimensions(&not_ihdr), Err(Error::Decode(_))));
     }
 }
