@@ -111,8 +111,20 @@ pub enum DropReason {
     UnreadableImage,
     /// A drone box the core refuses (outside the frame, degenerate).
     BadBox,
-    /// An image with no metadata row at all.
+    /// An image with no metadata row, in a flight whose metadata file
+    /// exists.
     NoMetadataRow,
+    /// An image of a flight without a metadata file at all (the file is
+    /// named in [`SplitData::missing_metadata`]).
+    NoMetadataFile,
+    /// A metadata row whose image (and box, where the row names one) is
+    /// named by another row too: every such row is dropped, since which
+    /// distance is right cannot be told (named in
+    /// [`SplitData::duplicate_rows`]).
+    DuplicateRow,
+    /// A frame with several valid drone boxes whose metadata row does not
+    /// say (by a `box_index` column) which one its distance belongs to.
+    SeveralDrones,
     /// A label line skipped under `--lenient`.
     MalformedLabelLine,
     /// A CSV line skipped under `--lenient`.
@@ -120,7 +132,7 @@ pub enum DropReason {
 }
 
 impl DropReason {
-    pub const ALL: [DropReason; 11] = [
+    pub const ALL: [DropReason; 14] = [
         DropReason::MissingImage,
         DropReason::MissingLabel,
         DropReason::EmptyLabel,
@@ -130,6 +142,9 @@ impl DropReason {
         DropReason::UnreadableImage,
         DropReason::BadBox,
         DropReason::NoMetadataRow,
+        DropReason::NoMetadataFile,
+        DropReason::DuplicateRow,
+        DropReason::SeveralDrones,
         DropReason::MalformedLabelLine,
         DropReason::MalformedCsvLine,
     ];
@@ -145,6 +160,9 @@ impl DropReason {
             DropReason::UnreadableImage => "unreadable_image",
             DropReason::BadBox => "bad_box",
             DropReason::NoMetadataRow => "no_metadata_row",
+            DropReason::NoMetadataFile => "no_metadata_file",
+            DropReason::DuplicateRow => "duplicate_row",
+            DropReason::SeveralDrones => "several_drones",
             DropReason::MalformedLabelLine => "malformed_label_line",
             DropReason::MalformedCsvLine => "malformed_csv_line",
         }
@@ -195,6 +213,47 @@ pub struct UnreadableImage {
     pub reason: String,
 }
 
+/// Metadata rows naming one image (and box) more than once, all dropped
+/// as `duplicate_row`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct DuplicateRows {
+    /// The metadata file.
+    pub path: PathBuf,
+    pub img_name: String,
+    /// 1-based lines of every row involved.
+    pub lines: Vec<u64>,
+}
+
+/// A flight whose metadata file is missing: its images are counted as
+/// `no_metadata_file`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct MissingMetadata {
+    pub date: String,
+    pub flight: String,
+    /// Where the reader looked for it.
+    pub expected: PathBuf,
+    pub images: usize,
+}
+
+/// A flight with both label folders: the one read and the one ignored.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct LabelDirChoice {
+    pub flight_dir: PathBuf,
+    pub used: String,
+    pub used_files: usize,
+    pub ignored: String,
+    pub ignored_files: usize,
+}
+
+/// What one flight gave: its samples count and drops per reason.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct FlightSummary {
+    pub date: String,
+    pub flight: String,
+    pub samples: usize,
+    pub drops: DropCounts,
+}
+
 /// Everything read from one split.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SplitData {
@@ -207,6 +266,14 @@ pub struct SplitData {
     pub skipped_lines: Vec<SkippedLine>,
     /// The images behind the `unreadable_image` drops.
     pub unreadable_images: Vec<UnreadableImage>,
+    /// Samples and drops of each flight, in read order.
+    pub per_flight: Vec<FlightSummary>,
+    /// The rows behind the `duplicate_row` drops.
+    pub duplicate_rows: Vec<DuplicateRows>,
+    /// The flights behind the `no_metadata_file` drops.
+    pub missing_metadata: Vec<MissingMetadata>,
+    /// Flights that have both `labels/` and `final_labels/`.
+    pub label_dir_choices: Vec<LabelDirChoice>,
 }
 
 /// A whole dataset root.
@@ -245,19 +312,35 @@ impl Dataset {
         }
         let mut removed = 0;
         for data in &mut self.splits {
-            let mut hit = std::collections::HashSet::new();
+            // Each image hit, with its flight (date, flight).
+            let mut hit = std::collections::HashMap::new();
+            let mut lost = std::collections::HashMap::<(String, String), usize>::new();
             let before = data.samples.len();
             data.samples.retain(|s| {
                 let gone = reasons.contains_key(s.image.as_path());
                 if gone {
-                    hit.insert(s.image.clone());
+                    let key = (s.provenance.date.clone(), s.provenance.flight.clone());
+                    *lost.entry(key.clone()).or_default() += 1;
+                    hit.insert(s.image.clone(), key);
                 }
                 !gone
             });
             removed += before - data.samples.len();
+            for f in &mut data.per_flight {
+                let key = (f.date.clone(), f.flight.clone());
+                f.samples -= lost.get(&key).copied().unwrap_or(0).min(f.samples);
+            }
             // In the caller's order, so that reports are reproducible.
-            for &path in order.iter().filter(|p| hit.contains(**p)) {
+            for &path in order.iter().filter(|p| hit.contains_key(**p)) {
                 data.drops.add(DropReason::UnreadableImage, 1);
+                let (date, flight) = &hit[path];
+                if let Some(f) = data
+                    .per_flight
+                    .iter_mut()
+                    .find(|f| &f.date == date && &f.flight == flight)
+                {
+                    f.drops.add(DropReason::UnreadableImage, 1);
+                }
                 data.unreadable_images.push(UnreadableImage {
                     path: path.to_owned(),
                     reason: reasons[path].to_owned(),
@@ -265,6 +348,79 @@ impl Dataset {
             }
         }
         removed
+    }
+}
+
+/// Lines of each kind named in [`Dataset::warnings`]; the rest are
+/// counted (`summary.json` of `prepare` and `data inspect --out` names all).
+pub const NAMED_WARNINGS: usize = 5;
+
+impl Dataset {
+    /// What a reader of the summary should know although nothing failed:
+    /// flights with both label folders (and which one is read), flights
+    /// without a metadata file, duplicated metadata rows. One line each,
+    /// at most [`NAMED_WARNINGS`] of a kind (then a count).
+    pub fn warnings(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let mut capped = |lines: Vec<String>, what: &str| {
+            let n = lines.len();
+            out.extend(lines.into_iter().take(NAMED_WARNINGS));
+            if n > NAMED_WARNINGS {
+                out.push(format!("… and {} more {what}", n - NAMED_WARNINGS));
+            }
+        };
+        let all = || self.splits.iter();
+        capped(
+            all()
+                .flat_map(|d| &d.label_dir_choices)
+                .map(|c| {
+                    format!(
+                        "{}: both {}/ ({} files) and {}/ ({} files); reading {}/, ignoring {}/",
+                        c.flight_dir.display(),
+                        c.used,
+                        c.used_files,
+                        c.ignored,
+                        c.ignored_files,
+                        c.used,
+                        c.ignored
+                    )
+                })
+                .collect(),
+            "flight(s) with both label folders",
+        );
+        capped(
+            all()
+                .flat_map(|d| d.missing_metadata.iter().map(move |m| (d.split, m)))
+                .map(|(split, m)| {
+                    format!(
+                        "{}/{}/{}: no metadata file {}; its {} image(s) dropped as no_metadata_file",
+                        split.name(),
+                        m.date,
+                        m.flight,
+                        m.expected.display(),
+                        m.images
+                    )
+                })
+                .collect(),
+            "flight(s) without a metadata file",
+        );
+        capped(
+            all()
+                .flat_map(|d| &d.duplicate_rows)
+                .map(|d| {
+                    let lines: Vec<String> = d.lines.iter().map(u64::to_string).collect();
+                    format!(
+                        "{}: img_name {} on lines {}; all {} rows dropped as duplicate_row",
+                        d.path.display(),
+                        d.img_name,
+                        lines.join(", "),
+                        d.lines.len()
+                    )
+                })
+                .collect(),
+            "duplicated img_name(s)",
+        );
+        out
     }
 }
 
@@ -306,6 +462,7 @@ mod tests {
     }
 
     fn split(split: Split, samples: Vec<Sample>) -> SplitData {
+        let samples_len = samples.len();
         SplitData {
             split,
             flights: 1,
@@ -313,6 +470,15 @@ mod tests {
             drops: DropCounts::default(),
             skipped_lines: Vec::new(),
             unreadable_images: Vec::new(),
+            per_flight: vec![FlightSummary {
+                date: "d".into(),
+                flight: "f".into(),
+                samples: samples_len,
+                drops: DropCounts::default(),
+            }],
+            duplicate_rows: Vec::new(),
+            missing_metadata: Vec::new(),
+            label_dir_choices: Vec::new(),
         }
     }
 
@@ -343,6 +509,11 @@ mod tests {
         let train = &ds.splits[0];
         assert_eq!(train.samples, vec![sample(Split::Train, "b", 0)]);
         assert_eq!(train.drops.get(DropReason::UnreadableImage), 1);
+        assert_eq!(train.per_flight[0].samples, 1);
+        assert_eq!(
+            train.per_flight[0].drops.get(DropReason::UnreadableImage),
+            1
+        );
         assert_eq!(
             train.unreadable_images,
             vec![UnreadableImage {

@@ -14,6 +14,11 @@ pub const DISTANCE: &str = "distance_3d_ft";
 pub const SPAN_M: &str = "span_m";
 /// Optional truth column: the camera's focal length in pixels.
 pub const FOCAL_PX: &str = "focal_px";
+/// Optional column: which drone of the frame's label file (0-based, in
+/// file order among the drone-class lines) the row's distance belongs to;
+/// needed for frames with several drones, which may then have one row per
+/// drone. Empty means "the frame's only drone".
+pub const BOX_INDEX: &str = "box_index";
 
 /// A row's distance, or why it has none.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -47,6 +52,8 @@ pub struct MetaRow {
     pub distance: Distance,
     pub span_m: Option<f64>,
     pub focal_px: Option<f64>,
+    /// The drone the row is about ([`BOX_INDEX`]), where it says.
+    pub box_index: Option<u32>,
 }
 
 /// The rows of one file, with the lines skipped in lenient mode.
@@ -84,7 +91,7 @@ pub fn parse_metadata(
     let need =
         |name: &'static str| col(name).ok_or_else(|| csv_err(1, format!("no `{name}` column")));
     let (img_col, dist_col) = (need(IMG_NAME)?, need(DISTANCE)?);
-    let (span_col, focal_col) = (col(SPAN_M), col(FOCAL_PX));
+    let (span_col, focal_col, box_col) = (col(SPAN_M), col(FOCAL_PX), col(BOX_INDEX));
     let optional = |rec: &csv::StringRecord, c: Option<usize>| {
         c.and_then(|c| rec.get(c))
             .and_then(|s| s.trim().parse::<f64>().ok())
@@ -117,7 +124,11 @@ pub fn parse_metadata(
         } else if rec.get(img_col).is_none_or(|s| s.trim().is_empty()) {
             Some(format!("empty `{IMG_NAME}`"))
         } else {
-            None
+            box_col
+                .and_then(|c| rec.get(c))
+                .map(str::trim)
+                .filter(|b| !b.is_empty() && b.parse::<u32>().is_err())
+                .map(|b| format!("`{BOX_INDEX}` {b:?} is not a non-negative integer"))
         };
         if let Some(reason) = problem {
             if lenient {
@@ -136,6 +147,9 @@ pub fn parse_metadata(
             distance: Distance::parse(rec.get(dist_col).unwrap_or_default()),
             span_m: optional(&rec, span_col),
             focal_px: optional(&rec, focal_col),
+            box_index: box_col
+                .and_then(|c| rec.get(c))
+                .and_then(|b| b.trim().parse::<u32>().ok()),
         });
     }
     Ok(out)
@@ -182,6 +196,21 @@ mod tests {
         assert_eq!(m.rows[0].focal_px, None);
         assert_eq!(m.rows[1].line, 3);
         assert_eq!(m.rows[1].distance, Distance::Nan);
+        assert_eq!(m.rows[1].box_index, None);
+
+        std::fs::write(
+            &p,
+            "img_name,distance_3d_ft,box_index\na.jpg,10,1\na.jpg,20,\nb.jpg,30,x\n",
+        )
+        .unwrap();
+        let err = read_metadata(&p, false).unwrap_err().to_string();
+        assert!(
+            err.contains(":4:") && err.contains("`box_index` \"x\""),
+            "{err}"
+        );
+        let m = read_metadata(&p, true).unwrap();
+        let boxes: Vec<_> = m.rows.iter().map(|r| r.box_index).collect();
+        assert_eq!(boxes, [Some(1), None]);
 
         std::fs::write(&p, "img_name,range\na.jpg,3\n").unwrap();
         let err = read_metadata(&p, true).unwrap_err().to_string();

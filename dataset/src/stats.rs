@@ -5,10 +5,23 @@ use std::fmt::Write as _;
 
 use serde::Serialize;
 
-use super::{Dataset, DropCounts, DropReason, SplitData, UnreadableImage};
+use super::{
+    Dataset, DropCounts, DropReason, DuplicateRows, FlightSummary, LabelDirChoice, MissingMetadata,
+    SplitData, UnreadableImage,
+};
 
 /// Unreadable images named in [`render`]'s text; the JSON names them all.
 pub const NAMED_UNREADABLE: usize = 3;
+
+/// Flights with drops named in [`render`]'s text, most drops first.
+pub const NAMED_FLIGHTS: usize = 5;
+
+/// `… and N more WHAT` where `n` exceed the `named` ones.
+fn more(out: &mut String, n: usize, named: usize, what: &str) {
+    if n > named {
+        let _ = writeln!(out, "    … and {} more {what}", n - named);
+    }
+}
 
 /// Range bins of the histogram, in feet: the paper's regimes.
 pub const RANGE_BINS: [(f32, f32); 4] = [
@@ -36,6 +49,14 @@ pub struct SplitStats {
     /// empty for a split without samples.
     pub box_width_px: Vec<f32>,
     pub box_height_px: Vec<f32>,
+    /// Samples and drops per flight.
+    pub per_flight: Vec<FlightSummary>,
+    /// The rows behind the `duplicate_row` drops.
+    pub duplicate_rows: Vec<DuplicateRows>,
+    /// The flights behind the `no_metadata_file` drops.
+    pub missing_metadata: Vec<MissingMetadata>,
+    /// Flights with both label folders, and the one read.
+    pub label_dir_choices: Vec<LabelDirChoice>,
 }
 
 impl SplitStats {
@@ -60,6 +81,10 @@ impl SplitStats {
             range_histogram: hist,
             box_width_px: percentiles(widths),
             box_height_px: percentiles(heights),
+            per_flight: data.per_flight.clone(),
+            duplicate_rows: data.duplicate_rows.clone(),
+            missing_metadata: data.missing_metadata.clone(),
+            label_dir_choices: data.label_dir_choices.clone(),
         }
     }
 }
@@ -110,6 +135,83 @@ pub fn render(stats: &[SplitStats]) -> String {
             && more > 0
         {
             let _ = writeln!(out, "    … and {more} more unreadable image(s)");
+        }
+        for m in s.missing_metadata.iter().take(NAMED_UNREADABLE) {
+            let _ = writeln!(
+                out,
+                "    no metadata file {} ({}/{}, {} image(s))",
+                m.expected.display(),
+                m.date,
+                m.flight,
+                m.images
+            );
+        }
+        more(
+            &mut out,
+            s.missing_metadata.len(),
+            NAMED_UNREADABLE,
+            "flight(s) without metadata",
+        );
+        for d in s.duplicate_rows.iter().take(NAMED_UNREADABLE) {
+            let lines: Vec<String> = d.lines.iter().map(u64::to_string).collect();
+            let _ = writeln!(
+                out,
+                "    duplicate {} at {}:{}",
+                d.img_name,
+                d.path.display(),
+                lines.join(",")
+            );
+        }
+        more(
+            &mut out,
+            s.duplicate_rows.len(),
+            NAMED_UNREADABLE,
+            "duplicated img_name(s)",
+        );
+        for c in s.label_dir_choices.iter().take(NAMED_UNREADABLE) {
+            let _ = writeln!(
+                out,
+                "    labels from {}/{}/ ({} files), not {}/ ({} files)",
+                c.flight_dir.display(),
+                c.used,
+                c.used_files,
+                c.ignored,
+                c.ignored_files
+            );
+        }
+        more(
+            &mut out,
+            s.label_dir_choices.len(),
+            NAMED_UNREADABLE,
+            "flight(s) with both label folders",
+        );
+        // The flights that lost samples, most drops first (summary.json
+        // has every flight).
+        let mut lossy: Vec<&FlightSummary> = s
+            .per_flight
+            .iter()
+            .filter(|f| f.drops.total() > 0)
+            .collect();
+        if s.per_flight.len() > 1 && !lossy.is_empty() {
+            lossy.sort_by_key(|f| std::cmp::Reverse(f.drops.total()));
+            for f in lossy.iter().take(NAMED_FLIGHTS) {
+                let reasons: Vec<String> = f
+                    .drops
+                    .0
+                    .iter()
+                    .map(|(r, n)| format!("{} {n}", r.name()))
+                    .collect();
+                let _ = writeln!(
+                    out,
+                    "  flight {}/{}: samples {}, dropped {} ({})",
+                    f.date,
+                    f.flight,
+                    f.samples,
+                    f.drops.total(),
+                    reasons.join(", ")
+                );
+            }
+            more(&mut out, lossy.len(), NAMED_FLIGHTS, "flight(s) with drops");
         }
         let _ = writeln!(
             out,

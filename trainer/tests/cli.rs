@@ -116,7 +116,12 @@ fn bad_arguments_fail_with_a_message() {
         .output()
         .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("no train/, val/ or test/"));
+    // A root that is not there says so, not that it lacks split folders.
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("/nonexistent-never: no such directory"),
+        "{err}"
+    );
 }
 
 /// Fails, and says `expect` on stderr.

@@ -79,9 +79,65 @@ fn label_of(image: &Path) -> PathBuf {
     layout::label_dir(flight).join(format!("{stem}.txt"))
 }
 
+/// The metadata CSV of the flight of `image` (`root/<split>/<date>/<flight>/images/<x>`).
+fn metadata_of(root: &Path, image: &Path) -> PathBuf {
+    let flight_dir = image.parent().and_then(Path::parent).unwrap();
+    let rel = flight_dir.strip_prefix(root).unwrap();
+    let parts: Vec<&str> = rel.iter().map(|c| c.to_str().unwrap()).collect();
+    let [split, date, flight] = parts[..] else {
+        panic!("{rel:?}")
+    };
+    root.join("metadata")
+        .join(split)
+        .join(format!("{date}_{flight}_metadata.csv"))
+}
+
+/// Rewrites a metadata CSV through `edit` (header, then rows).
+fn edit_metadata(path: &Path, edit: impl FnOnce(&mut Vec<String>, &mut Vec<Vec<String>>)) {
+    let mut reader = csv::Reader::from_path(path).unwrap();
+    let mut header: Vec<String> = reader
+        .headers()
+        .unwrap()
+        .iter()
+        .map(str::to_owned)
+        .collect();
+    let mut rows: Vec<Vec<String>> = reader
+        .records()
+        .map(|r| r.unwrap().iter().map(str::to_owned).collect())
+        .collect();
+    edit(&mut header, &mut rows);
+    let mut out = csv::Writer::from_writer(Vec::new());
+    out.write_record(&header).unwrap();
+    for r in &rows {
+        out.write_record(r).unwrap();
+    }
+    std::fs::write(path, out.into_inner().unwrap()).unwrap();
+}
+
+/// The index of a frame's metadata row (by its file name).
+fn row_of(rows: &[Vec<String>], image: &Path) -> usize {
+    let name = image.file_name().unwrap().to_str().unwrap();
+    rows.iter().position(|r| r[0] == name).unwrap()
+}
+
+/// Appends a second metadata row for `image` with another distance, as a
+/// concatenated or hand-edited CSV has.
+fn duplicate_row(root: &Path, image: &Path, distance_ft: &str) {
+    edit_metadata(&metadata_of(root, image), |header, rows| {
+        let d = header.iter().position(|h| h == "distance_3d_ft").unwrap();
+        let mut row = rows[row_of(rows, image)].clone();
+        row[d] = distance_ft.to_owned();
+        rows.push(row);
+    });
+}
+
 /// Gives the frame `extra` more drones: its drone box again, shrunk about
-/// the same centre (so inside the frame) to 80 %, 60 %, ….
-fn add_drones(image: &Path, extra: usize) {
+/// the same centre (so inside the frame) to 80 %, 60 %, …. With `ranged`,
+/// the metadata says which drone each distance is of: a `box_index`
+/// column, the frame's row for box 0 and one more row per added drone
+/// (its distance +10 ft per box); without, the frame has several drones and
+/// one distance.
+fn add_drones(root: &Path, image: &Path, extra: usize, ranged: bool) {
     let path = label_of(image);
     let text = std::fs::read_to_string(&path).unwrap();
     let line = text.lines().next().unwrap().to_owned();
@@ -96,6 +152,29 @@ fn add_drones(image: &Path, extra: usize) {
         out += &format!("0 {} {} {} {}\n", v[0], v[1], v[2] * f, v[3] * f);
     }
     std::fs::write(&path, out).unwrap();
+    if !ranged {
+        return;
+    }
+    edit_metadata(&metadata_of(root, image), |header, rows| {
+        let d = header.iter().position(|h| h == "distance_3d_ft").unwrap();
+        let b = match header.iter().position(|h| h == "box_index") {
+            Some(b) => b,
+            None => {
+                header.push("box_index".into());
+                rows.iter_mut().for_each(|r| r.push(String::new()));
+                header.len() - 1
+            }
+        };
+        let at = row_of(rows, image);
+        rows[at][b] = "0".into();
+        let base: f64 = rows[at][d].parse().unwrap();
+        for k in 1..=extra {
+            let mut row = rows[at].clone();
+            row[b] = k.to_string();
+            row[d] = format!("{}", base + 10.0 * k as f64);
+            rows.insert(at + k, row);
+        }
+    });
 }
 
 /// Cuts a JPEG to half its bytes: its header (all a read of the set looks
@@ -116,7 +195,7 @@ fn prepare_lenient_leaves_undecodable_frames_out_and_names_them() {
     let frames = frames(&root);
     assert_eq!(frames.len(), 12);
     let victim = frames[1].clone();
-    add_drones(&victim, 2);
+    add_drones(&root, &victim, 2, true);
     let lost = provenance_of(&root, &victim);
     let boxes: HashSet<u32> = lost.iter().map(|p| p.box_index).collect();
     assert_eq!(boxes, HashSet::from([0, 1, 2]), "{lost:?}");
@@ -357,7 +436,7 @@ fn compare_pinhole_row_scores_what_the_caches_hold() {
     let r = root.to_str().unwrap();
     let frames = frames(&root);
     let victim = &frames[7];
-    add_drones(victim, 2);
+    add_drones(&root, victim, 2, true);
     truncate(victim);
     let label = label_of(&frames[0]);
     let mut text = std::fs::read_to_string(&label).unwrap();
@@ -423,4 +502,169 @@ fn compare_pinhole_row_scores_what_the_caches_hold() {
     }
     let preds = std::fs::read_to_string(o.join("predictions-pinhole.csv")).unwrap();
     assert_eq!(preds.lines().count(), 1 + 2, "{preds}");
+}
+
+/// Item 5 of issue 19: a duplicated `img_name`, a frame with two drones
+/// and one distance, a frame whose metadata ranges each of its three
+/// drones, a flight with both label folders and one without a metadata
+/// file, each counted per reason and per flight and named.
+#[test]
+fn silent_changes_to_the_training_set_are_counted_and_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    let mut cfg = common::tiny_config(37, 3);
+    // Flights 0, 3 and 4 are train, 1 val, 2 test.
+    cfg.flights = 5;
+    common::generate(&root, &cfg);
+    let r = root.to_str().unwrap();
+    let frames = frames(&root);
+    assert_eq!(frames.len(), 15);
+    let flight_of = |i: usize| {
+        frames[i]
+            .parent()
+            .and_then(Path::parent)
+            .unwrap()
+            .to_owned()
+    };
+    // Train frames come first: 0..3 flight 0, 3..6 flight 3, 6..9 flight 4.
+    let names: Vec<String> = [0, 3, 6]
+        .map(|i| {
+            flight_of(i)
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .to_vec();
+    assert_eq!(names, ["flight000", "flight003", "flight004"]);
+    duplicate_row(&root, &frames[0], "999.0");
+    add_drones(&root, &frames[1], 1, false);
+    add_drones(&root, &frames[3], 2, true);
+    let f3 = flight_of(3);
+    let finals = f3.join("final_labels");
+    std::fs::create_dir(&finals).unwrap();
+    for name in entries(&f3.join("labels")).iter().take(2) {
+        std::fs::copy(f3.join("labels").join(name), finals.join(name)).unwrap();
+    }
+    let missing = metadata_of(&root, &frames[6]);
+    std::fs::remove_file(&missing).unwrap();
+
+    let summary_dir = dir.path().join("inspect");
+    let out = train_cmd(&["data", "inspect", r, "--out", summary_dir.to_str().unwrap()]);
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stdout.contains("[train] flights 3, samples 6, dropped 6"),
+        "{stdout}"
+    );
+    for (reason, n) in [
+        ("duplicate_row", 2),
+        ("several_drones", 1),
+        ("no_metadata_file", 3),
+    ] {
+        assert!(
+            stdout.contains(&format!("drop {reason:<22} {n}\n")),
+            "{reason}: {stdout}"
+        );
+    }
+    let meta0 = metadata_of(&root, &frames[0]);
+    for want in [
+        format!(
+            "warning: {}: img_name frame_00000.jpg on lines 2, 5; all 2 rows dropped as duplicate_row",
+            meta0.display()
+        ),
+        format!(
+            "warning: {}: both labels/ (3 files) and final_labels/ (2 files); reading labels/, \
+             ignoring final_labels/",
+            f3.display()
+        ),
+        format!(
+            "no metadata file {}; its 3 image(s) dropped as no_metadata_file",
+            missing.display()
+        ),
+    ] {
+        assert!(stderr.contains(&want), "{want}\n{stderr}");
+    }
+    assert!(
+        stdout.contains(&format!("no metadata file {}", missing.display())),
+        "{stdout}"
+    );
+
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(summary_dir.join("summary.json")).unwrap())
+            .unwrap();
+    let flights = json[0]["per_flight"].as_array().unwrap();
+    let per: Vec<(String, u64, serde_json::Value)> = flights
+        .iter()
+        .map(|f| {
+            (
+                f["flight"].as_str().unwrap().to_owned(),
+                f["samples"].as_u64().unwrap(),
+                f["drops"].clone(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        per,
+        [
+            (
+                "flight000".to_owned(),
+                1,
+                serde_json::json!({"duplicate_row": 2, "several_drones": 1})
+            ),
+            ("flight003".to_owned(), 5, serde_json::json!({})),
+            (
+                "flight004".to_owned(),
+                0,
+                serde_json::json!({"no_metadata_file": 3})
+            ),
+        ]
+    );
+    assert_eq!(
+        json[0]["duplicate_rows"][0]["lines"],
+        serde_json::json!([2, 5])
+    );
+    assert_eq!(
+        json[0]["missing_metadata"][0]["expected"],
+        missing.to_str().unwrap()
+    );
+    assert_eq!(json[0]["label_dir_choices"][0]["used"], "labels");
+
+    // The caches hold exactly those samples: each of frame 3's three
+    // drones at the distance its row gives.
+    let prep = dir.path().join("prep");
+    ok(&[
+        "prepare",
+        r,
+        "--out",
+        prep.to_str().unwrap(),
+        "--size",
+        "16",
+    ]);
+    let cache = CropCache::open(&prep.join("crops_16.ddc")).unwrap();
+    let train_ids: Vec<(String, u32, f32)> = cache
+        .indices(dronedar_trainer::dataset::Split::Train)
+        .into_iter()
+        .map(|i| {
+            let s = cache.get(i);
+            (
+                s.provenance.img_name.clone(),
+                s.provenance.box_index,
+                s.range_ft,
+            )
+        })
+        .collect();
+    assert_eq!(train_ids.len(), 6, "{train_ids:?}");
+    let nine: Vec<&(String, u32, f32)> = train_ids
+        .iter()
+        .filter(|(name, ..)| frames[3].ends_with(name))
+        .collect();
+    assert_eq!(nine.iter().map(|t| t.1).collect::<Vec<_>>(), [0, 1, 2]);
+    assert_eq!(nine[1].2 - nine[0].2, 10.0);
+    assert_eq!(nine[2].2 - nine[0].2, 20.0);
+    let summary = std::fs::read_to_string(prep.join("summary.json")).unwrap();
+    assert!(summary.contains("\"per_flight\""), "{summary}");
 }

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 use dronedar_core::features::BoxFeatureSet;
-use dronedar_trainer::dataset::{self, Provenance, ReadOptions, Split};
+use dronedar_trainer::dataset::{Provenance, ReadOptions, Split};
 use dronedar_trainer::eval::{self, Predictions};
 use dronedar_trainer::train::{CacheSource, RunSummary, Subset, TrainConfig, checkpoint};
 use dronedar_trainer::{Error, Result};
@@ -119,7 +119,7 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
                 drone_class: a.drone_class,
                 lenient: a.lenient,
             };
-            let ds = dataset::read_dataset(root, &read)?;
+            let ds = super::read_root(root, &read)?;
             let train = ds
                 .split(Split::Train)
                 .map(|s| &s.samples[..])

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Subcommand;
 use dronedar_trainer::contact_sheet;
-use dronedar_trainer::dataset::{self, stats};
+use dronedar_trainer::dataset::stats;
 use dronedar_trainer::{Error, Result};
 
 use super::{ReadArgs, save};
@@ -38,7 +38,7 @@ pub(crate) enum DataCommand {
 pub(crate) fn run(c: DataCommand) -> Result<()> {
     match c {
         DataCommand::Inspect { read, out } => {
-            let ds = dataset::read_dataset(&read.root, &read.options())?;
+            let ds = read.read()?;
             let st = stats::dataset_stats(&ds);
             let text = stats::render(&st);
             print!("{text}");
@@ -55,7 +55,7 @@ pub(crate) fn run(c: DataCommand) -> Result<()> {
             count,
             tile,
         } => {
-            let ds = dataset::read_dataset(&read.root, &read.options())?;
+            let ds = read.read()?;
             let all: Vec<_> = ds.samples().cloned().collect();
             let picked = contact_sheet::pick_across_ranges(&all, count);
             contact_sheet::render(&picked, tile, 4, &out)?;

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use dronedar_trainer::dataset::{self, ReadOptions, Split};
+use dronedar_trainer::dataset::{ReadOptions, Split};
 use dronedar_trainer::eval::find_font;
 use dronedar_trainer::onnx_eval::{self, EvalOptions, OnnxModel, ReportFiles};
 use dronedar_trainer::pinhole::PinholeOptions;
@@ -116,7 +116,7 @@ pub(crate) fn run(a: &EvalArgs) -> Result<()> {
         .iter()
         .map(|m| OnnxModel::load(m))
         .collect::<Result<Vec<_>>>()?;
-    let ds = dataset::read_dataset(
+    let ds = super::read_root(
         &a.root,
         &ReadOptions {
             drone_class: a.drone_class,

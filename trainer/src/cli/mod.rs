@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use clap::Args;
-use dronedar_trainer::dataset::ReadOptions;
+use dronedar_trainer::dataset::{self, Dataset, ReadOptions};
 use dronedar_trainer::{Error, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -40,6 +40,22 @@ impl ReadArgs {
             lenient: self.lenient,
         }
     }
+
+    /// Reads the root, its warnings on stderr ([`read_root`]).
+    fn read(&self) -> Result<Dataset> {
+        read_root(&self.root, &self.options())
+    }
+}
+
+/// Reads a dataset root and prints what the reader warns of (both label
+/// folders, a missing metadata file, duplicated rows) on stderr, before
+/// any long work on it starts.
+pub(crate) fn read_root(root: &Path, opts: &ReadOptions) -> Result<Dataset> {
+    let ds = dataset::read_dataset(root, opts)?;
+    for w in ds.warnings() {
+        eprintln!("warning: {w}");
+    }
+    Ok(ds)
 }
 
 fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {

@@ -3,7 +3,7 @@
 
 use clap::Args;
 use dronedar_trainer::Result;
-use dronedar_trainer::dataset::{self, Split};
+use dronedar_trainer::dataset::Split;
 use dronedar_trainer::metrics;
 use dronedar_trainer::pinhole::PinholeOptions;
 
@@ -48,7 +48,7 @@ pub(crate) struct PinholeArgs {
 
 pub(crate) fn run(a: &PinholeArgs) -> Result<()> {
     let opts = a.prior.options()?;
-    let ds = dataset::read_dataset(&a.read.root, &a.read.options())?;
+    let ds = a.read.read()?;
     let train = ds
         .split(Split::Train)
         .map(|s| &s.samples[..])

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 use dronedar_core::features::BoxFeatureSet;
-use dronedar_trainer::dataset::{self, Split, stats};
+use dronedar_trainer::dataset::{Split, stats};
 use dronedar_trainer::prepare::{self, PrepareOptions};
 use dronedar_trainer::{Error, Result};
 
@@ -34,7 +34,7 @@ pub(crate) fn run(a: &PrepareArgs) -> Result<()> {
         BoxFeatureSet::from_name(&a.box_features).map_err(|e| Error::Argument(e.to_string()))?;
     // Refused before the (slow) dataset read.
     prepare::check_sizes(&a.sizes)?;
-    let mut ds = dataset::read_dataset(&a.read.root, &a.read.options())?;
+    let mut ds = a.read.read()?;
     let bar = progress(prepare::frame_count(&ds) as u64, "prepare");
     let opts = PrepareOptions {
         lenient: a.read.lenient,
