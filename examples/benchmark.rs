@@ -717,7 +717,7 @@ fn decode_4k(md: &mut String, jpegs: &[(&str, Vec<u8>)], reps: usize) -> Result<
             Ok(())
         })?;
         let turbo = median_ms(reps, || {
-            std::hint::black_box(jpeg_rows::decode_whole(jpeg, MAX)?);
+            std::hint::black_box(jpeg_rows::decode_whole(jpeg, MAX, &Default::default())?);
             Ok(())
         })?;
         let mut rows = [0f64; 2];
@@ -731,7 +731,12 @@ fn decode_4k(md: &mut String, jpegs: &[(&str, Vec<u8>)], reps: usize) -> Result<
                     Ok(())
                 })?,
                 None => median_ms(reps, || {
-                    std::hint::black_box(jpeg_rows::decode_spans(jpeg, &spans, MAX)?);
+                    std::hint::black_box(jpeg_rows::decode_spans(
+                        jpeg,
+                        &spans,
+                        MAX,
+                        &Default::default(),
+                    )?);
                     Ok(())
                 })?,
             };

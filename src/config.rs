@@ -93,6 +93,11 @@ pub struct Limits {
     pub max_detections: usize,
     /// Most pixels an image (frame or crop) may declare.
     pub max_pixels: u64,
+    /// Most bytes one request's images may decode to (3 a pixel, plus a
+    /// progressive JPEG's coefficients), costed from their headers.
+    pub max_decoded_bytes_per_request: u64,
+    /// Most decoded bytes of all requests being decoded at once.
+    pub max_decoded_bytes_in_flight: u64,
     /// Longest `camera_id`, `detection_id` or `track_id`, bytes. Ids are
     /// echoed and streams key track state on them, so an unbounded id is
     /// unbounded memory and an unbounded answer.
@@ -180,6 +185,10 @@ impl Default for Limits {
             max_detections: 64,
             // Two 4K frames' worth: room for 4K plus odd sensor sizes.
             max_pixels: 2 * 3840 * 2160,
+            // A largest-allowed progressive frame (9 bytes a pixel) fits.
+            max_decoded_bytes_per_request: 256 * 1024 * 1024,
+            // 768 MiB: with the decoders' working memory, under 1 GB.
+            max_decoded_bytes_in_flight: 768 * 1024 * 1024,
             max_id_bytes: 256,
             max_box_frame_ratio: 4.0,
             range_margin: 2.0,
@@ -295,6 +304,25 @@ impl Config {
             return Err(bad("limits.max_pixels", "must be ≥ 1"));
         }
         let l = &self.limits;
+        let largest = l
+            .max_pixels
+            .saturating_mul(crate::validate::PROGRESSIVE_BYTES_PER_PIXEL);
+        if l.max_decoded_bytes_per_request < largest {
+            return Err(bad(
+                "limits.max_decoded_bytes_per_request",
+                format!(
+                    "must be ≥ {largest} (limits.max_pixels × {} bytes, a largest progressive JPEG) \
+                     or such a frame could never be admitted",
+                    crate::validate::PROGRESSIVE_BYTES_PER_PIXEL
+                ),
+            ));
+        }
+        if l.max_decoded_bytes_in_flight < l.max_decoded_bytes_per_request {
+            return Err(bad(
+                "limits.max_decoded_bytes_in_flight",
+                "must be ≥ limits.max_decoded_bytes_per_request or a full request could never be admitted",
+            ));
+        }
         if l.max_id_bytes == 0 || l.max_id_bytes > 65_536 {
             return Err(bad("limits.max_id_bytes", "must be within 1..=65536"));
         }

@@ -3,10 +3,13 @@
 //! through untouched. A JPEG frame is decoded only in the rows its boxes
 //! need: by its restart markers where it has them
 //! (`dronedar_core::jpeg_bands`), else by skipping the other rows
-//! (`dronedar_core::jpeg_rows`). Runs on the blocking pool.
+//! (`dronedar_core::jpeg_rows`). Runs on the blocking pool, polling the
+//! request's [`Cancel`] so that a decode whose caller left or whose deadline
+//! passed stops (within one MCU row for JPEG) instead of burning CPU.
 
 use std::time::Instant;
 
+use dronedar_core::cancel::{Cancel, StopReason};
 use dronedar_core::decode::{EncodedFormat, sniff};
 use dronedar_core::features::BoxContext;
 use dronedar_core::frame::{FrameView, RgbImage};
@@ -77,6 +80,7 @@ fn decode_frame(
     boxes: &[&BoxPx],
     frame: FrameSize,
     max_pixels: u64,
+    cancel: &Cancel,
 ) -> Result<Pixels, dronedar_core::Error> {
     if let ImageInput::Encoded(bytes) = &img
         && sniff(bytes) == Some(EncodedFormat::Jpeg)
@@ -107,12 +111,12 @@ fn decode_frame(
         // Rows after the last box are never read, so damage there goes
         // unnoticed: the pixels the boxes need are still exactly right.
         if !rows.is_empty()
-            && let Some(bands) = jpeg_rows::decode_spans(bytes, &rows, max_pixels)?
+            && let Some(bands) = jpeg_rows::decode_spans(bytes, &rows, max_pixels, cancel)?
         {
             return Ok(Pixels::Bands(bands));
         }
     }
-    decode_one(img, max_pixels)
+    decode_one(img, max_pixels, cancel)
 }
 
 /// One detection with its pixels decoded.
@@ -135,18 +139,36 @@ pub struct DecodedRequest {
     pub decode_us: u64,
 }
 
-fn decode_one(img: ImageInput, max_pixels: u64) -> Result<Pixels, dronedar_core::Error> {
+fn decode_one(
+    img: ImageInput,
+    max_pixels: u64,
+    cancel: &Cancel,
+) -> Result<Pixels, dronedar_core::Error> {
     match img {
         ImageInput::Encoded(bytes) => {
-            dronedar_core::decode::decode_rgb8(&bytes, max_pixels).map(Pixels::Decoded)
+            dronedar_core::decode::decode_rgb8_cancellable(&bytes, max_pixels, cancel)
+                .map(Pixels::Decoded)
         }
         raw @ ImageInput::Raw { .. } => Ok(Pixels::Raw(raw)),
     }
 }
 
+/// A decode given up is the request's end, whichever image it was.
+fn abandoned(reason: StopReason) -> ServerError {
+    match reason {
+        StopReason::DeadlinePassed => ServerError::DeadlineExceeded,
+        StopReason::Cancelled => ServerError::Cancelled,
+    }
+}
+
 /// Decodes the frame (a failure fails the request: its header was valid,
-/// its body is not) and each crop (a failure skips that detection).
-pub fn request(valid: ValidRequest, max_pixels: u64) -> Result<DecodedRequest, ServerError> {
+/// its body is not) and each crop (a failure skips that detection); once
+/// `cancel` says stop, the request ends with DEADLINE_EXCEEDED or CANCELLED.
+pub fn request(
+    valid: ValidRequest,
+    max_pixels: u64,
+    cancel: &Cancel,
+) -> Result<DecodedRequest, ServerError> {
     let t = Instant::now();
     // The boxes cut from the frame; with none, do not pay for decoding it.
     let boxes: Vec<&BoxPx> = valid
@@ -157,38 +179,40 @@ pub fn request(valid: ValidRequest, max_pixels: u64) -> Result<DecodedRequest, S
         .collect();
     let frame = match valid.frame {
         Some(img) if !boxes.is_empty() => Some(
-            decode_frame(img, &boxes, valid.ctx.frame, max_pixels)
-                .map_err(|e| ServerError::InvalidArgument(format!("frame: {e}")))?,
+            decode_frame(img, &boxes, valid.ctx.frame, max_pixels, cancel).map_err(
+                |e| match e {
+                    dronedar_core::Error::Abandoned(why) => abandoned(why),
+                    e => ServerError::InvalidArgument(format!("frame: {e}")),
+                },
+            )?,
         ),
         _ => None,
     };
-    let detections = valid
-        .detections
-        .into_iter()
-        .map(|d| {
-            let mut skip = d.skip;
-            let crop = match d.crop {
-                Some(img) if skip.is_none() => match decode_one(img, max_pixels) {
-                    Ok(p) => Some(p),
-                    Err(e) => {
-                        skip = Some(Skip {
-                            status: proto::DetectionStatus::InvalidCrop,
-                            message: format!("crop: {e}"),
-                        });
-                        None
-                    }
-                },
-                _ => None,
-            };
-            DecodedDetection {
-                detection_id: d.detection_id,
-                track_id: d.track_id,
-                bx: d.bx,
-                crop,
-                skip,
-            }
-        })
-        .collect();
+    let mut detections = Vec::with_capacity(valid.detections.len());
+    for d in valid.detections {
+        let mut skip = d.skip;
+        let crop = match d.crop {
+            Some(img) if skip.is_none() => match decode_one(img, max_pixels, cancel) {
+                Ok(p) => Some(p),
+                Err(dronedar_core::Error::Abandoned(why)) => return Err(abandoned(why)),
+                Err(e) => {
+                    skip = Some(Skip {
+                        status: proto::DetectionStatus::InvalidCrop,
+                        message: format!("crop: {e}"),
+                    });
+                    None
+                }
+            },
+            _ => None,
+        };
+        detections.push(DecodedDetection {
+            detection_id: d.detection_id,
+            track_id: d.track_id,
+            bx: d.bx,
+            crop,
+            skip,
+        });
+    }
     Ok(DecodedRequest {
         meta: valid.meta,
         frame,
@@ -231,6 +255,7 @@ mod tests {
             &[&a, &b],
             frame,
             1 << 20,
+            &Cancel::default(),
         )
         .unwrap() else {
             panic!("two small boxes should be band-decoded");
@@ -247,9 +272,14 @@ mod tests {
         // More than half the frame in restart bands: the skipping decoder
         // takes the box's rows alone.
         let tall = bx(10.0, 300.0);
-        let Pixels::Bands(bands) =
-            decode_frame(ImageInput::Encoded(bytes.clone()), &[&tall], frame, 1 << 20).unwrap()
-        else {
+        let Pixels::Bands(bands) = decode_frame(
+            ImageInput::Encoded(bytes.clone()),
+            &[&tall],
+            frame,
+            1 << 20,
+            &Cancel::default(),
+        )
+        .unwrap() else {
             panic!("a tall box should still be decoded by rows");
         };
         assert_eq!(bands.len(), 1);
@@ -262,7 +292,14 @@ mod tests {
         let bytes = jpeg(256, 512, 0);
         let whole = dronedar_core::decode::decode_rgb8(&bytes, 1 << 20).unwrap();
         let (a, b) = (bx(20.5, 10.0), bx(400.0, 12.3));
-        let pixels = decode_frame(ImageInput::Encoded(bytes), &[&a, &b], frame, 1 << 20).unwrap();
+        let pixels = decode_frame(
+            ImageInput::Encoded(bytes),
+            &[&a, &b],
+            frame,
+            1 << 20,
+            &Cancel::default(),
+        )
+        .unwrap();
         let Pixels::Bands(bands) = &pixels else {
             panic!("boxes of a plain JPEG should be decoded by rows");
         };
@@ -292,7 +329,14 @@ mod tests {
             .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
             .unwrap();
         assert!(matches!(
-            decode_frame(ImageInput::Encoded(png), &[&a], frame, 1 << 20).unwrap(),
+            decode_frame(
+                ImageInput::Encoded(png),
+                &[&a],
+                frame,
+                1 << 20,
+                &Cancel::default()
+            )
+            .unwrap(),
             Pixels::Decoded(_)
         ));
     }

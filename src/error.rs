@@ -37,6 +37,11 @@ pub enum ServerError {
     #[error("deadline exceeded before inference")]
     DeadlineExceeded,
 
+    /// The caller went away (or cancelled) while its work ran; nobody reads
+    /// this status, but the work stopped.
+    #[error("the call was cancelled")]
+    Cancelled,
+
     /// A bug or an internal channel that closed unexpectedly.
     #[error("internal error: {0}")]
     Internal(String),
@@ -56,6 +61,7 @@ impl ServerError {
             ServerError::OutOfRange(_) => Code::OutOfRange,
             ServerError::Unavailable(_) => Code::Unavailable,
             ServerError::DeadlineExceeded => Code::DeadlineExceeded,
+            ServerError::Cancelled => Code::Cancelled,
             ServerError::Config { .. }
             | ServerError::Model { .. }
             | ServerError::Runtime(_)

@@ -6,7 +6,9 @@
 //! 1. [`service`]: the gRPC handler, which runs the stages below in order.
 //! 2. [`validate`]: limits, frame layout and boxes checked, the focal
 //!    length resolved (request, else the [`cameras`] table); typed errors.
-//! 3. [`decode`]: JPEG/PNG frames and crops to pixels (blocking pool).
+//! 3. [`decode_budget`]: admission by decoded bytes (per request and in
+//!    flight), then [`decode`]: JPEG/PNG frames and crops to pixels
+//!    (blocking pool), stopping when the caller leaves.
 //! 4. [`preprocess`]: crops and box features through `dronedar-core`.
 //! 5. [`queue`]: admission (semaphore) and a oneshot per crop.
 //! 6. [`batcher`]: dynamic batching with Triton's semantics.
@@ -30,6 +32,7 @@ pub mod cameras;
 pub mod codec;
 pub mod config;
 pub mod decode;
+pub mod decode_budget;
 pub mod error;
 pub mod metrics;
 pub mod model;

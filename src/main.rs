@@ -193,9 +193,20 @@ fn main() -> ExitCode {
                 ExitCode::FAILURE
             }
         },
-        Some(Command::Serve(args)) => finish(runtime.block_on(serve(args))),
-        None => finish(runtime.block_on(serve(cli.serve))),
+        Some(Command::Serve(args)) => serve_then_exit(runtime, args),
+        None => serve_then_exit(runtime, cli.serve),
     }
+}
+
+/// Dropping a runtime waits for every blocking task, and a decode or model
+/// run cannot be interrupted: one still in flight when the drain bound
+/// passed would hold the exit past the orchestrator's grace period. `run`
+/// has already waited as long as the drain allows, so nothing more is
+/// waited for here.
+fn serve_then_exit(runtime: tokio::runtime::Runtime, args: ServeArgs) -> ExitCode {
+    let code = finish(runtime.block_on(serve(args)));
+    runtime.shutdown_background();
+    code
 }
 
 fn finish(r: Result<(), ServerError>) -> ExitCode {

@@ -222,6 +222,10 @@ pub async fn run(
         track_budget: Arc::new(crate::tracking::TrackBudget::new(
             config.tracking.max_total_track_bytes,
         )),
+        decode_budget: crate::decode_budget::DecodeBudget::new(
+            config.limits.max_decoded_bytes_in_flight,
+            config.limits.max_decoded_bytes_per_request,
+        ),
         draining: draining_rx.clone(),
     });
 
@@ -300,28 +304,57 @@ pub async fn run(
         .serve_with_incoming_shutdown(incoming, signal);
 
     // Drain with a bound: past drain_timeout_s, stop waiting for stragglers.
+    // The bound covers everything after SIGTERM, joining the model workers
+    // included: the orchestrator's grace period is sized from it, and a pod
+    // still running at the end of that grace is killed, not drained.
     let drain_timeout = std::time::Duration::from_secs(config.server.drain_timeout_s);
     let mut d = draining_rx.clone();
     let bounded = async move {
         let _ = d.wait_for(|v| *v).await;
         tokio::time::sleep(drain_timeout).await;
     };
-    tokio::select! {
-        r = serve => r.map_err(|e| ServerError::Transport(e.to_string()))?,
-        () = bounded => tracing::warn!("drain timeout passed; closing with requests still open"),
-    }
+    tokio::pin!(bounded);
+    let drained = tokio::select! {
+        r = serve => {
+            r.map_err(|e| ServerError::Transport(e.to_string()))?;
+            true
+        }
+        () = &mut bounded => false,
+    };
 
+    let in_flight_crops = shared.engine.get().map_or(0, |e| e.queue.in_flight());
     // Every handler is done: dropping the last queue handle ends the batcher,
     // which ends the workers.
     drop(shared);
-    let workers = loader.await.unwrap_or_default();
-    tokio::task::spawn_blocking(move || {
-        for w in workers {
-            let _ = w.join();
+    let joined = drained && {
+        let join = async {
+            let workers = loader.await.unwrap_or_default();
+            tokio::task::spawn_blocking(move || {
+                for w in workers {
+                    let _ = w.join();
+                }
+            })
+            .await
+        };
+        tokio::select! {
+            r = join => {
+                r.map_err(|e| ServerError::Internal(format!("joining model workers: {e}")))?;
+                true
+            }
+            () = &mut bounded => false,
         }
-    })
-    .await
-    .map_err(|e| ServerError::Internal(format!("joining model workers: {e}")))?;
+    };
+    if !joined {
+        // Decodes and model runs cannot be interrupted; they are left to the
+        // process exit (main shuts the runtime down without waiting for its
+        // blocking pool), so their requests get no answer.
+        tracing::warn!(
+            drain_timeout_s = config.server.drain_timeout_s,
+            in_flight_crops,
+            "drain timeout passed; abandoning the requests still open and the model \
+             runs and decodes still in flight"
+        );
+    }
     let failed = fatal.lock().ok().and_then(|mut f| f.take());
     match failed {
         Some(e) => Err(e),

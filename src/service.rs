@@ -6,6 +6,7 @@ use std::pin::Pin;
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
+use dronedar_core::cancel::Cancel;
 use dronedar_core::sample::InputSpec;
 use futures::{Stream, StreamExt};
 use tokio::sync::watch;
@@ -44,6 +45,8 @@ pub struct Shared {
     pub tracking: crate::tracking::TrackingConfig,
     /// Track state of every stream together (`tracking.max_total_track_bytes`).
     pub track_budget: Arc<crate::tracking::TrackBudget>,
+    /// Decoded pixels of every request together (`limits.max_decoded_bytes_*`).
+    pub decode_budget: crate::decode_budget::DecodeBudget,
     /// Flips to true when shutdown starts.
     pub draining: watch::Receiver<bool>,
 }
@@ -96,9 +99,21 @@ impl Shared {
         let engine = self.engine()?;
         let valid = validate::request(req, &self.limits, &self.cameras, &engine.spec)?;
         let admission = engine.queue.admit(valid.crops_needed())?;
+        let decoded = self.decode_budget.admit(valid.decoded_bytes)?;
         let (spec, max_pixels) = (engine.spec, self.limits.max_pixels);
+        // Dropping this future (the caller left) does not stop a blocking
+        // task; the guard's cancel, polled by the decoder, does.
+        let cancel = Cancel::with_deadline(
+            deadline
+                .and_then(|d| d.checked_sub(DEADLINE_MARGIN))
+                .map(Instant::into_std),
+        );
+        let _stop_when_dropped = cancel.on_drop();
         let prepared = tokio::task::spawn_blocking(move || {
-            decode::request(valid, max_pixels).map(|d| preprocess::request(d, &spec))
+            // Released with the pixels, when this task ends, even if the
+            // caller left before.
+            let _decoded = decoded;
+            decode::request(valid, max_pixels, &cancel).map(|d| preprocess::request(d, &spec))
         })
         .await
         .map_err(|e| ServerError::Internal(format!("preprocessing task failed: {e}")))??;

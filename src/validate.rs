@@ -78,6 +78,9 @@ pub struct ValidRequest {
     pub frame: Option<ImageInput>,
     pub ctx: BoxContext,
     pub detections: Vec<DetectionInput>,
+    /// What decoding the images that will be decoded costs in memory, from
+    /// their headers (see [`decoded_cost`]).
+    pub decoded_bytes: u64,
 }
 
 impl ValidRequest {
@@ -149,6 +152,42 @@ fn check_pixels(what: &str, width: u32, height: u32, limits: &Limits) -> Result<
 }
 
 /// Checks an image and returns it with its size. `what` names the field.
+/// A JPEG's scans cost CPU its header does not show (each progressive scan
+/// walks every coefficient again), so their number is a limit like size.
+fn check_scans(what: &str, data: &[u8]) -> Result<(), ServerError> {
+    use dronedar_core::decode::{EncodedFormat, MAX_JPEG_SCANS, jpeg_scans, sniff};
+    if sniff(data) != Some(EncodedFormat::Jpeg) {
+        return Ok(());
+    }
+    let scans = jpeg_scans(data);
+    if scans > MAX_JPEG_SCANS {
+        return Err(ServerError::ResourceExhausted(format!(
+            "{what} is a JPEG of {scans} scans, above the limit of {MAX_JPEG_SCANS}"
+        )));
+    }
+    Ok(())
+}
+
+/// Bytes a pixel of a decoded image costs: RGB8 out.
+const BYTES_PER_PIXEL: u64 = 3;
+
+/// A progressive JPEG also holds every DCT coefficient while it decodes
+/// (2 bytes a sample, up to 3 full-size components): 3 + 6.
+pub const PROGRESSIVE_BYTES_PER_PIXEL: u64 = 9;
+
+/// Memory that decoding `img` of `size` takes; raw pixels are used in place.
+fn decoded_cost(img: &ImageInput, size: FrameSize) -> u64 {
+    let ImageInput::Encoded(data) = img else {
+        return 0;
+    };
+    let per_pixel = if dronedar_core::decode::jpeg_is_progressive(data) {
+        PROGRESSIVE_BYTES_PER_PIXEL
+    } else {
+        BYTES_PER_PIXEL
+    };
+    u64::from(size.width) * u64::from(size.height) * per_pixel
+}
+
 fn image(
     what: &str,
     encoded: Option<proto::EncodedImage>,
@@ -172,6 +211,7 @@ fn image(
         let (w, h) = dronedar_core::decode::dimensions(&e.data)
             .map_err(|err| invalid(format!("{what}.encoded: {err}")))?;
         check_pixels(what, w, h, limits)?;
+        check_scans(what, &e.data)?;
         let size = FrameSize::new(w, h).map_err(|err| invalid(format!("{what}: {err}")))?;
         return Ok((ImageInput::Encoded(e.data), size));
     }
@@ -352,6 +392,7 @@ pub fn request(
         intrinsics,
     };
     let mut detections = Vec::with_capacity(req.detections.len());
+    let mut decoded_bytes = 0u64;
     for mut d in req.detections {
         let bx = BoxPx {
             x_min: d.x_min,
@@ -385,7 +426,10 @@ pub fn request(
                     proto::image::Kind::Raw(r) => (None, Some(r)),
                 };
                 match image("crop", enc, raw, limits) {
-                    Ok((img, _)) => Some(img),
+                    Ok((img, size)) => {
+                        decoded_bytes += decoded_cost(&img, size);
+                        Some(img)
+                    }
                     Err(e) => {
                         skip = Some(Skip {
                             status: proto::DetectionStatus::InvalidCrop,
@@ -411,11 +455,20 @@ pub fn request(
             skip,
         });
     }
+    // The frame is decoded only for boxes cut from it.
+    if let Some(img) = &frame
+        && detections
+            .iter()
+            .any(|d| d.skip.is_none() && d.crop.is_none())
+    {
+        decoded_bytes += decoded_cost(img, frame_size);
+    }
     Ok(ValidRequest {
         meta,
         frame,
         ctx,
         detections,
+        decoded_bytes,
     })
 }
 

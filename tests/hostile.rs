@@ -744,3 +744,187 @@ async fn a_jpeg_truncated_below_its_boxes_is_answered_and_above_them_refused() {
     still_answers(&server).await;
     server.stop().await.unwrap();
 }
+
+// (1) A progressive JPEG's scans are a CPU cost its header does not show.
+
+fn bomb_request(bomb: Vec<u8>, side: f32) -> EstimateRequest {
+    EstimateRequest {
+        camera_id: "c".into(),
+        image: Some(Image::Encoded(encoded(bomb))),
+        detections: vec![detection("d", 0.0, side - 16.0, 16.0, 16.0)],
+        ..Default::default()
+    }
+}
+
+#[tokio::test]
+async fn a_jpeg_with_more_scans_than_the_limit_is_refused_before_decoding() {
+    use dronedar_core::decode::MAX_JPEG_SCANS;
+    use dronedar_core::fixtures::progressive_scan_bomb;
+    let mut c = config(write_model(false));
+    // The server's default: two 4K frames, so 4072² is allowed.
+    c.limits.max_pixels = dronedar_server::config::Limits::default().max_pixels;
+    let server = TestServer::start(c).await;
+    // Issue 18's shape: 64 KB, 1000 refinement scans, 15 CPU-s to decode.
+    let bomb = progressive_scan_bomb(4072, 1000);
+    let limit = MAX_JPEG_SCANS.to_string();
+    expect_code(
+        &server,
+        bomb_request(bomb.clone(), 4072.0),
+        Code::ResourceExhausted,
+        &["frame", "1002 scans", &limit],
+    )
+    .await;
+    // As a crop it spoils only its own detection.
+    let mut req = frame_request(vec![detection("bomb", 1.0, 1.0, 8.0, 8.0)]);
+    req.detections[0].crop = Some(proto::Image {
+        kind: Some(proto::image::Kind::Encoded(encoded(bomb))),
+    });
+    req.detections.push(detection("ok", 4.0, 4.0, 16.0, 12.0));
+    let r = server
+        .client()
+        .await
+        .estimate(req)
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(status_of(&r.estimates[0]), DetectionStatus::InvalidCrop);
+    assert!(
+        r.estimates[0].status_message.contains("scans"),
+        "{:?}",
+        r.estimates[0]
+    );
+    assert_eq!(status_of(&r.estimates[1]), DetectionStatus::Ok);
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
+
+/// A decode under the scan limit that still costs seconds: 8192² (a
+/// million blocks) with the most refinement scans allowed.
+fn long_decode_server_toml() -> String {
+    format!(
+        "[server]\nmetrics_listen = \"\"\n\n[model]\npath = {:?}\nintra_threads = 1\n\n\
+         [limits]\nmax_pixels = {}\nmax_decoded_bytes_per_request = {}\n\
+         max_decoded_bytes_in_flight = {}\n",
+        write_model(false).display().to_string(),
+        1u64 << 26,
+        1u64 << 30,
+        1u64 << 30,
+    )
+}
+
+#[tokio::test]
+async fn a_long_decode_stops_when_the_deadline_passes_or_the_caller_leaves() {
+    use dronedar_core::decode::MAX_JPEG_SCANS;
+    use dronedar_core::fixtures::progressive_scan_bomb;
+    let server = ChildServer::start(&long_decode_server_toml()).await;
+    let mut client = server.client(normal()).await;
+    let bomb = bomb_request(progressive_scan_bomb(8192, MAX_JPEG_SCANS - 2), 8192.0);
+
+    // Uninterrupted, the decode costs more than the 1 CPU-s bound below
+    // (CPU time, so a loaded machine makes it no smaller).
+    let before = server.cpu_time();
+    let r = client.estimate(bomb.clone()).await.unwrap().into_inner();
+    assert_eq!(r.estimates[0].status, DetectionStatus::Ok as i32);
+    let uninterrupted = server.cpu_time() - before;
+    assert!(
+        uninterrupted >= Duration::from_millis(1500),
+        "the decode took only {uninterrupted:?} of CPU: not long enough to show a stop"
+    );
+    eprintln!("uninterrupted decode: {uninterrupted:?} of server CPU");
+
+    // A 300 ms deadline: DEADLINE_EXCEEDED, then no more decoding.
+    let mut timed = tonic::Request::new(bomb.clone());
+    timed.set_timeout(Duration::from_millis(300));
+    let e = client.estimate(timed).await.unwrap_err();
+    assert_eq!(e.code(), Code::DeadlineExceeded, "{e:?}");
+    let at_cancel = server.cpu_time();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let after = server.cpu_time() - at_cancel;
+    eprintln!("after a 300 ms deadline: {after:?} of server CPU in the next 1.5 s");
+    assert!(
+        after < Duration::from_secs(1),
+        "{after:?} of CPU after the deadline"
+    );
+
+    // A caller that leaves without a deadline (its call dropped at 200 ms).
+    let gone = tokio::time::timeout(Duration::from_millis(200), client.estimate(bomb)).await;
+    assert!(gone.is_err(), "the bomb was answered within 200 ms");
+    let at_cancel = server.cpu_time();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let after = server.cpu_time() - at_cancel;
+    eprintln!("after the caller left at 200 ms: {after:?} of server CPU in the next 1.5 s");
+    assert!(
+        after < Duration::from_secs(1),
+        "{after:?} of CPU after the caller left"
+    );
+
+    let r = client.estimate(normal()).await.unwrap().into_inner();
+    assert_eq!(r.estimates[0].status, DetectionStatus::Ok as i32);
+}
+
+// (3) Decoded memory is admitted per request and server-wide.
+
+/// A PNG declaring `side`² grey pixels in a few KB (every row zero).
+fn inflating_png(side: u32) -> Vec<u8> {
+    let mut out = Vec::new();
+    image::GrayImage::new(side, side)
+        .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .unwrap();
+    out
+}
+
+#[tokio::test]
+async fn crops_that_decode_past_the_memory_budget_are_refused_before_decoding() {
+    let mut c = config(write_model(false));
+    // The server's default: two 4K frames, so 4072² is allowed.
+    c.limits.max_pixels = dronedar_server::config::Limits::default().max_pixels;
+    c.limits.max_detections = 64;
+    c.batching.max_in_flight_crops = 128;
+    c.limits.max_message_bytes = 16 << 20;
+    let server = TestServer::start(c).await;
+    // Issue 18's shape: 64 crops, each a small PNG declaring 4072².
+    let crop = inflating_png(4072);
+    assert!(crop.len() < 100_000, "{} bytes", crop.len());
+    let mut req = frame_request(Vec::new());
+    req.image = None;
+    req.frame_width = W;
+    req.frame_height = H;
+    for i in 0..64 {
+        let mut d = detection(&format!("d{i}"), 1.0, 1.0, 8.0, 8.0);
+        d.crop = Some(proto::Image {
+            kind: Some(proto::image::Kind::Encoded(encoded(crop.clone()))),
+        });
+        req.detections.push(d);
+    }
+    tokio::join!(
+        expect_code(
+            &server,
+            req.clone(),
+            Code::ResourceExhausted,
+            &["limits.max_decoded_bytes_per_request"]
+        ),
+        expect_code(
+            &server,
+            req.clone(),
+            Code::ResourceExhausted,
+            &["limits.max_decoded_bytes_per_request"]
+        ),
+    );
+    // Within the per-request budget (4 × 50 MB) the same crops are decoded.
+    req.detections.truncate(4);
+    let r = server
+        .client()
+        .await
+        .estimate(req)
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(
+        r.estimates
+            .iter()
+            .all(|e| status_of(e) == DetectionStatus::Ok),
+        "{r:?}"
+    );
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}

@@ -84,6 +84,14 @@ async fn staged_image_serves_with_only_the_image_environment() {
         camera_id: "staged".into(),
         image: Some(Image::Encoded(encoded(png_frame(64, 48)))),
         detections: vec![detection("d", 10.0, 10.0, 16.0, 8.0)],
+        // The shipped model's box features are angular: it needs a focal
+        // length, which a request without a camera table entry must carry.
+        intrinsics: Some(dronedar_server::proto::CameraIntrinsics {
+            fx: 1000.0,
+            fy: 1000.0,
+            cx: 32.0,
+            cy: 24.0,
+        }),
         ..Default::default()
     };
     let mut answer = None;

@@ -15,13 +15,33 @@
 #include "jpeglib.h"
 #include "jerror.h"
 
-enum { DD_OK = 0, DD_ERROR = 1, DD_UNSUPPORTED = 2 };
+enum { DD_OK = 0, DD_ERROR = 1, DD_UNSUPPORTED = 2, DD_STOPPED = 3 };
 
 typedef struct {
   struct jpeg_error_mgr pub;
   jmp_buf jump;
+  int stopped;
   char msg[JMSG_LENGTH_MAX];
 } dd_err;
+
+/* The caller's stop check, polled through libjpeg's progress monitor: it is
+ * called for every iMCU row of every scan while a progressive file is read
+ * (all inside jpeg_start_decompress) and for every jpeg_read_scanlines call,
+ * so a decode nobody waits for any more ends within one MCU row. */
+typedef struct {
+  struct jpeg_progress_mgr pub;
+  int (*should_stop)(void *);
+  void *ctx;
+} dd_progress;
+
+static void dd_progress_monitor(j_common_ptr cinfo) {
+  dd_progress *p = (dd_progress *)cinfo->progress;
+  if (p->should_stop != NULL && p->should_stop(p->ctx)) {
+    dd_err *e = (dd_err *)cinfo->err;
+    e->stopped = 1;
+    longjmp(e->jump, 1);
+  }
+}
 
 static void dd_error_exit(j_common_ptr cinfo) {
   dd_err *e = (dd_err *)cinfo->err;
@@ -61,6 +81,7 @@ static void dd_init(struct jpeg_decompress_struct *cinfo, dd_err *err) {
   err->pub.error_exit = dd_error_exit;
   err->pub.emit_message = dd_emit_message;
   err->pub.output_message = dd_output_message;
+  err->stopped = 0;
   err->msg[0] = '\0';
 }
 
@@ -94,15 +115,17 @@ int dd_jpeg_info(const unsigned char *data, size_t len, unsigned *width, unsigne
 
 /* Decodes the rows of `n_spans` half-open spans [y0, y1) (sorted, disjoint,
  * inside the image) into `out`, one after the other, RGB8, `width * 3`
- * bytes a row. Rows between spans are skipped with jpeg_skip_scanlines:
+ * bytes a row. `should_stop(ctx)` (may be NULL) is polled as the work goes;
+ * once it returns non-zero the decode ends with DD_STOPPED. Rows between spans are skipped with jpeg_skip_scanlines:
  * their entropy-coded data must still be read (a JPEG without restart
  * markers cannot be entered in the middle), but no IDCT, upsampling or
  * colour conversion is spent on them. */
 int dd_jpeg_rows(const unsigned char *data, size_t len, unsigned width, unsigned height,
                  const unsigned *spans, size_t n_spans, unsigned char *out, size_t out_len,
-                 char *msg, size_t msg_len) {
+                 int (*should_stop)(void *), void *ctx, char *msg, size_t msg_len) {
   struct jpeg_decompress_struct cinfo;
   dd_err err;
+  dd_progress progress;
   size_t need = 0, i;
   for (i = 0; i < n_spans; i++) {
     unsigned y0 = spans[2 * i], y1 = spans[2 * i + 1];
@@ -117,12 +140,17 @@ int dd_jpeg_rows(const unsigned char *data, size_t len, unsigned width, unsigned
     return DD_ERROR;
   }
   dd_init(&cinfo, &err);
+  memset(&progress, 0, sizeof(progress));
+  progress.pub.progress_monitor = dd_progress_monitor;
+  progress.should_stop = should_stop;
+  progress.ctx = ctx;
   if (setjmp(err.jump)) {
-    dd_copy(msg, msg_len, err.msg);
+    dd_copy(msg, msg_len, err.stopped ? "stopped" : err.msg);
     jpeg_destroy_decompress(&cinfo);
-    return DD_ERROR;
+    return err.stopped ? DD_STOPPED : DD_ERROR;
   }
   jpeg_create_decompress(&cinfo);
+  cinfo.progress = &progress.pub;
   jpeg_mem_src(&cinfo, data, (unsigned long)len);
   jpeg_read_header(&cinfo, TRUE);
   if (dd_unsupported(&cinfo)) {

@@ -9,6 +9,7 @@ use std::io::Cursor;
 
 use image::{ImageFormat, ImageReader};
 
+use crate::cancel::Cancel;
 use crate::error::{Error, Result};
 use crate::frame::RgbImage;
 use crate::jpeg_rows::{self, Support};
@@ -190,17 +191,61 @@ pub(crate) fn check_size(width: u32, height: u32, max_pixels: u64) -> Result<()>
     Ok(())
 }
 
+/// Most scans a JPEG may have. A baseline file has one per colour
+/// component at most, libjpeg's progressive script ten, mozjpeg's optimised
+/// ones a dozen or so; but every progressive scan walks all of the frame's
+/// coefficients again, and an AC refinement scan costs about 15 ms on a
+/// 4072² frame while its data can be a few dozen bytes, so a 64 KB file
+/// with 1000 of them cost 15 CPU-seconds. Checked before any decoding.
+pub const MAX_JPEG_SCANS: usize = 64;
+
+/// The JPEG's start-of-scan markers, counted without parsing: entropy-coded
+/// data stuffs every 0xFF byte with 0x00, so FF DA appears only as a marker
+/// (or inside an embedded thumbnail, which only makes the count safer).
+pub fn jpeg_scans(bytes: &[u8]) -> usize {
+    memchr::memmem::find_iter(bytes, &[0xFF, 0xDA]).count()
+}
+
+/// Whether a JPEG is progressive (an SOF2 marker before its first scan).
+/// Header data (EXIF) could hold the same two bytes, which only makes a
+/// cost estimate safer.
+pub fn jpeg_is_progressive(bytes: &[u8]) -> bool {
+    let header = memchr::memmem::find(bytes, &[0xFF, 0xDA]).map_or(bytes, |sos| &bytes[..sos]);
+    memchr::memmem::find(header, &[0xFF, 0xC2]).is_some()
+}
+
+pub(crate) fn check_scans(bytes: &[u8]) -> Result<()> {
+    let scans = jpeg_scans(bytes);
+    if scans > MAX_JPEG_SCANS {
+        return Err(Error::TooManyScans {
+            scans,
+            limit: MAX_JPEG_SCANS,
+        });
+    }
+    Ok(())
+}
+
 /// Decodes to tightly packed RGB8. The header is read first and an image of
-/// more than `max_pixels` pixels is refused before any pixel buffer exists,
-/// so a hostile header cannot make us allocate gigabytes.
+/// more than `max_pixels` pixels, or a JPEG of more than
+/// [`MAX_JPEG_SCANS`] scans, is refused before any pixel buffer exists, so
+/// a hostile header cannot make us allocate gigabytes.
 pub fn decode_rgb8(bytes: &[u8], max_pixels: u64) -> Result<RgbImage> {
-    if sniff(bytes) == Some(EncodedFormat::Jpeg)
-        && let Some(img) = jpeg_rows::decode_whole(bytes, max_pixels)?
-    {
+    decode_rgb8_cancellable(bytes, max_pixels, &Cancel::default())
+}
+
+/// [`decode_rgb8`] that gives up with [`Error::Abandoned`] once `cancel`
+/// says stop: JPEGs through libjpeg within one MCU row; PNGs (bounded by
+/// `max_pixels` alone, a few hundred ms at most) are not interrupted.
+pub fn decode_rgb8_cancellable(bytes: &[u8], max_pixels: u64, cancel: &Cancel) -> Result<RgbImage> {
+    let jpeg = sniff(bytes) == Some(EncodedFormat::Jpeg);
+    if jpeg && let Some(img) = jpeg_rows::decode_whole(bytes, max_pixels, cancel)? {
         return Ok(img);
     }
     let (width, height) = dimensions(bytes)?;
     check_size(width, height, max_pixels)?;
+    if jpeg {
+        check_scans(bytes)?;
+    }
     let pixel_chunks;
     let bytes = if sniff(bytes) == Some(EncodedFormat::Png) {
         pixel_chunks = png_pixel_chunks_only(bytes)?;
@@ -301,75 +346,13 @@ mod tests {
         ));
     }
 
-    fn crc32(data: &[&[u8]]) -> u32 {
-        let mut c = !0u32;
-        for b in data.iter().flat_map(|d| d.iter()) {
-            c ^= u32::from(*b);
-            for _ in 0..8 {
-                c = if c & 1 == 1 {
-                    (c >> 1) ^ 0xEDB8_8320
-                } else {
-                    c >> 1
-                };
-            }
-        }
-        !c
-    }
-
-    /// A zlib stream of `1 + 258·repeats` zero bytes: one literal, then
-    /// fixed-Huffman matches of 258 at distance 1, 13 bits each (≈ 160×).
-    fn zlib_bomb(repeats: usize) -> Vec<u8> {
-        let mut out = vec![0x78, 0x01];
-        let (mut acc, mut n) = (0u64, 0u32);
-        let mut put = |out: &mut Vec<u8>, v: u32, bits: u32, msb_first: bool| {
-            for k in 0..bits {
-                let bit = if msb_first {
-                    (v >> (bits - 1 - k)) & 1
-                } else {
-                    (v >> k) & 1
-                };
-                acc |= u64::from(bit) << n;
-                n += 1;
-                if n == 8 {
-                    out.push(acc as u8);
-                    (acc, n) = (0, 0);
-                }
-            }
-        };
-        put(&mut out, 0b011, 3, false); // BFINAL, fixed Huffman
-        put(&mut out, 0b0011_0000, 8, true); // literal 0
-        for _ in 0..repeats {
-            put(&mut out, 0b1100_0101, 8, true); // length 258
-            put(&mut out, 0, 5, true); // distance 1
-        }
-        put(&mut out, 0, 7, true); // end of block
-        put(&mut out, 0, 7, false); // pad to a byte
-        let total = 1 + 258 * repeats as u64;
-        let adler = (((total % 65_521) as u32) << 16) | 1;
-        out.extend_from_slice(&adler.to_be_bytes());
-        out
-    }
-
-    /// `png` with a chunk inserted right after IHDR.
-    fn with_chunk(png: &[u8], kind: &[u8; 4], data: &[u8]) -> Vec<u8> {
-        let mut out = png[..33].to_vec();
-        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
-        out.extend_from_slice(kind);
-        out.extend_from_slice(data);
-        out.extend_from_slice(&crc32(&[kind, data]).to_be_bytes());
-        out.extend_from_slice(&png[33..]);
-        out
-    }
-
     /// The hostile frame: 8×8 pixels and a ≈ 1 MiB iCCP chunk that
     /// inflates to ≈ 166 MB. Its pixels decode as without the chunk, quickly.
     #[test]
     fn an_inflating_iccp_chunk_costs_neither_time_nor_memory() {
         let plain = png_bytes(8, 8);
-        let mut iccp = b"bomb\0\0".to_vec(); // name, NUL, compression method 0
-        iccp.extend_from_slice(&zlib_bomb(645_000));
-        assert!(iccp.len() > 1_000_000, "{}", iccp.len());
-        let hostile = with_chunk(&plain, b"iCCP", &iccp);
+        let hostile = crate::fixtures::png_with_inflating_iccp(&plain, 645_000);
+        assert!(hostile.len() > 1_000_000, "{}", hostile.len());
         let started = std::time::Instant::now();
         assert_eq!(dimensions(&hostile).unwrap(), (8, 8));
         let img = decode_rgb8(&hostile, 1 << 20).unwrap();
@@ -381,7 +364,7 @@ mod tests {
     #[test]
     fn only_pixel_chunks_reach_the_decoder() {
         let plain = png_bytes(3, 2);
-        let texty = with_chunk(&plain, b"tEXt", b"Comment\0hello");
+        let texty = crate::fixtures::png_with_chunk(&plain, b"tEXt", b"Comment\0hello");
         assert!(matches!(
             png_pixel_chunks_only(&plain).unwrap(),
             std::borrow::Cow::Borrowed(b) if b == plain.as_slice()

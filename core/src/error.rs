@@ -46,6 +46,16 @@ pub enum Error {
     #[error("image of {width}×{height} pixels exceeds the limit of {limit} pixels")]
     TooManyPixels { width: u32, height: u32, limit: u64 },
 
+    /// A JPEG with more scans than any camera writes: each progressive scan
+    /// re-reads every coefficient, so scans are a CPU cost the header
+    /// cannot show.
+    #[error("JPEG has {scans} scans, more than the limit of {limit}")]
+    TooManyScans { scans: usize, limit: usize },
+
+    /// Decoding was given up before it finished.
+    #[error("decoding abandoned: {0}")]
+    Abandoned(crate::cancel::StopReason),
+
     /// A caller-provided output slice of the wrong length.
     #[error("output buffer holds {got} values, {need} needed")]
     BufferSize { need: usize, got: usize },

@@ -18,11 +18,12 @@
 //! arithmetic coding, 12-bit) report [`Support::Elsewhere`] and are decoded
 //! whole by the image crate in [`crate::decode`].
 
-use std::ffi::{CStr, c_char, c_int, c_uint};
+use std::ffi::{CStr, c_char, c_int, c_uint, c_void};
 
 // Links the static libjpeg the shim calls into.
 use mozjpeg_sys as _;
 
+use crate::cancel::Cancel;
 use crate::error::{Error, Result};
 use crate::frame::RgbImage;
 use crate::jpeg_bands::{Band, merge_spans};
@@ -30,6 +31,7 @@ use crate::jpeg_bands::{Band, merge_spans};
 const MSG_LEN: usize = 200;
 const OK: c_int = 0;
 const UNSUPPORTED: c_int = 2;
+const STOPPED: c_int = 3;
 
 unsafe extern "C" {
     fn dd_jpeg_info(
@@ -49,6 +51,8 @@ unsafe extern "C" {
         n_spans: usize,
         out: *mut u8,
         out_len: usize,
+        should_stop: Option<unsafe extern "C" fn(*mut c_void) -> c_int>,
+        ctx: *mut c_void,
         msg: *mut c_char,
         msg_len: usize,
     ) -> c_int;
@@ -99,12 +103,23 @@ pub fn info(bytes: &[u8]) -> Result<Support> {
     }
 }
 
-/// The frame's size after the pixel limit, or `None` for [`Support::Elsewhere`].
+/// Polled by the shim's progress monitor; `ctx` is the `&Cancel` of the
+/// decode in progress. Cannot panic, so nothing unwinds into C.
+unsafe extern "C" fn should_stop(ctx: *mut c_void) -> c_int {
+    // SAFETY: `decode_merged` passes a pointer to a `Cancel` that outlives
+    // the shim call, and the shim passes it back unchanged.
+    let cancel = unsafe { &*(ctx as *const Cancel) };
+    c_int::from(cancel.stopped().is_some())
+}
+
+/// The frame's size after the pixel and scan limits, or `None` for
+/// [`Support::Elsewhere`].
 fn checked_size(bytes: &[u8], max_pixels: u64) -> Result<Option<(u32, u32)>> {
     let Support::Here { width, height } = info(bytes)? else {
         return Ok(None);
     };
     crate::decode::check_size(width, height, max_pixels)?;
+    crate::decode::check_scans(bytes)?;
     Ok(Some((width, height)))
 }
 
@@ -112,17 +127,25 @@ fn checked_size(bytes: &[u8], max_pixels: u64) -> Result<Option<(u32, u32)>> {
 /// overlapping or touching spans are merged). Each merged span becomes one
 /// [`Band`]. The frame must be within `max_pixels` even though only the
 /// bands are allocated: libjpeg's own buffers grow with the frame
-/// (a progressive file keeps every coefficient). `Ok(None)`: a file for the
-/// whole-image decoder.
+/// (a progressive file keeps every coefficient). Once `cancel` says stop,
+/// the decode ends with [`Error::Abandoned`] within one MCU row.
+/// `Ok(None)`: a file for the whole-image decoder.
 pub fn decode_spans(
     bytes: &[u8],
     spans: &[(u32, u32)],
     max_pixels: u64,
+    cancel: &Cancel,
 ) -> Result<Option<Vec<Band>>> {
     let Some((width, height)) = checked_size(bytes, max_pixels)? else {
         return Ok(None);
     };
-    decode_merged(bytes, width, height, merge_spans(spans.iter().copied()))
+    decode_merged(
+        bytes,
+        width,
+        height,
+        merge_spans(spans.iter().copied()),
+        cancel,
+    )
 }
 
 /// [`decode_spans`] once the header has been read and checked.
@@ -131,6 +154,7 @@ fn decode_merged(
     width: u32,
     height: u32,
     merged: Vec<(u32, u32)>,
+    cancel: &Cancel,
 ) -> Result<Option<Vec<Band>>> {
     if let Some(&(y0, y1)) = merged.iter().find(|(y0, y1)| y0 >= y1 || *y1 > height) {
         return Err(Error::Decode(format!(
@@ -143,7 +167,8 @@ fn decode_merged(
     let flat: Vec<c_uint> = merged.iter().flat_map(|&(y0, y1)| [y0, y1]).collect();
     let mut msg = [0 as c_char; MSG_LEN];
     // SAFETY: as in `info`; `out` is exactly the spans' rows long, which the
-    // shim checks again before writing.
+    // shim checks again before writing; `cancel` outlives the call and
+    // `should_stop` only reads it.
     let status = unsafe {
         dd_jpeg_rows(
             bytes.as_ptr(),
@@ -154,6 +179,8 @@ fn decode_merged(
             merged.len(),
             out.as_mut_ptr(),
             out.len(),
+            Some(should_stop),
+            cancel as *const Cancel as *mut c_void,
             msg.as_mut_ptr(),
             MSG_LEN,
         )
@@ -161,6 +188,13 @@ fn decode_merged(
     match status {
         OK => {}
         UNSUPPORTED => return Ok(None),
+        STOPPED => {
+            return Err(Error::Abandoned(
+                cancel
+                    .stopped()
+                    .unwrap_or(crate::cancel::StopReason::Cancelled),
+            ));
+        }
         _ => return Err(Error::Decode(message(&msg))),
     }
     let mut bands = Vec::with_capacity(merged.len());
@@ -180,14 +214,17 @@ fn decode_merged(
     Ok(Some(bands))
 }
 
-/// Decodes the whole frame; `Ok(None)`: a file for the image crate.
-pub fn decode_whole(bytes: &[u8], max_pixels: u64) -> Result<Option<RgbImage>> {
+/// Decodes the whole frame, stopping as [`decode_spans`] does; `Ok(None)`:
+/// a file for the image crate.
+pub fn decode_whole(bytes: &[u8], max_pixels: u64, cancel: &Cancel) -> Result<Option<RgbImage>> {
     let Some((width, height)) = checked_size(bytes, max_pixels)? else {
         return Ok(None);
     };
-    Ok(decode_merged(bytes, width, height, vec![(0, height)])?
-        .and_then(|mut bands| bands.pop())
-        .map(|b| b.image))
+    Ok(
+        decode_merged(bytes, width, height, vec![(0, height)], cancel)?
+            .and_then(|mut bands| bands.pop())
+            .map(|b| b.image),
+    )
 }
 
 #[cfg(test)]
@@ -202,10 +239,14 @@ mod tests {
         // with and without restart markers.
         for (quality, restart) in [(80u8, 0u16), (95, 0), (80, 13)] {
             let bytes = jpeg_with_restarts(w, h, restart, quality);
-            let whole = decode_whole(&bytes, 1 << 20).unwrap().unwrap();
+            let whole = decode_whole(&bytes, 1 << 20, &Cancel::default())
+                .unwrap()
+                .unwrap();
             assert_eq!((whole.width, whole.height), (w, h));
             let spans = [(0, 1), (15, 17), (37, 52), (61, 62), (140, 157)];
-            let bands = decode_spans(&bytes, &spans, 1 << 20).unwrap().unwrap();
+            let bands = decode_spans(&bytes, &spans, 1 << 20, &Cancel::default())
+                .unwrap()
+                .unwrap();
             assert_eq!(bands.len(), spans.len());
             for (band, &(y0, y1)) in bands.iter().zip(&spans) {
                 assert_eq!((band.y, band.image.height), (y0, y1 - y0));
@@ -221,21 +262,26 @@ mod tests {
     #[test]
     fn overlapping_spans_merge_and_bad_ones_are_errors() {
         let bytes = jpeg_with_restarts(64, 48, 0, 80);
-        let bands = decode_spans(&bytes, &[(30, 40), (5, 9), (8, 12), (40, 41)], 1 << 20)
-            .unwrap()
-            .unwrap();
+        let bands = decode_spans(
+            &bytes,
+            &[(30, 40), (5, 9), (8, 12), (40, 41)],
+            1 << 20,
+            &Cancel::default(),
+        )
+        .unwrap()
+        .unwrap();
         let got: Vec<_> = bands.iter().map(|b| (b.y, b.image.height)).collect();
         assert_eq!(got, [(5, 7), (30, 11)]);
         assert!(matches!(
-            decode_spans(&bytes, &[(40, 49)], 1 << 20),
+            decode_spans(&bytes, &[(40, 49)], 1 << 20, &Cancel::default()),
             Err(Error::Decode(_))
         ));
         assert!(matches!(
-            decode_spans(&bytes, &[(3, 3)], 1 << 20),
+            decode_spans(&bytes, &[(3, 3)], 1 << 20, &Cancel::default()),
             Err(Error::Decode(_))
         ));
         assert!(matches!(
-            decode_spans(&bytes, &[(0, 1)], 100),
+            decode_spans(&bytes, &[(0, 1)], 100, &Cancel::default()),
             Err(Error::TooManyPixels { .. })
         ));
     }
@@ -251,7 +297,7 @@ mod tests {
             }
         );
         for cut in [0, 2, 3, 20, good.len() / 2, good.len() - 2] {
-            let r = decode_whole(&good[..cut], 1 << 20);
+            let r = decode_whole(&good[..cut], 1 << 20, &Cancel::default());
             assert!(matches!(r, Err(Error::Decode(_))), "cut at {cut}: {r:?}");
         }
         // Garbage in the entropy-coded data.
@@ -260,8 +306,12 @@ mod tests {
         for b in &mut bad[n / 2..n - 10] {
             *b = 0xFF;
         }
-        assert!(matches!(decode_whole(&bad, 1 << 20), Err(Error::Decode(_))));
-        let msg = decode_whole(&[0xFF, 0xD8, 0xFF, 0xE0, 0, 2], 1 << 20).unwrap_err();
+        assert!(matches!(
+            decode_whole(&bad, 1 << 20, &Cancel::default()),
+            Err(Error::Decode(_))
+        ));
+        let msg =
+            decode_whole(&[0xFF, 0xD8, 0xFF, 0xE0, 0, 2], 1 << 20, &Cancel::default()).unwrap_err();
         assert!(msg.to_string().len() > "image could not be decoded: ".len());
     }
 }

@@ -10,7 +10,9 @@
 //! The stages, in the order a detection goes through them:
 //!
 //! * [`decode`]: JPEG/PNG bytes → RGB8, with a pixel limit checked on the
-//!   header before anything is allocated.
+//!   header before anything is allocated, and a scan limit.
+//! * [`cancel`]: the deadline and cancel flag a decode polls, so work
+//!   nobody waits for stops.
 //! * [`jpeg_rows`]: libjpeg-turbo (built from source) behind a C shim:
 //!   every JPEG, whole or only the rows boxes need (skipping the IDCT of
 //!   the others).
@@ -30,14 +32,18 @@
 //! * [`onnx`]: the project's ONNX protobuf subset, a reader for contract
 //!   checks and the graph writer the exporter uses.
 //! * [`units`]: feet ↔ metres.
+//! * [`fixtures`]: hostile image shapes built by code (tests, fuzz seeds,
+//!   the benchmark; never on the request path).
 //!
 //! All fallible functions return [`Error`]; none panics on client input.
 
+pub mod cancel;
 pub mod contract;
 pub mod crop;
 pub mod decode;
 mod error;
 pub mod features;
+pub mod fixtures;
 pub mod frame;
 pub mod geometry;
 pub mod jpeg_bands;

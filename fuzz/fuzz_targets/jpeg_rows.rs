@@ -24,12 +24,12 @@ fuzz_target!(|input: Input| {
         .take(6)
         .map(|&(a, b)| (u32::from(a), u32::from(a) + u32::from(b % 64)))
         .collect();
-    let Ok(Some(bands)) = jpeg_rows::decode_spans(&input.jpeg, &spans, MAX_PIXELS) else {
+    let Ok(Some(bands)) = jpeg_rows::decode_spans(&input.jpeg, &spans, MAX_PIXELS, &Default::default()) else {
         // An error or a file for the image crate; whole decoding must then
         // not succeed with pixels for spans that were inside the frame.
         return;
     };
-    let Ok(Some(whole)) = jpeg_rows::decode_whole(&input.jpeg, MAX_PIXELS) else {
+    let Ok(Some(whole)) = jpeg_rows::decode_whole(&input.jpeg, MAX_PIXELS, &Default::default()) else {
         // Damage after the last band is allowed to go unseen.
         return;
     };

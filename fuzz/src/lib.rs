@@ -30,7 +30,7 @@ pub fn run(req: EstimateRequest) {
     let Ok(valid) = validate::request(req, &limits, &CameraTable::default(), &SPEC) else {
         return;
     };
-    let Ok(decoded) = decode::request(valid, limits.max_pixels) else {
+    let Ok(decoded) = decode::request(valid, limits.max_pixels, &dronedar_core::cancel::Cancel::default()) else {
         return;
     };
     let prepared = preprocess::request(decoded, &SPEC);

@@ -287,3 +287,97 @@ pub fn jpeg_with_restarts(w: u32, h: u32, interval: u16) -> Vec<u8> {
         .unwrap();
     out
 }
+
+/// The server binary in a child process, for what an in-process server
+/// cannot show: its exit on a signal, and its own CPU time (the test
+/// binary's other tests run in the same process).
+pub struct ChildServer {
+    pub child: tokio::process::Child,
+    pub url: String,
+}
+
+impl ChildServer {
+    /// Starts `dronedar-server --config` with `toml` (which must not set
+    /// `[server] listen`: a free loopback port is chosen here) and waits
+    /// until it answers a connection.
+    pub async fn start(toml: &str) -> Self {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let config = temp_dir("child").join("server.toml");
+        std::fs::write(
+            &config,
+            toml.replacen(
+                "[server]\n",
+                &format!("[server]\nlisten = \"127.0.0.1:{port}\"\n"),
+                1,
+            ),
+        )
+        .unwrap();
+        let child = tokio::process::Command::new(env!("CARGO_BIN_EXE_dronedar-server"))
+            .arg("--config")
+            .arg(&config)
+            .stderr(std::process::Stdio::piped())
+            .kill_on_drop(true)
+            .spawn()
+            .unwrap();
+        let url = format!("http://127.0.0.1:{port}");
+        for _ in 0..400 {
+            if RangingClient::connect(url.clone()).await.is_ok() {
+                return Self { child, url };
+            }
+            tokio::time::sleep(Duration::from_millis(25)).await;
+        }
+        panic!("the server binary did not come up at {url}");
+    }
+
+    /// A client once the model is loaded (the first answer that is not
+    /// UNAVAILABLE to `probe`).
+    pub async fn client(
+        &self,
+        probe: dronedar_server::proto::EstimateRequest,
+    ) -> RangingClient<Channel> {
+        let mut client = RangingClient::connect(self.url.clone()).await.unwrap();
+        for _ in 0..400 {
+            match client.estimate(probe.clone()).await {
+                Ok(_) => return client,
+                Err(s) if s.code() == tonic::Code::Unavailable => {
+                    tokio::time::sleep(Duration::from_millis(25)).await
+                }
+                Err(s) => panic!("{s:?}"),
+            }
+        }
+        panic!("the model did not load");
+    }
+
+    pub fn pid(&self) -> String {
+        self.child.id().expect("still running").to_string()
+    }
+
+    /// User + system CPU time the server process has used, from
+    /// /proc/PID/stat (fields 14 and 15, in clock ticks of 1/100 s).
+    pub fn cpu_time(&self) -> Duration {
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.pid())).unwrap();
+        // The command name (field 2) may hold spaces; fields after it are plain.
+        let rest = &stat[stat.rfind(')').unwrap() + 2..];
+        let f: Vec<u64> = rest
+            .split_whitespace()
+            .skip(11)
+            .take(2)
+            .map(|v| v.parse().unwrap())
+            .collect();
+        Duration::from_millis((f[0] + f[1]) * 10)
+    }
+
+    /// Everything the server wrote to stderr (after it exited).
+    pub async fn log(&mut self) -> String {
+        let mut log = String::new();
+        if let Some(mut e) = self.child.stderr.take() {
+            use tokio::io::AsyncReadExt;
+            let _ = e.read_to_string(&mut log).await;
+        }
+        log
+    }
+}

@@ -47,6 +47,21 @@ fn main() -> std::io::Result<()> {
         det(1.0, 1.0, 0.0, 2.0),
     ];
     let mut seeds = Vec::new();
+    // Hostile frames (issue 18): a scan bomb and a PNG whose iCCP chunk
+    // inflates to 2.6 MB (small, so the fuzzer stays fast).
+    for data in [
+        dronedar_core::fixtures::progressive_scan_bomb(40, 70),
+        dronedar_core::fixtures::png_with_inflating_iccp(
+            &encoded(40, 24, ::image::ImageFormat::Png),
+            10_000,
+        ),
+    ] {
+        seeds.push(EstimateRequest {
+            image: Some(estimate_request::Image::Encoded(EncodedImage { data })),
+            detections: boxes.clone(),
+            ..Default::default()
+        });
+    }
     for fmt in [::image::ImageFormat::Png, ::image::ImageFormat::Jpeg] {
         seeds.push(EstimateRequest {
             image: Some(estimate_request::Image::Encoded(EncodedImage {
@@ -138,11 +153,18 @@ fn main() -> std::io::Result<()> {
     // restart markers). `Arbitrary` takes the spans from the first bytes,
     // so a seed starts as a damaged file with a few spans and libFuzzer's
     // mutations find the rest.
-    jpeg_seeds(
-        &dir.parent().unwrap_or(&dir).join("jpeg_rows"),
-        &[(80, 0), (95, 0), (80, 6), (80, 5)],
-        "bin",
-    )?;
+    let rows_dir = dir.parent().unwrap_or(&dir).join("jpeg_rows");
+    jpeg_seeds(&rows_dir, &[(80, 0), (95, 0), (80, 6), (80, 5)], "bin")?;
+    // Hostile shapes (issue 18): progressive scan bombs under and over the
+    // scan limit.
+    use dronedar_core::decode::MAX_JPEG_SCANS;
+    use dronedar_core::fixtures::progressive_scan_bomb;
+    for (i, scans) in [MAX_JPEG_SCANS - 2, MAX_JPEG_SCANS + 10].into_iter().enumerate() {
+        std::fs::write(
+            rows_dir.join(format!("scan-bomb-{i:02}.bin")),
+            progressive_scan_bomb(48, scans),
+        )?;
+    }
     Ok(())
 }
 
