@@ -13,6 +13,7 @@ use crate::dataset::Split;
 use crate::error::{Error, Result};
 use crate::metrics::{self, RegimeMetrics};
 use crate::model::{Arch, device};
+use crate::train::provenance::{self, OtherCache};
 use crate::train::{self, CacheSource, Loss, Subset, TrainConfig, checkpoint};
 
 /// The values each axis takes; a cell is one combination.
@@ -81,11 +82,31 @@ pub fn run(
     grid: &Grid,
     caches: &[PathBuf],
     out: &Path,
+    other_cache: bool,
 ) -> Result<Vec<(String, Vec<RegimeMetrics>)>> {
     let cells = grid.cells(base)?;
     // Fail on a missing cache before hours of training, not after.
     for size in &grid.sizes {
         cache::find_in(caches, *size)?;
+    }
+    // And on a cell trained earlier on another cache than this one: its
+    // reuse would score it on data it may have trained on, or mix
+    // datasets in one table.
+    let policy = if other_cache {
+        OtherCache::Allow
+    } else {
+        OtherCache::Refuse {
+            hint: "the cell was trained on other data: give its caches, another --out, or \
+                   --other-cache to re-score it on these",
+        }
+    };
+    for cell in &cells {
+        let dir = out.join(&cell.name);
+        if dir.join(train::config::CONFIG_FILE).is_file() {
+            let cache = CropCache::open(&cache::find_in(caches, cell.config.input_size)?)?;
+            let what = format!("ablate (cell {})", cell.name);
+            provenance::check_run_cache(&dir, &cache.identity(), policy, &what)?;
+        }
     }
     let mut rows = Vec::with_capacity(cells.len());
     for cell in cells {

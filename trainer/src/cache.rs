@@ -32,7 +32,9 @@
 //! u8), features (`count·F` f32), ranges (`count` f32), boxes (`count·6`
 //! f32: x_min, y_min, width, height, frame width, frame height), splits
 //! (`count` u8) and a JSON trailer (feature set name, preprocessing
-//! identifier, source root, provenance per sample).
+//! identifier, source root, provenance per sample, the samples'
+//! [`content_hash`] and the reader's summary; the last two are absent from
+//! caches written before they were recorded, whose hash `open` computes).
 //!
 //! `prepare` writes a cache as `crops_<S>.ddc.partial` with a zeroed
 //! header, fills it, and only then writes the header (completion record
@@ -151,6 +153,98 @@ pub struct Trailer {
     pub preprocessing: String,
     pub source_root: PathBuf,
     pub provenance: Vec<Provenance>,
+    /// [`content_hash`] of the samples, as `prepare` computed it (absent in
+    /// caches written before it was recorded; [`CropCache::open`] then
+    /// computes it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub content_hash: Option<String>,
+    /// The reader's summary of what the cache holds (per split: samples,
+    /// drops per reason and per flight), as `summary.json` has it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub read_summary: Option<serde_json::Value>,
+}
+
+/// What ties a run to the cache it was trained on (`cache.json` in the
+/// run): the samples' content hash, where they came from, and how they
+/// were cut. Two caches are the same data where [`CacheIdentity::same_data`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CacheIdentity {
+    /// [`content_hash`] of the samples (not of the crops' pixels).
+    pub content_hash: String,
+    /// The cache file when the identity was taken (caches may move; not
+    /// compared).
+    pub path: PathBuf,
+    pub source_root: PathBuf,
+    pub input_size: u32,
+    pub feature_set: String,
+    /// Samples per split: train, val, test.
+    pub samples: [usize; 3],
+}
+
+impl CacheIdentity {
+    /// Same samples (split, provenance, range, box, frame), crop size and
+    /// box features.
+    pub fn same_data(&self, other: &CacheIdentity) -> bool {
+        self.content_hash == other.content_hash
+            && self.input_size == other.input_size
+            && self.feature_set == other.feature_set
+    }
+
+    /// One line for messages: path, size, sample counts, root and hash.
+    pub fn describe(&self) -> String {
+        let [tr, va, te] = self.samples;
+        format!(
+            "{} ({}², {}; {tr} train, {va} val, {te} test samples from {}; content {})",
+            self.path.display(),
+            self.input_size,
+            self.feature_set,
+            self.source_root.display(),
+            self.content_hash
+        )
+    }
+}
+
+/// FNV-1a, 64 bits: stable across builds and platforms (unlike std's
+/// hasher), and cheap on the few MB of labels a large cache has.
+fn fnv1a64(bytes: impl IntoIterator<Item = u8>) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// The content hash of a cache's samples: FNV-1a 64 of their sorted
+/// lines `split|date|flight|img_name|box_index|range|box|frame` (floats
+/// as their bits), so it names the labelled sample list, whatever order
+/// it was written in, and not the crops' pixels (gigabytes).
+pub fn content_hash<'a>(
+    samples: impl IntoIterator<Item = (Split, &'a Provenance, f32, BoxPx, FrameSize)>,
+) -> String {
+    let mut lines: Vec<String> = samples
+        .into_iter()
+        .map(|(split, p, range, b, f)| {
+            format!(
+                "{}|{}|{}|{}|{}|{:08x}|{:08x},{:08x},{:08x},{:08x}|{}x{}",
+                split.name(),
+                p.date,
+                p.flight,
+                p.img_name,
+                p.box_index,
+                range.to_bits(),
+                b.x_min.to_bits(),
+                b.y_min.to_bits(),
+                b.width.to_bits(),
+                b.height.to_bits(),
+                f.width,
+                f.height
+            )
+        })
+        .collect();
+    lines.sort_unstable();
+    let h = fnv1a64(lines.iter().flat_map(|l| l.bytes().chain([b'\n'])));
+    format!("fnv1a64:{h:016x}")
 }
 
 /// One cached sample, borrowed from the map.
@@ -347,7 +441,7 @@ impl CropCache {
             .iter()
             .map(|&c| Split::from_code(c).ok_or_else(|| bad(format!("split code {c}"))))
             .collect::<Result<_>>()?;
-        let cache = Self {
+        let mut cache = Self {
             path: path.to_owned(),
             map,
             layout,
@@ -359,7 +453,40 @@ impl CropCache {
         cache.f32_section(layout.features, layout.feature_dim as u64)?;
         cache.f32_section(layout.ranges, 1)?;
         cache.f32_section(layout.boxes, BOX_VALUES as u64)?;
+        let hash = content_hash((0..cache.len()).map(|i| {
+            let s = cache.get(i);
+            (s.split, s.provenance, s.range_ft, s.bbox, s.frame)
+        }));
+        match &cache.trailer.content_hash {
+            Some(stored) if *stored != hash => {
+                return Err(bad(format!(
+                    "content hash {stored} recorded, {hash} computed from its samples; \
+                     re-run `dronedar-train prepare`"
+                )));
+            }
+            Some(_) => {}
+            None => cache.trailer.content_hash = Some(hash),
+        }
         Ok(cache)
+    }
+
+    /// What a run records of the cache it trains on.
+    pub fn identity(&self) -> CacheIdentity {
+        let count = |s: Split| self.splits.iter().filter(|&&x| x == s).count();
+        CacheIdentity {
+            content_hash: self.trailer.content_hash.clone().unwrap_or_default(),
+            path: self.path.clone(),
+            source_root: self.trailer.source_root.clone(),
+            input_size: self.input_size(),
+            feature_set: self.feature_set.name().to_owned(),
+            samples: Split::ALL.map(count),
+        }
+    }
+
+    /// The reader's summary `prepare` recorded (caches written before it
+    /// did have none).
+    pub fn read_summary(&self) -> Option<&serde_json::Value> {
+        self.trailer.read_summary.as_ref()
     }
 
     /// The file this cache was opened from.

@@ -23,6 +23,7 @@ use rayon::prelude::*;
 
 use crate::cache::{BOX_VALUES, Layout, Trailer};
 use crate::contact_sheet::MAX_PIXELS;
+use crate::dataset::stats::{SplitStats, dataset_stats};
 use crate::dataset::{Dataset, Sample, Split};
 use crate::error::{Error, Result};
 
@@ -50,6 +51,9 @@ pub struct SkippedFrame {
 #[derive(Debug, Clone, PartialEq)]
 pub struct PrepareReport {
     pub files: Vec<PathBuf>,
+    /// The reader's summary of what the caches hold (the skipped frames
+    /// counted as `unreadable_image`), as recorded in each cache.
+    pub summary: Vec<SplitStats>,
     /// Frames and samples in the caches (skipped ones excluded).
     pub frames: usize,
     pub samples: usize,
@@ -171,7 +175,7 @@ pub fn prepare_with(
         &samples,
         &features,
         feature_set,
-        &ds.root,
+        ds,
         opts,
         progress,
         &mut outputs,
@@ -179,6 +183,7 @@ pub fn prepare_with(
     let files = outputs.commit()?;
     Ok(PrepareReport {
         files,
+        summary: written.summary,
         frames: written.frames,
         samples: written.samples,
         skipped: written.skipped,
@@ -244,6 +249,7 @@ fn chunks_by_bytes(frames: &[Range<usize>], per_sample: usize, budget: usize) ->
 
 /// What [`write_caches`] put into the caches.
 struct Written {
+    summary: Vec<SplitStats>,
     frames: usize,
     samples: usize,
     skipped: Vec<SkippedFrame>,
@@ -270,11 +276,12 @@ fn write_caches(
     samples: &[&Sample],
     features: &[f32],
     feature_set: BoxFeatureSet,
-    root: &Path,
+    ds: &Dataset,
     opts: PrepareOptions,
     progress: Option<&ProgressBar>,
     outputs: &mut Outputs,
 ) -> Result<Written> {
+    let root = ds.root.as_path();
     for name in SUMMARY_FILES {
         let path = out_dir.join(name);
         match std::fs::remove_file(&path) {
@@ -423,6 +430,15 @@ fn write_caches(
         .collect();
     debug_assert_eq!(boxes.len(), kept.len() * BOX_VALUES);
     let splits: Vec<u8> = kept.iter().map(|&i| samples[i].split.code()).collect();
+    // What the caches hold, as the reader would say it: the skipped
+    // frames become `unreadable_image` drops.
+    let mut read = ds.clone();
+    read.drop_unreadable(
+        skipped
+            .iter()
+            .map(|s| (s.image.as_path(), s.reason.as_str())),
+    );
+    let summary = dataset_stats(&read);
     let trailer = Trailer {
         feature_set: feature_set.name().to_owned(),
         preprocessing: PREPROCESSING.to_owned(),
@@ -431,6 +447,13 @@ fn write_caches(
             .iter()
             .map(|&i| samples[i].provenance.clone())
             .collect(),
+        content_hash: Some(crate::cache::content_hash(kept.iter().map(|&i| {
+            let s = samples[i];
+            (s.split, &s.provenance, s.range_ft, s.bbox, s.frame)
+        }))),
+        read_summary: Some(
+            serde_json::to_value(&summary).map_err(|e| Error::Argument(e.to_string()))?,
+        ),
     };
     let trailer = serde_json::to_vec(&trailer).map_err(|e| Error::Argument(e.to_string()))?;
     for (path, size, file) in &files {
@@ -460,6 +483,7 @@ fn write_caches(
         file.sync_all().map_err(|e| Error::io(path, e))?;
     }
     Ok(Written {
+        summary,
         frames: kept_frames,
         samples: kept.len(),
         skipped,

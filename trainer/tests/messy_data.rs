@@ -226,7 +226,7 @@ fn prepare_lenient_leaves_undecodable_frames_out_and_names_them() {
         "{out}"
     );
 
-    let err = fails(&["prepare", r, "--out", s, "--size", "32,40"]);
+    let err = fails(&["prepare", r, "--out", s, "--size", "32,40", "--force"]);
     assert!(err.contains(&v) && err.contains("--lenient"), "{err}");
     assert!(
         entries(&strict).is_empty(),
@@ -278,7 +278,16 @@ fn prepare_lenient_leaves_undecodable_frames_out_and_names_them() {
     // drops it, and names it.
     let empty = frames[6].clone();
     std::fs::write(&empty, b"").unwrap();
-    let out = ok(&["prepare", r, "--out", l, "--size", "32", "--lenient"]);
+    let out = ok(&[
+        "prepare",
+        r,
+        "--out",
+        l,
+        "--size",
+        "32",
+        "--lenient",
+        "--force",
+    ]);
     assert!(
         out.contains(&format!("unreadable {} (", empty.display())),
         "{out}"

@@ -45,6 +45,10 @@ pub(crate) struct AblateArgs {
     /// Hide the progress bars.
     #[arg(long)]
     quiet: bool,
+    /// Re-score (or resume) cells of --out that were trained on other
+    /// caches than these, saying so, instead of refusing.
+    #[arg(long)]
+    other_cache: bool,
 }
 
 pub(crate) fn run(a: &AblateArgs) -> Result<()> {
@@ -91,7 +95,7 @@ pub(crate) fn run(a: &AblateArgs) -> Result<()> {
             })
             .collect::<Result<_>>()?,
     };
-    let rows = ablate::run(&base, &grid, &a.caches, &a.out)?;
+    let rows = ablate::run(&base, &grid, &a.caches, &a.out, a.other_cache)?;
     println!("{}", metrics::markdown(&rows));
     println!("wrote {}", a.out.join("ablation.md").display());
     Ok(())

@@ -7,6 +7,7 @@ use clap::Args;
 use dronedar_core::features::BoxFeatureSet;
 use dronedar_trainer::dataset::{Provenance, ReadOptions, Split};
 use dronedar_trainer::eval::{self, Predictions};
+use dronedar_trainer::train::provenance::{self, OtherCache};
 use dronedar_trainer::train::{CacheSource, RunSummary, Subset, TrainConfig, checkpoint};
 use dronedar_trainer::{Error, Result};
 
@@ -50,6 +51,11 @@ pub(crate) struct CompareArgs {
     /// Output directory (results.md/.csv, error-by-range.png/.csv, predictions).
     #[arg(long)]
     out: PathBuf,
+    /// Evaluate a run on the cache --caches finds even when it is not the
+    /// one the run was trained on (said loudly); `DIR@CACHE_DIR` asks for
+    /// another cache for one run.
+    #[arg(long)]
+    other_cache: bool,
 }
 
 /// A `--run` value: its label, run directory and cache directories.
@@ -57,6 +63,8 @@ struct RunArg {
     label: Option<String>,
     dir: PathBuf,
     caches: Vec<PathBuf>,
+    /// Given as `DIR@CACHE_DIR`: another cache on purpose.
+    explicit_cache: bool,
 }
 
 fn parse_run(r: &str, caches: &[PathBuf]) -> Result<RunArg> {
@@ -66,16 +74,76 @@ fn parse_run(r: &str, caches: &[PathBuf]) -> Result<RunArg> {
     };
     // `DIR@CACHES` evaluates this run on another dataset's caches (a
     // model trained on one camera, tested on another).
-    let (dir, caches) = match rest.rsplit_once('@') {
-        Some((d, c)) => (PathBuf::from(d), vec![PathBuf::from(c)]),
-        None => (PathBuf::from(rest), caches.to_vec()),
+    let (dir, caches, explicit_cache) = match rest.rsplit_once('@') {
+        Some((d, c)) => (PathBuf::from(d), vec![PathBuf::from(c)], true),
+        None => (PathBuf::from(rest), caches.to_vec(), false),
     };
     if caches.is_empty() {
         return Err(Error::Argument(format!(
             "--run {r}: no cache directory; give --caches DIR or {rest}@CACHE_DIR"
         )));
     }
-    Ok(RunArg { label, dir, caches })
+    Ok(RunArg {
+        label,
+        dir,
+        caches,
+        explicit_cache,
+    })
+}
+
+/// Labels for the rows: the given ones must differ; a default (the
+/// architecture) shared with another row gets the run directory's name,
+/// then a number, so that no two rows (nor their predictions files) share
+/// one.
+fn unique_labels(
+    given: &[Option<String>],
+    defaults: &[String],
+    dirs: &[PathBuf],
+) -> Result<Vec<String>> {
+    let mut seen = HashSet::new();
+    for l in given.iter().flatten() {
+        if l == "pinhole" || !seen.insert(l.clone()) {
+            return Err(Error::Argument(format!(
+                "--run label {l:?} is given twice (or is the pinhole row's); labels must be unique"
+            )));
+        }
+    }
+    let mut out = Vec::with_capacity(given.len());
+    for (i, g) in given.iter().enumerate() {
+        let label = match g {
+            Some(l) => l.clone(),
+            None => {
+                let base = &defaults[i];
+                let clash = |l: &str| {
+                    seen.contains(l)
+                        || given
+                            .iter()
+                            .zip(defaults)
+                            .enumerate()
+                            .any(|(j, (g, d))| j != i && g.is_none() && d == l)
+                };
+                if !clash(base) {
+                    base.clone()
+                } else {
+                    let dir = dirs[i]
+                        .file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default();
+                    let named = format!("{base} {dir}");
+                    let mut label = named.clone();
+                    let mut k = 2;
+                    while seen.contains(&label) {
+                        label = format!("{named} #{k}");
+                        k += 1;
+                    }
+                    label
+                }
+            }
+        };
+        seen.insert(label.clone());
+        out.push(label);
+    }
+    Ok(out)
 }
 
 pub(crate) fn run(a: &CompareArgs) -> Result<()> {
@@ -138,13 +206,47 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
     // root holds on this split; `None` when no run uses such a cache.
     let mut in_caches: Option<HashSet<Provenance>> = None;
     let runs_empty = runs.is_empty();
-    for RunArg { label, dir, caches } in runs {
-        let config = TrainConfig::load(&dir.join("config.toml"))?;
-        let summary = RunSummary::load(&dir)?;
+    // Every run's files are read (and its labels settled) before any model
+    // runs.
+    let mut loaded = Vec::with_capacity(runs.len());
+    for r in runs {
+        let config = TrainConfig::load(&r.dir.join("config.toml"))?;
+        let summary = RunSummary::load(&r.dir)?;
         let set = BoxFeatureSet::from_name(&summary.box_features)
-            .map_err(|e| Error::Argument(format!("{}: {e}", dir.display())))?;
+            .map_err(|e| Error::Argument(format!("{}: {e}", r.dir.display())))?;
         let (cache_path, cache) =
-            dronedar_trainer::cache::find_matching(&caches, config.input_size, set)?;
+            dronedar_trainer::cache::find_matching(&r.caches, config.input_size, set)?;
+        let policy = if a.other_cache || r.explicit_cache {
+            OtherCache::Allow
+        } else {
+            OtherCache::Refuse {
+                hint: "give the run's cache directory (--caches, or DIR@CACHE_DIR for this \
+                       run), or --other-cache to evaluate on this one anyway",
+            }
+        };
+        provenance::check_run_cache(&r.dir, &cache.identity(), policy, "compare")?;
+        loaded.push((r, config, summary, cache_path, cache));
+    }
+    let labels = unique_labels(
+        &loaded
+            .iter()
+            .map(|(r, ..)| r.label.clone())
+            .collect::<Vec<_>>(),
+        &loaded
+            .iter()
+            .map(|(_, c, s, ..)| {
+                BoxFeatureSet::from_name(&s.box_features)
+                    .map(|set| c.model_spec(set.dim()).architecture())
+                    .unwrap_or_else(|_| s.architecture.clone())
+            })
+            .collect::<Vec<_>>(),
+        &loaded
+            .iter()
+            .map(|(r, ..)| r.dir.clone())
+            .collect::<Vec<_>>(),
+    )?;
+    for ((run, config, summary, cache_path, cache), label) in loaded.into_iter().zip(labels) {
+        let dir = run.dir;
         let all = CacheSource { cache: &cache };
         let part = Subset {
             source: &all,
@@ -156,7 +258,6 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
             &dir.join("best.safetensors"),
             &dronedar_trainer::model::device(),
         )?;
-        let label = label.unwrap_or_else(|| spec.architecture());
         println!(
             "{label}: {} {} samples from {}",
             part.indices.len(),

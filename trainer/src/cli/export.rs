@@ -7,6 +7,7 @@ use clap::Args;
 use dronedar_trainer::cache::CropCache;
 use dronedar_trainer::dataset::Split;
 use dronedar_trainer::export::TestMetrics;
+use dronedar_trainer::train::provenance::{self, OtherCache};
 use dronedar_trainer::train::{CacheSource, Subset, TrainConfig, checkpoint};
 use dronedar_trainer::{Error, Result};
 use dronedar_trainer::{calibration, metrics};
@@ -31,6 +32,10 @@ pub(crate) struct ExportArgs {
     /// models, also refit the σ scale on its validation split.
     #[arg(long)]
     cache: Option<PathBuf>,
+    /// Accept a --cache that is not the one the run was trained on (another
+    /// dataset's, or a re-prepared one whose samples changed); said loudly.
+    #[arg(long, requires = "cache")]
+    other_cache: bool,
 }
 
 /// What `--cache` gives the export: test figures for the metadata and,
@@ -43,9 +48,18 @@ struct CacheFigures {
 }
 
 /// Full-split test figures of a run's best checkpoint, for the metadata.
-fn cache_figures(run: &Path, cache: &Path) -> Result<CacheFigures> {
+fn cache_figures(run: &Path, cache: &Path, other_cache: bool) -> Result<CacheFigures> {
     let config = TrainConfig::load(&run.join("config.toml"))?;
     let cache = CropCache::open(cache)?;
+    let policy = if other_cache {
+        OtherCache::Allow
+    } else {
+        OtherCache::Refuse {
+            hint: "its test figures would be recorded as the model's: give the run's cache, \
+                   or --other-cache to evaluate on this one anyway",
+        }
+    };
+    provenance::check_run_cache(run, &cache.identity(), policy, "export --cache")?;
     if cache.input_size() != config.input_size {
         return Err(Error::Argument(format!(
             "--cache holds {}² crops but the run was trained at {}²",
@@ -104,7 +118,7 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
     let figures = a
         .cache
         .as_deref()
-        .map(|c| cache_figures(&a.run, c))
+        .map(|c| cache_figures(&a.run, c, a.other_cache))
         .transpose()?;
     if let Some(f) = &figures {
         let t = f.test;

@@ -27,6 +27,10 @@ pub(crate) struct PrepareArgs {
     /// Box feature set to compute (as named in model metadata).
     #[arg(long, default_value = "wh_area_aspect")]
     box_features: String,
+    /// Replace caches already in --out (runs trained on them then refuse
+    /// the new ones unless their samples are unchanged).
+    #[arg(long)]
+    force: bool,
 }
 
 pub(crate) fn run(a: &PrepareArgs) -> Result<()> {
@@ -34,7 +38,21 @@ pub(crate) fn run(a: &PrepareArgs) -> Result<()> {
         BoxFeatureSet::from_name(&a.box_features).map_err(|e| Error::Argument(e.to_string()))?;
     // Refused before the (slow) dataset read.
     prepare::check_sizes(&a.sizes)?;
-    let mut ds = a.read.read()?;
+    let existing: Vec<String> = a
+        .sizes
+        .iter()
+        .map(|&s| a.out.join(prepare::cache_file_name(s)))
+        .filter(|p| p.exists())
+        .map(|p| p.display().to_string())
+        .collect();
+    if !existing.is_empty() && !a.force {
+        return Err(Error::Argument(format!(
+            "{} already exist(s); give --force to replace, or choose another --out \
+             (runs trained on a replaced cache refuse it unless its samples are unchanged)",
+            existing.join(", ")
+        )));
+    }
+    let ds = a.read.read()?;
     let bar = progress(prepare::frame_count(&ds) as u64, "prepare");
     let opts = PrepareOptions {
         lenient: a.read.lenient,
@@ -55,22 +73,20 @@ pub(crate) fn run(a: &PrepareArgs) -> Result<()> {
     // The summary is of what the caches hold, so it is written (and
     // printed) once the frames are decoded, and not at all if that failed.
     let had_test = ds.split(Split::Test).is_some_and(|d| !d.samples.is_empty());
-    ds.drop_unreadable(
-        report
-            .skipped
-            .iter()
-            .map(|s| (s.image.as_path(), s.reason.as_str())),
-    );
-    let st = stats::dataset_stats(&ds);
-    let text = stats::render(&st);
+    let st = &report.summary;
+    let text = stats::render(st);
     print!("{text}");
     let [txt_name, json_name] = prepare::SUMMARY_FILES;
     save(&a.out, txt_name, &text)?;
-    let json = serde_json::to_string_pretty(&st).map_err(|e| Error::Argument(e.to_string()))?;
+    let json = serde_json::to_string_pretty(st).map_err(|e| Error::Argument(e.to_string()))?;
     save(&a.out, json_name, &json)?;
     // The library refuses an emptied train or val split; a test split is
     // only evaluated, so losing it is worth a warning, not a failed run.
-    if had_test && ds.split(Split::Test).is_some_and(|d| d.samples.is_empty()) {
+    if had_test
+        && st
+            .iter()
+            .any(|d| d.split == Split::Test.name() && d.samples == 0)
+    {
         eprintln!(
             "warning: prepare --lenient: no test frame could be decoded; the caches \
              have no test split"

@@ -36,6 +36,9 @@ impl SampleSource for CacheSource<'_> {
         self.check(index)?;
         Ok(self.cache.get(index).features.to_vec())
     }
+    fn cache_identity(&self) -> Option<crate::cache::CacheIdentity> {
+        Some(self.cache.identity())
+    }
 }
 
 impl CacheSource<'_> {

@@ -39,6 +39,13 @@ pub trait SampleSource: Sync {
     fn box_features(&self) -> BoxFeatureSet;
     fn get(&self, index: usize) -> Result<Sample>;
 
+    /// The crop cache the samples come from, which a run records
+    /// (`cache.json`) so that later commands can refuse another one; `None`
+    /// for sources that are not a cache.
+    fn cache_identity(&self) -> Option<crate::cache::CacheIdentity> {
+        None
+    }
+
     /// Only the box features of a sample (sources that can skip the crop
     /// override this).
     fn features(&self, index: usize) -> Result<Vec<f32>> {
@@ -199,6 +206,9 @@ impl SampleSource for Subset<'_> {
     fn get(&self, index: usize) -> Result<Sample> {
         let i = self.source_index(index)?;
         self.source.get(i)
+    }
+    fn cache_identity(&self) -> Option<crate::cache::CacheIdentity> {
+        self.source.cache_identity()
     }
     fn features(&self, index: usize) -> Result<Vec<f32>> {
         let i = self.source_index(index)?;

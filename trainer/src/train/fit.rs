@@ -217,6 +217,10 @@ pub fn run(
         )));
     }
     std::fs::create_dir_all(run_dir).map_err(Error::io_at(run_dir))?;
+    // The cache first: a run with a config always records its cache.
+    if let Some(id) = train.cache_identity() {
+        super::provenance::record_cache(run_dir, &id)?;
+    }
     config.save(run_dir)?;
     let dev = train_device();
     dev.seed(config.seed);
@@ -310,6 +314,16 @@ pub fn resume(
     }
     let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
     check_sources(&config, train, val)?;
+    if let Some(id) = train.cache_identity() {
+        super::provenance::check_run_cache(
+            run_dir,
+            &id,
+            super::provenance::OtherCache::Refuse {
+                hint: "resume on the run's cache, or train a new --run on this one",
+            },
+            "train --resume",
+        )?;
+    }
     let state_path = run_dir.join("resume").join("state.json");
     if !state_path.is_file() {
         return Err(Error::Config(format!(

@@ -1,6 +1,7 @@
 //! Training: configuration, data sources, the loop, checkpoints, and the
 //! speed bench. The entry points are [`fit::run`] and [`fit::resume`].
 
+pub mod atomic;
 pub mod augment;
 pub mod bench;
 pub mod cached;
@@ -9,6 +10,7 @@ pub mod config;
 pub mod data;
 pub mod fit;
 pub mod predict;
+pub mod provenance;
 
 pub use augment::Photometric;
 pub use cached::CacheSource;
