@@ -40,6 +40,26 @@ pub struct ServerConfig {
     pub stream_pipeline_depth: usize,
     /// Longest time shutdown waits for admitted work, seconds.
     pub drain_timeout_s: u64,
+    /// HTTP/2 flow-control window of one stream, bytes: what a client may
+    /// send ahead of what a stream has read.
+    pub http2_stream_window_bytes: u32,
+    /// HTTP/2 window of a whole connection, bytes. h2 closes a connection
+    /// (GOAWAY ENHANCE_YOUR_CALM) whose unread small DATA frames cost more
+    /// than half this window in framing overhead; it must therefore be
+    /// large against the stream window, or a fast producer of small
+    /// requests is cut off instead of slowed down by flow control.
+    pub http2_connection_window_bytes: u32,
+    /// HTTP/2 keepalive ping interval, seconds; 0 turns pings off. A peer
+    /// that does not answer within `http2_keepalive_timeout_s` is dropped.
+    pub http2_keepalive_interval_s: u64,
+    /// See `http2_keepalive_interval_s`.
+    pub http2_keepalive_timeout_s: u64,
+    /// Longest a request message may stay incomplete after its first byte,
+    /// seconds (DEADLINE_EXCEEDED beyond).
+    pub message_timeout_s: f64,
+    /// Bytes of incomplete request messages one connection may hold
+    /// (RESOURCE_EXHAUSTED for the stream that would pass it).
+    pub max_connection_partial_bytes: u64,
 }
 
 /// Where execution happens.
@@ -150,6 +170,15 @@ impl Default for ServerConfig {
             metrics_listen: "0.0.0.0:9090".into(),
             stream_pipeline_depth: 4,
             drain_timeout_s: 30,
+            http2_stream_window_bytes: 1 << 20,
+            // 16 × the stream window: one stream's window full of frames
+            // of ≥ 28 bytes stays inside h2's overhead budget (8 MiB).
+            http2_connection_window_bytes: 16 << 20,
+            http2_keepalive_interval_s: 30,
+            http2_keepalive_timeout_s: 20,
+            message_timeout_s: 10.0,
+            // Four largest messages at once.
+            max_connection_partial_bytes: 64 << 20,
         }
     }
 }
@@ -295,6 +324,38 @@ impl Config {
                     "must be ≥ limits.max_detections ({}) or a full request could never be admitted",
                     self.limits.max_detections
                 ),
+            ));
+        }
+        let sv = &self.server;
+        if sv.http2_stream_window_bytes < 65_535 || sv.http2_stream_window_bytes > (1 << 31) - 1 {
+            return Err(bad(
+                "server.http2_stream_window_bytes",
+                "must be within 65535..=2147483647 (HTTP/2's limits)",
+            ));
+        }
+        if sv.http2_connection_window_bytes > (1 << 31) - 1
+            || u64::from(sv.http2_connection_window_bytes)
+                < 8 * u64::from(sv.http2_stream_window_bytes)
+        {
+            return Err(bad(
+                "server.http2_connection_window_bytes",
+                "must be ≥ 8 × server.http2_stream_window_bytes and ≤ 2147483647, \
+                 or one fast stream of small requests exhausts h2's frame-overhead budget",
+            ));
+        }
+        if sv.http2_keepalive_interval_s > 0 && sv.http2_keepalive_timeout_s == 0 {
+            return Err(bad(
+                "server.http2_keepalive_timeout_s",
+                "must be ≥ 1 when keepalive pings are on",
+            ));
+        }
+        if !(sv.message_timeout_s.is_finite() && sv.message_timeout_s > 0.0) {
+            return Err(bad("server.message_timeout_s", "must be > 0"));
+        }
+        if sv.max_connection_partial_bytes < self.limits.max_message_bytes as u64 {
+            return Err(bad(
+                "server.max_connection_partial_bytes",
+                "must be ≥ limits.max_message_bytes or the largest message could never arrive",
             ));
         }
         if self.limits.max_message_bytes < 1024 {

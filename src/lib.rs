@@ -3,6 +3,8 @@
 //! The ranging service: gRPC in, one range estimate per detection out.
 //! Every stage of the request path is one module, and data flows one way:
 //!
+//! 0. [`body_guard`]: request bytes as they arrive: a timeout for
+//!    incomplete messages and a per-connection bound on their bytes.
 //! 1. [`service`]: the gRPC handler, which runs the stages below in order.
 //! 2. [`validate`]: limits, frame layout and boxes checked, the focal
 //!    length resolved (request, else the [`cameras`] table); typed errors.
@@ -28,6 +30,7 @@
 
 pub mod backend;
 pub mod batcher;
+pub mod body_guard;
 pub mod cameras;
 pub mod codec;
 pub mod config;

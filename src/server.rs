@@ -283,7 +283,17 @@ pub async fn run(
     // plus the client's delayed ACK, and about one call in ten waited an
     // extra ≈ 30 ms (seen as p95 ≈ 3× p50 at one client in `make bench`).
     let incoming = TcpIncoming::from(listeners.grpc).with_nodelay(Some(true));
-    let mut builder = Server::builder();
+    let sv = &config.server;
+    let mut builder = Server::builder()
+        .initial_stream_window_size(sv.http2_stream_window_bytes)
+        .initial_connection_window_size(sv.http2_connection_window_bytes)
+        .http2_keepalive_interval(
+            (sv.http2_keepalive_interval_s > 0)
+                .then(|| std::time::Duration::from_secs(sv.http2_keepalive_interval_s)),
+        )
+        .http2_keepalive_timeout(Some(std::time::Duration::from_secs(
+            sv.http2_keepalive_timeout_s,
+        )));
     if let Some(tls) = tls {
         builder = builder.tls_config(tls).map_err(|e| ServerError::Config {
             key: "tls".into(),
@@ -297,6 +307,10 @@ pub async fn run(
         crate::service::refuse_expired,
     );
     let serve = builder
+        .layer(crate::body_guard::BodyGuardLayer::new(
+            std::time::Duration::from_secs_f64(config.server.message_timeout_s),
+            config.server.max_connection_partial_bytes,
+        ))
         .add_service(health_service)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)

@@ -928,3 +928,198 @@ async fn crops_that_decode_past_the_memory_budget_are_refused_before_decoding() 
     still_answers(&server).await;
     server.stop().await.unwrap();
 }
+
+// (5) A fast producer on one stream gets backpressure, not GOAWAY.
+
+/// The smallest valid request: a 1×1 raw crop.
+fn tiny_request(i: u64) -> EstimateRequest {
+    let mut d = detection("", 4.0, 4.0, 8.0, 8.0);
+    d.track_id.clear();
+    d.crop = Some(proto::Image {
+        kind: Some(proto::image::Kind::Raw(RawImage {
+            width: 1,
+            height: 1,
+            format: PixelFormat::Rgb8 as i32,
+            row_stride: 0,
+            data: vec![1, 2, 3],
+        })),
+    });
+    EstimateRequest {
+        frame_id: i,
+        frame_width: W,
+        frame_height: H,
+        detections: vec![d],
+        ..Default::default()
+    }
+}
+
+/// Sends `n` tiny requests on one EstimateStream as fast as flow control
+/// lets a bare HTTP/2 client, one DATA frame each (tonic's client would
+/// coalesce them), and counts the answers; the error that ended the
+/// stream, if any.
+async fn flood_one_stream(server: &TestServer, n: u64) -> (u64, Option<String>) {
+    use tonic::codegen::http;
+    let tcp = tokio::net::TcpStream::connect(server.addr).await.unwrap();
+    let (client, conn) = h2::client::handshake(tcp).await.unwrap();
+    tokio::spawn(conn);
+    let mut client = client.ready().await.unwrap();
+    let req = http::Request::post(format!(
+        "http://{}/dronedar.v1.Ranging/EstimateStream",
+        server.addr
+    ))
+    .header("content-type", "application/grpc")
+    .header("te", "trailers")
+    .body(())
+    .unwrap();
+    let (resp, mut send) = client.send_request(req, false).unwrap();
+    let sender = tokio::spawn(async move {
+        for i in 0..n {
+            let msg = prost::Message::encode_to_vec(&tiny_request(i));
+            let mut frame = vec![0u8];
+            frame.extend((msg.len() as u32).to_be_bytes());
+            frame.extend(msg);
+            send.reserve_capacity(frame.len());
+            loop {
+                match std::future::poll_fn(|cx| send.poll_capacity(cx)).await {
+                    Some(Ok(c)) if c >= frame.len() => break,
+                    Some(Ok(_)) => continue,
+                    Some(Err(e)) => return Err(e.to_string()),
+                    None => return Err("stream closed".into()),
+                }
+            }
+            send.send_data(frame.into(), i + 1 == n)
+                .map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    });
+    let resp = match resp.await {
+        Ok(r) => r,
+        Err(e) => return (0, Some(e.to_string())),
+    };
+    let mut body = resp.into_body();
+    let (mut buf, mut answers) = (Vec::new(), 0u64);
+    let mut error = None;
+    while let Some(d) = body.data().await {
+        match d {
+            Ok(d) => {
+                let _ = body.flow_control().release_capacity(d.len());
+                buf.extend_from_slice(&d);
+                while buf.len() >= 5 {
+                    let len = u32::from_be_bytes([buf[1], buf[2], buf[3], buf[4]]) as usize;
+                    if buf.len() < 5 + len {
+                        break;
+                    }
+                    let r: EstimateResponse = prost::Message::decode(&buf[5..5 + len]).unwrap();
+                    assert_eq!(r.frame_id, answers, "answers out of order");
+                    assert!(r.error.is_none(), "{r:?}");
+                    answers += 1;
+                    buf.drain(..5 + len);
+                }
+            }
+            Err(e) => {
+                error = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    if let Ok(Err(e)) = sender.await {
+        error.get_or_insert(e);
+    }
+    (answers, error)
+}
+
+#[tokio::test]
+async fn ten_thousand_small_requests_back_to_back_on_one_stream_are_all_answered() {
+    let server = TestServer::start(config(write_model(false))).await;
+    // Before the connection window was raised, h2's small-DATA-frame budget
+    // (half that window) ran out after ≈ 2,500 of these: GOAWAY.
+    let n = 10_000;
+    let (answers, error) = flood_one_stream(&server, n).await;
+    assert_eq!(error, None, "after {answers} answers");
+    assert_eq!(answers, n);
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
+
+// (10) A message that stalls half-sent is not held forever, and one
+// connection's half-sent messages are bounded.
+
+/// Opens `method` on `client`, sends a prefix declaring `declared` bytes and
+/// `sent` of them, then stalls; returns the grpc-status the server ends the
+/// call with and how long that took.
+async fn stall_after(
+    client: &mut h2::client::SendRequest<prost::bytes::Bytes>,
+    addr: std::net::SocketAddr,
+    method: &str,
+    declared: u32,
+    sent: usize,
+) -> tokio::task::JoinHandle<(String, Duration)> {
+    use tonic::codegen::http;
+    let req = http::Request::post(format!("http://{addr}/dronedar.v1.Ranging/{method}"))
+        .header("content-type", "application/grpc")
+        .header("te", "trailers")
+        .body(())
+        .unwrap();
+    let (resp, mut send) = client.send_request(req, false).unwrap();
+    let started = Instant::now();
+    let mut data = vec![0u8];
+    data.extend(declared.to_be_bytes());
+    data.extend(std::iter::repeat_n(0x0A, sent));
+    send.send_data(data.into(), false).unwrap();
+    tokio::spawn(async move {
+        let resp = resp.await.unwrap();
+        let status = match resp.headers().get("grpc-status") {
+            Some(s) => s.to_str().unwrap().to_owned(),
+            None => {
+                let mut body = resp.into_body();
+                while let Some(d) = body.data().await {
+                    if d.is_err() {
+                        break;
+                    }
+                }
+                body.trailers()
+                    .await
+                    .ok()
+                    .flatten()
+                    .and_then(|t| t.get("grpc-status").map(|s| s.to_str().unwrap().to_owned()))
+                    .unwrap_or_else(|| "no status".into())
+            }
+        };
+        drop(send);
+        (status, started.elapsed())
+    })
+}
+
+#[tokio::test]
+async fn a_stalled_message_times_out_and_a_connections_partial_bytes_are_bounded() {
+    let mut c = config(write_model(false));
+    c.server.message_timeout_s = 1.0;
+    c.server.max_connection_partial_bytes = c.limits.max_message_bytes as u64;
+    let server = TestServer::start(c.clone()).await;
+    let tcp = tokio::net::TcpStream::connect(server.addr).await.unwrap();
+    let (client, conn) = h2::client::handshake(tcp).await.unwrap();
+    tokio::spawn(conn);
+    let mut client = client.ready().await.unwrap();
+    let declared = c.limits.max_message_bytes as u32;
+    let half = (declared / 2) as usize;
+
+    // Half a message on a stream, then stall: DEADLINE_EXCEEDED after ≈ 1 s.
+    let first = stall_after(&mut client, server.addr, "EstimateStream", declared, half).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // A second half message on the same connection passes its bound.
+    let second = stall_after(&mut client, server.addr, "Estimate", declared, half + 1024).await;
+    let (status, took) = second.await.unwrap();
+    assert_eq!(
+        status,
+        (Code::ResourceExhausted as i32).to_string(),
+        "{took:?}"
+    );
+    let (status, took) = first.await.unwrap();
+    assert_eq!(status, (Code::DeadlineExceeded as i32).to_string());
+    assert!(
+        took >= Duration::from_millis(900) && took < Duration::from_secs(5),
+        "{took:?}"
+    );
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
