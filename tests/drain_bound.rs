@@ -159,3 +159,62 @@ async fn a_model_run_past_the_drain_bound_does_not_hold_the_exit() {
         "the request abandoned at the drain bound was answered"
     );
 }
+
+/// The same with a decode in flight instead of a model run: a progressive
+/// JPEG under the scan limit that takes seconds to decode.
+#[tokio::test]
+async fn a_decode_past_the_drain_bound_does_not_hold_the_exit() {
+    use dronedar_core::decode::MAX_JPEG_SCANS;
+    use dronedar_core::fixtures::progressive_scan_bomb;
+    const DRAIN_S: u64 = 1;
+    let mut server = ChildServer::start(&format!(
+        "[server]\nmetrics_listen = \"\"\ndrain_timeout_s = {DRAIN_S}\n\n\
+         [model]\npath = {:?}\nintra_threads = 1\n\n\
+         [limits]\nmax_pixels = {}\nmax_decoded_bytes_per_request = {}\n\
+         max_decoded_bytes_in_flight = {}\n",
+        write_model(false).display().to_string(),
+        1u64 << 26,
+        1u64 << 30,
+        1u64 << 30,
+    ))
+    .await;
+    let client = server.client(request(8.0)).await;
+    let bomb = proto::EstimateRequest {
+        image: Some(Image::Encoded(encoded(progressive_scan_bomb(
+            8192,
+            MAX_JPEG_SCANS - 2,
+        )))),
+        detections: vec![detection("d", 0.0, 8000.0, 16.0, 16.0)],
+        ..Default::default()
+    };
+    let slow = {
+        let mut c = client.clone();
+        tokio::spawn(async move { c.estimate(bomb).await })
+    };
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    if slow.is_finished() {
+        panic!("the decode was not slow: {:?}", slow.await);
+    }
+    let signalled = Instant::now();
+    let killed = std::process::Command::new("kill")
+        .args(["-TERM", &server.pid()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = tokio::time::timeout(Duration::from_secs(DRAIN_S + 2), server.child.wait())
+        .await
+        .unwrap_or_else(|_| panic!("still running {DRAIN_S} + 2 s after SIGTERM"))
+        .unwrap();
+    let took = signalled.elapsed();
+    eprintln!("exited {took:?} after SIGTERM with a decode in flight, drain_timeout_s = {DRAIN_S}");
+    let log = server.log().await;
+    assert!(status.success(), "exit status {status:?}; log:\n{log}");
+    assert!(
+        took >= Duration::from_secs(DRAIN_S),
+        "{took:?}; log:\n{log}"
+    );
+    assert!(
+        slow.await.unwrap().is_err(),
+        "the abandoned decode was answered"
+    );
+}

@@ -450,7 +450,8 @@ async fn shipped_model_sweep_has_no_impossible_ok_range() {
     // onnxruntime's own thread count: the sweep is the model's work.
     cfg.model.intra_threads = 0;
     let server = TestServer::start(cfg).await;
-    const N: i32 = 40;
+    // 55² + 1 = 3,026 boxes: issue 18 asks for a 3,000-box sweep.
+    const N: i32 = 55;
     let sides: Vec<f32> = (0..N)
         .map(|i| (0.01f64 * (5000.0f64 / 0.01).powf(f64::from(i) / f64::from(N - 1))) as f32)
         .collect();
@@ -459,7 +460,7 @@ async fn shipped_model_sweep_has_no_impossible_ok_range() {
         .flat_map(|&w| sides.iter().map(move |&h| (w, h)))
         .collect();
     shapes.push((20.0, 4800.0));
-    assert_eq!(shapes.len(), 1601);
+    assert_eq!(shapes.len(), 3026);
     let reqs: Vec<EstimateRequest> = shapes
         .chunks(64)
         .enumerate()
