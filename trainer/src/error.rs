@@ -65,6 +65,26 @@ pub enum Error {
     #[error("checkpoint {}: {reason}", path.display())]
     Checkpoint { path: PathBuf, reason: String },
 
+    /// Training stopped by Ctrl-C (or SIGTERM) at a safe point; `resume`
+    /// is what to run to continue.
+    #[error(
+        "interrupted: run {} stopped in epoch {epoch} of {epochs}; {}",
+        run.display(),
+        if *epochs_done == 0 {
+            "no epoch finished, so there is nothing to resume: start it over with --restart".to_owned()
+        } else {
+            format!("epoch {epochs_done} is its last complete one (saved); continue with
+  {resume}")
+        }
+    )]
+    Interrupted {
+        run: PathBuf,
+        epoch: usize,
+        epochs: usize,
+        epochs_done: usize,
+        resume: String,
+    },
+
     /// Training or evaluation data that does not fit the model.
     #[error("data: {0}")]
     Data(String),

@@ -81,6 +81,11 @@ fn main() -> ExitCode {
     restore_default_sigpipe();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
+        // 128 + SIGINT, as a shell reports a process Ctrl-C ended.
+        Err(e @ dronedar_trainer::Error::Interrupted { .. }) => {
+            eprintln!("dronedar-train: {e}");
+            ExitCode::from(130)
+        }
         Err(e) => {
             eprintln!("dronedar-train: {e}");
             ExitCode::FAILURE

@@ -199,8 +199,7 @@ fn a_run_refuses_another_datasets_cache_unless_told() {
     assert!(err.contains("label \"m\" is given twice"), "{err}");
 
     // train --resume on another cache is refused.
-    let args = train(&cb, &["--resume"]);
-    let err = fails(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let err = fails(&["train", "--cache", s(&cb), "--run", s(&run), "--resume"]);
     assert!(err.contains("train --resume: "), "{err}");
 
     // A run from before runs recorded their cache: said, not refused.

@@ -95,6 +95,9 @@ pub(crate) fn run(a: &AblateArgs) -> Result<()> {
             })
             .collect::<Result<_>>()?,
     };
+    // Ctrl-C stops the cell in training at its next batch; running ablate
+    // again resumes it.
+    dronedar_trainer::train::interrupt::install().map_err(|e| Error::io(&a.out, e))?;
     let rows = ablate::run(&base, &grid, &a.caches, &a.out, a.other_cache)?;
     println!("{}", metrics::markdown(&rows));
     println!("wrote {}", a.out.join("ablation.md").display());

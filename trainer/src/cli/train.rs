@@ -177,14 +177,114 @@ fn or_absent(v: Option<f64>, absent: &str) -> String {
     v.map_or_else(|| absent.to_owned(), |x| format!("{x:.2}"))
 }
 
+/// The flags that shape a fresh run, which `--resume` (reading the run's
+/// own config.toml) would otherwise ignore without a word.
+fn given_config_flags(a: &TrainArgs) -> Vec<&'static str> {
+    [
+        ("--config", a.config.is_some()),
+        ("--arch", a.arch.is_some()),
+        ("--batch-size", a.batch_size.is_some()),
+        ("--lr", a.lr.is_some()),
+        ("--loss", a.loss.is_some()),
+        ("--no-gate", a.no_gate),
+        ("--uncertainty", a.uncertainty),
+        ("--box-norm", a.box_norm),
+        ("--anchored", a.anchored),
+        ("--anchor-bound", a.anchor_bound.is_some()),
+        ("--size-blind", a.size_blind),
+        ("--box-jitter", a.box_jitter.is_some()),
+        ("--augment", a.augment),
+        ("--seed", a.seed.is_some()),
+        ("--init", a.init.is_some()),
+    ]
+    .into_iter()
+    .filter_map(|(name, given)| given.then_some(name))
+    .collect()
+}
+
+/// The `input_size` a `--config` file sets itself, if it does (it is
+/// otherwise the cache's).
+fn config_input_size(path: &std::path::Path) -> Result<Option<i64>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let value: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        Error::Config(format!("{}: {}", path.display(), e.message()))
+    })?;
+    Ok(value.get("input_size").and_then(toml::Value::as_integer))
+}
+
+/// What `--resume` is to do with `--epochs`: extend the run's config to
+/// more epochs, refuse fewer than it has finished, or say that a finished
+/// run has nothing left to train.
+fn resume_epochs(a: &TrainArgs) -> Result<()> {
+    let given = given_config_flags(a);
+    if !given.is_empty() {
+        return Err(Error::Argument(format!(
+            "--resume continues {} with its own config.toml, so {} would be ignored; leave \
+             {} out (only --epochs may be given, to train more epochs)",
+            a.run.display(),
+            given.join(", "),
+            if given.len() == 1 { "it" } else { "them" }
+        )));
+    }
+    let config_path = a.run.join(dronedar_trainer::train::config::CONFIG_FILE);
+    let (Some(done), true) = (
+        dronedar_trainer::train::epochs_done(&a.run),
+        config_path.is_file(),
+    ) else {
+        // train::resume explains a folder without a run or a run without
+        // a finished epoch.
+        return Ok(());
+    };
+    let mut config = TrainConfig::load(&config_path)?;
+    match a.epochs {
+        Some(n) if n < done => Err(Error::Argument(format!(
+            "--epochs {n}: run {} has already finished {done} epochs; give at least {done}",
+            a.run.display()
+        ))),
+        Some(n) if n != config.epochs => {
+            println!(
+                "--epochs {n}: run {} goes on to {n} epochs (it was set to {}, {done} done)",
+                a.run.display(),
+                config.epochs
+            );
+            config.epochs = n;
+            config.save(&a.run)
+        }
+        _ if done >= config.epochs => {
+            println!(
+                "run {} has already finished its {done} epochs: nothing to train (give \
+                 --epochs N with N > {done} to train more); testing its best checkpoint",
+                a.run.display()
+            );
+            Ok(())
+        }
+        _ => Ok(()),
+    }
+}
+
 pub(crate) fn run(a: &TrainArgs) -> Result<()> {
     // Flags are checked before the cache is opened and verified.
     let fresh = if a.resume {
+        resume_epochs(a)?;
         None
     } else {
         Some(train_config(a)?)
     };
     let cache = CropCache::open(&a.cache)?;
+    if let Some(path) = &a.config
+        && let Some(size) = config_input_size(path)?
+        && size != i64::from(cache.input_size())
+    {
+        return Err(Error::Argument(format!(
+            "--config {} sets input_size = {size}, but --cache {} holds {}² crops; remove \
+             input_size from the config (the cache's is used), or prepare --size {size}",
+            path.display(),
+            a.cache.display(),
+            cache.input_size()
+        )));
+    }
+    // Ctrl-C from here on stops at the next batch and says how to resume.
+    dronedar_trainer::train::interrupt::install().map_err(|e| Error::io(&a.run, e))?;
     if a.restart {
         if !dronedar_trainer::train::interrupted_before_first_epoch(&a.run) {
             return Err(Error::Argument(format!(

@@ -4,13 +4,14 @@
 //! is keyed by, which only burn's own burnpack record keeps, so the resume
 //! state is a burnpack model + optimizer pair beside them.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::Device;
 
+use super::atomic;
 use crate::error::{Error, Result};
 use crate::model::{ModelSpec, RangeModel};
 
@@ -22,13 +23,15 @@ fn fail(path: &Path, reason: impl ToString) -> Error {
 }
 
 /// Writes the model's weights (and BN running statistics) to `path`,
-/// replacing any file there atomically.
+/// replacing any file there atomically (a temporary file renamed).
 pub fn save_weights(model: &RangeModel, path: &Path) -> Result<()> {
     let spec = serde_json::to_string(&model.spec).map_err(|e| fail(path, e))?;
-    let mut store = SafetensorsStore::from_file(path)
-        .overwrite(true)
-        .metadata("dronedar.model_spec", spec);
-    model.save_into(&mut store).map_err(|e| fail(path, e))
+    atomic::replace_with(path, |tmp| {
+        let mut store = SafetensorsStore::from_file(tmp)
+            .overwrite(true)
+            .metadata("dronedar.model_spec", spec);
+        model.save_into(&mut store).map_err(|e| fail(path, e))
+    })
 }
 
 /// Builds a model for `spec` and loads `path` into it; every tensor must
@@ -65,29 +68,76 @@ pub fn load_weights(spec: ModelSpec, path: &Path, device: &Device) -> Result<Ran
     Ok(model)
 }
 
-/// Saves the exact training state: model with parameter ids, and Adam.
-pub fn save_resume(model: &RangeModel, optim: &ModuleOptimizer, dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(Error::io_at(dir))?;
-    let m = dir.join("model.bpk");
-    model
-        .clone()
-        .save_file(&m)
-        .map_err(|e| fail(&m, format!("{e:?}")))?;
-    let o = dir.join("optim.bpk");
-    optim.save(&o).map_err(|e| fail(&o, format!("{e:?}")))
+/// The resume files of epoch `epoch`: model (with parameter ids) and Adam.
+/// Named by epoch, so that a new epoch's files never replace the ones
+/// `state.json` points at until it points at the new ones.
+fn resume_files(dir: &Path, epoch: usize) -> (PathBuf, PathBuf) {
+    (
+        dir.join(format!("model-e{epoch}.bpk")),
+        dir.join(format!("optim-e{epoch}.bpk")),
+    )
 }
 
-/// Restores what [`save_resume`] wrote onto a fresh model and optimizer.
+/// Saves the exact training state after epoch `epoch`: model with
+/// parameter ids, and Adam (each written atomically).
+pub fn save_resume(
+    model: &RangeModel,
+    optim: &ModuleOptimizer,
+    dir: &Path,
+    epoch: usize,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(Error::io_at(dir))?;
+    let (m, o) = resume_files(dir, epoch);
+    atomic::replace_with(&m, |tmp| {
+        model
+            .clone()
+            .save_file(tmp)
+            .map_err(|e| fail(&m, format!("{e:?}")))
+    })?;
+    atomic::replace_with(&o, |tmp| {
+        optim.save(tmp).map_err(|e| fail(&o, format!("{e:?}")))
+    })
+}
+
+/// Removes the resume files of epochs before `epoch` (and those of runs
+/// written before they were named by epoch), once `state.json` names
+/// `epoch`'s; a file that cannot be removed is left.
+pub fn remove_older_resume(dir: &Path, epoch: usize) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let old = match name
+            .strip_suffix(".bpk")
+            .and_then(|n| n.rsplit_once("-e"))
+            .and_then(|(_, k)| k.parse::<usize>().ok())
+        {
+            Some(k) => k < epoch,
+            None => name == "model.bpk" || name == "optim.bpk",
+        };
+        if old {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
+/// Restores what [`save_resume`] wrote after epoch `epoch` onto a fresh
+/// model and optimizer (or the unnumbered files of runs written before
+/// they were named by epoch).
 pub fn load_resume(
     model: RangeModel,
     optim: ModuleOptimizer,
     dir: &Path,
+    epoch: usize,
 ) -> Result<(RangeModel, ModuleOptimizer)> {
-    let m = dir.join("model.bpk");
+    let (mut m, mut o) = resume_files(dir, epoch);
+    if !m.is_file() && dir.join("model.bpk").is_file() {
+        (m, o) = (dir.join("model.bpk"), dir.join("optim.bpk"));
+    }
     let model = model
         .try_load_file(&m)
         .map_err(|e| fail(&m, format!("{e:?}")))?;
-    let o = dir.join("optim.bpk");
     let optim = optim.load(&o).map_err(|e| fail(&o, format!("{e:?}")))?;
     Ok((model, optim))
 }

@@ -98,7 +98,11 @@ impl TrainConfig {
 
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(Error::io_at(path))?;
-        Self::from_toml(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))
+        // The path goes inside the one "invalid configuration:" prefix.
+        Self::from_toml(&text).map_err(|e| match e {
+            Error::Config(m) => Error::Config(format!("{}: {m}", path.display())),
+            other => other,
+        })
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -153,8 +157,7 @@ impl TrainConfig {
     pub fn save(&self, dir: &Path) -> Result<()> {
         let body = toml::to_string(self).map_err(|e| Error::Config(e.to_string()))?;
         let text = format!("# git revision: {}\n{body}", git_revision());
-        let path = dir.join(CONFIG_FILE);
-        std::fs::write(&path, text).map_err(Error::io_at(path))
+        super::atomic::write(&dir.join(CONFIG_FILE), text.as_bytes())
     }
 }
 
@@ -186,6 +189,16 @@ mod tests {
     fn toml_round_trip_and_defaults() {
         let c =
             TrainConfig::from_toml("arch = \"ranger\"\ninput_size = 64\nloss = \"mse\"\n").unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let bad = dir.path().join("bad.toml");
+        std::fs::write(&bad, "epochs = 0\n").unwrap();
+        let err = TrainConfig::load(&bad).unwrap_err().to_string();
+        assert_eq!(
+            err.matches("invalid configuration").count(),
+            1,
+            "the prefix once: {err}"
+        );
+        assert!(err.contains("bad.toml: epochs must be at least 1"), "{err}");
         assert_eq!(c.arch, Arch::Ranger);
         assert_eq!(c.loss, Loss::Mse);
         assert_eq!(c.lr, 1e-3);

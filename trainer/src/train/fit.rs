@@ -4,8 +4,13 @@
 //! resumption from a run directory.
 //!
 //! A run directory holds `config.toml` (with the git revision),
+//! `cache.json` (the cache it trains on, [`super::provenance`]),
 //! `metrics.jsonl` (one line per epoch), `best.safetensors`,
-//! `last.safetensors`, `summary.json` and `resume/` (exact state).
+//! `last.safetensors`, `summary.json` and `resume/` (exact state). Every
+//! file is replaced atomically ([`super::atomic`]), `resume/state.json`
+//! last in an epoch; a stop requested by Ctrl-C ([`super::interrupt`]) is
+//! taken between batches and after an epoch's files, and ends the run with
+//! [`Error::Interrupted`], which names the command that resumes it.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -21,10 +26,10 @@ use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
-use super::checkpoint;
 use super::config::{CONFIG_FILE, LOG_HUBER_DELTA, Loss, TrainConfig};
 use super::data::{Batch, SampleSource, make_batch};
 use super::predict::{mae_rmse, predict_all, targets};
+use super::{atomic, checkpoint, interrupt};
 use crate::calibration::{self, LOG_VAR_MAX, LOG_VAR_MIN};
 use crate::error::{Error, Result};
 use crate::model::{RangeModel, device, init, train_device};
@@ -72,11 +77,41 @@ impl RunSummary {
     /// Reads `summary.json` of a finished run directory.
     pub fn load(run_dir: &Path) -> Result<Self> {
         let path = run_dir.join("summary.json");
+        if !path.is_file() {
+            return Err(Error::Config(unfinished(run_dir)));
+        }
         let text = std::fs::read_to_string(&path).map_err(Error::io_at(&path))?;
         serde_json::from_str(&text).map_err(|e| Error::Checkpoint {
             path,
             reason: e.to_string(),
         })
+    }
+}
+
+/// Why `run_dir` has no `summary.json`, and what to do: no run there, one
+/// interrupted before its first epoch, or one stopped after some epochs.
+fn unfinished(run_dir: &Path) -> String {
+    let run = run_dir.display();
+    if !run_dir.join(CONFIG_FILE).is_file() {
+        return format!("{run} holds no run (no {CONFIG_FILE}); train one with `train --run`");
+    }
+    let state = run_dir.join("resume").join("state.json");
+    let done = std::fs::read_to_string(&state)
+        .ok()
+        .and_then(|t| serde_json::from_str::<ResumeState>(&t).ok());
+    let planned = TrainConfig::load(&run_dir.join(CONFIG_FILE)).map(|c| c.epochs);
+    let of = planned.map_or_else(|_| String::new(), |n| format!(" of {n}"));
+    match done {
+        Some(st) => format!(
+            "run {run} is not finished: it stopped after epoch {}{of} (no summary.json); \
+             finish it with `dronedar-train train --cache CACHE --run {run} --resume` \
+             (--epochs {} to end it there)",
+            st.epochs_done, st.epochs_done
+        ),
+        None => format!(
+            "run {run} was interrupted before its first epoch finished (no summary.json, no \
+             resume state); start it over with `train --restart`"
+        ),
     }
 }
 
@@ -185,6 +220,14 @@ fn check_sources(
         ));
     }
     Ok(())
+}
+
+/// Epochs a run has finished, from its resume state (`None` without one).
+pub fn epochs_done(run_dir: &Path) -> Option<usize> {
+    let text = std::fs::read_to_string(run_dir.join("resume").join("state.json")).ok()?;
+    serde_json::from_str::<ResumeState>(&text)
+        .ok()
+        .map(|s| s.epochs_done)
 }
 
 /// Whether `run_dir` holds a run that never finished an epoch: its config
@@ -345,7 +388,11 @@ pub fn resume(
         RangeModel::new(spec, &dev)?,
         optimizer(),
         &run_dir.join("resume"),
+        state.epochs_done,
     )?;
+    // The log is the state's history: lines of an epoch that was cut short
+    // after its line was written (a hard kill) go.
+    write_metrics(&run_dir.join("metrics.jsonl"), &state.history)?;
     fit(&config, train, val, run_dir, model, optim, state)
 }
 
@@ -391,6 +438,16 @@ fn fit(
         let bar = progress(config, order.len(), epoch);
         let (mut loss_sum, mut abs_sum, mut seen, mut steps) = (0.0, 0.0, 0usize, 0usize);
         for chunk in order.chunks(config.batch_size) {
+            if interrupt::requested() {
+                bar.finish_and_clear();
+                return Err(interrupted(
+                    run_dir,
+                    train,
+                    config,
+                    epoch,
+                    state.epochs_done,
+                ));
+            }
             let mut samples = chunk
                 .iter()
                 .map(|&i| match config.box_jitter {
@@ -443,6 +500,8 @@ fn fit(
             // Without a validation set the last epoch is the best one.
             (None, _) => true,
         };
+        // Each file is replaced atomically; `resume/state.json` is written
+        // last and is what a resumed run starts from.
         checkpoint::save_weights(&eval_model, &run_dir.join("last.safetensors"))?;
         if best {
             checkpoint::save_weights(&eval_model, &run_dir.join("best.safetensors"))?;
@@ -461,7 +520,6 @@ fn fit(
             best,
             seconds: started.elapsed().as_secs_f64(),
         };
-        append_line(&metrics_path, &line)?;
         if config.progress {
             eprintln!(
                 "epoch {epoch}/{}: loss {:.4} train MAE {:.2} ft, val MAE {} ft{} ({:.0} s)",
@@ -476,8 +534,13 @@ fn fit(
         state.history.push(line);
         state.epochs_done = epoch;
         let resume_dir = run_dir.join("resume");
-        checkpoint::save_resume(&model, &optim, &resume_dir)?;
+        checkpoint::save_resume(&model, &optim, &resume_dir, epoch)?;
         write_json(&resume_dir.join("state.json"), &state)?;
+        checkpoint::remove_older_resume(&resume_dir, epoch);
+        write_metrics(&metrics_path, &state.history)?;
+        if interrupt::requested() && epoch < config.epochs {
+            return Err(interrupted(run_dir, train, config, epoch + 1, epoch));
+        }
     }
     let summary = RunSummary {
         run_dir: run_dir.to_owned(),
@@ -522,19 +585,56 @@ fn median(values: &[f32]) -> Option<f32> {
     })
 }
 
-fn append_line(path: &Path, value: &impl Serialize) -> Result<()> {
-    let text = serde_json::to_string(value).map_err(|e| Error::Data(e.to_string()))?;
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)
-        .map_err(Error::io_at(path))?;
-    writeln!(f, "{text}").map_err(Error::io_at(path))
+/// `metrics.jsonl`, one line per finished epoch, replaced atomically.
+fn write_metrics(path: &Path, history: &[EpochMetrics]) -> Result<()> {
+    let mut text = Vec::new();
+    for line in history {
+        serde_json::to_writer(&mut text, line).map_err(|e| Error::Data(e.to_string()))?;
+        writeln!(text).map_err(Error::io_at(path))?;
+    }
+    atomic::write(path, &text)
 }
 
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     let text = serde_json::to_string_pretty(value).map_err(|e| Error::Data(e.to_string()))?;
-    std::fs::write(path, text).map_err(Error::io_at(path))
+    atomic::write(path, text.as_bytes())
+}
+
+/// A path as one shell word (single-quoted where it needs to be).
+fn shell_word(p: &Path) -> String {
+    let s = p.display().to_string();
+    if !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "/._-+,:=@%".contains(c))
+    {
+        s
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}
+
+/// The stop a signal asked for, in epoch `epoch` with `epochs_done`
+/// complete, with the command that continues it.
+fn interrupted(
+    run_dir: &Path,
+    train: &dyn SampleSource,
+    config: &TrainConfig,
+    epoch: usize,
+    epochs_done: usize,
+) -> Error {
+    let cache = train
+        .cache_identity()
+        .map_or_else(|| "CACHE".to_owned(), |id| shell_word(&id.path));
+    Error::Interrupted {
+        run: run_dir.to_owned(),
+        epoch,
+        epochs: config.epochs,
+        epochs_done,
+        resume: format!(
+            "dronedar-train train --cache {cache} --run {} --resume",
+            shell_word(run_dir)
+        ),
+    }
 }
 
 #[cfg(test)]

@@ -9,6 +9,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod fit;
+pub mod interrupt;
 pub mod predict;
 pub mod provenance;
 
@@ -16,4 +17,4 @@ pub use augment::Photometric;
 pub use cached::CacheSource;
 pub use config::{Loss, TrainConfig};
 pub use data::{BoxJitter, Sample, SampleSource, Subset, VecSource};
-pub use fit::{EpochMetrics, RunSummary, interrupted_before_first_epoch, resume, run};
+pub use fit::{EpochMetrics, RunSummary, epochs_done, interrupted_before_first_epoch, resume, run};
