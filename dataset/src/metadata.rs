@@ -61,6 +61,9 @@ pub struct MetaRow {
 pub struct MetadataFile {
     pub rows: Vec<MetaRow>,
     pub skipped: Vec<SkippedLine>,
+    /// The `img_name` of each skipped line that has one, so that its image
+    /// is not counted a second time as having no row.
+    pub skipped_images: Vec<String>,
 }
 
 /// Reads a metadata CSV. A missing required column is always an error; a
@@ -137,6 +140,9 @@ pub fn parse_metadata(
                     line,
                     reason,
                 });
+                if let Some(name) = rec.get(img_col).map(str::trim).filter(|n| !n.is_empty()) {
+                    out.skipped_images.push(name.to_owned());
+                }
                 continue;
             }
             return Err(csv_err(line, reason));

@@ -253,7 +253,13 @@ fn read_flight(root: &Path, f: &FlightRef, opts: &ReadOptions) -> Result<FlightD
     // name it, so a malformed line or an unreadable image counts once.
     let mut labels: HashMap<String, Option<LabelFile>> = HashMap::new();
     let mut frames: HashMap<String, Option<FrameSize>> = HashMap::new();
-    let mut seen = HashSet::new();
+    // An image whose row was a skipped (malformed) line is counted by
+    // that line's `malformed_csv_line`, not again as `no_metadata_row`.
+    let mut seen: HashSet<String> = meta
+        .skipped_images
+        .iter()
+        .map(|n| stem(n).to_owned())
+        .collect();
     for (row_index, row) in meta.rows.iter().enumerate() {
         // Metadata may name images with or without their extension.
         let Some(file) = images.get(stem(&row.img_name)) else {
@@ -307,7 +313,11 @@ fn read_flight(root: &Path, f: &FlightRef, opts: &ReadOptions) -> Result<FlightD
             .filter(|b| b.class == opts.drone_class)
             .collect();
         if drones.is_empty() {
-            drops.add(DropReason::EmptyLabel, 1);
+            // A file whose only lines were malformed lost its drone to
+            // them, already counted as `malformed_label_line`.
+            if label.skipped.is_empty() {
+                drops.add(DropReason::EmptyLabel, 1);
+            }
             continue;
         }
         let image = images_dir.join(file);

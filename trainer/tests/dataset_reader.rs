@@ -204,9 +204,48 @@ fn malformed_csv_line_is_an_error_or_a_lenient_skip() {
     .unwrap();
     let test = ds.split(Split::Test).unwrap();
     assert_eq!(test.drops.get(DropReason::MalformedCsvLine), 1);
-    // The image of the skipped row is then an image without metadata.
+    // The skipped row's img_name is mangled (`frame_00001.jpg;<distance>`),
+    // so it names no image and frame_00001 is an image without a row.
     assert_eq!(test.drops.get(DropReason::NoMetadataRow), 1);
     assert_eq!(test.samples.len(), 2);
+
+    // A short row whose img_name is intact: the image is that line's drop,
+    // not counted again as one without a row (one bad line, one drop).
+    let meta = metadata(dir.path(), 1);
+    let text = fs::read_to_string(&meta).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
+    let short = lines[2].rsplit_once(',').unwrap().0.to_owned();
+    lines[2] = short;
+    fs::write(&meta, lines.join("\n") + "\n").unwrap();
+    let ds = read_dataset(
+        dir.path(),
+        &ReadOptions {
+            lenient: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let val = ds.split(Split::Val).unwrap();
+    assert_eq!(val.drops.get(DropReason::MalformedCsvLine), 1);
+    assert_eq!(val.drops.total(), 1, "{:?}", val.drops);
+    assert_eq!(val.samples.len(), 2);
+
+    // Likewise a label file whose one line is malformed: that line, not
+    // also an empty label.
+    let label = flight_dir(dir.path(), 0).join("labels/frame_00001.txt");
+    fs::write(&label, "0 0.5 0.5 0.1\n").unwrap();
+    let ds = read_dataset(
+        dir.path(),
+        &ReadOptions {
+            lenient: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let train = ds.split(Split::Train).unwrap();
+    assert_eq!(train.drops.get(DropReason::MalformedLabelLine), 1);
+    assert_eq!(train.drops.total(), 1, "{:?}", train.drops);
+    assert_eq!(train.samples.len(), 2);
 }
 
 #[test]
