@@ -7,6 +7,7 @@ use dronedar_trainer::cache::CropCache;
 use dronedar_trainer::dataset::Split;
 use dronedar_trainer::metrics;
 use dronedar_trainer::model::Arch;
+use dronedar_trainer::train::provenance;
 use dronedar_trainer::train::{BoxJitter, CacheSource, Loss, Photometric, Subset, TrainConfig};
 use dronedar_trainer::{Error, Result};
 
@@ -212,10 +213,18 @@ fn config_input_size(path: &std::path::Path) -> Result<Option<i64>> {
     Ok(value.get("input_size").and_then(toml::Value::as_integer))
 }
 
-/// What `--resume` is to do with `--epochs`: extend the run's config to
-/// more epochs, refuse fewer than it has finished, or say that a finished
-/// run has nothing left to train.
-fn resume_epochs(a: &TrainArgs) -> Result<()> {
+/// What `--resume` is to do with `--epochs`, applied once the cache is
+/// known to be the run's: the run's new epoch target, and what to say.
+#[derive(Default)]
+struct ResumePlan {
+    epochs: Option<usize>,
+    note: Option<String>,
+}
+
+/// Plans `--resume` with `--epochs`: extend the run's config to more
+/// epochs, refuse fewer than it has finished, or say that a finished run
+/// has nothing left to train.
+fn resume_epochs(a: &TrainArgs) -> Result<ResumePlan> {
     let given = given_config_flags(a);
     if !given.is_empty() {
         return Err(Error::Argument(format!(
@@ -233,44 +242,61 @@ fn resume_epochs(a: &TrainArgs) -> Result<()> {
     ) else {
         // train::resume explains a folder without a run or a run without
         // a finished epoch.
-        return Ok(());
+        return Ok(ResumePlan::default());
     };
-    let mut config = TrainConfig::load(&config_path)?;
+    let config = TrainConfig::load(&config_path)?;
     match a.epochs {
         Some(n) if n < done => Err(Error::Argument(format!(
             "--epochs {n}: run {} has already finished {done} epochs; give at least {done}",
             a.run.display()
         ))),
-        Some(n) if n != config.epochs => {
-            println!(
+        Some(n) if n != config.epochs => Ok(ResumePlan {
+            epochs: Some(n),
+            note: Some(format!(
                 "--epochs {n}: run {} goes on to {n} epochs (it was set to {}, {done} done)",
                 a.run.display(),
                 config.epochs
-            );
-            config.epochs = n;
-            config.save(&a.run)
-        }
-        _ if done >= config.epochs => {
-            println!(
+            )),
+        }),
+        _ if done >= config.epochs => Ok(ResumePlan {
+            epochs: None,
+            note: Some(format!(
                 "run {} has already finished its {done} epochs: nothing to train (give \
                  --epochs N with N > {done} to train more); testing its best checkpoint",
                 a.run.display()
-            );
-            Ok(())
-        }
-        _ => Ok(()),
+            )),
+        }),
+        _ => Ok(ResumePlan::default()),
     }
 }
 
 pub(crate) fn run(a: &TrainArgs) -> Result<()> {
     // Flags are checked before the cache is opened and verified.
-    let fresh = if a.resume {
-        resume_epochs(a)?;
-        None
+    let (fresh, plan) = if a.resume {
+        (None, resume_epochs(a)?)
     } else {
-        Some(train_config(a)?)
+        (Some(train_config(a)?), ResumePlan::default())
     };
     let cache = CropCache::open(&a.cache)?;
+    if a.resume && a.run.join(provenance::CACHE_FILE).is_file() {
+        provenance::check_run_cache(
+            &a.run,
+            &cache.identity(),
+            provenance::OtherCache::Refuse {
+                hint: "resume on the run's cache, or train a new --run on this one",
+            },
+            "train --resume",
+        )?;
+    }
+    if let Some(note) = &plan.note {
+        println!("{note}");
+    }
+    if let Some(n) = plan.epochs {
+        let mut config =
+            TrainConfig::load(&a.run.join(dronedar_trainer::train::config::CONFIG_FILE))?;
+        config.epochs = n;
+        config.save(&a.run)?;
+    }
     if let Some(path) = &a.config
         && let Some(size) = config_input_size(path)?
         && size != i64::from(cache.input_size())
