@@ -14,8 +14,8 @@ use dronedar_core::decode::{EncodedFormat, sniff};
 use dronedar_core::features::BoxContext;
 use dronedar_core::frame::{FrameView, RgbImage};
 use dronedar_core::geometry::{BoxPx, FrameSize};
-use dronedar_core::jpeg_bands::{Band, RestartIndex};
-use dronedar_core::jpeg_rows;
+use dronedar_core::jpeg_bands::RestartIndex;
+use dronedar_core::jpeg_rows::{self, Band};
 use dronedar_core::sample::CropSource;
 
 use crate::error::ServerError;

@@ -12,7 +12,10 @@ use image::{ImageFormat, ImageReader};
 use crate::cancel::Cancel;
 use crate::error::{Error, Result};
 use crate::frame::RgbImage;
+use crate::image_limits::{check_scans, check_size};
 use crate::jpeg_rows::{self, Support};
+
+pub use crate::image_limits::{MAX_JPEG_SCANS, jpeg_is_progressive, jpeg_scans};
 
 /// Encoded formats we accept.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -172,57 +175,6 @@ pub fn declared_size(bytes: &[u8]) -> Option<(u32, u32)> {
             }
         }
     }
-}
-
-/// A header's size, refused when empty or over `max_pixels`.
-pub(crate) fn check_size(width: u32, height: u32, max_pixels: u64) -> Result<()> {
-    if width == 0 || height == 0 {
-        return Err(Error::Decode(format!(
-            "image declares {width}×{height} pixels"
-        )));
-    }
-    if u64::from(width) * u64::from(height) > max_pixels {
-        return Err(Error::TooManyPixels {
-            width,
-            height,
-            limit: max_pixels,
-        });
-    }
-    Ok(())
-}
-
-/// Most scans a JPEG may have. A baseline file has one per colour
-/// component at most, libjpeg's progressive script ten, mozjpeg's optimised
-/// ones a dozen or so; but every progressive scan walks all of the frame's
-/// coefficients again, and an AC refinement scan costs about 15 ms on a
-/// 4072² frame while its data can be a few dozen bytes, so a 64 KB file
-/// with 1000 of them cost 15 CPU-seconds. Checked before any decoding.
-pub const MAX_JPEG_SCANS: usize = 64;
-
-/// The JPEG's start-of-scan markers, counted without parsing: entropy-coded
-/// data stuffs every 0xFF byte with 0x00, so FF DA appears only as a marker
-/// (or inside an embedded thumbnail, which only makes the count safer).
-pub fn jpeg_scans(bytes: &[u8]) -> usize {
-    memchr::memmem::find_iter(bytes, &[0xFF, 0xDA]).count()
-}
-
-/// Whether a JPEG is progressive (an SOF2 marker before its first scan).
-/// Header data (EXIF) could hold the same two bytes, which only makes a
-/// cost estimate safer.
-pub fn jpeg_is_progressive(bytes: &[u8]) -> bool {
-    let header = memchr::memmem::find(bytes, &[0xFF, 0xDA]).map_or(bytes, |sos| &bytes[..sos]);
-    memchr::memmem::find(header, &[0xFF, 0xC2]).is_some()
-}
-
-pub(crate) fn check_scans(bytes: &[u8]) -> Result<()> {
-    let scans = jpeg_scans(bytes);
-    if scans > MAX_JPEG_SCANS {
-        return Err(Error::TooManyScans {
-            scans,
-            limit: MAX_JPEG_SCANS,
-        });
-    }
-    Ok(())
 }
 
 /// Decodes to tightly packed RGB8. The header is read first and an image of

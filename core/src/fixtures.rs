@@ -179,6 +179,36 @@ pub fn png_with_inflating_iccp(png: &[u8], repeats: usize) -> Vec<u8> {
     png_with_chunk(png, b"iCCP", &iccp)
 }
 
+/// Encoded test images the core's unit tests share (jpeg-encoder is a
+/// dev-dependency, so these exist in test builds only).
+#[cfg(test)]
+pub(crate) mod test_images {
+    use crate::frame::RgbImage;
+
+    /// A textured frame as a JPEG with a restart interval (0: none; and
+    /// 4:2:0 at quality < 90, the encoder's default). Shared by the
+    /// `jpeg_bands` and `jpeg_rows` tests.
+    pub(crate) fn jpeg_with_restarts(w: u32, h: u32, interval: u16, quality: u8) -> Vec<u8> {
+        let rgb: Vec<u8> = (0..w * h)
+            .flat_map(|i| {
+                let (x, y) = (i % w, i / w);
+                [(x * 7 + y) as u8, (y * 5) as u8, ((x ^ y) * 3) as u8]
+            })
+            .collect();
+        let mut out = Vec::new();
+        let mut enc = jpeg_encoder::Encoder::new(&mut out, quality);
+        enc.set_restart_interval(interval);
+        enc.encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+            .unwrap();
+        out
+    }
+
+    pub(crate) fn rows(img: &RgbImage, y0: u32, y1: u32) -> &[u8] {
+        let stride = img.width as usize * 3;
+        &img.data[y0 as usize * stride..y1 as usize * stride]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

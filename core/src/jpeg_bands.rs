@@ -22,31 +22,8 @@
 //! reads the neighbouring rows: the rows a caller asked for are then the
 //! same pixels a whole-frame decode gives (tested bit for bit).
 
-use crate::decode::decode_rgb8;
 use crate::error::{Error, Result};
-use crate::frame::RgbImage;
-
-/// Rows `[y, y + image.height)` of a frame, decoded.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Band {
-    pub y: u32,
-    pub image: RgbImage,
-}
-
-/// Row spans `[lo, hi)` sorted, with overlapping or touching ones joined
-/// (both JPEG row decoders decode each joined span once).
-pub(crate) fn merge_spans(spans: impl IntoIterator<Item = (u32, u32)>) -> Vec<(u32, u32)> {
-    let mut sorted: Vec<(u32, u32)> = spans.into_iter().collect();
-    sorted.sort_unstable();
-    let mut merged: Vec<(u32, u32)> = Vec::with_capacity(sorted.len());
-    for (lo, hi) in sorted {
-        match merged.last_mut() {
-            Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
-            _ => merged.push((lo, hi)),
-        }
-    }
-    merged
-}
+use crate::jpeg_rows::{self, Band, merge_spans};
 
 /// The restart structure of a baseline, single-scan JPEG.
 #[derive(Debug, Clone)]
@@ -278,7 +255,9 @@ impl<'a> RestartIndex<'a> {
             jpeg.extend_from_slice(s);
         }
         jpeg.extend_from_slice(&[0xFF, 0xD9]);
-        let image = decode_rgb8(&jpeg, max_pixels)?;
+        // Bands are cut from baseline files only, which libjpeg decodes.
+        let image = jpeg_rows::decode_whole(&jpeg, max_pixels, &Default::default())?
+            .ok_or_else(|| Error::Decode("a band libjpeg cannot decode".into()))?;
         if image.height != band_height || image.width != self.width {
             return Err(Error::Decode(format!(
                 "band decoded to {}×{}, expected {}×{band_height}",
@@ -290,31 +269,10 @@ impl<'a> RestartIndex<'a> {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
-
-    /// A textured frame as a JPEG with a restart interval (0: none; and
-    /// 4:2:0 at quality < 90, the encoder's default). Shared with the
-    /// `jpeg_rows` tests.
-    pub(crate) fn jpeg_with_restarts(w: u32, h: u32, interval: u16, quality: u8) -> Vec<u8> {
-        let rgb: Vec<u8> = (0..w * h)
-            .flat_map(|i| {
-                let (x, y) = (i % w, i / w);
-                [(x * 7 + y) as u8, (y * 5) as u8, ((x ^ y) * 3) as u8]
-            })
-            .collect();
-        let mut out = Vec::new();
-        let mut enc = jpeg_encoder::Encoder::new(&mut out, quality);
-        enc.set_restart_interval(interval);
-        enc.encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
-            .unwrap();
-        out
-    }
-
-    pub(crate) fn rows(img: &RgbImage, y0: u32, y1: u32) -> &[u8] {
-        let stride = img.width as usize * 3;
-        &img.data[y0 as usize * stride..y1 as usize * stride]
-    }
+    use crate::decode::decode_rgb8;
+    use crate::fixtures::test_images::{jpeg_with_restarts, rows};
 
     #[test]
     fn bands_are_the_rows_of_a_whole_decode_bit_for_bit() {

@@ -26,7 +26,7 @@ use mozjpeg_sys as _;
 use crate::cancel::Cancel;
 use crate::error::{Error, Result};
 use crate::frame::RgbImage;
-use crate::jpeg_bands::{Band, merge_spans};
+use crate::image_limits::{check_scans, check_size};
 
 const MSG_LEN: usize = 200;
 const OK: c_int = 0;
@@ -56,6 +56,28 @@ unsafe extern "C" {
         msg: *mut c_char,
         msg_len: usize,
     ) -> c_int;
+}
+
+/// Rows `[y, y + image.height)` of a frame, decoded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Band {
+    pub y: u32,
+    pub image: RgbImage,
+}
+
+/// Row spans `[lo, hi)` sorted, with overlapping or touching ones joined
+/// (both JPEG row decoders decode each joined span once).
+pub(crate) fn merge_spans(spans: impl IntoIterator<Item = (u32, u32)>) -> Vec<(u32, u32)> {
+    let mut sorted: Vec<(u32, u32)> = spans.into_iter().collect();
+    sorted.sort_unstable();
+    let mut merged: Vec<(u32, u32)> = Vec::with_capacity(sorted.len());
+    for (lo, hi) in sorted {
+        match merged.last_mut() {
+            Some(last) if lo <= last.1 => last.1 = last.1.max(hi),
+            _ => merged.push((lo, hi)),
+        }
+    }
+    merged
 }
 
 /// Whether this decoder handles a file.
@@ -118,8 +140,8 @@ fn checked_size(bytes: &[u8], max_pixels: u64) -> Result<Option<(u32, u32)>> {
     let Support::Here { width, height } = info(bytes)? else {
         return Ok(None);
     };
-    crate::decode::check_size(width, height, max_pixels)?;
-    crate::decode::check_scans(bytes)?;
+    check_size(width, height, max_pixels)?;
+    check_scans(bytes)?;
     Ok(Some((width, height)))
 }
 
@@ -230,7 +252,7 @@ pub fn decode_whole(bytes: &[u8], max_pixels: u64, cancel: &Cancel) -> Result<Op
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::jpeg_bands::tests::{jpeg_with_restarts, rows};
+    use crate::fixtures::test_images::{jpeg_with_restarts, rows};
 
     #[test]
     fn spans_are_the_rows_of_a_whole_decode_bit_for_bit() {

@@ -19,6 +19,9 @@
 //! * [`jpeg_bands`]: decoding only the rows boxes need through a JPEG's
 //!   restart markers, without reading the rest (4K frames from cameras
 //!   that write them).
+//!   The decoders' imports run one way: `decode` and `jpeg_bands` use
+//!   `jpeg_rows`, and all three take their size and scan limits from one
+//!   private module.
 //! * [`frame`]: validated views of raw pixel buffers (RGB8, BGR8, GRAY8,
 //!   with row strides).
 //! * [`geometry`]: boxes, frame sizes, intrinsics, and the float box →
@@ -46,6 +49,7 @@ pub mod features;
 pub mod fixtures;
 pub mod frame;
 pub mod geometry;
+mod image_limits;
 pub mod jpeg_bands;
 pub mod jpeg_rows;
 pub mod onnx;
