@@ -837,7 +837,12 @@ async fn a_long_decode_stops_when_the_deadline_passes_or_the_caller_leaves() {
     let mut timed = tonic::Request::new(bomb.clone());
     timed.set_timeout(Duration::from_millis(300));
     let e = client.estimate(timed).await.unwrap_err();
-    assert_eq!(e.code(), Code::DeadlineExceeded, "{e:?}");
+    // The server answers DEADLINE_EXCEEDED 5 ms early; on a loaded machine
+    // the client's own timer can still fire first (tonic: CANCELLED).
+    assert!(
+        matches!(e.code(), Code::DeadlineExceeded | Code::Cancelled),
+        "{e:?}"
+    );
     let at_cancel = server.cpu_time();
     tokio::time::sleep(Duration::from_millis(1500)).await;
     let after = server.cpu_time() - at_cancel;
