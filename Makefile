@@ -2,7 +2,8 @@
 # library from PyPI (pinned, checksummed) into .cache/ first.
 #
 #   make run    serve the shipped default model on 0.0.0.0:50051
-#   make test   the whole test suite (what CI runs after fmt and clippy)
+#   make test   the whole test suite (what CI runs after fmt and clippy), the
+#               Python client's pytest suite against the real server included
 
 ORT_LIB := .cache/onnxruntime/1.31.1/cpu/libonnxruntime.so.1.31.1
 export ORT_DYLIB_PATH := $(abspath $(ORT_LIB))
@@ -19,6 +20,7 @@ run: setup
 
 test: setup
 	cargo test --workspace
+	bash scripts/python-client-tests.sh
 
 lint:
 	cargo fmt --all --check

@@ -1,0 +1,202 @@
+"""Blocking client: ``Client`` and its ``EstimateStream``."""
+
+from __future__ import annotations
+
+import itertools
+import queue
+import threading
+import time
+from typing import Any, Iterator, Optional, Sequence
+
+import grpc
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from . import _channel
+from ._request import build_request
+from ._types import DronedarError, EstimateResult, HealthStatus, ModelInfo
+from .v1 import ranging_pb2 as pb
+from .v1 import ranging_pb2_grpc as pb_grpc
+
+_SENTINEL = object()
+
+
+class Client:
+    """A DroneDAR server at ``address`` (``host:port``).
+
+    ``tls``: None (plaintext), True (system roots), a ``TLS`` of PEM paths or
+    ``grpc.ChannelCredentials``. ``timeout``: the default deadline of every
+    call in seconds (None: no deadline); each method takes ``timeout=`` too.
+    Use as a context manager, or call ``close()``.
+    """
+
+    def __init__(self, address: str, *, tls: _channel.TLSLike = None,
+                 timeout: Optional[float] = None,
+                 options: Sequence[tuple] = _channel.DEFAULT_OPTIONS):
+        creds = _channel.credentials(tls)
+        self.address = address
+        self.timeout = timeout
+        self._channel = (grpc.secure_channel(address, creds, options=list(options))
+                         if creds is not None
+                         else grpc.insecure_channel(address, options=list(options)))
+        self._stub = pb_grpc.RangingStub(self._channel)
+        self._health = health_pb2_grpc.HealthStub(self._channel)
+
+    def _timeout(self, timeout: Optional[float]) -> Optional[float]:
+        return self.timeout if timeout is None else timeout
+
+    def estimate(self, frame: Any, boxes: Any, *, camera_id: str,
+                 frame_id: Optional[int] = None, capture_time: Any = None,
+                 intrinsics: Any = None, box_format: str = "xywh", channels: str = "rgb",
+                 crops: Optional[Sequence[Any]] = None, frame_size: Optional[tuple] = None,
+                 detection_ids: Optional[Sequence[str]] = None,
+                 track_ids: Optional[Sequence[str]] = None,
+                 class_ids: Optional[Sequence[int]] = None,
+                 confidences: Optional[Sequence[float]] = None,
+                 timeout: Optional[float] = None) -> EstimateResult:
+        """Ranges every box of one frame.
+
+        ``frame``: an H×W×3 uint8 array (``channels="rgb"``, or ``"bgr"`` as
+        OpenCV gives it; sent uncompressed as a RawImage), JPEG/PNG bytes, a
+        path to such a file, or None when every box has a crop (then
+        ``frame_size=(width, height)`` is needed). ``boxes``: (N, 4) array or
+        list in full-frame pixels, ``box_format="xywh"`` (x_min, y_min, width,
+        height; OpenCV rectangles) or ``"xyxy"`` (ultralytics
+        ``Boxes.xyxy``). ``crops``: per box, an array or encoded bytes of
+        exactly that box, or None. Detection ids default to the box index.
+        Raises DronedarError when the call fails; a bad box is not a failure
+        but that box's ``status``.
+        """
+        req = build_request(frame, boxes, camera_id=camera_id, frame_id=frame_id,
+                            capture_time=capture_time, intrinsics=intrinsics,
+                            box_format=box_format, channels=channels, crops=crops,
+                            frame_size=frame_size, detection_ids=detection_ids,
+                            track_ids=track_ids, class_ids=class_ids, confidences=confidences)
+        try:
+            resp = self._stub.Estimate(req, timeout=self._timeout(timeout))
+        except grpc.RpcError as e:
+            raise DronedarError.from_rpc_error(e) from None
+        return EstimateResult.from_proto(resp)
+
+    def stream(self, camera_id: str, *, timeout: Optional[float] = None) -> "EstimateStream":
+        """An ``EstimateStream`` for one camera's feed (per-track filtering)."""
+        return EstimateStream(self._stub, camera_id, self._timeout(timeout))
+
+    def model_info(self, *, timeout: Optional[float] = None) -> ModelInfo:
+        try:
+            resp = self._stub.GetModelInfo(pb.GetModelInfoRequest(),
+                                           timeout=self._timeout(timeout))
+        except grpc.RpcError as e:
+            raise DronedarError.from_rpc_error(e) from None
+        return ModelInfo.from_proto(resp)
+
+    def health(self, service: str = "", *, timeout: Optional[float] = None) -> HealthStatus:
+        """``grpc.health.v1`` status of ``service`` ("" or "dronedar.v1.Ranging")."""
+        try:
+            resp = self._health.Check(health_pb2.HealthCheckRequest(service=service),
+                                      timeout=self._timeout(timeout))
+        except grpc.RpcError as e:
+            raise DronedarError.from_rpc_error(e) from None
+        return HealthStatus(resp.status)
+
+    def wait_until_serving(self, timeout: float = 30.0, interval: float = 0.1) -> None:
+        """Blocks until health is SERVING; DronedarError(DEADLINE_EXCEEDED) after timeout."""
+        deadline = time.monotonic() + timeout
+        last = "no answer"
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise DronedarError(grpc.StatusCode.DEADLINE_EXCEEDED,
+                                    f"{self.address} not SERVING after {timeout} s ({last})")
+            try:
+                status = self.health(timeout=min(left, 2.0))
+                if status == HealthStatus.SERVING:
+                    return
+                last = status.name
+            except DronedarError as e:
+                last = str(e)
+            time.sleep(min(interval, max(deadline - time.monotonic(), 0)))
+
+    def close(self) -> None:
+        self._channel.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class EstimateStream:
+    """One ``EstimateStream`` call: ``send`` frames, iterate results in send order.
+
+    ::
+
+        with client.stream("north-mast") as s:
+            for frame, boxes, ids in frames:
+                s.send(frame, boxes, track_ids=ids, capture_time=t)
+                print(next(s))          # or: iterate after sending all
+
+    ``send`` takes ``estimate``'s arguments (camera_id is the stream's) and
+    returns the frame id sent (1, 2, ... when none is given). Leaving the
+    ``with`` block (or ``close()``) ends the sending side; the results still
+    due can be read after it. A request that fails alone yields a result with
+    ``error`` set; a failure of the call raises DronedarError.
+    """
+
+    def __init__(self, stub: pb_grpc.RangingStub, camera_id: str, timeout: Optional[float]):
+        self.camera_id = camera_id
+        self._requests: "queue.Queue[Any]" = queue.Queue()
+        self._frame_ids = itertools.count(1)
+        self._closed = False
+        self._lock = threading.Lock()
+        self._call = stub.EstimateStream(self._request_iter(), timeout=timeout)
+
+    def _request_iter(self) -> Iterator[pb.EstimateRequest]:
+        while True:
+            item = self._requests.get()
+            if item is _SENTINEL:
+                return
+            yield item
+
+    def send(self, frame: Any, boxes: Any, *, frame_id: Optional[int] = None,
+             **kwargs: Any) -> int:
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("send() on a closed stream")
+            if frame_id is None:
+                frame_id = next(self._frame_ids)
+            self._requests.put(build_request(frame, boxes, camera_id=self.camera_id,
+                                             frame_id=frame_id, **kwargs))
+        return frame_id
+
+    def close(self) -> None:
+        """Ends the sending side (half-close); results still due stay readable."""
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self._requests.put(_SENTINEL)
+
+    def cancel(self) -> None:
+        self.close()
+        self._call.cancel()
+
+    def __iter__(self) -> "EstimateStream":
+        return self
+
+    def __next__(self) -> EstimateResult:
+        try:
+            resp = next(self._call)
+        except StopIteration:
+            raise
+        except grpc.RpcError as e:
+            raise DronedarError.from_rpc_error(e) from None
+        return EstimateResult.from_proto(resp)
+
+    def __enter__(self) -> "EstimateStream":
+        return self
+
+    def __exit__(self, exc_type: Any, *exc: Any) -> None:
+        if exc_type is not None:
+            self.cancel()
+        else:
+            self.close()
