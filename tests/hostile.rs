@@ -1129,3 +1129,35 @@ async fn a_stalled_message_times_out_and_a_connections_partial_bytes_are_bounded
     still_answers(&server).await;
     server.stop().await.unwrap();
 }
+
+// (2) A PNG's ancillary chunks never reach the decoder.
+
+#[tokio::test]
+async fn a_png_frame_with_an_inflating_iccp_chunk_is_answered_as_without_it() {
+    let mut c = config(write_model(false));
+    c.limits.max_message_bytes = 4 << 20;
+    let server = TestServer::start(c).await;
+    let plain = png_frame(W, H);
+    // 1 MiB of iCCP that inflates to 166 MB: the png crate used to inflate
+    // it (twice: header, then decode) on every request.
+    let hostile = dronedar_core::fixtures::png_with_inflating_iccp(&plain, 645_000);
+    let answer = |png: Vec<u8>| {
+        let server = &server;
+        async move {
+            let mut req = frame_request(vec![detection("d", 4.0, 4.0, 16.0, 12.0)]);
+            req.image = Some(Image::Encoded(encoded(png)));
+            server
+                .client()
+                .await
+                .estimate(req)
+                .await
+                .unwrap()
+                .into_inner()
+        }
+    };
+    let (with, without) = (answer(hostile).await, answer(plain).await);
+    assert_eq!(status_of(&with.estimates[0]), DetectionStatus::Ok);
+    assert_eq!(with.estimates[0].range_m, without.estimates[0].range_m);
+    still_answers(&server).await;
+    server.stop().await.unwrap();
+}
