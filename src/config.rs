@@ -97,7 +97,10 @@ pub struct ModelConfig {
 pub struct BatchingConfig {
     /// Largest batch sent to the model.
     pub max_batch_size: usize,
-    /// How long a non-full batch waits for more crops, µs; 0 = greedy.
+    /// How long a non-full batch waits for more crops, µs. 0 (the
+    /// default): a free model takes whatever is queued at once, and while
+    /// it runs the crops that arrive form the next batch (continuous
+    /// batching), so a lone crop never waits on an idle model.
     pub max_queue_delay_us: u64,
     /// Crops admitted at once across all requests; beyond it RESOURCE_EXHAUSTED.
     pub max_in_flight_crops: usize,
@@ -201,7 +204,7 @@ impl Default for BatchingConfig {
     fn default() -> Self {
         Self {
             max_batch_size: 16,
-            max_queue_delay_us: 2_000,
+            max_queue_delay_us: 0,
             max_in_flight_crops: 512,
         }
     }

@@ -19,7 +19,7 @@ data:
 
     [batching]
     max_batch_size = 16
-    max_queue_delay_us = 2000
+    max_queue_delay_us = 0
     max_in_flight_crops = 512
 
     [log]
