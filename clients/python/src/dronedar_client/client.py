@@ -140,7 +140,10 @@ class EstimateStream:
     returns the frame id sent (1, 2, ... when none is given). Leaving the
     ``with`` block (or ``close()``) ends the sending side; the results still
     due can be read after it. A request that fails alone yields a result with
-    ``error`` set; a failure of the call raises DronedarError.
+    ``error`` set; a failure of the call raises DronedarError. ``timeout``
+    is the deadline of the whole stream. Iterating waits for the next result:
+    a ``for`` loop over the stream ends only once it is closed and every
+    result has come back, so inside the ``with`` block read with ``next(s)``.
     """
 
     def __init__(self, stub: pb_grpc.RangingStub, camera_id: str, timeout: Optional[float]):
