@@ -11,6 +11,7 @@ export ORT_DYLIB_PATH := $(abspath $(ORT_LIB))
 .PHONY: run test setup lint check-onnx bench
 
 setup: $(ORT_LIB)
+	@bash scripts/setup-nasm.sh
 
 $(ORT_LIB): scripts/setup-onnxruntime.sh
 	bash scripts/setup-onnxruntime.sh cpu

@@ -24,5 +24,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         cc.include(dir);
     }
     cc.file(shim).warnings(true).compile("dronedar_jpeg_rows");
+    // Whether mozjpeg-sys built libjpeg with SIMD (it does only when nasm
+    // was found), read from the jconfig.h it generated, so benchmarks and
+    // logs can say which decoder they measured.
+    let simd = std::env::split_paths(&include).any(|dir| {
+        std::fs::read_to_string(dir.join("jconfig.h"))
+            .is_ok_and(|h| h.lines().any(|l| l.trim() == "#define WITH_SIMD 1"))
+    });
+    println!("cargo:rustc-env=LIBJPEG_WITH_SIMD={}", u8::from(simd));
     Ok(())
 }

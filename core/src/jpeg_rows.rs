@@ -80,6 +80,10 @@ pub(crate) fn merge_spans(spans: impl IntoIterator<Item = (u32, u32)>) -> Vec<(u
     merged
 }
 
+/// Whether the libjpeg-turbo linked here uses its SIMD code (built with
+/// nasm present: scripts/setup-nasm.sh). Pixels are the same either way.
+pub const SIMD: bool = matches!(env!("LIBJPEG_WITH_SIMD").as_bytes(), b"1");
+
 /// Whether this decoder handles a file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Support {
