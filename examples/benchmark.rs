@@ -1,7 +1,8 @@
 //! The benchmark report: the model's raw onnxruntime ceiling, the server end
 //! to end against that ceiling (a grid, then the two taking turns for the
-//! saturation ratio), full 4K JPEG frames split by stage, and overload at
-//! about 10× the admission limit. Everything is measured in one
+//! saturation ratio), full 4K JPEG frames split by stage, overload at
+//! about 10× the admission limit, faults, and hostile clients beside
+//! normal ones. Everything is measured in one
 //! run on this machine and printed as Markdown (and written to `--out`).
 //!
 //! ```sh
@@ -28,6 +29,9 @@ use dronedar_server::{Config, model};
 mod inproc;
 
 use inproc::{BoxError, Running, connect};
+
+#[path = "common/hostile_load.rs"]
+mod hostile_load;
 
 #[derive(Parser)]
 struct Args {
@@ -61,7 +65,7 @@ struct Args {
     rounds: usize,
     /// Run only these sections (a partial report, for iterating on one);
     /// `server` includes the ceiling it is a ratio to.
-    #[arg(long, value_delimiter = ',', value_parser = ["ceiling", "server", "saturation", "spinning", "4k", "overload", "faults", "peer"])]
+    #[arg(long, value_delimiter = ',', value_parser = ["ceiling", "server", "saturation", "spinning", "4k", "overload", "faults", "hostile", "peer"])]
     only: Vec<String>,
 }
 
@@ -105,6 +109,11 @@ async fn main() -> Result<(), BoxError> {
     if a.runs("faults") {
         eprintln!("benchmark: faults under load");
         faults(&mut md, &a).await?;
+    }
+    if a.runs("hostile") {
+        eprintln!("benchmark: hostile clients");
+        let size = model::check(&a.model)?.contract.input_size;
+        hostile_load::hostile(&mut md, &a.model, &crop_request(size), a.seconds * 2.0).await?;
     }
     if a.no_peer {
         writeln!(md, "## Python peer\n\nSkipped (`--no-peer`).\n")?;
@@ -697,11 +706,16 @@ fn decode_4k(md: &mut String, jpegs: &[(&str, Vec<u8>)], reps: usize) -> Result<
     writeln!(
         md,
         "Decoding alone (median of {reps} calls each, one thread, 4 boxes). Whole: the image crate \
-         (zune-jpeg, SIMD; what the server ran before) and libjpeg-turbo built from source without SIMD \
+         (zune-jpeg, SIMD; what the server ran before) and libjpeg-turbo built from source, {simd} \
          (what trainer and server decode JPEGs with now, so crops are the same pixels in both). Rows: \
          libjpeg-turbo skipping the rows between the boxes (`jpeg_rows`, every row above the lowest box is \
          still entropy-decoded), and for the restart-marker file the bands cut at its markers \
-         (`jpeg_bands`, nothing else read).\n"
+         (`jpeg_bands`, nothing else read).\n",
+        simd = if jpeg_rows::SIMD {
+            "with its SIMD (nasm found at build time)"
+        } else {
+            "without SIMD (no nasm at build time)"
+        }
     )?;
     writeln!(
         md,
