@@ -23,6 +23,8 @@ pub struct Config {
     pub log: LogConfig,
     pub tracking: crate::tracking::TrackingConfig,
     pub tls: Option<TlsConfig>,
+    /// OpenTelemetry trace export (`[telemetry]`); see [`crate::telemetry`].
+    pub telemetry: crate::telemetry::TelemetryConfig,
     /// Focal length per `camera_id` (`[cameras.<id>]`), for requests that
     /// send no intrinsics; see [`crate::cameras`].
     pub cameras: BTreeMap<String, crate::cameras::CameraConfig>,
@@ -445,6 +447,7 @@ impl Config {
         }
         tracing_subscriber::EnvFilter::try_new(&self.log.filter)
             .map_err(|e| bad("log.filter", e.to_string()))?;
+        self.telemetry.check()?;
         self.camera_table()?;
         Ok(())
     }
@@ -700,6 +703,14 @@ mod tests {
             (
                 |c| c.tracking.max_total_track_bytes = 1,
                 "tracking.max_total_track_bytes",
+            ),
+            (
+                |c| c.telemetry.otlp_endpoint = "collector:4317".into(),
+                "telemetry.otlp_endpoint",
+            ),
+            (
+                |c| c.telemetry.sampling_ratio = -0.1,
+                "telemetry.sampling_ratio",
             ),
         ];
         for (mutate, key) in cases {

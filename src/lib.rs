@@ -21,7 +21,7 @@
 //! Around them: [`config`] (typed, validated), [`cameras`] (the per-camera
 //! focal lengths, checked once at start-up), [`model`] (loading and
 //! contract check), [`server`] (`run(config, listeners, shutdown)`),
-//! [`metrics`] (Prometheus), [`error`] (one enum, mapped to gRPC statuses in
+//! [`metrics`] (Prometheus), [`telemetry`] (OpenTelemetry traces), [`error`] (one enum, mapped to gRPC statuses in
 //! one place), [`proto`] (the generated `dronedar.v1` API) and [`codec`]
 //! (its protobuf codec).
 //!
@@ -45,6 +45,7 @@ pub mod queue;
 pub mod response;
 pub mod server;
 pub mod service;
+pub mod telemetry;
 pub mod tracking;
 pub mod validate;
 pub mod worker;

@@ -92,20 +92,29 @@ fn load_config(args: ServeArgs) -> Result<Config, ServerError> {
     if let Some(f) = args.log_format {
         c.log.format = f;
     }
+    // The standard OTEL_EXPORTER_OTLP_ENDPOINT and OTEL_SERVICE_NAME fill
+    // the [telemetry] keys left empty.
+    c.telemetry = c.telemetry.with_env(|k| std::env::var(k).ok());
     c.validate()?;
     Ok(c)
 }
 
-fn init_logging(c: &Config) {
+fn init_logging(c: &Config, traces: Option<dronedar_server::telemetry::BoxedLayer>) {
+    use tracing_subscriber::Layer;
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
     let filter = tracing_subscriber::EnvFilter::try_new(&c.log.filter)
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr);
-    match c.log.format {
-        LogFormat::Json => builder.json().init(),
-        LogFormat::Human => builder.init(),
-    }
+    let fmt = tracing_subscriber::fmt::layer().with_writer(std::io::stderr);
+    let logs: dronedar_server::telemetry::BoxedLayer = match c.log.format {
+        LogFormat::Json => fmt.json().with_filter(filter).boxed(),
+        LogFormat::Human => fmt.with_filter(filter).boxed(),
+    };
+    // The log filter is the log layer's own: spans go to the trace layer
+    // whatever the log level.
+    tracing_subscriber::registry()
+        .with(std::iter::once(logs).chain(traces).collect::<Vec<_>>())
+        .init();
 }
 
 async fn shutdown_signal() {
@@ -131,16 +140,27 @@ async fn shutdown_signal() {
 
 async fn serve(args: ServeArgs) -> Result<(), ServerError> {
     let config = load_config(args)?;
-    init_logging(&config);
+    let (telemetry, traces) = dronedar_server::telemetry::start(&config.telemetry)?.unzip();
+    init_logging(&config, traces);
     let listeners = Listeners::bind(&config).await?;
     tracing::info!(
         grpc = %config.server.listen,
         metrics = %config.server.metrics_listen,
         model = %config.model.path.display(),
+        otlp = %config.telemetry.otlp_endpoint,
         "starting"
     );
-    dronedar_server::run(config, listeners, shutdown_signal()).await
+    let result = dronedar_server::run(config, listeners, shutdown_signal()).await;
+    if let Some(t) = telemetry {
+        // The last spans go out (bounded: a dead collector cannot hold the exit).
+        let flush = tokio::task::spawn_blocking(move || t.shutdown(TRACE_FLUSH_TIMEOUT));
+        let _ = flush.await;
+    }
+    result
 }
+
+/// Longest the exit waits for the last spans to be exported.
+const TRACE_FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
 
 async fn health(addr: String, service: String, timeout_s: u64) -> Result<(), String> {
     use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};

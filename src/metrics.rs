@@ -27,6 +27,9 @@ pub const INFERENCE_SECONDS: &str = "dronedar_inference_seconds";
 pub const DROPPED: &str = "dronedar_dropped_total";
 /// Crops admitted and not yet answered.
 pub const IN_FLIGHT: &str = "dronedar_in_flight_crops";
+/// Trace spans dropped because the export queue was full
+/// (`telemetry.max_queue_spans`; a slow or unreachable collector).
+pub const SPANS_DROPPED: &str = "dronedar_trace_spans_dropped_total";
 /// 1 while the model is loaded and warm.
 pub const READY: &str = "dronedar_model_ready";
 

@@ -97,7 +97,10 @@ impl Shared {
     ) -> Result<proto::EstimateResponse, ServerError> {
         let started = std::time::Instant::now();
         let engine = self.engine()?;
-        let valid = validate::request(req, &self.limits, &self.cameras, &engine.spec)?;
+        let camera_id = validate::echoable_id(&req.camera_id, &self.limits);
+        let frame_id = req.frame_id;
+        let valid = tracing::info_span!("validate", camera_id = %camera_id, frame_id)
+            .in_scope(|| validate::request(req, &self.limits, &self.cameras, &engine.spec))?;
         let admission = engine.queue.admit(valid.crops_needed())?;
         let decoded = self.decode_budget.admit(valid.decoded_bytes)?;
         let (spec, max_pixels) = (engine.spec, self.limits.max_pixels);
@@ -109,11 +112,17 @@ impl Shared {
                 .map(Instant::into_std),
         );
         let _stop_when_dropped = cancel.on_drop();
+        let (parent, camera) = (tracing::Span::current(), camera_id.clone());
         let prepared = tokio::task::spawn_blocking(move || {
             // Released with the pixels, when this task ends, even if the
             // caller left before.
             let _decoded = decoded;
-            decode::request(valid, max_pixels, &cancel).map(|d| preprocess::request(d, &spec))
+            let d = tracing::info_span!(parent: &parent, "decode", camera_id = %camera, frame_id)
+                .in_scope(|| decode::request(valid, max_pixels, &cancel))?;
+            Ok::<_, ServerError>(
+                tracing::info_span!(parent: &parent, "preprocess", camera_id = %camera, frame_id)
+                    .in_scope(|| preprocess::request(d, &spec)),
+            )
         })
         .await
         .map_err(|e| ServerError::Internal(format!("preprocessing task failed: {e}")))??;
@@ -129,16 +138,23 @@ impl Shared {
         let mut pending = Vec::with_capacity(slots.len());
         for slot in slots {
             pending.push(match slot {
-                Slot::Ready(sample) => Ok(engine.queue.enqueue(sample, deadline)?),
+                Slot::Ready(sample) => Ok((
+                    std::time::SystemTime::now(),
+                    engine.queue.enqueue(sample, deadline)?,
+                )),
                 Slot::Skipped(skip) => Err(skip),
             });
         }
         let mut outcomes = Vec::with_capacity(pending.len());
-        for p in pending {
+        for (i, p) in pending.into_iter().enumerate() {
             outcomes.push(match p {
-                Ok(rx) => Outcome::Ranged(rx.await.map_err(|_| {
-                    ServerError::Internal("the model worker dropped the request".into())
-                })??),
+                Ok((enqueued, rx)) => {
+                    let inf = rx.await.map_err(|_| {
+                        ServerError::Internal("the model worker dropped the request".into())
+                    })??;
+                    crate::telemetry::record_crop(enqueued, &inf, &camera_id, frame_id, i);
+                    Outcome::Ranged(inf)
+                }
                 Err(skip) => Outcome::Skipped(skip),
             });
         }
@@ -216,9 +232,10 @@ impl Ranging for RangingService {
     ) -> Result<Response<proto::EstimateResponse>, Status> {
         let started = std::time::Instant::now();
         let deadline = deadline(&request);
-        let req = request.into_inner();
+        let (metadata, _, req) = request.into_parts();
         let camera_id = validate::echoable_id(&req.camera_id, &self.shared.limits);
         let span = tracing::info_span!("estimate", camera_id = %camera_id, frame_id = req.frame_id);
+        crate::telemetry::Caller::from_metadata(&metadata).adopt(&span);
         let work = self.shared.estimate(req, deadline).instrument(span);
         let result = match deadline.and_then(|d| d.checked_sub(DEADLINE_MARGIN)) {
             Some(give_up) => tokio::time::timeout_at(give_up, work)
@@ -250,11 +267,14 @@ impl Ranging for RangingService {
             let _ = draining.wait_for(|d| *d).await;
         };
         let depth = shared.stream_depth;
-        let out = request
-            .into_inner()
+        // The caller's trace, from the stream's metadata, for every request.
+        let (metadata, _, requests) = request.into_parts();
+        let caller = crate::telemetry::Caller::from_metadata(&metadata);
+        let out = requests
             .take_until(stop)
             .map(move |item| {
                 let shared = shared.clone();
+                let caller = caller.clone();
                 async move {
                     let started = std::time::Instant::now();
                     let req = item?;
@@ -264,6 +284,7 @@ impl Ranging for RangingService {
                         capture_time: req.capture_time,
                     };
                     let span = tracing::info_span!("estimate_stream", camera_id = %meta.camera_id, frame_id = meta.frame_id);
+                    caller.adopt(&span);
                     let result = shared.estimate(req, None).instrument(span).await;
                     let code = result.as_ref().map_or_else(ServerError::code, |_| tonic::Code::Ok);
                     record("EstimateStream", code, started);

@@ -316,7 +316,14 @@ impl ChildServer {
             ),
         )
         .unwrap();
-        let child = tokio::process::Command::new(env!("CARGO_BIN_EXE_dronedar-server"))
+        let mut command = tokio::process::Command::new(env!("CARGO_BIN_EXE_dronedar-server"));
+        // The machine's OpenTelemetry settings are not the test's.
+        for (k, _) in std::env::vars_os() {
+            if k.to_string_lossy().starts_with("OTEL_") {
+                command.env_remove(k);
+            }
+        }
+        let child = command
             .arg("--config")
             .arg(&config)
             .stderr(std::process::Stdio::piped())
