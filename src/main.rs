@@ -105,7 +105,11 @@ fn init_logging(c: &Config, traces: Option<dronedar_server::telemetry::BoxedLaye
     use tracing_subscriber::util::SubscriberInitExt;
     let filter = tracing_subscriber::EnvFilter::try_new(&c.log.filter)
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let fmt = tracing_subscriber::fmt::layer().with_writer(std::io::stderr);
+    // Colour only on a terminal: escape codes in a redirected log (a file,
+    // journald, a container's log driver) are noise to whoever reads it.
+    let fmt = tracing_subscriber::fmt::layer()
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
     let logs: dronedar_server::telemetry::BoxedLayer = match c.log.format {
         LogFormat::Json => fmt.json().with_filter(filter).boxed(),
         LogFormat::Human => fmt.with_filter(filter).boxed(),
