@@ -7,7 +7,19 @@ use std::time::{Duration, Instant};
 
 use dronedar_core::decode::MAX_JPEG_SCANS;
 use dronedar_core::fixtures::{png_with_inflating_iccp, progressive_scan_bomb};
-use dronedar_server::proto::{Detection, EncodedImage, EstimateRequest, estimate_request};
+use dronedar_server::proto::{
+    CameraIntrinsics, Detection, EncodedImage, EstimateRequest, estimate_request,
+};
+
+/// Every request of this section carries a focal length, so that it runs
+/// on a model that needs one (the pinhole model: the issue's setting, where
+/// the model costs next to nothing and what is left is the request path).
+const INTRINSICS: CameraIntrinsics = CameraIntrinsics {
+    fx: 1000.0,
+    fy: 1000.0,
+    cx: 0.0,
+    cy: 0.0,
+};
 
 use super::inproc::{BoxError, Running};
 
@@ -30,6 +42,7 @@ fn frame_request(data: Vec<u8>, side: f32) -> EstimateRequest {
             height: 8.0,
             ..Default::default()
         }],
+        intrinsics: Some(INTRINSICS),
         ..Default::default()
     }
 }
@@ -43,6 +56,11 @@ fn shapes() -> Vec<Shape> {
         out
     };
     vec![
+        Shape {
+            name: "the same 8×8 PNG without the chunk (control)",
+            request: frame_request(small_png.clone(), 8.0),
+            deadline: None,
+        },
         Shape {
             name: "8×8 PNG with a 1 MiB iCCP chunk inflating to 166 MB",
             request: frame_request(png_with_inflating_iccp(&small_png, 645_000), 8.0),
@@ -79,6 +97,9 @@ fn reset_peak() {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
 }
 
+/// The normal clients whose latency a row reports.
+const NORMAL_CLIENTS: usize = 1;
+
 fn pct(sorted: &[Duration], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
@@ -87,9 +108,10 @@ fn pct(sorted: &[Duration], p: f64) -> f64 {
     sorted[i].as_secs_f64() * 1e3
 }
 
-/// Four normal closed-loop clients for `seconds`, with four copies of
-/// `hostile` running beside them: their latencies, the hostile calls'
-/// outcomes, and the peak RSS above the RSS at the start.
+/// One normal closed-loop client (issue 18 measured "another client's
+/// latency") for `seconds`, with four copies of `hostile` running beside
+/// it: its latencies, the hostile calls' outcomes, and the peak RSS above
+/// the RSS at the start.
 async fn run_cell(
     server: &Running,
     normal: &EstimateRequest,
@@ -122,7 +144,7 @@ async fn run_cell(
         }
     }
     let mut clients = Vec::new();
-    for _ in 0..4 {
+    for _ in 0..NORMAL_CLIENTS {
         let mut c = server.client().await?;
         let req = normal.clone();
         clients.push(tokio::spawn(async move {
@@ -164,11 +186,14 @@ pub async fn hostile(
     seconds: f64,
 ) -> Result<(), BoxError> {
     let server = Running::start(model, |_| {}).await?;
+    let mut normal = normal.clone();
+    normal.intrinsics = Some(INTRINSICS);
+    let normal = &normal;
     writeln!(md, "## Hostile clients beside normal ones\n")?;
     writeln!(
         md,
-        "Default limits. For {seconds:.0} s per row, 4 closed-loop clients send the 1-crop request \
-         of the sections above while 4 hostile clients each send one shape over and over \
+        "Default limits. For {seconds:.0} s per row, {NORMAL_CLIENTS} closed-loop client sends the 1-crop \
+         request of the sections above while 4 hostile clients each send one shape over and over \
          (issue 18's shapes, built by `dronedar_core::fixtures`). Peak RSS is this process's \
          (server and all clients) above its RSS at the row's start (VmHWM after \
          /proc/self/clear_refs).\n"
