@@ -131,6 +131,8 @@ async fn staged_image_serves_with_only_the_image_environment() {
         .unwrap()
         .unwrap();
     assert!(status.success(), "{status:?}");
+    // The staged tree is ~300 MB (onnxruntime, the model, system libraries).
+    std::fs::remove_dir_all(&rootfs).unwrap();
 }
 
 /// chroot's absolute path: the child's environment is cleared, PATH included.

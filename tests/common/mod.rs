@@ -34,17 +34,43 @@ pub fn contract() -> ModelContract {
     }
 }
 
-/// A fresh directory under the system temp dir.
+/// A fresh directory under this test process's own scratch directory.
+///
+/// Every directory of one test binary lives under `dronedar-test-<pid>`; the
+/// first call removes the scratch directories of test processes that are no
+/// longer running, so staged root filesystems and models written by earlier
+/// runs (hundreds of MB over a day of test runs) do not pile up in /tmp.
 pub fn temp_dir(tag: &str) -> PathBuf {
     use std::sync::atomic::{AtomicU32, Ordering};
     static N: AtomicU32 = AtomicU32::new(0);
-    let d = std::env::temp_dir().join(format!(
-        "dronedar-{tag}-{}-{}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed)
-    ));
+    static SWEEP: std::sync::Once = std::sync::Once::new();
+    SWEEP.call_once(sweep_dead_scratch);
+    let d = std::env::temp_dir()
+        .join(format!("dronedar-test-{}", std::process::id()))
+        .join(format!("{tag}-{}", N.fetch_add(1, Ordering::Relaxed)));
     std::fs::create_dir_all(&d).unwrap();
     d
+}
+
+/// Removes `dronedar-test-<pid>` directories whose process has exited.
+fn sweep_dead_scratch() {
+    let Ok(entries) = std::fs::read_dir(std::env::temp_dir()) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(pid) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix("dronedar-test-"))
+            .and_then(|p| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if pid != std::process::id() && !std::path::Path::new(&format!("/proc/{pid}")).exists() {
+            // Best effort: another sweeper may be removing it at the same time.
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
 }
 
 /// Writes the test model and returns its path.
