@@ -1,5 +1,5 @@
 //! The gRPC handler: runs each request through the stages in order —
-//! validate → decode + preprocess (blocking pool) → queue → (batcher, model)
+//! validate + decode + preprocess (blocking pool) → queue → (batcher, model)
 //! → response — and maps failures to statuses through `ServerError`.
 
 use std::pin::Pin;
@@ -91,7 +91,7 @@ impl Shared {
 
     /// One request through every stage.
     pub async fn estimate(
-        &self,
+        self: &Arc<Self>,
         req: proto::EstimateRequest,
         deadline: Option<Instant>,
     ) -> Result<proto::EstimateResponse, ServerError> {
@@ -99,11 +99,6 @@ impl Shared {
         let engine = self.engine()?;
         let camera_id = validate::echoable_id(&req.camera_id, &self.limits);
         let frame_id = req.frame_id;
-        let valid = tracing::info_span!("validate", camera_id = %camera_id, frame_id)
-            .in_scope(|| validate::request(req, &self.limits, &self.cameras, &engine.spec))?;
-        let admission = engine.queue.admit(valid.crops_needed())?;
-        let decoded = self.decode_budget.admit(valid.decoded_bytes)?;
-        let (spec, max_pixels) = (engine.spec, self.limits.max_pixels);
         // Dropping this future (the caller left) does not stop a blocking
         // task; the guard's cancel, polled by the decoder, does.
         let cancel = Cancel::with_deadline(
@@ -113,16 +108,30 @@ impl Shared {
         );
         let _stop_when_dropped = cancel.on_drop();
         let (parent, camera) = (tracing::Span::current(), camera_id.clone());
-        let prepared = tokio::task::spawn_blocking(move || {
+        let shared = Arc::clone(self);
+        // Validation reads image headers (libjpeg's marker walk, a scan
+        // count over up to `max_message_bytes`), so it runs on the blocking
+        // pool with decoding rather than on the runtime's few workers, where
+        // it would delay every other connection.
+        let (admission, prepared) = tokio::task::spawn_blocking(move || {
+            let engine = shared.engine.get().ok_or_else(|| {
+                ServerError::Internal("the model was loaded and is not any more".into())
+            })?;
+            let valid =
+                tracing::info_span!(parent: &parent, "validate", camera_id = %camera, frame_id)
+                    .in_scope(|| {
+                        validate::request(req, &shared.limits, &shared.cameras, &engine.spec)
+                    })?;
+            let admission = engine.queue.admit(valid.crops_needed())?;
             // Released with the pixels, when this task ends, even if the
             // caller left before.
-            let _decoded = decoded;
+            let _decoded = shared.decode_budget.admit(valid.decoded_bytes)?;
             let d = tracing::info_span!(parent: &parent, "decode", camera_id = %camera, frame_id)
-                .in_scope(|| decode::request(valid, max_pixels, &cancel))?;
-            Ok::<_, ServerError>(
+                .in_scope(|| decode::request(valid, shared.limits.max_pixels, &cancel))?;
+            let prepared =
                 tracing::info_span!(parent: &parent, "preprocess", camera_id = %camera, frame_id)
-                    .in_scope(|| preprocess::request(d, &spec)),
-            )
+                    .in_scope(|| preprocess::request(d, &engine.spec));
+            Ok::<_, ServerError>((admission, prepared))
         })
         .await
         .map_err(|e| ServerError::Internal(format!("preprocessing task failed: {e}")))??;
