@@ -93,7 +93,7 @@ pub struct BodyGuard<S> {
     guard: Arc<Guard>,
 }
 
-fn peer(req: &http::Request<Body>) -> Option<SocketAddr> {
+pub(crate) fn peer(req: &http::Request<Body>) -> Option<SocketAddr> {
     let ext = req.extensions();
     ext.get::<TcpConnectInfo>()
         .and_then(TcpConnectInfo::remote_addr)

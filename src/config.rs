@@ -56,6 +56,9 @@ pub struct ServerConfig {
     pub http2_keepalive_interval_s: u64,
     /// See `http2_keepalive_interval_s`.
     pub http2_keepalive_timeout_s: u64,
+    /// A connection with no call open this long, seconds, is closed; 0
+    /// keeps idle connections for as long as their peer answers pings.
+    pub idle_timeout_s: u64,
     /// Longest a request message may stay incomplete after its first byte,
     /// seconds (DEADLINE_EXCEEDED beyond).
     pub message_timeout_s: f64,
@@ -63,6 +66,10 @@ pub struct ServerConfig {
     /// (RESOURCE_EXHAUSTED for the stream that would pass it).
     pub max_connection_partial_bytes: u64,
 }
+
+/// Longest `server.idle_timeout_s`: a week is already "never" for a
+/// connection, and a bound keeps the timer arithmetic far from overflow.
+const MAX_IDLE_TIMEOUT_S: u64 = 7 * 24 * 3600;
 
 /// Where execution happens.
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
@@ -181,6 +188,7 @@ impl Default for ServerConfig {
             http2_connection_window_bytes: 16 << 20,
             http2_keepalive_interval_s: 30,
             http2_keepalive_timeout_s: 20,
+            idle_timeout_s: 300,
             message_timeout_s: 10.0,
             // Four largest messages at once.
             max_connection_partial_bytes: 64 << 20,
@@ -352,6 +360,12 @@ impl Config {
             return Err(bad(
                 "server.http2_keepalive_timeout_s",
                 "must be ≥ 1 when keepalive pings are on",
+            ));
+        }
+        if sv.idle_timeout_s > MAX_IDLE_TIMEOUT_S {
+            return Err(bad(
+                "server.idle_timeout_s",
+                format!("must be ≤ {MAX_IDLE_TIMEOUT_S} (a week), or 0 for no idle timeout"),
             ));
         }
         if !(sv.message_timeout_s.is_finite() && sv.message_timeout_s > 0.0) {
@@ -679,6 +693,10 @@ mod tests {
                 "tracking.relative_sigma",
             ),
             (|c| c.limits.max_id_bytes = 0, "limits.max_id_bytes"),
+            (
+                |c| c.server.idle_timeout_s = u64::MAX,
+                "server.idle_timeout_s",
+            ),
             (
                 |c| c.limits.max_box_frame_ratio = f64::NAN,
                 "limits.max_box_frame_ratio",

@@ -3,7 +3,8 @@
 //! The ranging service: gRPC in, one range estimate per detection out.
 //! Every stage of the request path is one module, and data flows one way:
 //!
-//! 0. [`body_guard`]: request bytes as they arrive: a timeout for
+//! 0. [`idle`]: connections with no call open for a while are closed;
+//!    [`body_guard`]: request bytes as they arrive: a timeout for
 //!    incomplete messages and a per-connection bound on their bytes.
 //! 1. [`service`]: the gRPC handler, which runs the stages below in order.
 //! 2. [`validate`]: limits, frame layout and boxes checked, the focal
@@ -37,6 +38,7 @@ pub mod config;
 pub mod decode;
 pub mod decode_budget;
 pub mod error;
+pub mod idle;
 pub mod metrics;
 pub mod model;
 pub mod preprocess;

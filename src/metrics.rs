@@ -30,6 +30,8 @@ pub const IN_FLIGHT: &str = "dronedar_in_flight_crops";
 /// Trace spans dropped because the export queue was full
 /// (`telemetry.max_queue_spans`; a slow or unreachable collector).
 pub const SPANS_DROPPED: &str = "dronedar_trace_spans_dropped_total";
+/// Connections closed after `server.idle_timeout_s` with no call open.
+pub const IDLE_CLOSED: &str = "dronedar_idle_connections_closed_total";
 /// 1 while the model is loaded and warm.
 pub const READY: &str = "dronedar_model_ready";
 

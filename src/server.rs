@@ -11,6 +11,7 @@
 use std::future::Future;
 use std::sync::{Arc, OnceLock};
 
+use futures::StreamExt;
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, oneshot, watch};
 use tonic::transport::server::TcpIncoming;
@@ -282,7 +283,21 @@ pub async fn run(
     // TCP_NODELAY a response's HEADERS, DATA and trailers frames meet Nagle
     // plus the client's delayed ACK, and about one call in ten waited an
     // extra ≈ 30 ms (seen as p95 ≈ 3× p50 at one client in `make bench`).
-    let incoming = TcpIncoming::from(listeners.grpc).with_nodelay(Some(true));
+    let idle = crate::idle::IdleConnections::new(
+        (config.server.idle_timeout_s > 0)
+            .then(|| std::time::Duration::from_secs(config.server.idle_timeout_s)),
+    );
+    let incoming = {
+        let idle = idle.clone();
+        TcpIncoming::from(listeners.grpc)
+            .with_nodelay(Some(true))
+            .map(move |accepted| {
+                accepted.map(|socket| {
+                    let peer = socket.peer_addr().ok();
+                    idle.wrap(socket, peer)
+                })
+            })
+    };
     let sv = &config.server;
     let mut builder = Server::builder()
         .initial_stream_window_size(sv.http2_stream_window_bytes)
@@ -307,6 +322,7 @@ pub async fn run(
         crate::service::refuse_expired,
     );
     let serve = builder
+        .layer(idle.layer())
         .layer(crate::body_guard::BodyGuardLayer::new(
             std::time::Duration::from_secs_f64(config.server.message_timeout_s),
             config.server.max_connection_partial_bytes,

@@ -669,26 +669,14 @@ async fn malformed_protobuf_is_invalid_argument() {
 /// `grpc-timeout`, over bare HTTP/2: a tonic client would give up on its own
 /// timer first and report its local CANCELLED.
 async fn status_with_timeout(server: &TestServer, timeout: &str) -> String {
-    use tonic::codegen::http;
-    let tcp = tokio::net::TcpStream::connect(server.addr).await.unwrap();
-    let (client, conn) = h2::client::handshake(tcp).await.unwrap();
-    tokio::spawn(conn);
-    let mut client = client.ready().await.unwrap();
-    let req = http::Request::post(format!(
-        "http://{}/dronedar.v1.Ranging/Estimate",
-        server.addr
-    ))
-    .header("content-type", "application/grpc")
-    .header("te", "trailers")
-    .header("grpc-timeout", timeout)
-    .body(())
-    .unwrap();
-    let (resp, mut send) = client.send_request(req, false).unwrap();
-    let msg = prost::Message::encode_to_vec(&normal());
-    let mut frame = vec![0u8];
-    frame.extend((msg.len() as u32).to_be_bytes());
-    frame.extend(msg);
-    send.send_data(frame.into(), true).unwrap();
+    let (mut client, _conn) = h2_connect(server.addr).await;
+    let (resp, mut send) = h2_call(
+        &mut client,
+        server.addr,
+        "Estimate",
+        &[("grpc-timeout", timeout)],
+    );
+    send.send_data(grpc_frame(&normal()), true).unwrap();
     let resp = resp.await.unwrap();
     if let Some(s) = resp.headers().get("grpc-status") {
         return s.to_str().unwrap().to_owned();
@@ -964,26 +952,11 @@ fn tiny_request(i: u64) -> EstimateRequest {
 /// coalesce them), and counts the answers; the error that ended the
 /// stream, if any.
 async fn flood_one_stream(server: &TestServer, n: u64) -> (u64, Option<String>) {
-    use tonic::codegen::http;
-    let tcp = tokio::net::TcpStream::connect(server.addr).await.unwrap();
-    let (client, conn) = h2::client::handshake(tcp).await.unwrap();
-    tokio::spawn(conn);
-    let mut client = client.ready().await.unwrap();
-    let req = http::Request::post(format!(
-        "http://{}/dronedar.v1.Ranging/EstimateStream",
-        server.addr
-    ))
-    .header("content-type", "application/grpc")
-    .header("te", "trailers")
-    .body(())
-    .unwrap();
-    let (resp, mut send) = client.send_request(req, false).unwrap();
+    let (mut client, _conn) = h2_connect(server.addr).await;
+    let (resp, mut send) = h2_call(&mut client, server.addr, "EstimateStream", &[]);
     let sender = tokio::spawn(async move {
         for i in 0..n {
-            let msg = prost::Message::encode_to_vec(&tiny_request(i));
-            let mut frame = vec![0u8];
-            frame.extend((msg.len() as u32).to_be_bytes());
-            frame.extend(msg);
+            let frame = grpc_frame(&tiny_request(i));
             send.reserve_capacity(frame.len());
             loop {
                 match std::future::poll_fn(|cx| send.poll_capacity(cx)).await {
@@ -993,7 +966,7 @@ async fn flood_one_stream(server: &TestServer, n: u64) -> (u64, Option<String>) 
                     None => return Err("stream closed".into()),
                 }
             }
-            send.send_data(frame.into(), i + 1 == n)
+            send.send_data(frame, i + 1 == n)
                 .map_err(|e| e.to_string())?;
         }
         Ok(())
@@ -1060,13 +1033,7 @@ async fn stall_after(
     declared: u32,
     sent: usize,
 ) -> tokio::task::JoinHandle<(String, Duration)> {
-    use tonic::codegen::http;
-    let req = http::Request::post(format!("http://{addr}/dronedar.v1.Ranging/{method}"))
-        .header("content-type", "application/grpc")
-        .header("te", "trailers")
-        .body(())
-        .unwrap();
-    let (resp, mut send) = client.send_request(req, false).unwrap();
+    let (resp, mut send) = h2_call(client, addr, method, &[]);
     let started = Instant::now();
     let mut data = vec![0u8];
     data.extend(declared.to_be_bytes());
@@ -1102,10 +1069,7 @@ async fn a_stalled_message_times_out_and_a_connections_partial_bytes_are_bounded
     c.server.message_timeout_s = 1.0;
     c.server.max_connection_partial_bytes = c.limits.max_message_bytes as u64;
     let server = TestServer::start(c.clone()).await;
-    let tcp = tokio::net::TcpStream::connect(server.addr).await.unwrap();
-    let (client, conn) = h2::client::handshake(tcp).await.unwrap();
-    tokio::spawn(conn);
-    let mut client = client.ready().await.unwrap();
+    let (mut client, _conn) = h2_connect(server.addr).await;
     let declared = c.limits.max_message_bytes as u32;
     let half = (declared / 2) as usize;
 
@@ -1159,5 +1123,63 @@ async fn a_png_frame_with_an_inflating_iccp_chunk_is_answered_as_without_it() {
     assert_eq!(status_of(&with.estimates[0]), DetectionStatus::Ok);
     assert_eq!(with.estimates[0].range_m, without.estimates[0].range_m);
     still_answers(&server).await;
+    server.stop().await.unwrap();
+}
+
+// Idle connections are closed; quiet open streams and their connections
+// are not.
+
+#[tokio::test]
+async fn a_connection_with_no_call_open_is_closed_after_the_idle_timeout() {
+    let mut c = config(write_model(false));
+    c.server.idle_timeout_s = 1;
+    let server = TestServer::start(c).await;
+
+    // One call answered, then nothing: the server ends the connection.
+    let (mut client, conn) = h2_connect(server.addr).await;
+    let (resp, mut send) = h2_call(&mut client, server.addr, "Estimate", &[]);
+    send.send_data(grpc_frame(&normal()), true).unwrap();
+    let mut body = resp.await.unwrap().into_body();
+    while let Some(d) = body.data().await {
+        d.unwrap();
+    }
+    let answered = Instant::now();
+    let ended = tokio::time::timeout(Duration::from_secs(5), conn).await;
+    let idle_for = answered.elapsed();
+    assert!(ended.is_ok(), "an idle connection still open after 5 s");
+    assert!(
+        idle_for >= Duration::from_millis(900) && idle_for < Duration::from_secs(3),
+        "closed after {idle_for:?} idle, with idle_timeout_s = 1"
+    );
+    println!("an idle connection was closed {idle_for:?} after its last answer");
+
+    // A stream open but quiet for three timeouts keeps its connection, and
+    // still carries requests; once it ends, the connection goes in turn.
+    let (mut client, conn) = h2_connect(server.addr).await;
+    let (resp, mut send) = h2_call(&mut client, server.addr, "EstimateStream", &[]);
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    assert!(
+        !conn.is_finished(),
+        "a connection with an open stream was closed"
+    );
+    send.send_data(grpc_frame(&normal()), false).unwrap();
+    let mut body = resp.await.unwrap().into_body();
+    let answer = body.data().await.expect("an answer").unwrap();
+    let answer: EstimateResponse = prost::Message::decode(&answer[5..]).unwrap();
+    assert_eq!(answer.estimates[0].status, DetectionStatus::Ok as i32);
+    send.send_data(prost::bytes::Bytes::new(), true).unwrap();
+    while let Some(d) = body.data().await {
+        d.unwrap();
+    }
+    let ended = tokio::time::timeout(Duration::from_secs(5), conn).await;
+    assert!(ended.is_ok(), "still open 5 s after its only stream ended");
+
+    // A tonic channel whose connection was closed for idleness reconnects
+    // on its next call.
+    let mut tonic_client = server.client().await;
+    tonic_client.estimate(normal()).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(2500)).await;
+    let r = tonic_client.estimate(normal()).await.unwrap().into_inner();
+    assert_eq!(r.estimates[0].status, DetectionStatus::Ok as i32);
     server.stop().await.unwrap();
 }

@@ -414,3 +414,49 @@ impl ChildServer {
         log
     }
 }
+
+/// A bare HTTP/2 connection to `addr`, for tests that must see what the
+/// server itself sends (a tonic client retries, reconnects and answers some
+/// errors on its own). Returns the ready sender and the connection's task,
+/// which ends when the connection does.
+pub async fn h2_connect(
+    addr: SocketAddr,
+) -> (
+    h2::client::SendRequest<prost::bytes::Bytes>,
+    tokio::task::JoinHandle<Result<(), h2::Error>>,
+) {
+    let tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let (client, conn) = h2::client::handshake(tcp).await.unwrap();
+    let conn = tokio::spawn(conn);
+    (client.ready().await.unwrap(), conn)
+}
+
+/// Opens a call of `dronedar.v1.Ranging/<method>` on `client` with the
+/// gRPC headers and `extra` ones; the request body stays open.
+pub fn h2_call(
+    client: &mut h2::client::SendRequest<prost::bytes::Bytes>,
+    addr: SocketAddr,
+    method: &str,
+    extra: &[(&str, &str)],
+) -> (
+    h2::client::ResponseFuture,
+    h2::SendStream<prost::bytes::Bytes>,
+) {
+    let mut req =
+        tonic::codegen::http::Request::post(format!("http://{addr}/dronedar.v1.Ranging/{method}"))
+            .header("content-type", "application/grpc")
+            .header("te", "trailers");
+    for (k, v) in extra {
+        req = req.header(*k, *v);
+    }
+    client.send_request(req.body(()).unwrap(), false).unwrap()
+}
+
+/// `msg` as one gRPC length-prefixed message.
+pub fn grpc_frame(msg: &impl prost::Message) -> prost::bytes::Bytes {
+    let msg = msg.encode_to_vec();
+    let mut frame = vec![0u8];
+    frame.extend((msg.len() as u32).to_be_bytes());
+    frame.extend(msg);
+    frame.into()
+}
