@@ -71,7 +71,9 @@ pub enum Error {
         "interrupted: run {} stopped in epoch {epoch} of {epochs}; {}",
         run.display(),
         if *epochs_done == 0 {
-            "no epoch finished, so there is nothing to resume: start it over with --restart".to_owned()
+            format!("no epoch had finished; its starting state is saved, so epoch 1 runs again \
+                     from the same start with
+  {resume}")
         } else {
             format!("epoch {epochs_done} is its last complete one (saved); continue with
   {resume}")

@@ -570,7 +570,9 @@ fn a_run_interrupted_before_its_first_epoch_is_explained_and_restartable() {
         "--quiet",
     ];
     run(&train);
-    // What an interrupt during the first epoch leaves: config, no resume state.
+    // What a run stopped before training began (or one interrupted in its
+    // first epoch by a version that saved no starting state) leaves:
+    // config, no resume state.
     std::fs::remove_dir_all(runs.join("resume")).unwrap();
     refused(
         &[&train[..5], &["--resume"]].concat(),

@@ -100,10 +100,11 @@ fn ctrl_c_stops_cleanly_and_resume_continues() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Once the first epoch is saved, Ctrl-C.
+    // Once the first epoch is saved, Ctrl-C (the state of 0 epochs done is
+    // there from the start).
     let state = runs.join("resume").join("state.json");
     let start = Instant::now();
-    while !state.is_file() {
+    while epochs_done(&state) < 1 {
         assert!(
             start.elapsed() < Duration::from_secs(120),
             "no epoch finished"
@@ -244,4 +245,224 @@ fn a_config_whose_input_size_is_not_the_caches_is_refused() {
     // Without input_size the cache's is used.
     std::fs::write(&cfg, "arch = \"ranger\"\nepochs = 1\nbatch_size = 2\n").unwrap();
     ok(&args);
+}
+
+/// `epochs_done` of a resume state (0 while there is none).
+fn epochs_done(state: &Path) -> u64 {
+    std::fs::read_to_string(state)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["epochs_done"].as_u64())
+        .unwrap_or(0)
+}
+
+/// The run's resume folder, sorted.
+fn resume_files(run: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(run.join("resume"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
+}
+
+/// Issue 19: a Ctrl-C inside epoch 1 leaves a run that `--resume`
+/// continues (the starting state is saved before epoch 1), the message
+/// says so, `export` explains that there is no best checkpoint yet, and
+/// the resumed run ends valid: all epochs, a summary, an ONNX export.
+#[test]
+fn ctrl_c_in_the_first_epoch_then_resume_finishes_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    // Small frames, many of them: one epoch at batch size 1 is several
+    // hundred steps, seconds long, so the signal (sent once the starting
+    // state is on disk) lands inside epoch 1.
+    let mut cfg = common::tiny_config(67, 400);
+    cfg.width = 128;
+    cfg.height = 96;
+    common::generate(&root, &cfg);
+    let prep = dir.path().join("prep");
+    ok(&[
+        "prepare",
+        root.to_str().unwrap(),
+        "--out",
+        prep.to_str().unwrap(),
+        "--size",
+        "64",
+    ]);
+    let cache = prep.join("crops_64.ddc");
+    let c = cache.to_str().unwrap();
+    let runs = dir.path().join("run");
+    let rd = runs.to_str().unwrap();
+    let train = [
+        "train",
+        "--cache",
+        c,
+        "--run",
+        rd,
+        "--arch",
+        "ranger",
+        "--epochs",
+        "2",
+        "--batch-size",
+        "1",
+        "--quiet",
+    ];
+
+    let child = bin()
+        .args(train)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The state of 0 epochs done is written just before epoch 1 starts.
+    let state = runs.join("resume").join("state.json");
+    let start = Instant::now();
+    while !state.is_file() {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "training did not start"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // SAFETY: kill(2) on the child this test spawned.
+    let rc = unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+    assert_eq!(rc, 0);
+    let out = child.wait_with_output().unwrap();
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{err}");
+    let done: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
+    assert_eq!(
+        done["epochs_done"].as_u64(),
+        Some(0),
+        "epoch 1 finished before the signal arrived (make it longer): {done}"
+    );
+    assert!(
+        err.contains(&format!("interrupted: run {rd} stopped in epoch 1 of 2"))
+            && err.contains("no epoch had finished; its starting state is saved")
+            && err.contains(&format!(
+                "dronedar-train train --cache {c} --run {rd} --resume"
+            ))
+            && !err.contains("--restart"),
+        "{err}"
+    );
+    assert!(temp_files(&runs).is_empty(), "{:?}", temp_files(&runs));
+    assert_eq!(
+        resume_files(&runs),
+        ["model-e0.bpk", "optim-e0.bpk", "state.json"]
+    );
+    assert_eq!(metric_epochs(&runs), Vec::<u64>::new());
+    assert!(!runs.join("summary.json").exists());
+    assert!(!runs.join("best.safetensors").exists());
+
+    // export (with or without --cache) says there is no best checkpoint
+    // yet, and how to finish the run; not a missing file.
+    let onnx = dir.path().join("m.onnx");
+    let o = onnx.to_str().unwrap();
+    for extra in [&[][..], &["--cache", c][..]] {
+        let err = fails(&[&["export", "--run", rd, "--out", o][..], extra].concat());
+        assert!(
+            err.contains(&format!(
+                "run {rd} is not finished: it was stopped in epoch 1 of 2, before any epoch \
+                 finished, so it has no best checkpoint yet"
+            )) && err.contains("--resume")
+                && !err.contains("no such file"),
+            "{err}"
+        );
+    }
+    // Training into it afresh is refused, naming --resume.
+    let err = fails(&train);
+    assert!(
+        err.contains("interrupted in its first epoch; continue it with --resume"),
+        "{err}"
+    );
+
+    // --resume runs epoch 1 again and goes on to the end.
+    let out = ok(&["train", "--cache", c, "--run", rd, "--resume", "--quiet"]);
+    assert!(out.contains("best epoch"), "{out}");
+    assert_eq!(metric_epochs(&runs), [1, 2]);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(runs.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["epochs"].as_array().unwrap().len(), 2, "{summary}");
+    assert!(summary["best_epoch"].as_u64().is_some(), "{summary}");
+    assert_eq!(
+        resume_files(&runs),
+        ["model-e2.bpk", "optim-e2.bpk", "state.json"]
+    );
+    assert!(temp_files(&runs).is_empty(), "{:?}", temp_files(&runs));
+    let out = ok(&["export", "--run", rd, "--out", o]);
+    assert!(out.contains(&format!("wrote {o}")), "{out}");
+    assert!(std::fs::metadata(&onnx).unwrap().len() > 0);
+}
+
+/// Generated samples with something to learn (range sets box and haze).
+fn samples(n: usize, offset: usize) -> dronedar_trainer::train::VecSource {
+    use dronedar_core::features::BoxFeatureSet;
+    let size = 64u32;
+    let samples = (0..n)
+        .map(|i| {
+            let k = (i * 37 + offset * 11) % n;
+            let r = 50.0 + 350.0 * k as f32 / n as f32;
+            let (w, h) = (8.0 / r, 4.8 / r);
+            let v = (120.0 + r * 0.3) as u8;
+            dronedar_trainer::train::Sample {
+                crop: vec![v; (size * size * 3) as usize],
+                features: vec![w, h, w * h, w / h],
+                range_ft: r,
+            }
+        })
+        .collect();
+    dronedar_trainer::train::VecSource {
+        input_size: size,
+        box_features: BoxFeatureSet::WhAreaAspect,
+        samples,
+    }
+}
+
+/// "Runs epoch 1 again from the same start": a run stopped before its
+/// first batch and resumed records the same epochs, to the bit, as one
+/// never stopped (same weights, Adam state, batch order and dropout draws).
+/// (In-process: the stop flag is this test binary's own; the other tests
+/// here run the trainer as a child process.)
+#[test]
+fn a_run_stopped_in_epoch_1_resumes_as_if_it_never_stopped() {
+    use dronedar_trainer::train::{TrainConfig, interrupt, resume, run};
+    let (train, val) = (samples(24, 1), samples(8, 5));
+    let config = TrainConfig {
+        arch: dronedar_trainer::model::Arch::Ranger,
+        input_size: 64,
+        batch_size: 4,
+        epochs: 2,
+        seed: 11,
+        progress: false,
+        ..TrainConfig::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (once, stopped) = (dir.path().join("once"), dir.path().join("stopped"));
+    let straight = run(&config, &train, &val, &once).unwrap();
+
+    interrupt::request();
+    let err = run(&config, &train, &val, &stopped).unwrap_err();
+    interrupt::clear();
+    let msg = err.to_string();
+    assert!(
+        matches!(
+            err,
+            dronedar_trainer::Error::Interrupted {
+                epoch: 1,
+                epochs_done: 0,
+                ..
+            }
+        ) && msg.contains("--resume"),
+        "{msg}"
+    );
+    let resumed = resume(&stopped, &train, &val).unwrap();
+    assert_eq!(resumed.epochs.len(), 2);
+    for (a, b) in straight.epochs.iter().zip(&resumed.epochs) {
+        assert_eq!(
+            (a.epoch, a.train_loss, a.train_mae, a.val_mae, a.best),
+            (b.epoch, b.train_loss, b.train_mae, b.val_mae, b.best)
+        );
+    }
 }

@@ -111,6 +111,9 @@ fn cache_figures(run: &Path, cache: &Path, other_cache: bool) -> Result<CacheFig
 }
 
 pub(crate) fn run(a: &ExportArgs) -> Result<()> {
+    // An unfinished run (one stopped in epoch 1 has no best checkpoint
+    // yet) is explained before --cache would look for its best.safetensors.
+    dronedar_trainer::train::RunSummary::load(&a.run)?;
     // Before the test-split evaluation, which can take minutes.
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;

@@ -26,8 +26,9 @@ pub(crate) struct TrainArgs {
     #[arg(long)]
     resume: bool,
     /// Start over in a --run directory whose run was interrupted before
-    /// its first epoch finished (its files are deleted); refused for a run
-    /// with finished epochs.
+    /// its first epoch finished (its files are deleted; such a run with a
+    /// resume state can also be continued with --resume); refused for a
+    /// run with finished epochs.
     #[arg(long, conflicts_with = "resume")]
     restart: bool,
     /// resnet18, resnet34, resnet50, efficientnet-lite0 or ranger.
@@ -250,6 +251,10 @@ fn resume_epochs(a: &TrainArgs) -> Result<ResumePlan> {
             "--epochs {n}: run {} has already finished {done} epochs; give at least {done}",
             a.run.display()
         ))),
+        Some(0) => Err(Error::Argument(format!(
+            "--epochs 0: run {} has no finished epoch yet; give at least 1",
+            a.run.display()
+        ))),
         Some(n) if n != config.epochs => Ok(ResumePlan {
             epochs: Some(n),
             note: Some(format!(
@@ -313,8 +318,10 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
     dronedar_trainer::train::interrupt::install().map_err(|e| Error::io(&a.run, e))?;
     if a.restart {
         if !dronedar_trainer::train::interrupted_before_first_epoch(&a.run) {
+            let done = dronedar_trainer::train::epochs_done(&a.run)
+                .map_or_else(String::new, |k| format!(" (it has {k} finished epochs)"));
             return Err(Error::Argument(format!(
-                "--restart: {} is not a run interrupted before its first epoch; \
+                "--restart: {} is not a run interrupted before its first epoch finished{done}; \
                  resume it with --resume, or choose another --run",
                 a.run.display()
             )));

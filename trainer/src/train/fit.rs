@@ -8,9 +8,12 @@
 //! `metrics.jsonl` (one line per epoch), `best.safetensors`,
 //! `last.safetensors`, `summary.json` and `resume/` (exact state). Every
 //! file is replaced atomically ([`super::atomic`]), `resume/state.json`
-//! last in an epoch; a stop requested by Ctrl-C ([`super::interrupt`]) is
-//! taken between batches and after an epoch's files, and ends the run with
-//! [`Error::Interrupted`], which names the command that resumes it.
+//! last in an epoch. The resume state is first written before epoch 1
+//! (the initial weights and an untouched Adam as "0 epochs done"), so a
+//! run stopped inside its first epoch resumes too, running epoch 1 again
+//! from the same start. A stop requested by Ctrl-C ([`super::interrupt`])
+//! is taken between batches and after an epoch's files, and ends the run
+//! with [`Error::Interrupted`], which names the command that resumes it.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -102,6 +105,11 @@ fn unfinished(run_dir: &Path) -> String {
     let planned = TrainConfig::load(&run_dir.join(CONFIG_FILE)).map(|c| c.epochs);
     let of = planned.map_or_else(|_| String::new(), |n| format!(" of {n}"));
     match done {
+        Some(st) if st.epochs_done == 0 => format!(
+            "run {run} is not finished: it was stopped in epoch 1{of}, before any epoch \
+             finished, so it has no best checkpoint yet (no summary.json); finish it with \
+             `dronedar-train train --cache CACHE --run {run} --resume`"
+        ),
         Some(st) => format!(
             "run {run} is not finished: it stopped after epoch {}{of} (no summary.json); \
              finish it with `dronedar-train train --cache CACHE --run {run} --resume` \
@@ -110,7 +118,8 @@ fn unfinished(run_dir: &Path) -> String {
         ),
         None => format!(
             "run {run} was interrupted before its first epoch finished (no summary.json, no \
-             resume state); start it over with `train --restart`"
+             resume state: it stopped before training began, or was written by a version \
+             that saved none before epoch 1); start it over with `train --restart`"
         ),
     }
 }
@@ -231,9 +240,18 @@ pub fn epochs_done(run_dir: &Path) -> Option<usize> {
 }
 
 /// Whether `run_dir` holds a run that never finished an epoch: its config
-/// was written but no resume state.
+/// was written and either no resume state (it stopped before training
+/// began, or was written by a version that saved no state before epoch 1)
+/// or one of 0 epochs done (stopped inside epoch 1). A state file that
+/// cannot be read is not taken for either.
 pub fn interrupted_before_first_epoch(run_dir: &Path) -> bool {
-    run_dir.join(CONFIG_FILE).is_file() && !run_dir.join("resume").join("state.json").is_file()
+    run_dir.join(CONFIG_FILE).is_file()
+        && (!has_resume_state(run_dir) || epochs_done(run_dir) == Some(0))
+}
+
+/// Whether `run_dir` has a resume state (`resume/state.json`).
+pub fn has_resume_state(run_dir: &Path) -> bool {
+    run_dir.join("resume").join("state.json").is_file()
 }
 
 /// Trains a fresh model per `config` into `run_dir` (created; must not hold
@@ -247,11 +265,20 @@ pub fn run(
     config.validate()?;
     check_sources(config, train, val)?;
     if interrupted_before_first_epoch(run_dir) {
-        return Err(Error::Config(format!(
-            "{} holds a run interrupted before its first epoch finished; delete it, \
-             or train with --restart to start it over",
-            run_dir.display()
-        )));
+        return Err(Error::Config(if has_resume_state(run_dir) {
+            format!(
+                "{} holds a run interrupted in its first epoch; continue it with --resume \
+                 (epoch 1 runs again from its saved start), or train with --restart to \
+                 start it over",
+                run_dir.display()
+            )
+        } else {
+            format!(
+                "{} holds a run interrupted before its first epoch finished, with no resume \
+                 state; delete it, or train with --restart to start it over",
+                run_dir.display()
+            )
+        }));
     }
     if run_dir.join(CONFIG_FILE).exists() {
         return Err(Error::Config(format!(
@@ -300,7 +327,32 @@ pub fn run(
         best_val_var_scale: None,
         history: Vec::new(),
     };
-    fit(config, train, val, run_dir, model, optimizer(), state)
+    // "0 epochs done", saved as each epoch's state is: the initial weights
+    // (with BN statistics and head biases) and the untouched optimiser, so
+    // that a stop inside epoch 1 leaves a run that resumes. The seeds of
+    // epoch 1 (shuffle, jitter, augmentation) follow from the config and
+    // the epoch number, and a resume reseeds the device as `dev.seed` did
+    // above, so epoch 1 runs again from the same start.
+    let optim = optimizer();
+    save_state(run_dir, &model, &optim, &state)?;
+    fit(config, train, val, run_dir, model, optim, state)
+}
+
+/// The resume state after `state.epochs_done` epochs: the model and Adam
+/// files of that epoch, then `resume/state.json` naming them (each file
+/// replaced atomically, the state last), then the older epochs' files go
+/// and `metrics.jsonl` is rewritten from the state's history.
+fn save_state(
+    run_dir: &Path,
+    model: &RangeModel,
+    optim: &ModuleOptimizer,
+    state: &ResumeState,
+) -> Result<()> {
+    let resume_dir = run_dir.join("resume");
+    checkpoint::save_resume(model, optim, &resume_dir, state.epochs_done)?;
+    write_json(&resume_dir.join("state.json"), state)?;
+    checkpoint::remove_older_resume(&resume_dir, state.epochs_done);
+    write_metrics(&run_dir.join("metrics.jsonl"), &state.history)
 }
 
 /// Starts an anchored head at the training set's least-squares pinhole
@@ -370,8 +422,10 @@ pub fn resume(
     let state_path = run_dir.join("resume").join("state.json");
     if !state_path.is_file() {
         return Err(Error::Config(format!(
-            "run {} was interrupted before its first epoch finished (no {}), so there is \
-             nothing to resume; delete it, or train with --restart to start it over",
+            "run {} was interrupted before its first epoch finished and has no resume state \
+             (no {}: it stopped before training began, or was written by a version that \
+             saved none before epoch 1), so there is nothing to resume; delete it, or train \
+             with --restart to start it over",
             run_dir.display(),
             state_path.display()
         )));
@@ -423,7 +477,6 @@ fn fit(
     let eval_dev: Device = device();
     let spec = model.spec;
     let val_truth = targets(val)?;
-    let metrics_path = run_dir.join("metrics.jsonl");
     for epoch in state.epochs_done + 1..=config.epochs {
         let started = Instant::now();
         // The order depends only on seed and epoch, so a resumed run sees
@@ -432,6 +485,11 @@ fn fit(
         order.shuffle(&mut StdRng::seed_from_u64(
             config.seed ^ (epoch as u64) << 32,
         ));
+        // Dropout draws from the device's generator, which model set-up
+        // (lazy parameter initialisation) also draws from; seeded here per
+        // epoch, so that a resumed epoch, epoch 1 included, drops what an
+        // uninterrupted run's would.
+        dev.seed(config.seed.wrapping_add(epoch as u64) ^ 0xD20B_0D7E);
         let mut jitter_rng = StdRng::seed_from_u64(config.seed.wrapping_add(epoch as u64));
         let mut augment_rng =
             StdRng::seed_from_u64(config.seed.wrapping_add(epoch as u64) ^ 0xA5A5_5A5A);
@@ -533,11 +591,7 @@ fn fit(
         }
         state.history.push(line);
         state.epochs_done = epoch;
-        let resume_dir = run_dir.join("resume");
-        checkpoint::save_resume(&model, &optim, &resume_dir, epoch)?;
-        write_json(&resume_dir.join("state.json"), &state)?;
-        checkpoint::remove_older_resume(&resume_dir, epoch);
-        write_metrics(&metrics_path, &state.history)?;
+        save_state(run_dir, &model, &optim, &state)?;
         if interrupt::requested() && epoch < config.epochs {
             return Err(interrupted(run_dir, train, config, epoch + 1, epoch));
         }

@@ -17,4 +17,7 @@ pub use augment::Photometric;
 pub use cached::CacheSource;
 pub use config::{Loss, TrainConfig};
 pub use data::{BoxJitter, Sample, SampleSource, Subset, VecSource};
-pub use fit::{EpochMetrics, RunSummary, epochs_done, interrupted_before_first_epoch, resume, run};
+pub use fit::{
+    EpochMetrics, RunSummary, epochs_done, has_resume_state, interrupted_before_first_epoch,
+    resume, run,
+};
