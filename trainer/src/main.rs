@@ -7,6 +7,52 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use dronedar_trainer::Result;
 
+/// Writes to stdout for [`outln!`] and [`out!`], flushed at once so a
+/// closed reader is noticed at the line that met it.
+///
+/// Rust starts every program with SIGPIPE ignored, so a write into a pipe
+/// whose reader has gone (`dronedar-train … | head -1`) fails with
+/// `BrokenPipe`, and `println!` turns that into a panic ("failed printing
+/// to stdout", exit 101). A reader that closed the pipe wants nothing
+/// more, so that error ends the process quietly with status 0, as `head`
+/// expects of the commands it reads; any other stdout error is said on
+/// stderr and ends it with status 1. This is done at each write rather
+/// than by restoring SIGPIPE's default action, which would end the process
+/// by the signal (status 141 under `set -o pipefail`). Files are written
+/// through `std::fs` and are not concerned; clap's `--help` ignores a
+/// failed write itself and exits 0.
+pub(crate) fn write_stdout(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let Err(e) = out.write_fmt(args).and_then(|()| out.flush()) else {
+        return;
+    };
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        std::process::exit(0);
+    }
+    eprintln!("dronedar-train: writing to stdout: {e}");
+    std::process::exit(1);
+}
+
+/// `println!` that ends the process with status 0 when stdout's reader
+/// has gone ([`write_stdout`]); every stdout line of the binary goes
+/// through it or [`out!`].
+macro_rules! outln {
+    () => {
+        $crate::write_stdout(format_args!("\n"))
+    };
+    ($($arg:tt)*) => {
+        $crate::write_stdout(format_args!("{}\n", format_args!($($arg)*)))
+    };
+}
+
+/// `print!` as [`outln!`] is `println!`.
+macro_rules! out {
+    ($($arg:tt)*) => {
+        $crate::write_stdout(format_args!($($arg)*))
+    };
+}
+
 mod cli;
 
 #[derive(Parser)]
@@ -60,25 +106,7 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
-/// Rust ignores SIGPIPE, so a `println!` into a closed pipe
-/// (`dronedar-train … | head`) panics with "failed printing to stdout:
-/// Broken pipe" and exit 101. Restoring the default action makes the
-/// process end quietly when its reader goes away, as every Unix filter
-/// does, and covers every print site (ours, clap's help, indicatif) in one
-/// place; catching `BrokenPipe` instead would mean replacing each
-/// `println!` with a fallible write, or a panic hook matching message text.
-/// Files are written through `std::fs`, which SIGPIPE does not concern.
-fn restore_default_sigpipe() {
-    #[cfg(unix)]
-    // SAFETY: called first thing in main, before any thread exists;
-    // SIG_DFL is a valid disposition for SIGPIPE.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
-    }
-}
-
 fn main() -> ExitCode {
-    restore_default_sigpipe();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         // 128 + SIGINT, as a shell reports a process Ctrl-C ended.

@@ -199,7 +199,8 @@ fn a_closed_stdout_pipe_does_not_panic() {
         !err.contains("panicked") && !err.contains("Broken pipe"),
         "{err}"
     );
-    assert_ne!(out.status.code(), Some(101), "{err}");
+    // Exit 0 (issue 19): not a panic (101), nor death by SIGPIPE (141).
+    assert_eq!(out.status.code(), Some(0), "{:?}: {err}", out.status);
 }
 
 #[test]

@@ -99,7 +99,7 @@ pub(crate) fn run(a: &AblateArgs) -> Result<()> {
     // again resumes it.
     dronedar_trainer::train::interrupt::install().map_err(|e| Error::io(&a.out, e))?;
     let rows = ablate::run(&base, &grid, &a.caches, &a.out, a.other_cache)?;
-    println!("{}", metrics::markdown(&rows));
-    println!("wrote {}", a.out.join("ablation.md").display());
+    outln!("{}", metrics::markdown(&rows));
+    outln!("wrote {}", a.out.join("ablation.md").display());
     Ok(())
 }

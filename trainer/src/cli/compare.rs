@@ -202,6 +202,7 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
         None => None,
     };
     let mut models = Vec::new();
+    let mut notes: Vec<String> = Vec::new();
     // Provenance of the samples that every run's cache of the pinhole's
     // root holds on this split; `None` when no run uses such a cache.
     let mut in_caches: Option<HashSet<Provenance>> = None;
@@ -258,12 +259,12 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
             &dir.join("best.safetensors"),
             &dronedar_trainer::model::device(),
         )?;
-        println!(
+        notes.push(format!(
             "{label}: {} {} samples from {}",
             part.indices.len(),
             split.name(),
             cache_path.display()
-        );
+        ));
         let mut p = eval::predict_split(&label, &model, &part, config.batch_size)?;
         p.var_scale = summary.best_val_var_scale;
         models.push(p);
@@ -302,11 +303,11 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
             }
             None => String::new(),
         };
-        println!(
+        notes.push(format!(
             "pinhole: {n} {} samples from {}{whose}, span {span:.4} m",
             split.name(),
             root.display()
-        );
+        ));
         let kept = |v: Vec<f32>| -> Vec<f32> {
             v.into_iter()
                 .zip(&keep)
@@ -325,9 +326,14 @@ pub(crate) fn run(a: &CompareArgs) -> Result<()> {
         );
     }
     let report = eval::write_report(&a.title, &models, a.bin_ft, &font, &a.out)?;
-    println!("{}", report.markdown);
+    // Printed once the report is written: a closed stdout ends the process
+    // at its first print.
+    for note in notes {
+        outln!("{note}");
+    }
+    outln!("{}", report.markdown);
     for f in &report.files {
-        println!("wrote {}", f.display());
+        outln!("wrote {}", f.display());
     }
     Ok(())
 }

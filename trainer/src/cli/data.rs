@@ -41,13 +41,14 @@ pub(crate) fn run(c: DataCommand) -> Result<()> {
             let ds = read.read()?;
             let st = stats::dataset_stats(&ds);
             let text = stats::render(&st);
-            print!("{text}");
+            // The files first: a closed stdout ends the process at its print.
             if let Some(dir) = out {
                 save(&dir, "summary.txt", &text)?;
                 let json = serde_json::to_string_pretty(&st)
                     .map_err(|e| Error::Argument(e.to_string()))?;
                 save(&dir, "summary.json", &json)?;
             }
+            out!("{text}");
         }
         DataCommand::ContactSheet {
             read,
@@ -63,7 +64,7 @@ pub(crate) fn run(c: DataCommand) -> Result<()> {
                 .iter()
                 .map(|s| format!("{:.0}", s.range_ft))
                 .collect();
-            println!(
+            outln!(
                 "contact sheet of {} crops (ranges ft: {}) → {}",
                 picked.len(),
                 ranges.join(", "),

@@ -153,9 +153,9 @@ pub(crate) fn run(a: &EvalArgs) -> Result<()> {
         _ => None,
     };
     let report = onnx_eval::write_eval_report(&out, files)?;
-    print!("{}", report.text);
+    out!("{}", report.text);
     for f in &report.files {
-        println!("wrote {}", f.display());
+        outln!("wrote {}", f.display());
     }
     Ok(())
 }

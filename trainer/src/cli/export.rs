@@ -123,19 +123,6 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
         .as_deref()
         .map(|c| cache_figures(&a.run, c, a.other_cache))
         .transpose()?;
-    if let Some(f) = &figures {
-        let t = f.test;
-        println!(
-            "test split: {} samples, MAE {:.2} ft, RMSE {:.2} ft",
-            t.samples, t.mae_ft, t.rmse_ft
-        );
-        if let Some((s, n)) = f.var_scale {
-            println!(
-                "σ scale refitted on the validation split ({n} samples, 68.3 % within ±1σ): \
-                 variance × {s:.4}"
-            );
-        }
-    }
     let c = dronedar_trainer::export::export_run(
         &a.run,
         &a.name,
@@ -145,7 +132,24 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
         figures.as_ref().and_then(|f| f.var_scale.map(|(s, _)| s)),
         &a.out,
     )?;
-    println!(
+    // Said once the model is written: a closed stdout ends the process at
+    // its first print.
+    if let Some(f) = &figures {
+        let t = f.test;
+        outln!(
+            "test split: {} samples, MAE {:.2} ft, RMSE {:.2} ft",
+            t.samples,
+            t.mae_ft,
+            t.rmse_ft
+        );
+        if let Some((s, n)) = f.var_scale {
+            outln!(
+                "σ scale refitted on the validation split ({n} samples, 68.3 % within ±1σ): \
+                 variance × {s:.4}"
+            );
+        }
+    }
+    outln!(
         "wrote {} ({} {}, {}², {})",
         a.out.display(),
         c.name,

@@ -68,6 +68,6 @@ pub(crate) fn run(a: &PinholeArgs) -> Result<()> {
         "Pinhole baseline, mean span {span:.4} m, {}",
         a.read.root.display()
     );
-    print!("{title}\n\n{}", metrics::markdown(&rows));
+    out!("{title}\n\n{}", metrics::markdown(&rows));
     Ok(())
 }

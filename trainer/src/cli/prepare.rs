@@ -71,15 +71,16 @@ pub(crate) fn run(a: &PrepareArgs) -> Result<()> {
     )?;
     bar.finish_and_clear();
     // The summary is of what the caches hold, so it is written (and
-    // printed) once the frames are decoded, and not at all if that failed.
+    // printed) once the frames are decoded, and not at all if that failed;
+    // written first, since a closed stdout ends the process at its print.
     let had_test = ds.split(Split::Test).is_some_and(|d| !d.samples.is_empty());
     let st = &report.summary;
     let text = stats::render(st);
-    print!("{text}");
     let [txt_name, json_name] = prepare::SUMMARY_FILES;
     save(&a.out, txt_name, &text)?;
     let json = serde_json::to_string_pretty(st).map_err(|e| Error::Argument(e.to_string()))?;
     save(&a.out, json_name, &json)?;
+    out!("{text}");
     // The library refuses an emptied train or val split; a test split is
     // only evaluated, so losing it is worth a warning, not a failed run.
     if had_test
@@ -94,7 +95,7 @@ pub(crate) fn run(a: &PrepareArgs) -> Result<()> {
     }
     if !report.skipped.is_empty() {
         let lost: usize = report.skipped.iter().map(|s| s.samples).sum();
-        println!(
+        outln!(
             "prepare --lenient: left out {} undecodable frame(s) ({lost} sample(s)), \
              counted as unreadable_image and listed in {}",
             report.skipped.len(),
@@ -102,9 +103,9 @@ pub(crate) fn run(a: &PrepareArgs) -> Result<()> {
         );
     }
     for f in &report.files {
-        println!("wrote {}", f.display());
+        outln!("wrote {}", f.display());
     }
-    println!(
+    outln!(
         "prepare: {} frames, {} samples, sizes {:?} in {:.1} s = {:.2} frames/s",
         report.frames,
         report.samples,

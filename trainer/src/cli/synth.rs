@@ -104,7 +104,7 @@ pub(crate) fn run(a: &SynthArgs) -> Result<()> {
     } else {
         a.sizes.iter().map(|(w, h)| format!("{w}×{h}")).collect()
     };
-    println!(
+    outln!(
         "synth: {} frames ({}, {} flights, {} NaN-distance rows) in {:.1} s = {:.2} frames/s → {}",
         report.frames,
         sizes.join(" or "),
@@ -115,7 +115,7 @@ pub(crate) fn run(a: &SynthArgs) -> Result<()> {
         a.out.display()
     );
     if a.shifted_flights > 0 {
-        println!(
+        outln!(
             "synth: the shifted split ({} flights of held-out families, val and test) → {}",
             a.shifted_flights,
             synth::shifted_root(&a.out).display()

@@ -294,7 +294,7 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
         )?;
     }
     if let Some(note) = &plan.note {
-        println!("{note}");
+        outln!("{note}");
     }
     if let Some(n) = plan.epochs {
         let mut config =
@@ -327,7 +327,7 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
             )));
         }
         std::fs::remove_dir_all(&a.run).map_err(|e| Error::io(&a.run, e))?;
-        println!("--restart: deleted the unfinished run {}", a.run.display());
+        outln!("--restart: deleted the unfinished run {}", a.run.display());
     }
     let all = CacheSource { cache: &cache };
     let split = |s: Split| Subset {
@@ -335,7 +335,7 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
         indices: cache.indices(s),
     };
     let (tr, va, te) = (split(Split::Train), split(Split::Val), split(Split::Test));
-    println!(
+    outln!(
         "cache {}: {} train, {} val, {} test samples at {}²",
         a.cache.display(),
         tr.indices.len(),
@@ -350,16 +350,16 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
             dronedar_trainer::train::run(&config, &tr, &va, &a.run)?
         }
     };
-    match (summary.best_epoch, summary.best_val_mae) {
-        (Some(epoch), Some(mae)) => println!(
+    let best = match (summary.best_epoch, summary.best_val_mae) {
+        (Some(epoch), Some(mae)) => format!(
             "best epoch {epoch}: validation MAE {mae:.2} ft, RMSE {} ft",
             or_absent(summary.best_val_rmse, "none")
         ),
-        (epoch, _) => println!(
+        (epoch, _) => format!(
             "best epoch {}: no validation MAE (empty validation split; the last epoch is kept)",
             epoch.map_or_else(|| "none".to_owned(), |e| e.to_string())
         ),
-    }
+    };
     let config = TrainConfig::load(&a.run.join("config.toml"))?;
     let spec = config.model_spec(cache.feature_dim());
     let model = dronedar_trainer::train::checkpoint::load_weights(
@@ -369,6 +369,9 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
     )?;
     let rows =
         dronedar_trainer::eval::evaluate(&model, &te, config.batch_size, &a.run.join("test"))?;
-    println!("{}", metrics::markdown(&[(spec.architecture(), rows)]));
+    // Printed once the test split's files are written: a closed stdout
+    // ends the process at its print.
+    outln!("{best}");
+    outln!("{}", metrics::markdown(&[(spec.architecture(), rows)]));
     Ok(())
 }
