@@ -10,12 +10,12 @@
 use std::time::Instant;
 
 use dronedar_core::cancel::{Cancel, StopReason};
-use dronedar_core::decode::{EncodedFormat, sniff};
+use dronedar_core::decode::EncodedFormat;
 use dronedar_core::features::BoxContext;
 use dronedar_core::frame::{FrameView, RgbImage};
 use dronedar_core::geometry::{BoxPx, FrameSize};
 use dronedar_core::jpeg_bands::RestartIndex;
-use dronedar_core::jpeg_rows::{self, Band};
+use dronedar_core::jpeg_rows::Band;
 use dronedar_core::sample::CropSource;
 
 use crate::error::ServerError;
@@ -82,8 +82,11 @@ fn decode_frame(
     max_pixels: u64,
     cancel: &Cancel,
 ) -> Result<Pixels, dronedar_core::Error> {
-    if let ImageInput::Encoded(bytes) = &img
-        && sniff(bytes) == Some(EncodedFormat::Jpeg)
+    if let ImageInput::Encoded {
+        data: bytes,
+        header,
+    } = &img
+        && header.header().format == EncodedFormat::Jpeg
     {
         let rows: Vec<(u32, u32)> = boxes
             .iter()
@@ -111,12 +114,13 @@ fn decode_frame(
         // Rows after the last box are never read, so damage there goes
         // unnoticed: the pixels the boxes need are still exactly right.
         if !rows.is_empty()
-            && let Some(bands) = jpeg_rows::decode_spans(bytes, &rows, max_pixels, cancel)?
+            && let Some(bands) =
+                dronedar_core::decode::decode_spans_checked(bytes, header, &rows, cancel)?
         {
             return Ok(Pixels::Bands(bands));
         }
     }
-    decode_one(img, max_pixels, cancel)
+    decode_one(img, cancel)
 }
 
 /// One detection with its pixels decoded.
@@ -139,15 +143,11 @@ pub struct DecodedRequest {
     pub decode_us: u64,
 }
 
-fn decode_one(
-    img: ImageInput,
-    max_pixels: u64,
-    cancel: &Cancel,
-) -> Result<Pixels, dronedar_core::Error> {
+/// Within the pixel limit validation checked its header against.
+fn decode_one(img: ImageInput, cancel: &Cancel) -> Result<Pixels, dronedar_core::Error> {
     match img {
-        ImageInput::Encoded(bytes) => {
-            dronedar_core::decode::decode_rgb8_cancellable(&bytes, max_pixels, cancel)
-                .map(Pixels::Decoded)
+        ImageInput::Encoded { data, header } => {
+            dronedar_core::decode::decode_checked(&data, &header, cancel).map(Pixels::Decoded)
         }
         raw @ ImageInput::Raw { .. } => Ok(Pixels::Raw(raw)),
     }
@@ -192,7 +192,7 @@ pub fn request(
     for d in valid.detections {
         let mut skip = d.skip;
         let crop = match d.crop {
-            Some(img) if skip.is_none() => match decode_one(img, max_pixels, cancel) {
+            Some(img) if skip.is_none() => match decode_one(img, cancel) {
                 Ok(p) => Some(p),
                 Err(dronedar_core::Error::Abandoned(why)) => return Err(abandoned(why)),
                 Err(e) => {
@@ -236,6 +236,16 @@ mod tests {
         out
     }
 
+    fn encoded(bytes: &[u8]) -> ImageInput {
+        ImageInput::Encoded {
+            data: bytes.to_vec(),
+            header: dronedar_core::decode::Header::read(bytes)
+                .unwrap()
+                .check(1 << 20)
+                .unwrap(),
+        }
+    }
+
     fn bx(y: f32, height: f32) -> BoxPx {
         BoxPx {
             x_min: 5.0,
@@ -251,7 +261,7 @@ mod tests {
         let bytes = jpeg(256, 512, 16);
         let (a, b) = (bx(20.0, 10.0), bx(400.0, 12.0));
         let Pixels::Bands(bands) = decode_frame(
-            ImageInput::Encoded(bytes.clone()),
+            encoded(&bytes),
             &[&a, &b],
             frame,
             1 << 20,
@@ -273,7 +283,7 @@ mod tests {
         // takes the box's rows alone.
         let tall = bx(10.0, 300.0);
         let Pixels::Bands(bands) = decode_frame(
-            ImageInput::Encoded(bytes.clone()),
+            encoded(&bytes),
             &[&tall],
             frame,
             1 << 20,
@@ -293,7 +303,7 @@ mod tests {
         let whole = dronedar_core::decode::decode_rgb8(&bytes, 1 << 20).unwrap();
         let (a, b) = (bx(20.5, 10.0), bx(400.0, 12.3));
         let pixels = decode_frame(
-            ImageInput::Encoded(bytes),
+            encoded(&bytes),
             &[&a, &b],
             frame,
             1 << 20,
@@ -329,14 +339,7 @@ mod tests {
             .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
             .unwrap();
         assert!(matches!(
-            decode_frame(
-                ImageInput::Encoded(png),
-                &[&a],
-                frame,
-                1 << 20,
-                &Cancel::default()
-            )
-            .unwrap(),
+            decode_frame(encoded(&png), &[&a], frame, 1 << 20, &Cancel::default()).unwrap(),
             Pixels::Decoded(_)
         ));
     }

@@ -5,6 +5,7 @@
 //! that spoil the whole request are returned; problems with one detection
 //! become that detection's status.
 
+use dronedar_core::decode::Header;
 use dronedar_core::features::BoxContext;
 use dronedar_core::frame::{FrameView, PixelFormat};
 use dronedar_core::geometry::{BoxPx, FrameSize, Intrinsics};
@@ -15,11 +16,15 @@ use crate::config::Limits;
 use crate::error::ServerError;
 use crate::proto;
 
-/// An image as received: compressed bytes, or raw pixels whose layout has
+/// An image as received: compressed bytes with their header read and
+/// checked (decoding reads neither again), or raw pixels whose layout has
 /// been checked.
 #[derive(Debug)]
 pub enum ImageInput {
-    Encoded(Vec<u8>),
+    Encoded {
+        data: Vec<u8>,
+        header: dronedar_core::decode::Checked,
+    },
     Raw {
         data: Vec<u8>,
         width: u32,
@@ -33,7 +38,7 @@ impl ImageInput {
     /// A view of raw pixels (None for encoded images, which need decoding).
     pub fn raw_view(&self) -> Option<Result<FrameView<'_>, dronedar_core::Error>> {
         match self {
-            ImageInput::Encoded(_) => None,
+            ImageInput::Encoded { .. } => None,
             ImageInput::Raw {
                 data,
                 width,
@@ -151,18 +156,14 @@ fn check_pixels(what: &str, width: u32, height: u32, limits: &Limits) -> Result<
     Ok(())
 }
 
-/// Checks an image and returns it with its size. `what` names the field.
 /// A JPEG's scans cost CPU its header does not show (each progressive scan
 /// walks every coefficient again), so their number is a limit like size.
-fn check_scans(what: &str, data: &[u8]) -> Result<(), ServerError> {
-    use dronedar_core::decode::{EncodedFormat, MAX_JPEG_SCANS, jpeg_scans, sniff};
-    if sniff(data) != Some(EncodedFormat::Jpeg) {
-        return Ok(());
-    }
-    let scans = jpeg_scans(data);
-    if scans > MAX_JPEG_SCANS {
+fn check_scans(what: &str, header: &Header) -> Result<(), ServerError> {
+    use dronedar_core::decode::MAX_JPEG_SCANS;
+    if header.scans > MAX_JPEG_SCANS {
         return Err(ServerError::ResourceExhausted(format!(
-            "{what} is a JPEG of {scans} scans, above the limit of {MAX_JPEG_SCANS}"
+            "{what} is a JPEG of {} scans, above the limit of {MAX_JPEG_SCANS}",
+            header.scans
         )));
     }
     Ok(())
@@ -177,10 +178,10 @@ pub const PROGRESSIVE_BYTES_PER_PIXEL: u64 = 9;
 
 /// Memory that decoding `img` of `size` takes; raw pixels are used in place.
 fn decoded_cost(img: &ImageInput, size: FrameSize) -> u64 {
-    let ImageInput::Encoded(data) = img else {
+    let ImageInput::Encoded { header, .. } = img else {
         return 0;
     };
-    let per_pixel = if dronedar_core::decode::jpeg_is_progressive(data) {
+    let per_pixel = if header.header().progressive {
         PROGRESSIVE_BYTES_PER_PIXEL
     } else {
         BYTES_PER_PIXEL
@@ -208,12 +209,23 @@ fn image(
                 )));
             }
         }
-        let (w, h) = dronedar_core::decode::dimensions(&e.data)
-            .map_err(|err| invalid(format!("{what}.encoded: {err}")))?;
-        check_pixels(what, w, h, limits)?;
-        check_scans(what, &e.data)?;
-        let size = FrameSize::new(w, h).map_err(|err| invalid(format!("{what}: {err}")))?;
-        return Ok((ImageInput::Encoded(e.data), size));
+        let header =
+            Header::read(&e.data).map_err(|err| invalid(format!("{what}.encoded: {err}")))?;
+        check_pixels(what, header.width, header.height, limits)?;
+        check_scans(what, &header)?;
+        let size = FrameSize::new(header.width, header.height)
+            .map_err(|err| invalid(format!("{what}: {err}")))?;
+        // Within both limits just checked, so this cannot refuse it.
+        let header = header
+            .check(limits.max_pixels)
+            .map_err(|err| ServerError::ResourceExhausted(format!("{what}: {err}")))?;
+        return Ok((
+            ImageInput::Encoded {
+                data: e.data,
+                header,
+            },
+            size,
+        ));
     }
     let Some(r) = raw else {
         return Err(invalid(format!("{what} has no image")));

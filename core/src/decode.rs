@@ -12,7 +12,7 @@ use image::{ImageFormat, ImageReader};
 use crate::cancel::Cancel;
 use crate::error::{Error, Result};
 use crate::frame::RgbImage;
-use crate::image_limits::{check_scans, check_size};
+use crate::image_limits::check_size;
 use crate::jpeg_rows::{self, Support};
 
 pub use crate::image_limits::{MAX_JPEG_SCANS, jpeg_is_progressive, jpeg_scans};
@@ -47,20 +47,26 @@ fn reader(bytes: &[u8]) -> Result<ImageReader<Cursor<&[u8]>>> {
 
 /// Width and height from the header alone, without decoding pixels.
 pub fn dimensions(bytes: &[u8]) -> Result<(u32, u32)> {
+    size(bytes).map(|(w, h, _)| (w, h))
+}
+
+/// Width, height and whether libjpeg-turbo decodes the image.
+fn size(bytes: &[u8]) -> Result<(u32, u32, bool)> {
     match sniff(bytes) {
         Some(EncodedFormat::Jpeg) => {
             if let Support::Here { width, height } = jpeg_rows::info(bytes)? {
-                return Ok((width, height));
+                return Ok((width, height, true));
             }
         }
         // The png crate reads every chunk before the first IDAT to find the
         // size, inflating an iCCP or zTXt profile up to the allocation limit
         // (≈ 0.5 GB in 0.3 s for a 1 MiB chunk); IHDR alone holds the size.
-        Some(EncodedFormat::Png) => return png_ihdr_size(bytes),
+        Some(EncodedFormat::Png) => return png_ihdr_size(bytes).map(|(w, h)| (w, h, false)),
         None => {}
     }
     reader(bytes)?
         .into_dimensions()
+        .map(|(w, h)| (w, h, false))
         .map_err(|e| Error::Decode(e.to_string()))
 }
 
@@ -177,6 +183,72 @@ pub fn declared_size(bytes: &[u8]) -> Option<(u32, u32)> {
     }
 }
 
+/// What an encoded image says about itself, read in one go: a caller that
+/// checks images before decoding them (the server's validation) hands the
+/// [`Checked`] header on to [`decode_checked`] or [`decode_spans_checked`],
+/// which then neither read the header nor count the scans again (the count
+/// is a pass over the whole file).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Header {
+    pub format: EncodedFormat,
+    pub width: u32,
+    pub height: u32,
+    /// Start-of-scan markers ([`jpeg_scans`]); 0 for a PNG.
+    pub scans: usize,
+    /// A progressive JPEG, which holds every coefficient while it decodes.
+    pub progressive: bool,
+    /// Decoded by libjpeg-turbo; otherwise by the image crate.
+    libjpeg: bool,
+}
+
+impl Header {
+    /// Reads the format, the size and, for a JPEG, the scans; no limit is
+    /// applied yet (see [`Header::check`]).
+    pub fn read(bytes: &[u8]) -> Result<Self> {
+        let format = sniff(bytes).ok_or(Error::UnsupportedFormat(bytes.len()))?;
+        let (width, height, libjpeg) = size(bytes)?;
+        let jpeg = format == EncodedFormat::Jpeg;
+        Ok(Self {
+            format,
+            width,
+            height,
+            scans: if jpeg { jpeg_scans(bytes) } else { 0 },
+            progressive: jpeg && jpeg_is_progressive(bytes),
+            libjpeg,
+        })
+    }
+
+    /// The limits every decoder applies: at most `max_pixels` pixels and
+    /// [`MAX_JPEG_SCANS`] scans.
+    pub fn check(self, max_pixels: u64) -> Result<Checked> {
+        check_size(self.width, self.height, max_pixels)?;
+        if self.scans > MAX_JPEG_SCANS {
+            return Err(Error::TooManyScans {
+                scans: self.scans,
+                limit: MAX_JPEG_SCANS,
+            });
+        }
+        Ok(Checked {
+            header: self,
+            max_pixels,
+        })
+    }
+}
+
+/// A [`Header`] within the decoders' limits, the only way to the
+/// `*_checked` decoders, so none of them can skip a check.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Checked {
+    header: Header,
+    max_pixels: u64,
+}
+
+impl Checked {
+    pub fn header(&self) -> &Header {
+        &self.header
+    }
+}
+
 /// Decodes to tightly packed RGB8. The header is read first and an image of
 /// more than `max_pixels` pixels, or a JPEG of more than
 /// [`MAX_JPEG_SCANS`] scans, is refused before any pixel buffer exists, so
@@ -189,17 +261,22 @@ pub fn decode_rgb8(bytes: &[u8], max_pixels: u64) -> Result<RgbImage> {
 /// says stop: JPEGs through libjpeg within one MCU row; PNGs (bounded by
 /// `max_pixels` alone, a few hundred ms at most) are not interrupted.
 pub fn decode_rgb8_cancellable(bytes: &[u8], max_pixels: u64, cancel: &Cancel) -> Result<RgbImage> {
-    let jpeg = sniff(bytes) == Some(EncodedFormat::Jpeg);
-    if jpeg && let Some(img) = jpeg_rows::decode_whole(bytes, max_pixels, cancel)? {
-        return Ok(img);
+    decode_checked(bytes, &Header::read(bytes)?.check(max_pixels)?, cancel)
+}
+
+/// [`decode_rgb8_cancellable`] of `bytes`, whose header is `checked`.
+pub fn decode_checked(bytes: &[u8], checked: &Checked, cancel: &Cancel) -> Result<RgbImage> {
+    let h = checked.header;
+    if h.libjpeg
+        && let Some(mut bands) =
+            jpeg_rows::decode_sized(bytes, h.width, h.height, &[(0, h.height)], cancel)?
+        && let Some(band) = bands.pop()
+    {
+        return Ok(band.image);
     }
-    let (width, height) = dimensions(bytes)?;
-    check_size(width, height, max_pixels)?;
-    if jpeg {
-        check_scans(bytes)?;
-    }
+    let max_pixels = checked.max_pixels;
     let pixel_chunks;
-    let bytes = if sniff(bytes) == Some(EncodedFormat::Png) {
+    let bytes = if h.format == EncodedFormat::Png {
         pixel_chunks = png_pixel_chunks_only(bytes)?;
         &pixel_chunks[..]
     } else {
@@ -218,6 +295,21 @@ pub fn decode_rgb8_cancellable(bytes: &[u8], max_pixels: u64, cancel: &Cancel) -
         height,
         data: rgb.into_raw(),
     })
+}
+
+/// [`jpeg_rows::decode_spans`] of `bytes`, whose header is `checked`;
+/// `Ok(None)` for an image libjpeg does not decode (a PNG included).
+pub fn decode_spans_checked(
+    bytes: &[u8],
+    checked: &Checked,
+    spans: &[(u32, u32)],
+    cancel: &Cancel,
+) -> Result<Option<Vec<jpeg_rows::Band>>> {
+    let h = checked.header;
+    if !h.libjpeg {
+        return Ok(None);
+    }
+    jpeg_rows::decode_sized(bytes, h.width, h.height, spans, cancel)
 }
 
 #[cfg(test)]
@@ -311,6 +403,66 @@ mod tests {
         let took = started.elapsed();
         assert_eq!(img, decode_rgb8(&plain, 1 << 20).unwrap());
         assert!(took < std::time::Duration::from_millis(100), "{took:?}");
+    }
+
+    #[test]
+    fn a_header_read_once_decodes_as_the_bytes_alone_do() {
+        use crate::fixtures::{progressive_scan_bomb, test_images::jpeg_with_restarts};
+        let cancel = Cancel::default();
+        let cases = [
+            (png_bytes(5, 3), EncodedFormat::Png, 0, false),
+            (
+                jpeg_with_restarts(40, 24, 0, 80),
+                EncodedFormat::Jpeg,
+                1,
+                false,
+            ),
+            (progressive_scan_bomb(24, 3), EncodedFormat::Jpeg, 5, true),
+        ];
+        for (bytes, format, scans, progressive) in cases {
+            let h = Header::read(&bytes).unwrap();
+            assert_eq!(
+                (h.format, h.scans, h.progressive),
+                (format, scans, progressive)
+            );
+            assert_eq!((h.width, h.height), dimensions(&bytes).unwrap());
+            let checked = h.check(1 << 20).unwrap();
+            assert_eq!(
+                decode_checked(&bytes, &checked, &cancel).unwrap(),
+                decode_rgb8(&bytes, 1 << 20).unwrap()
+            );
+            if format == EncodedFormat::Jpeg {
+                let spans = [(1, 3)];
+                assert_eq!(
+                    decode_spans_checked(&bytes, &checked, &spans, &cancel).unwrap(),
+                    jpeg_rows::decode_spans(&bytes, &spans, 1 << 20, &cancel).unwrap()
+                );
+            }
+        }
+        assert_eq!(
+            decode_spans_checked(
+                &png_bytes(5, 3),
+                &Header::read(&png_bytes(5, 3)).unwrap().check(99).unwrap(),
+                &[(0, 1)],
+                &cancel
+            ),
+            Ok(None)
+        );
+    }
+
+    #[test]
+    fn a_header_is_checked_as_the_decoders_check() {
+        let bomb = crate::fixtures::progressive_scan_bomb(16, MAX_JPEG_SCANS);
+        assert_eq!(
+            Header::read(&bomb).unwrap().check(1 << 20),
+            Err(decode_rgb8(&bomb, 1 << 20).unwrap_err())
+        );
+        let big = png_bytes(40, 30);
+        assert_eq!(
+            Header::read(&big).unwrap().check(1000),
+            Err(decode_rgb8(&big, 1000).unwrap_err())
+        );
+        assert_eq!(Header::read(b"GIF89a"), Err(Error::UnsupportedFormat(6)));
     }
 
     #[test]

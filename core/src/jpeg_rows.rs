@@ -165,6 +165,18 @@ pub fn decode_spans(
     let Some((width, height)) = checked_size(bytes, max_pixels)? else {
         return Ok(None);
     };
+    decode_sized(bytes, width, height, spans, cancel)
+}
+
+/// [`decode_spans`] of a frame whose header the caller has read and checked
+/// (`decode::Checked`), so that it is not read again.
+pub(crate) fn decode_sized(
+    bytes: &[u8],
+    width: u32,
+    height: u32,
+    spans: &[(u32, u32)],
+    cancel: &Cancel,
+) -> Result<Option<Vec<Band>>> {
     decode_merged(
         bytes,
         width,
