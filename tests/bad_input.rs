@@ -251,18 +251,7 @@ async fn a_bad_message_mid_stream_gets_an_error_response_and_the_stream_goes_on(
         frame_id: 1,
         ..with_frame(Image::Encoded(encoded(vec![1, 2, 3])), one_box())
     };
-    let reqs = vec![good(0), bad, good(2)];
-    let mut out = server
-        .client()
-        .await
-        .estimate_stream(tokio_stream::iter(reqs))
-        .await
-        .unwrap()
-        .into_inner();
-    let mut got = Vec::new();
-    while let Some(r) = out.message().await.unwrap() {
-        got.push(r);
-    }
+    let got = server.stream(vec![good(0), bad, good(2)]).await;
     assert_eq!(got.len(), 3);
     assert!(got[0].error.is_none() && got[2].error.is_none());
     assert_eq!(got[2].estimates[0].status, DetectionStatus::Ok as i32);

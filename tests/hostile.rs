@@ -57,22 +57,6 @@ async fn expect_code(server: &TestServer, req: EstimateRequest, code: Code, need
     }
 }
 
-/// Sends `reqs` on one stream and collects every answer.
-async fn stream(server: &TestServer, reqs: Vec<EstimateRequest>) -> Vec<EstimateResponse> {
-    let mut out = server
-        .client()
-        .await
-        .estimate_stream(tokio_stream::iter(reqs))
-        .await
-        .unwrap()
-        .into_inner();
-    let mut got = Vec::new();
-    while let Some(r) = out.message().await.unwrap() {
-        got.push(r);
-    }
-    got
-}
-
 fn status_of(e: &proto::RangeEstimate) -> DetectionStatus {
     DetectionStatus::try_from(e.status).unwrap_or(DetectionStatus::Unspecified)
 }
@@ -145,7 +129,7 @@ async fn over_long_ids_are_refused_and_never_echoed() {
             ..normal()
         }])
         .collect();
-    let got = stream(&server, reqs).await;
+    let got = server.stream(reqs).await;
     assert_eq!(got.len(), 7);
     for r in &got[..6] {
         let err = r.error.as_ref().expect("an error response");
@@ -202,7 +186,7 @@ async fn track_state_is_bounded_in_bytes_per_stream_and_server_wide() {
         );
     }
     // Stream B gets no room while A holds it all: answered, unfiltered.
-    let got = stream(&server, vec![tracked(0, format!("{:0256}", 1))]).await;
+    let got = server.stream(vec![tracked(0, format!("{:0256}", 1))]).await;
     assert_eq!(status_of(&got[0].estimates[0]), DetectionStatus::Ok);
     assert_eq!(got[0].estimates[0].filtered_range_m, None);
     // Once A closes its budget is returned.
@@ -211,7 +195,7 @@ async fn track_state_is_bounded_in_bytes_per_stream_and_server_wide() {
     drop(a);
     let mut filtered = None;
     for _ in 0..100 {
-        let got = stream(&server, vec![tracked(0, format!("{:0256}", 2))]).await;
+        let got = server.stream(vec![tracked(0, format!("{:0256}", 2))]).await;
         filtered = got[0].estimates[0].filtered_range_m;
         if filtered.is_some() {
             break;
@@ -291,7 +275,7 @@ async fn a_far_future_frame_restarts_the_track_instead_of_freezing_it() {
     // Year 9999, valid but absurd.
     reqs.push(frame(10, 253_402_300_000, 0));
     reqs.extend((11..16).map(at));
-    let got = stream(&server, reqs).await;
+    let got = server.stream(reqs).await;
     assert_eq!(got.len(), 16);
     assert!(got.iter().all(|r| r.error.is_none()));
     let est = |i: usize| &got[i].estimates[0];
@@ -474,7 +458,7 @@ async fn shipped_model_sweep_has_no_impossible_ok_range() {
         })
         .collect();
     let started = Instant::now();
-    let got = stream(&server, reqs).await;
+    let got = server.stream(reqs).await;
     let mut counts = std::collections::BTreeMap::<&str, usize>::new();
     for r in &got {
         assert!(r.error.is_none(), "{:?}", r.error);
@@ -541,17 +525,15 @@ async fn an_oversized_answer_fails_its_request_and_the_stream_goes_on() {
         &["answer", "max_message_bytes"],
     )
     .await;
-    let got = stream(
-        &server,
-        vec![
+    let got = server
+        .stream(vec![
             EstimateRequest { frame_id: 1, ..big },
             EstimateRequest {
                 frame_id: 2,
                 ..fine()
             },
-        ],
-    )
-    .await;
+        ])
+        .await;
     assert_eq!(got.len(), 2);
     let err = got[0].error.as_ref().expect("an error response");
     assert_eq!(err.code, Code::OutOfRange as i32);

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use common::{ChildServer, detection, encoded, png_frame, write_model};
+use common::{ChildServer, detection, encoded, png_frame, scrape, write_model};
 use dronedar_server::proto::{EstimateRequest, estimate_request::Image};
 use opentelemetry_proto::tonic::collector::trace::v1::trace_service_server::{
     TraceService, TraceServiceServer,
@@ -240,7 +240,7 @@ async fn a_dead_collector_neither_slows_nor_fails_requests() {
     // An export blocking a request would cost it the 5 s export timeout.
     assert!(max < Duration::from_secs(2), "max {max:?}");
 
-    let metrics = scrape(metrics_port).await;
+    let metrics = scrape(("127.0.0.1", metrics_port)).await;
     let dropped = common::metric_sum(&metrics, "dronedar_trace_spans_dropped_total");
     println!("dronedar_trace_spans_dropped_total {dropped}");
     assert!(dropped > 0.0, "{metrics}");
@@ -250,17 +250,4 @@ async fn a_dead_collector_neither_slows_nor_fails_requests() {
     println!("exit after SIGTERM with a dead collector: {exit:?}");
     assert!(exit < Duration::from_secs(8), "{exit:?}");
     drop(blackhole);
-}
-
-async fn scrape(port: u16) -> String {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let mut s = tokio::net::TcpStream::connect(("127.0.0.1", port))
-        .await
-        .unwrap();
-    s.write_all(b"GET /metrics HTTP/1.0\r\nHost: x\r\n\r\n")
-        .await
-        .unwrap();
-    let mut out = String::new();
-    s.read_to_string(&mut out).await.unwrap();
-    out
 }

@@ -160,6 +160,25 @@ impl TestServer {
         RangingClient::new(self.channel().await).max_decoding_message_size(64 << 20)
     }
 
+    /// Sends `reqs` on one EstimateStream and collects every answer.
+    pub async fn stream(
+        &self,
+        reqs: Vec<dronedar_server::proto::EstimateRequest>,
+    ) -> Vec<dronedar_server::proto::EstimateResponse> {
+        let mut out = self
+            .client()
+            .await
+            .estimate_stream(tokio_stream::iter(reqs))
+            .await
+            .unwrap()
+            .into_inner();
+        let mut got = Vec::new();
+        while let Some(r) = out.message().await.unwrap() {
+            got.push(r);
+        }
+        got
+    }
+
     pub async fn health(&self, service: &str) -> i32 {
         use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
         HealthClient::new(self.channel().await)
@@ -199,17 +218,20 @@ impl TestServer {
 
     /// The Prometheus text exposition.
     pub async fn metrics(&self) -> String {
-        use tokio::io::{AsyncReadExt, AsyncWriteExt};
-        let mut s = tokio::net::TcpStream::connect(self.metrics_addr)
-            .await
-            .unwrap();
-        s.write_all(b"GET /metrics HTTP/1.0\r\nHost: x\r\n\r\n")
-            .await
-            .unwrap();
-        let mut out = String::new();
-        s.read_to_string(&mut out).await.unwrap();
-        out
+        scrape(self.metrics_addr).await
     }
+}
+
+/// The Prometheus text (with the HTTP head) served at `addr`'s `/metrics`.
+pub async fn scrape(addr: impl tokio::net::ToSocketAddrs) -> String {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    s.write_all(b"GET /metrics HTTP/1.0\r\nHost: x\r\n\r\n")
+        .await
+        .unwrap();
+    let mut out = String::new();
+    s.read_to_string(&mut out).await.unwrap();
+    out
 }
 
 /// Sum of all samples of a metric whose line starts with `prefix`.
