@@ -235,20 +235,28 @@ fn decode_merged(
         }
         _ => return Err(Error::Decode(message(&msg))),
     }
+    // Split from the back: the first band (a whole frame: the only one)
+    // keeps the decoder's buffer, so 25 MB of 4K pixels are not copied.
     let mut bands = Vec::with_capacity(merged.len());
-    let mut rest = out.as_slice();
-    for (y0, y1) in merged {
-        let (band, tail) = rest.split_at((y1 - y0) as usize * row_len);
-        rest = tail;
+    let mut end = out.len();
+    for &(y0, y1) in merged.iter().rev() {
+        let start = end - (y1 - y0) as usize * row_len;
+        let data = if start == 0 {
+            std::mem::take(&mut out)
+        } else {
+            out.split_off(start)
+        };
+        end = start;
         bands.push(Band {
             y: y0,
             image: RgbImage {
                 width,
                 height: y1 - y0,
-                data: band.to_vec(),
+                data,
             },
         });
     }
+    bands.reverse();
     Ok(Some(bands))
 }
 
