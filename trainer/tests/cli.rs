@@ -592,3 +592,83 @@ fn a_run_interrupted_before_its_first_epoch_is_explained_and_restartable() {
         "is not a run interrupted",
     );
 }
+
+/// A cache whose validation split came out empty (here: the val flight's
+/// metadata file is missing) is refused by `train` unless told otherwise,
+/// before any run file exists; with `--no-validation` it trains and says
+/// that the last epoch is kept.
+#[test]
+fn an_empty_validation_split_is_refused_unless_told_otherwise() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    let prep = dir.path().join("prep");
+    let runs = dir.path().join("run");
+    let (r, p) = (root.to_str().unwrap(), prep.to_str().unwrap());
+    run(&[
+        "synth",
+        "--out",
+        r,
+        "--seed",
+        "5",
+        "--flights",
+        "3",
+        "--frames-per-flight",
+        "2",
+        "--width",
+        "256",
+        "--height",
+        "192",
+        "--nan-rate",
+        "0",
+    ]);
+    for csv in std::fs::read_dir(root.join("metadata").join("val")).unwrap() {
+        std::fs::remove_file(csv.unwrap().path()).unwrap();
+    }
+    run(&["prepare", r, "--out", p, "--size", "64"]);
+    let cache = prep.join("crops_64.ddc");
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--cache",
+            cache.to_str().unwrap(),
+            "--run",
+            runs.to_str().unwrap(),
+            "--arch",
+            "ranger",
+            "--epochs",
+            "1",
+            "--batch-size",
+            "2",
+            "--quiet",
+        ];
+        args.extend_from_slice(extra);
+        Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
+            .args(&args)
+            .output()
+            .unwrap()
+    };
+    let refused = train(&[]);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("no validation samples") && stderr.contains("--no-validation"),
+        "{stderr}"
+    );
+    assert!(!runs.exists(), "a refused run left {}", runs.display());
+
+    let trained = train(&["--no-validation"]);
+    let stdout = String::from_utf8_lossy(&trained.stdout);
+    assert!(
+        trained.status.success(),
+        "{}",
+        String::from_utf8_lossy(&trained.stderr)
+    );
+    assert!(
+        stdout.contains("2 train, 0 val, 2 test samples"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("no validation MAE (empty validation split; the last epoch is kept)"),
+        "{stdout}"
+    );
+}

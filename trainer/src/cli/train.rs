@@ -25,6 +25,11 @@ pub(crate) struct TrainArgs {
     /// Continue the run in --run from its last epoch.
     #[arg(long)]
     resume: bool,
+    /// Train on a cache whose validation split is empty, keeping the last
+    /// epoch (nothing to choose the best one on); without it such a cache
+    /// is refused.
+    #[arg(long)]
+    no_validation: bool,
     /// Start over in a --run directory whose run was interrupted before
     /// its first epoch finished (its files are deleted; such a run with a
     /// resume state can also be continued with --resume); refused for a
@@ -283,6 +288,16 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
         (Some(train_config(a)?), ResumePlan::default())
     };
     let cache = CropCache::open(&a.cache)?;
+    // Checked before any run file is written (the resume state of a fresh
+    // run included), so a refused run leaves nothing behind.
+    if cache.indices(Split::Val).is_empty() && !a.no_validation {
+        return Err(Error::Data(format!(
+            "{}: the cache has no validation samples, so no epoch can be chosen as the best \
+             (the last would be kept without a word); prepare a root whose val/ split has \
+             samples, or pass --no-validation to train without one",
+            a.cache.display()
+        )));
+    }
     if a.resume && a.run.join(provenance::CACHE_FILE).is_file() {
         provenance::check_run_cache(
             &a.run,
