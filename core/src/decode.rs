@@ -12,7 +12,7 @@ use image::{ImageFormat, ImageReader};
 use crate::cancel::Cancel;
 use crate::error::{Error, Result};
 use crate::frame::RgbImage;
-use crate::image_limits::check_size;
+use crate::image_limits::{check_scan_count, check_size};
 use crate::jpeg_rows::{self, Support};
 
 pub use crate::image_limits::{MAX_JPEG_SCANS, jpeg_is_progressive, jpeg_scans};
@@ -222,12 +222,7 @@ impl Header {
     /// [`MAX_JPEG_SCANS`] scans.
     pub fn check(self, max_pixels: u64) -> Result<Checked> {
         check_size(self.width, self.height, max_pixels)?;
-        if self.scans > MAX_JPEG_SCANS {
-            return Err(Error::TooManyScans {
-                scans: self.scans,
-                limit: MAX_JPEG_SCANS,
-            });
-        }
+        check_scan_count(self.scans)?;
         Ok(Checked {
             header: self,
             max_pixels,

@@ -45,7 +45,11 @@ pub fn jpeg_is_progressive(bytes: &[u8]) -> bool {
 }
 
 pub(crate) fn check_scans(bytes: &[u8]) -> Result<()> {
-    let scans = jpeg_scans(bytes);
+    check_scan_count(jpeg_scans(bytes))
+}
+
+/// [`MAX_JPEG_SCANS`] against a count already taken.
+pub(crate) fn check_scan_count(scans: usize) -> Result<()> {
     if scans > MAX_JPEG_SCANS {
         return Err(Error::TooManyScans {
             scans,

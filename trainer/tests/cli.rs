@@ -18,6 +18,27 @@ fn run(args: &[&str]) -> String {
     stdout
 }
 
+/// `synth` of 3 flights (one per split) without NaN distances.
+fn synth_set(out: &str, seed: u32, frames: u32, (width, height): (u32, u32)) {
+    run(&[
+        "synth",
+        "--out",
+        out,
+        "--seed",
+        &seed.to_string(),
+        "--flights",
+        "3",
+        "--frames-per-flight",
+        &frames.to_string(),
+        "--width",
+        &width.to_string(),
+        "--height",
+        &height.to_string(),
+        "--nan-rate",
+        "0",
+    ]);
+}
+
 #[test]
 fn synth_inspect_prepare_pinhole_contact_sheet() {
     let dir = tempfile::tempdir().unwrap();
@@ -212,23 +233,7 @@ fn train_evaluate_and_export_from_a_prepared_cache() {
     // A parent directory that does not exist yet: export creates it.
     let onnx = dir.path().join("models").join("sub").join("model.onnx");
     let (r, p) = (root.to_str().unwrap(), prep.to_str().unwrap());
-    run(&[
-        "synth",
-        "--out",
-        r,
-        "--seed",
-        "9",
-        "--flights",
-        "3",
-        "--frames-per-flight",
-        "3",
-        "--width",
-        "256",
-        "--height",
-        "192",
-        "--nan-rate",
-        "0",
-    ]);
+    synth_set(r, 9, 3, (256, 192));
     run(&["prepare", r, "--out", p, "--size", "64"]);
     let cache = prep.join("crops_64.ddc");
     let out = run(&[
@@ -537,23 +542,7 @@ fn a_run_interrupted_before_its_first_epoch_is_explained_and_restartable() {
     let prep = dir.path().join("prep");
     let runs = dir.path().join("run");
     let (r, p) = (root.to_str().unwrap(), prep.to_str().unwrap());
-    run(&[
-        "synth",
-        "--out",
-        r,
-        "--seed",
-        "3",
-        "--flights",
-        "3",
-        "--frames-per-flight",
-        "2",
-        "--width",
-        "128",
-        "--height",
-        "96",
-        "--nan-rate",
-        "0",
-    ]);
+    synth_set(r, 3, 2, (128, 96));
     run(&["prepare", r, "--out", p, "--size", "64"]);
     let cache = prep.join("crops_64.ddc");
     let train = [
@@ -604,23 +593,7 @@ fn an_empty_validation_split_is_refused_unless_told_otherwise() {
     let prep = dir.path().join("prep");
     let runs = dir.path().join("run");
     let (r, p) = (root.to_str().unwrap(), prep.to_str().unwrap());
-    run(&[
-        "synth",
-        "--out",
-        r,
-        "--seed",
-        "5",
-        "--flights",
-        "3",
-        "--frames-per-flight",
-        "2",
-        "--width",
-        "256",
-        "--height",
-        "192",
-        "--nan-rate",
-        "0",
-    ]);
+    synth_set(r, 5, 2, (256, 192));
     for csv in std::fs::read_dir(root.join("metadata").join("val")).unwrap() {
         std::fs::remove_file(csv.unwrap().path()).unwrap();
     }
