@@ -768,6 +768,29 @@ fn decode_4k(md: &mut String, jpegs: &[(&str, Vec<u8>)], reps: usize) -> Result<
     Ok(())
 }
 
+/// One encoded frame with the first `boxes` boxes of `placement`.
+fn frame_request(jpeg: &[u8], placement: &[(f32, f32); 4], boxes: usize) -> EstimateRequest {
+    EstimateRequest {
+        camera_id: "bench-4k".into(),
+        image: Some(estimate_request::Image::Encoded(EncodedImage {
+            data: jpeg.to_vec(),
+        })),
+        detections: placement[..boxes]
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y))| Detection {
+                detection_id: i.to_string(),
+                x_min: x,
+                y_min: y,
+                width: 48.0,
+                height: 30.0,
+                ..Default::default()
+            })
+            .collect(),
+        ..Default::default()
+    }
+}
+
 async fn frames_4k(md: &mut String, a: &Args) -> Result<(), BoxError> {
     let jpegs = jpegs_4k()?;
     writeln!(md, "## Full 4K JPEG frames\n")?;
@@ -805,25 +828,7 @@ async fn frames_4k(md: &mut String, a: &Args) -> Result<(), BoxError> {
             .flat_map(move |p| (1..=4usize).map(move |b| (j, p, b)))
     });
     for ((name, jpeg), (at, placement), boxes) in cells {
-        let req = EstimateRequest {
-            camera_id: "bench-4k".into(),
-            image: Some(estimate_request::Image::Encoded(EncodedImage {
-                data: jpeg.clone(),
-            })),
-            detections: placement[..boxes]
-                .iter()
-                .enumerate()
-                .map(|(i, &(x, y))| Detection {
-                    detection_id: i.to_string(),
-                    x_min: x,
-                    y_min: y,
-                    width: 48.0,
-                    height: 30.0,
-                    ..Default::default()
-                })
-                .collect(),
-            ..Default::default()
-        };
+        let req = frame_request(jpeg, placement, boxes);
         client.estimate(req.clone()).await?; // warm-up
         let mut sums = [0f64; 5];
         let mut rtt = 0f64;
@@ -1253,8 +1258,135 @@ async fn peer(md: &mut String, a: &Args) -> Result<(), BoxError> {
         )?;
     }
     writeln!(md)?;
+    peer_frames(md, a, server.addr, peer.addr).await?;
     server.stop().await?;
     drop(peer);
+    Ok(())
+}
+
+/// Mean server-side milliseconds per frame from `timings` over `n`
+/// sequential calls: decode + preprocess, inference, total.
+async fn frame_stages(
+    addr: SocketAddr,
+    req: &EstimateRequest,
+    n: usize,
+) -> Result<[f64; 3], BoxError> {
+    let mut client = connect(addr).await?;
+    client.estimate(req.clone()).await?; // warm-up
+    let mut sums = [0f64; 3];
+    for _ in 0..n {
+        let r = client.estimate(req.clone()).await?.into_inner();
+        if r.estimates
+            .iter()
+            .any(|e| e.status != proto::DetectionStatus::Ok as i32)
+        {
+            return Err("a 4K detection was not ranged".into());
+        }
+        let t = r.timings.unwrap_or_default();
+        sums[0] += (t.decode_us + t.preprocess_us) as f64 / 1e3;
+        sums[1] += t.inference_us as f64 / 1e3;
+        sums[2] += t.total_us as f64 / 1e3;
+    }
+    Ok(sums.map(|s| s / n as f64))
+}
+
+/// 4K frames through both servers: what a detector pipeline that sends
+/// whole frames gets, where decoding is most of the work that is not the
+/// model's.
+async fn peer_frames(
+    md: &mut String,
+    a: &Args,
+    ours: SocketAddr,
+    theirs: SocketAddr,
+) -> Result<(), BoxError> {
+    const CLIENTS: [usize; 3] = [1, 4, 16];
+    const BOXES: [usize; 2] = [1, 4];
+    let jpegs = jpegs_4k()?;
+    let (_, mid) = PLACEMENTS[0];
+    writeln!(
+        md,
+        "### 4K frames
+
+The 3840×2160 JPEGs of the 4K section, boxes mid-frame, one frame per request: the \
+         peer decodes the whole frame with Pillow and crops it (what a user would write), DroneDAR decodes the \
+         rows its boxes need. Closed-loop clients, {:.0} s per cell, the two servers one after the other.\n",
+        a.seconds
+    )?;
+    writeln!(
+        md,
+        "| JPEG | boxes | clients | DroneDAR frames/s | p50 / p99 (ms) | Python peer frames/s | p50 / p99 (ms) | DroneDAR ÷ peer |"
+    )?;
+    writeln!(
+        md,
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    )?;
+    let mut stages = Vec::new();
+    for (name, jpeg) in &jpegs {
+        for boxes in BOXES {
+            let req = frame_request(jpeg, &mid, boxes);
+            for clients in CLIENTS {
+                let o =
+                    closed_loop(ours, clients, &req, a.seconds, Duration::from_millis(1)).await?;
+                let t =
+                    closed_loop(theirs, clients, &req, a.seconds, Duration::from_millis(1)).await?;
+                if o.other_errors + o.shed + t.other_errors + t.shed > 0 {
+                    return Err(format!(
+                        "4K frames, {name}, {boxes} box(es), {clients} clients: DroneDAR {} errors and {} shed, \
+                         the peer {} errors and {} shed",
+                        o.other_errors, o.shed, t.other_errors, t.shed
+                    )
+                    .into());
+                }
+                let (ro, rt) = (o.rate(), t.rate());
+                writeln!(
+                    md,
+                    "| {name} | {boxes} | {clients} | {ro:.1} | {:.1} / {:.1} | {rt:.1} | {:.1} / {:.1} | **{:.2}** |",
+                    ms(pct(&o.ok, 0.5)),
+                    ms(pct(&o.ok, 0.99)),
+                    ms(pct(&t.ok, 0.5)),
+                    ms(pct(&t.ok, 0.99)),
+                    ro / rt.max(1e-9)
+                )?;
+            }
+            let n = a.frames.max(3);
+            stages.push((
+                *name,
+                boxes,
+                frame_stages(ours, &req, n).await?,
+                frame_stages(theirs, &req, n).await?,
+            ));
+        }
+    }
+    writeln!(
+        md,
+        "\nWhere a frame's server time goes, one client ({} sequential frames each, mean ms from each \
+         server's `timings`; the peer's decode + preprocess is Pillow's decode, crop and resize and NumPy's \
+         normalisation). Model share = inference ÷ server total.\n",
+        a.frames.max(3)
+    )?;
+    writeln!(
+        md,
+        "| JPEG | boxes | DroneDAR decode + preprocess | inference | total | model share | peer decode + preprocess | inference | total | model share |"
+    )?;
+    writeln!(
+        md,
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    )?;
+    for (name, boxes, o, t) in stages {
+        writeln!(
+            md,
+            "| {name} | {boxes} | {:.1} | {:.1} | {:.1} | {:.0} % | {:.1} | {:.1} | {:.1} | {:.0} % |",
+            o[0],
+            o[1],
+            o[2],
+            100.0 * o[1] / o[2].max(1e-9),
+            t[0],
+            t[1],
+            t[2],
+            100.0 * t[1] / t[2].max(1e-9),
+        )?;
+    }
+    writeln!(md)?;
     Ok(())
 }
 
