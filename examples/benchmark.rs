@@ -1,8 +1,9 @@
 //! The benchmark report: the model's raw onnxruntime ceiling, the server end
-//! to end against that ceiling (a grid, then the two taking turns for the
-//! saturation ratio), full 4K JPEG frames split by stage, overload at
-//! about 10× the admission limit, faults, and hostile clients beside
-//! normal ones. Everything is measured in one
+//! to end against that ceiling (a grid, one crop stage by stage, then the
+//! two taking turns for the saturation ratio), full 4K JPEG frames split by
+//! stage, overload at about 10× the admission limit, faults, hostile
+//! clients beside normal ones, and the Python peer (pre-cut crops and 4K
+//! frames). Everything is measured in one
 //! run on this machine and printed as Markdown (and written to `--out`).
 //!
 //! ```sh
@@ -65,7 +66,7 @@ struct Args {
     rounds: usize,
     /// Run only these sections (a partial report, for iterating on one);
     /// `server` includes the ceiling it is a ratio to.
-    #[arg(long, value_delimiter = ',', value_parser = ["ceiling", "server", "saturation", "spinning", "4k", "overload", "faults", "hostile", "peer"])]
+    #[arg(long, value_delimiter = ',', value_parser = ["ceiling", "server", "stages", "saturation", "spinning", "4k", "overload", "faults", "hostile", "peer"])]
     only: Vec<String>,
 }
 
@@ -89,6 +90,10 @@ async fn main() -> Result<(), BoxError> {
             eprintln!("benchmark: server end to end");
             end_to_end(&mut md, &a, &ceiling).await?;
         }
+    }
+    if a.runs("stages") {
+        eprintln!("benchmark: one crop, stage by stage");
+        single_crop_stages(&mut md, &a).await?;
     }
     if a.runs("saturation") {
         eprintln!("benchmark: saturation, side by side");
@@ -445,6 +450,145 @@ async fn end_to_end(md: &mut String, a: &Args, ceiling: &[Ceiling]) -> Result<()
         best.1,
         best.0 / best.1
     )?;
+    Ok(())
+}
+
+/// One client's sequential calls for `seconds`: per-call round trips and
+/// the server's `timings`, summed by stage.
+#[derive(Default)]
+struct Stages {
+    calls: usize,
+    rtt_ms: f64,
+    decode_ms: f64,
+    preprocess_ms: f64,
+    queue_ms: f64,
+    inference_ms: f64,
+    total_ms: f64,
+}
+
+impl Stages {
+    async fn measure(
+        addr: SocketAddr,
+        req: &EstimateRequest,
+        seconds: f64,
+    ) -> Result<Self, BoxError> {
+        let mut client = connect(addr).await?;
+        client.estimate(req.clone()).await?; // warm-up
+        let mut s = Self::default();
+        let until = Instant::now() + Duration::from_secs_f64(seconds);
+        while Instant::now() < until {
+            let t = Instant::now();
+            let r = client.estimate(req.clone()).await?.into_inner();
+            s.rtt_ms += ms(t.elapsed());
+            let t = r.timings.unwrap_or_default();
+            s.decode_ms += t.decode_us as f64 / 1e3;
+            s.preprocess_ms += t.preprocess_us as f64 / 1e3;
+            s.queue_ms += t.queue_us as f64 / 1e3;
+            s.inference_ms += t.inference_us as f64 / 1e3;
+            s.total_ms += t.total_us as f64 / 1e3;
+            s.calls += 1;
+        }
+        Ok(s)
+    }
+
+    fn add(&mut self, o: &Self) {
+        self.calls += o.calls;
+        self.rtt_ms += o.rtt_ms;
+        self.decode_ms += o.decode_ms;
+        self.preprocess_ms += o.preprocess_ms;
+        self.queue_ms += o.queue_ms;
+        self.inference_ms += o.inference_ms;
+        self.total_ms += o.total_ms;
+    }
+}
+
+/// Where one lone crop's time goes, stage by stage, for the default
+/// config and the old one (a 2 ms queue delay), taking turns with the raw
+/// session at batch 1 so all three see the same machine.
+async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
+    const ROUNDS: usize = 3;
+    const OLD_DELAY_US: u64 = 2000;
+    let checked = model::check(&a.model)?;
+    let mut cfg = Config::default().model;
+    cfg.path = a.model.clone();
+    let mut loaded = model::load(&cfg, &checked)?;
+    let backend = loaded
+        .backends
+        .first_mut()
+        .ok_or("the model loaded no session")?;
+    let (s, f) = (
+        checked.contract.input_size as usize,
+        checked.contract.box_features.dim(),
+    );
+    let req = crop_request(checked.contract.input_size);
+    let default_delay = Config::default().batching.max_queue_delay_us;
+    let servers = [
+        Running::start(&a.model, |_| {}).await?,
+        Running::start(&a.model, |c| c.batching.max_queue_delay_us = OLD_DELAY_US).await?,
+    ];
+    let mut raw_ms = Vec::new();
+    let mut sums = [Stages::default(), Stages::default()];
+    for _ in 0..ROUNDS {
+        let (_, lat) =
+            tokio::task::block_in_place(|| raw_run(backend.as_mut(), 1, s, f, a.seconds))?;
+        raw_ms.push(lat.iter().map(|d| ms(*d)).sum::<f64>() / lat.len() as f64);
+        for (sum, server) in sums.iter_mut().zip(&servers) {
+            sum.add(&Stages::measure(server.addr, &req, a.seconds).await?);
+        }
+    }
+    for server in servers {
+        server.stop().await?;
+    }
+    let raw = raw_ms.iter().sum::<f64>() / raw_ms.len() as f64;
+    writeln!(
+        md,
+        "### One crop, stage by stage
+"
+    )?;
+    writeln!(
+        md,
+        "One client, one pre-cut crop per call, calls back to back; {ROUNDS} rounds of {:.1} s in which the raw \
+         session at batch 1 and the two configs take turns. Mean ms per call: round trip at the client; the \
+         stages from the response's `timings` (decode = validating and copying the raw crop, preprocess = \
+         resize and normalise into the tensor, queue = enqueued to its batch starting, inference = the \
+         backend call); gRPC + transport = round trip − server total (protobuf, HTTP/2 and loopback, both \
+         ends); handoffs = server total − the four stages (the blocking pool and back, the batcher task, the \
+         model thread, the answer's channel). Raw = the raw session's mean batch-1 call in the same rounds.\n",
+        a.seconds
+    )?;
+    writeln!(
+        md,
+        "| config | calls | round trip | gRPC + transport | decode | preprocess | queue | inference | handoffs | server total | raw session | round trip − raw |"
+    )?;
+    writeln!(
+        md,
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    )?;
+    for (name, st) in [
+        format!("default (`max_queue_delay_us` = {default_delay})"),
+        format!("`max_queue_delay_us` = {OLD_DELAY_US} (the old default)"),
+    ]
+    .iter()
+    .zip(&sums)
+    {
+        let n = st.calls.max(1) as f64;
+        let (rtt, total) = (st.rtt_ms / n, st.total_ms / n);
+        let (dec, pre, q, inf) = (
+            st.decode_ms / n,
+            st.preprocess_ms / n,
+            st.queue_ms / n,
+            st.inference_ms / n,
+        );
+        writeln!(
+            md,
+            "| {name} | {} | {rtt:.2} | {:.2} | {dec:.2} | {pre:.2} | {q:.2} | {inf:.2} | {:.2} | {total:.2} | {raw:.2} | **{:.2}** |",
+            st.calls,
+            rtt - total,
+            total - dec - pre - q - inf,
+            rtt - raw,
+        )?;
+    }
+    writeln!(md)?;
     Ok(())
 }
 
