@@ -1313,6 +1313,11 @@ impl Peer {
     }
 }
 
+/// Pre-cut-crop rounds per client count, DroneDAR and the peer taking
+/// turns; the median round is reported, so a neighbour's burst that lands
+/// on one side of one round does not decide the ratio.
+const PEER_ROUNDS: usize = 3;
+
 async fn peer(md: &mut String, a: &Args) -> Result<(), BoxError> {
     let size = model::check(&a.model)?.contract.input_size;
     let peer = Peer::start(&a.model).await?;
@@ -1364,41 +1369,54 @@ async fn peer(md: &mut String, a: &Args) -> Result<(), BoxError> {
         md,
         "`bench/peers/python/server.py`: grpcio thread-pool server (8 workers), one onnxruntime 1.31.1 session, \
          NumPy + Pillow preprocessing with the same semantics; each request's crops run as one batch. \
-         Same model, same load generator, same cores, one after the other. Agreement check: one 640×480 frame \
-         with 4 fractional boxes through both gives a largest relative range difference of {max_rel:.1e}.\n"
+         Same model, same load generator, same cores; at each client count the two take turns, \
+         {PEER_ROUNDS} rounds of {:.1} s each, and the row shows the round with the median ratio. Agreement check: one 640×480 frame \
+         with 4 fractional boxes through both gives a largest relative range difference of {max_rel:.1e}.\n",
+        a.seconds
     )?;
     writeln!(
         md,
-        "| clients | DroneDAR crops/s | p50 / p99 (ms) | Python peer crops/s | p50 / p99 (ms) | DroneDAR ÷ peer |"
+        "| clients | DroneDAR crops/s | p50 / p99 (ms) | Python peer crops/s | p50 / p99 (ms) | DroneDAR ÷ peer, each round | median |"
     )?;
-    writeln!(md, "| ---: | ---: | ---: | ---: | ---: | ---: |")?;
+    writeln!(md, "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |")?;
     let req = crop_request(size);
     for &clients in &a.concurrency {
-        let o = closed_loop(
-            server.addr,
-            clients,
-            &req,
-            a.seconds,
-            Duration::from_millis(1),
-        )
-        .await?;
-        let t = closed_loop(
-            peer.addr,
-            clients,
-            &req,
-            a.seconds,
-            Duration::from_millis(1),
-        )
-        .await?;
-        let (ro, rt) = (o.rate(), t.rate());
+        let mut rounds = Vec::new();
+        for _ in 0..PEER_ROUNDS {
+            let o = closed_loop(
+                server.addr,
+                clients,
+                &req,
+                a.seconds,
+                Duration::from_millis(1),
+            )
+            .await?;
+            let t = closed_loop(
+                peer.addr,
+                clients,
+                &req,
+                a.seconds,
+                Duration::from_millis(1),
+            )
+            .await?;
+            rounds.push((o.rate() / t.rate().max(1e-9), o, t));
+        }
+        let each = rounds
+            .iter()
+            .map(|(r, _, _)| format!("{r:.2}"))
+            .collect::<Vec<_>>()
+            .join(" / ");
+        rounds.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let (ratio, o, t) = &rounds[rounds.len() / 2];
         writeln!(
             md,
-            "| {clients} | {ro:.1} | {:.1} / {:.1} | {rt:.1} | {:.1} / {:.1} | {:.2} |",
+            "| {clients} | {:.1} | {:.1} / {:.1} | {:.1} | {:.1} / {:.1} | {each} | **{ratio:.2}** |",
+            o.rate(),
             ms(pct(&o.ok, 0.5)),
             ms(pct(&o.ok, 0.99)),
+            t.rate(),
             ms(pct(&t.ok, 0.5)),
             ms(pct(&t.ok, 0.99)),
-            ro / rt.max(1e-9)
         )?;
     }
     writeln!(md)?;
