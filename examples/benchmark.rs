@@ -458,6 +458,8 @@ async fn end_to_end(md: &mut String, a: &Args, ceiling: &[Ceiling]) -> Result<()
 #[derive(Default)]
 struct Stages {
     calls: usize,
+    wall_s: f64,
+    rtts: Vec<Duration>,
     rtt_ms: f64,
     decode_ms: f64,
     preprocess_ms: f64,
@@ -475,10 +477,12 @@ impl Stages {
         let mut client = connect(addr).await?;
         client.estimate(req.clone()).await?; // warm-up
         let mut s = Self::default();
-        let until = Instant::now() + Duration::from_secs_f64(seconds);
+        let started = Instant::now();
+        let until = started + Duration::from_secs_f64(seconds);
         while Instant::now() < until {
             let t = Instant::now();
             let r = client.estimate(req.clone()).await?.into_inner();
+            s.rtts.push(t.elapsed());
             s.rtt_ms += ms(t.elapsed());
             let t = r.timings.unwrap_or_default();
             s.decode_ms += t.decode_us as f64 / 1e3;
@@ -488,11 +492,14 @@ impl Stages {
             s.total_ms += t.total_us as f64 / 1e3;
             s.calls += 1;
         }
+        s.wall_s = started.elapsed().as_secs_f64();
         Ok(s)
     }
 
     fn add(&mut self, o: &Self) {
         self.calls += o.calls;
+        self.wall_s += o.wall_s;
+        self.rtts.extend_from_slice(&o.rtts);
         self.rtt_ms += o.rtt_ms;
         self.decode_ms += o.decode_ms;
         self.preprocess_ms += o.preprocess_ms;
@@ -526,12 +533,14 @@ async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
         Running::start(&a.model, |_| {}).await?,
         Running::start(&a.model, |c| c.batching.max_queue_delay_us = OLD_DELAY_US).await?,
     ];
-    let mut raw_ms = Vec::new();
+    let mut raw_lat = Vec::new();
+    let mut raw_rates = Vec::new();
     let mut sums = [Stages::default(), Stages::default()];
     for _ in 0..ROUNDS {
-        let (_, lat) =
+        let (rate, lat) =
             tokio::task::block_in_place(|| raw_run(backend.as_mut(), 1, s, f, a.seconds))?;
-        raw_ms.push(lat.iter().map(|d| ms(*d)).sum::<f64>() / lat.len() as f64);
+        raw_rates.push(rate);
+        raw_lat.extend(lat);
         for (sum, server) in sums.iter_mut().zip(&servers) {
             sum.add(&Stages::measure(server.addr, &req, a.seconds).await?);
         }
@@ -539,7 +548,10 @@ async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
     for server in servers {
         server.stop().await?;
     }
-    let raw = raw_ms.iter().sum::<f64>() / raw_ms.len() as f64;
+    let raw = raw_lat.iter().map(|d| ms(*d)).sum::<f64>() / raw_lat.len().max(1) as f64;
+    raw_lat.sort();
+    let raw_p50 = ms(pct(&raw_lat, 0.5));
+    let raw_rate = raw_rates.iter().sum::<f64>() / raw_rates.len() as f64;
     writeln!(
         md,
         "### One crop, stage by stage
@@ -553,25 +565,29 @@ async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
          resize and normalise into the tensor, queue = enqueued to its batch starting, inference = the \
          backend call); gRPC + transport = round trip − server total (protobuf, HTTP/2 and loopback, both \
          ends); handoffs = server total − the four stages (the blocking pool and back, the batcher task, the \
-         model thread, the answer's channel). Raw = the raw session's mean batch-1 call in the same rounds.\n",
+         model thread, the answer's channel). Raw = the raw session's mean batch-1 call in the same rounds. \
+         crops/s ÷ raw: the client's calls per second against the raw session's batch-1 crops/s (mean of \
+         its rounds); p50 against the raw session's batch-1 p50.\n",
         a.seconds
     )?;
     writeln!(
         md,
-        "| config | calls | round trip | gRPC + transport | decode | preprocess | queue | inference | handoffs | server total | raw session | round trip − raw |"
+        "| config | calls | round trip | gRPC + transport | decode | preprocess | queue | inference | handoffs | server total | raw session | round trip − raw | crops/s, server / raw | ÷ raw | p50, server / raw |"
     )?;
     writeln!(
         md,
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
     )?;
     for (name, st) in [
         format!("default (`max_queue_delay_us` = {default_delay})"),
         format!("`max_queue_delay_us` = {OLD_DELAY_US} (the old default)"),
     ]
     .iter()
-    .zip(&sums)
+    .zip(&mut sums)
     {
+        st.rtts.sort();
         let n = st.calls.max(1) as f64;
+        let rate = st.calls as f64 / st.wall_s.max(1e-9);
         let (rtt, total) = (st.rtt_ms / n, st.total_ms / n);
         let (dec, pre, q, inf) = (
             st.decode_ms / n,
@@ -581,11 +597,13 @@ async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
         );
         writeln!(
             md,
-            "| {name} | {} | {rtt:.2} | {:.2} | {dec:.2} | {pre:.2} | {q:.2} | {inf:.2} | {:.2} | {total:.2} | {raw:.2} | **{:.2}** |",
+            "| {name} | {} | {rtt:.2} | {:.2} | {dec:.2} | {pre:.2} | {q:.2} | {inf:.2} | {:.2} | {total:.2} | {raw:.2} | {:.2} | {rate:.1} / {raw_rate:.1} | **{:.2}** | {:.1} / {raw_p50:.1} |",
             st.calls,
             rtt - total,
             total - dec - pre - q - inf,
             rtt - raw,
+            rate / raw_rate,
+            ms(pct(&st.rtts, 0.5)),
         )?;
     }
     writeln!(md)?;
@@ -1318,6 +1336,38 @@ impl Peer {
 /// on one side of one round does not decide the ratio.
 const PEER_ROUNDS: usize = 3;
 
+/// `PEER_ROUNDS` rounds in which DroneDAR (`ours`) and the peer take
+/// turns under the same load; sorted by ratio (ours ÷ peer), with every
+/// round's ratio in run order as text.
+async fn turns(
+    ours: SocketAddr,
+    theirs: SocketAddr,
+    clients: usize,
+    req: &EstimateRequest,
+    seconds: f64,
+) -> Result<(Vec<(f64, Load, Load)>, String), BoxError> {
+    let mut rounds = Vec::new();
+    for _ in 0..PEER_ROUNDS {
+        let o = closed_loop(ours, clients, req, seconds, Duration::from_millis(1)).await?;
+        let t = closed_loop(theirs, clients, req, seconds, Duration::from_millis(1)).await?;
+        if o.other_errors + o.shed + t.other_errors + t.shed > 0 {
+            return Err(format!(
+                "{clients} clients: DroneDAR {} errors and {} shed, the peer {} errors and {} shed",
+                o.other_errors, o.shed, t.other_errors, t.shed
+            )
+            .into());
+        }
+        rounds.push((o.rate() / t.rate().max(1e-9), o, t));
+    }
+    let each = rounds
+        .iter()
+        .map(|(r, _, _)| format!("{r:.2}"))
+        .collect::<Vec<_>>()
+        .join(" / ");
+    rounds.sort_by(|x, y| x.0.total_cmp(&y.0));
+    Ok((rounds, each))
+}
+
 async fn peer(md: &mut String, a: &Args) -> Result<(), BoxError> {
     let size = model::check(&a.model)?.contract.input_size;
     let peer = Peer::start(&a.model).await?;
@@ -1381,32 +1431,7 @@ async fn peer(md: &mut String, a: &Args) -> Result<(), BoxError> {
     writeln!(md, "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |")?;
     let req = crop_request(size);
     for &clients in &a.concurrency {
-        let mut rounds = Vec::new();
-        for _ in 0..PEER_ROUNDS {
-            let o = closed_loop(
-                server.addr,
-                clients,
-                &req,
-                a.seconds,
-                Duration::from_millis(1),
-            )
-            .await?;
-            let t = closed_loop(
-                peer.addr,
-                clients,
-                &req,
-                a.seconds,
-                Duration::from_millis(1),
-            )
-            .await?;
-            rounds.push((o.rate() / t.rate().max(1e-9), o, t));
-        }
-        let each = rounds
-            .iter()
-            .map(|(r, _, _)| format!("{r:.2}"))
-            .collect::<Vec<_>>()
-            .join(" / ");
-        rounds.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let (rounds, each) = turns(server.addr, peer.addr, clients, &req, a.seconds).await?;
         let (ratio, o, t) = &rounds[rounds.len() / 2];
         writeln!(
             md,
@@ -1471,7 +1496,8 @@ async fn peer_frames(
 
 The 3840×2160 JPEGs of the 4K section, boxes mid-frame, one frame per request: the \
          peer decodes the whole frame with Pillow and crops it (what a user would write), DroneDAR decodes the \
-         rows its boxes need. Closed-loop clients, {:.0} s per cell, the two servers one after the other.\n",
+         rows its boxes need. Closed-loop clients; per cell the two servers take turns, {PEER_ROUNDS} rounds \
+         of {:.0} s each, and the row shows the round with the median ratio.\n",
         a.seconds
     )?;
     writeln!(
@@ -1487,27 +1513,19 @@ The 3840×2160 JPEGs of the 4K section, boxes mid-frame, one frame per request: 
         for boxes in BOXES {
             let req = frame_request(jpeg, &mid, boxes);
             for clients in CLIENTS {
-                let o =
-                    closed_loop(ours, clients, &req, a.seconds, Duration::from_millis(1)).await?;
-                let t =
-                    closed_loop(theirs, clients, &req, a.seconds, Duration::from_millis(1)).await?;
-                if o.other_errors + o.shed + t.other_errors + t.shed > 0 {
-                    return Err(format!(
-                        "4K frames, {name}, {boxes} box(es), {clients} clients: DroneDAR {} errors and {} shed, \
-                         the peer {} errors and {} shed",
-                        o.other_errors, o.shed, t.other_errors, t.shed
-                    )
-                    .into());
-                }
-                let (ro, rt) = (o.rate(), t.rate());
+                let (rounds, each) = turns(ours, theirs, clients, &req, a.seconds)
+                    .await
+                    .map_err(|e| format!("4K frames, {name}, {boxes} box(es): {e}"))?;
+                let (ratio, o, t) = &rounds[rounds.len() / 2];
                 writeln!(
                     md,
-                    "| {name} | {boxes} | {clients} | {ro:.1} | {:.1} / {:.1} | {rt:.1} | {:.1} / {:.1} | **{:.2}** |",
+                    "| {name} | {boxes} | {clients} | {:.1} | {:.1} / {:.1} | {:.1} | {:.1} / {:.1} | {each} | **{ratio:.2}** |",
+                    o.rate(),
                     ms(pct(&o.ok, 0.5)),
                     ms(pct(&o.ok, 0.99)),
+                    t.rate(),
                     ms(pct(&t.ok, 0.5)),
                     ms(pct(&t.ok, 0.99)),
-                    ro / rt.max(1e-9)
                 )?;
             }
             let n = a.frames.max(3);
