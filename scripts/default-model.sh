@@ -13,7 +13,9 @@
 # each DroneRanger run ≈ 4 min, ResNet-18 ≈ 7 min and EfficientNet-Lite0
 # ≈ 6 min per epoch (3 epochs each).
 # STEPS="synth prepare ranger r18 effnet eval" (the default) picks stages;
-# STEPS=ship then exports the chosen candidate as models/dronedar-default.onnx.
+# STEPS=ship then exports the chosen candidate as models/dronedar-default.onnx;
+# STEPS="wide-synth wide-prepare wide-train wide-eval" retrains the
+# EfficientNet candidates with a three times wider shifted validation split.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${1:-/tmp/dd_default}
@@ -87,6 +89,70 @@ if has effnet; then
     --epochs 3 --uncertainty --box-norm --anchored --loss log
   run effnet-anch-log-aug --arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors \
     --epochs 2 --uncertainty --box-norm --anchored --loss log --augment --box-jitter 0.05,0.08
+fi
+
+# A wider shifted validation split (the `wide` steps): the 35 shifted val
+# flights above plus the val half of 140 more shifted flights of 15 frames
+# from another seed (70 flights, 1,050 frames, ≈ 7 min), so that the best
+# epoch and the σ scale rest on 105 held-out-family flights instead of 35
+# (with 35, the σ fitted to 68.3 % on val held 84.6 % of the shifted test
+# split). Same training flights, same in-distribution test split; the
+# shifted test split stays out of every cache.
+EXTRA="$W/extra"
+if has wide-synth && [ ! -f "$EXTRA/done" ]; then
+  rm -rf "$EXTRA"
+  $T synth --out "$EXTRA" --families --seed 4049 --flights 1 --frames-per-flight 15 \
+    --shifted-flights 140
+  touch "$EXTRA/done"
+fi
+WIDE="$W/mix-wide"
+if has wide-prepare && [ ! -f "$WIDE/prep/crops_64.ddc" ]; then
+  rm -rf "$WIDE"
+  mkdir -p "$WIDE/val" "$WIDE/metadata/val"
+  ln -sfn "$FAM/train" "$WIDE/train"
+  ln -sfn "$FAM/test" "$WIDE/test"
+  ln -sfn "$FAM/metadata/train" "$WIDE/metadata/train"
+  ln -sfn "$FAM/metadata/test" "$WIDE/metadata/test"
+  # Both sets name their shifted flights by the same dates, so the extra
+  # flights' date folders are linked under a prefix of their own.
+  for src in "$FAM/shifted" "$EXTRA/shifted"; do
+    tag=$([ "$src" = "$FAM/shifted" ] && echo "" || echo "9")
+    for d in "$src"/val/*/; do
+      ln -sfn "$d" "$WIDE/val/$tag$(basename "$d")"
+    done
+    for m in "$src"/metadata/val/*.csv; do
+      ln -sfn "$m" "$WIDE/metadata/val/$tag$(basename "$m")"
+    done
+  done
+  $T prepare "$WIDE" --out "$WIDE/prep" --size 64 --box-features angular_size
+fi
+WIDE_CACHE="$WIDE/prep/crops_64.ddc"
+wide_run() {
+  local name=$1; shift
+  if [ ! -f "$WIDE/runs/$name/summary.json" ]; then
+    /usr/bin/time -f "$name: %e s wall, %M KiB peak RSS" -a -o "$WIDE/times.txt" \
+      $T train --run "$WIDE/runs/$name" --cache "$WIDE_CACHE" --batch-size 16 --seed 2031 --quiet "$@"
+  fi
+  [ -f "$WIDE/onnx/$name.onnx" ] || $T export --run "$WIDE/runs/$name" --out "$WIDE/onnx/$name.onnx" --cache "$WIDE_CACHE"
+  WIDE_MODELS+=(--model "$WIDE/onnx/$name.onnx")
+}
+WIDE_MODELS=(--model models/dronedar-default.onnx)
+if has wide-train; then
+  bash scripts/efficientnet-lite0.sh >/dev/null
+  EFF=(--arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors
+    --epochs 2 --uncertainty --box-norm --anchored --loss log --augment --box-jitter 0.05,0.08)
+  wide_run wide-effnet-anch-log-aug "${EFF[@]}"
+  wide_run wide-effnet-anch-log-aug-blind "${EFF[@]}" --size-blind
+fi
+if has wide-eval; then
+  mkdir -p "$OUT/wide"
+  SPAN=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["span_m"])' "$OUT/in-distribution/summary.json")
+  $T eval "${WIDE_MODELS[@]}" "$FAM" --split test --seed 2031 --quiet --out "$OUT/wide/in-distribution"
+  $T eval "${WIDE_MODELS[@]}" "$FAM/shifted" --split test --span-m "$SPAN" --seed 2031 --quiet \
+    --box-noise 0,0.05,0.1,0.2 --out "$OUT/wide/shifted"
+  $T eval "${WIDE_MODELS[@]}" "$WIDE" --split val --span-m "$SPAN" --seed 2031 --quiet \
+    --out "$OUT/wide/shifted-val"
+  cp "$WIDE/times.txt" "$OUT/wide/train-times.txt"
 fi
 
 if has eval; then

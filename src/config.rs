@@ -487,8 +487,8 @@ mod tests {
 
     #[test]
     fn file_overrides_defaults_and_unknown_keys_are_named() {
-        let dir = std::env::temp_dir().join(format!("dronedar-cfg-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path();
         let f = dir.join("a.toml");
         std::fs::write(
             &f,
@@ -512,9 +512,8 @@ mod tests {
 
     #[test]
     fn environment_overrides_the_file() {
-        let dir = std::env::temp_dir().join(format!("dronedar-cfg-env-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let f = dir.join("a.toml");
+        let tmp = tempfile::tempdir().unwrap();
+        let f = tmp.path().join("a.toml");
         std::fs::write(&f, "[batching]\nmax_batch_size = 8\n").unwrap();
         let env = [
             ("DRONEDAR_BATCHING__MAX_BATCH_SIZE", "32"),
@@ -536,18 +535,17 @@ mod tests {
         assert!(e.contains("max_batch_size"), "{e}");
     }
 
-    fn write(tag: &str, toml: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("dronedar-cfg-{tag}-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let f = dir.join("a.toml");
+    /// `toml` as a file, with the directory that removes it when dropped.
+    fn write(toml: &str) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("a.toml");
         std::fs::write(&f, toml).unwrap();
-        f
+        (dir, f)
     }
 
     #[test]
     fn cameras_load_from_the_file_and_the_environment() {
-        let f = write(
-            "cameras",
+        let (_dir, f) = write(
             "[cameras.north-mast]\nhfov_deg = 50.0\nwidth = 1920\nheight = 1080\n\
              [cameras.\"Gate 2.east\"]\nfx = 800\nfy = 810.5\ncx = 320\ncy = 240\n\
              [cameras.cam7]\nwidth = 1280\nheight = 720\n",
@@ -594,7 +592,7 @@ mod tests {
 
         // An upper-case id in the environment becomes lower case: it is a
         // new camera, not the file's `Gate`.
-        let f = write("cameras-case", "[cameras.Gate]\nfx = 800\n");
+        let (_dir, f) = write("[cameras.Gate]\nfx = 800\n");
         let env =
             [("DRONEDAR_CAMERAS__GATE__FX", "900")].map(|(k, v)| (k.to_owned(), v.to_owned()));
         let c = Config::load_from(Some(&f), env).unwrap();
@@ -605,7 +603,7 @@ mod tests {
     #[test]
     fn bad_camera_entries_fail_loading_or_validation_naming_the_key() {
         let validate = |toml: &str, env: &[(&str, &str)]| {
-            let f = write("cameras-bad", toml);
+            let (_dir, f) = write(toml);
             let env: Vec<(String, String)> = env
                 .iter()
                 .map(|(k, v)| ((*k).to_owned(), (*v).to_owned()))
