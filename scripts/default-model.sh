@@ -15,7 +15,8 @@
 # STEPS="synth prepare ranger r18 effnet eval" (the default) picks stages;
 # STEPS=ship then exports the chosen candidate as models/dronedar-default.onnx;
 # STEPS="wide-synth wide-prepare wide-train wide-eval" retrains the
-# EfficientNet candidates with a three times wider shifted validation split.
+# EfficientNet candidates with a three times wider shifted validation split;
+# STEPS=oracle writes the span-oracle pinhole tables.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${1:-/tmp/dd_default}
@@ -153,6 +154,16 @@ if has wide-eval; then
   $T eval "${WIDE_MODELS[@]}" "$WIDE" --split val --span-m "$SPAN" --seed 2031 --quiet \
     --out "$OUT/wide/shifted-val"
   cp "$WIDE/times.txt" "$OUT/wide/train-times.txt"
+fi
+
+# The pinhole told each flight's true span (docs/default-model/oracle/):
+# how much of the pinhole's error is the unknown span.
+if has oracle; then
+  mkdir -p "$OUT/oracle"
+  python3 scripts/pinhole-oracle.py "$FAM" >"$OUT/oracle/in-distribution-test.md"
+  python3 scripts/pinhole-oracle.py "$FAM/shifted" --span-m 0.509 >"$OUT/oracle/shifted-test.md"
+  python3 scripts/pinhole-oracle.py "$FAM/shifted" --split val --span-m 0.509 >"$OUT/oracle/shifted-val.md"
+  python3 scripts/pinhole-oracle.py "$EXTRA/shifted" --split val --span-m 0.509 >"$OUT/oracle/extra-shifted-val.md"
 fi
 
 if has eval; then
