@@ -215,6 +215,16 @@ fn raw_run(
     Ok((crops_per_s, lat))
 }
 
+/// The model in a session of its own with the server's settings
+/// (`Config::default().model`), to run beside or between server runs.
+fn raw_session(a: &Args) -> Result<(model::CheckedModel, model::LoadedModel), BoxError> {
+    let checked = model::check(&a.model)?;
+    let mut cfg = Config::default().model;
+    cfg.path = a.model.clone();
+    let loaded = model::load(&cfg, &checked)?;
+    Ok((checked, loaded))
+}
+
 /// Per batch size: raw session crops/s.
 struct Ceiling {
     batch: usize,
@@ -469,19 +479,28 @@ struct Stages {
 }
 
 impl Stages {
+    /// Calls for `seconds` and at least `min_calls` times, after one
+    /// warm-up; every detection must be ranged.
     async fn measure(
         addr: SocketAddr,
         req: &EstimateRequest,
         seconds: f64,
+        min_calls: usize,
     ) -> Result<Self, BoxError> {
         let mut client = connect(addr).await?;
         client.estimate(req.clone()).await?; // warm-up
         let mut s = Self::default();
         let started = Instant::now();
         let until = started + Duration::from_secs_f64(seconds);
-        while Instant::now() < until {
+        while s.calls < min_calls || Instant::now() < until {
             let t = Instant::now();
             let r = client.estimate(req.clone()).await?.into_inner();
+            if r.estimates
+                .iter()
+                .any(|e| e.status != proto::DetectionStatus::Ok as i32)
+            {
+                return Err("a detection was not ranged".into());
+            }
             s.rtts.push(t.elapsed());
             s.rtt_ms += ms(t.elapsed());
             let t = r.timings.unwrap_or_default();
@@ -515,10 +534,7 @@ impl Stages {
 async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
     const ROUNDS: usize = 3;
     const OLD_DELAY_US: u64 = 2000;
-    let checked = model::check(&a.model)?;
-    let mut cfg = Config::default().model;
-    cfg.path = a.model.clone();
-    let mut loaded = model::load(&cfg, &checked)?;
+    let (checked, mut loaded) = raw_session(a)?;
     let backend = loaded
         .backends
         .first_mut()
@@ -542,7 +558,7 @@ async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
         raw_rates.push(rate);
         raw_lat.extend(lat);
         for (sum, server) in sums.iter_mut().zip(&servers) {
-            sum.add(&Stages::measure(server.addr, &req, a.seconds).await?);
+            sum.add(&Stages::measure(server.addr, &req, a.seconds, 0).await?);
         }
     }
     for server in servers {
@@ -629,10 +645,7 @@ async fn batch_metrics(server: &Running) -> Result<[f64; 3], BoxError> {
 /// neighbour's load that comes and goes (this host's cores are shared)
 /// lands on both sides of the ratio instead of on one.
 async fn saturation(md: &mut String, a: &Args) -> Result<(), BoxError> {
-    let checked = model::check(&a.model)?;
-    let mut cfg = Config::default().model;
-    cfg.path = a.model.clone();
-    let mut loaded = model::load(&cfg, &checked)?;
+    let (checked, mut loaded) = raw_session(a)?;
     let backend = loaded
         .backends
         .first_mut()
@@ -1458,23 +1471,13 @@ async fn frame_stages(
     req: &EstimateRequest,
     n: usize,
 ) -> Result<[f64; 3], BoxError> {
-    let mut client = connect(addr).await?;
-    client.estimate(req.clone()).await?; // warm-up
-    let mut sums = [0f64; 3];
-    for _ in 0..n {
-        let r = client.estimate(req.clone()).await?.into_inner();
-        if r.estimates
-            .iter()
-            .any(|e| e.status != proto::DetectionStatus::Ok as i32)
-        {
-            return Err("a 4K detection was not ranged".into());
-        }
-        let t = r.timings.unwrap_or_default();
-        sums[0] += (t.decode_us + t.preprocess_us) as f64 / 1e3;
-        sums[1] += t.inference_us as f64 / 1e3;
-        sums[2] += t.total_us as f64 / 1e3;
-    }
-    Ok(sums.map(|s| s / n as f64))
+    let st = Stages::measure(addr, req, 0.0, n).await?;
+    let per = st.calls.max(1) as f64;
+    Ok([
+        (st.decode_ms + st.preprocess_ms) / per,
+        st.inference_ms / per,
+        st.total_ms / per,
+    ])
 }
 
 /// 4K frames through both servers: what a detector pipeline that sends

@@ -19,6 +19,25 @@ fn run(args: &[&str]) -> String {
 }
 
 /// `synth` of 3 flights (one per split) without NaN distances.
+/// One epoch of DroneRanger at batch 2 on `cache` into `run`: the
+/// cheapest real training, for tests of what `train` accepts.
+fn quick_train<'a>(cache: &'a str, run: &'a str) -> [&'a str; 12] {
+    [
+        "train",
+        "--cache",
+        cache,
+        "--run",
+        run,
+        "--arch",
+        "ranger",
+        "--epochs",
+        "1",
+        "--batch-size",
+        "2",
+        "--quiet",
+    ]
+}
+
 fn synth_set(out: &str, seed: u32, frames: u32, (width, height): (u32, u32)) {
     run(&[
         "synth",
@@ -545,20 +564,7 @@ fn a_run_interrupted_before_its_first_epoch_is_explained_and_restartable() {
     synth_set(r, 3, 2, (128, 96));
     run(&["prepare", r, "--out", p, "--size", "64"]);
     let cache = prep.join("crops_64.ddc");
-    let train = [
-        "train",
-        "--cache",
-        cache.to_str().unwrap(),
-        "--run",
-        runs.to_str().unwrap(),
-        "--arch",
-        "ranger",
-        "--epochs",
-        "1",
-        "--batch-size",
-        "2",
-        "--quiet",
-    ];
+    let train = quick_train(cache.to_str().unwrap(), runs.to_str().unwrap());
     run(&train);
     // What a run stopped before training began (or one interrupted in its
     // first epoch by a version that saved no starting state) leaves:
@@ -600,20 +606,7 @@ fn an_empty_validation_split_is_refused_unless_told_otherwise() {
     run(&["prepare", r, "--out", p, "--size", "64"]);
     let cache = prep.join("crops_64.ddc");
     let train = |extra: &[&str]| {
-        let mut args = vec![
-            "train",
-            "--cache",
-            cache.to_str().unwrap(),
-            "--run",
-            runs.to_str().unwrap(),
-            "--arch",
-            "ranger",
-            "--epochs",
-            "1",
-            "--batch-size",
-            "2",
-            "--quiet",
-        ];
+        let mut args = quick_train(cache.to_str().unwrap(), runs.to_str().unwrap()).to_vec();
         args.extend_from_slice(extra);
         Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
             .args(&args)
