@@ -4,12 +4,17 @@
 //! its oldest crop arrived for more (0 = send whatever is there). Crops of
 //! one request may span batches and crops of many requests share one.
 //! Crops whose caller went away or whose deadline passed are dropped here,
-//! before inference. A formed batch is assembled on the blocking pool: each
-//! queued u8 crop is normalised straight into its row of the batch tensor,
-//! the only f32 write it gets. The batch-to-model channel holds one batch, so
-//! the next batch is assembled (prefetched) while the model runs the current
-//! one; the batch after that is only formed when the model takes the
-//! prefetched one, from everything that arrived meanwhile.
+//! before inference. The batch-to-model channel holds one batch, so the next
+//! batch is formed while the model runs the current one; the batch after
+//! that is only formed when the model takes the waiting one, from everything
+//! that arrived meanwhile.
+//!
+//! A batch leaves here as its queued u8 crops. The model worker that takes
+//! it assembles the tensors ([`Batch::assemble`]) into buffers it keeps from
+//! batch to batch: a lone crop then goes from this task straight to the
+//! model thread, with no trip through the blocking pool in between, and its
+//! rows land in memory that is already mapped. Each crop is normalised
+//! straight into its row, the only f32 write it gets.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -46,22 +51,50 @@ pub struct Member {
     pub enqueued: Instant,
 }
 
-/// A batch ready for the model: row `i` of `crops`/`features` is `members[i]`.
+/// A batch formed for the model: its crops, in batch order.
 #[derive(Debug)]
 pub struct Batch {
     pub id: u64,
-    pub members: Vec<Member>,
-    pub crops: Vec<f32>,
-    pub features: Vec<f32>,
+    pub entries: Vec<Entry>,
 }
 
 impl Batch {
     pub fn len(&self) -> usize {
-        self.members.len()
+        self.entries.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.members.is_empty()
+        self.entries.is_empty()
+    }
+}
+
+/// A model worker's input tensors, kept from batch to batch. After
+/// [`Batch::assemble`], rows `0..members.len()` hold the batch: `crops`
+/// `crop_len()` values per row, `features` `feature_len` per row. Beyond
+/// them the buffers hold whatever an earlier, larger batch left.
+#[derive(Debug, Default)]
+pub struct Tensors {
+    crops: Vec<f32>,
+    features: Vec<f32>,
+    rows: usize,
+    per_crop: usize,
+    per_features: usize,
+}
+
+impl Tensors {
+    /// Rows of the last assembled batch.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Its crop values, `rows · 3 · S · S`.
+    pub fn crops(&self) -> &[f32] {
+        &self.crops[..self.rows * self.per_crop]
+    }
+
+    /// Its box features, `rows · F`.
+    pub fn features(&self) -> &[f32] {
+        &self.features[..self.rows * self.per_features]
     }
 }
 
@@ -125,22 +158,7 @@ pub async fn run(
         }
         let id = next_id;
         next_id += 1;
-        let t = std::time::Instant::now();
-        let batch = match tokio::task::spawn_blocking(move || assemble(id, entries, &policy)).await
-        {
-            Ok(b) => b,
-            Err(e) => {
-                // Its entries (and so their reply channels) died with the
-                // task: those callers get an internal error, others go on.
-                tracing::error!(error = %e, batch = id, "batch assembly failed");
-                continue;
-            }
-        };
-        metrics::histogram!(crate::metrics::ASSEMBLY_SECONDS).record(t.elapsed().as_secs_f64());
-        if batch.is_empty() {
-            continue;
-        }
-        permit.send(batch);
+        permit.send(Batch { id, entries });
     }
 }
 
@@ -163,47 +181,53 @@ fn live(e: &mut Entry, now: Instant, drops: &Drops) -> bool {
     true
 }
 
-/// Builds the batch tensors: crop rows normalised in place, features
-/// appended, in entry order. A sample of the wrong shape (a bug, never
-/// client input: preprocessing sized it from the same contract) is answered
-/// with an internal error and left out; the rest of the batch goes on.
-pub fn assemble(id: u64, entries: Vec<Entry>, policy: &Policy) -> Batch {
-    let per = policy.crop_len();
-    // Zeroed allocation is lazily mapped: every row is written once below.
-    let mut crops = vec![0.0f32; entries.len() * per];
-    let mut features = Vec::with_capacity(entries.len() * policy.feature_len);
-    let mut members = Vec::with_capacity(entries.len());
-    for e in entries {
-        let row = members.len();
-        let slot = &mut crops[row * per..(row + 1) * per];
-        let shaped = if e.sample.features.len() == policy.feature_len {
-            normalize_into(&e.sample.crop, policy.input_size, slot).map_err(|e| e.to_string())
-        } else {
-            Err(format!(
-                "{} box features, the model takes {}",
-                e.sample.features.len(),
-                policy.feature_len
-            ))
-        };
-        if let Err(why) = shaped {
-            tracing::error!(batch = id, %why, "malformed sample left out of its batch");
-            let _ = e.reply.send(Err(ServerError::Internal(format!(
-                "malformed sample: {why}"
-            ))));
-            continue;
+impl Batch {
+    /// Builds the batch tensors into `into`: crop rows normalised in place,
+    /// features after them, in entry order; returns the rows' members. A
+    /// sample of the wrong shape (a bug, never client input: preprocessing
+    /// sized it from the same contract) is answered with an internal error
+    /// and left out; the rest of the batch goes on.
+    pub fn assemble(self, policy: &Policy, into: &mut Tensors) -> Vec<Member> {
+        let (per, per_features) = (policy.crop_len(), policy.feature_len);
+        let n = self.entries.len();
+        // Grown to the largest batch seen, never shrunk or cleared: every
+        // row used is written below, so stale values past it are never read.
+        if into.crops.len() < n * per {
+            into.crops.resize(n * per, 0.0);
         }
-        features.extend_from_slice(&e.sample.features);
-        members.push(Member {
-            reply: e.reply,
-            enqueued: e.enqueued,
-        });
-    }
-    crops.truncate(members.len() * per);
-    Batch {
-        id,
-        members,
-        crops,
-        features,
+        if into.features.len() < n * per_features {
+            into.features.resize(n * per_features, 0.0);
+        }
+        into.per_crop = per;
+        into.per_features = per_features;
+        let mut members = Vec::with_capacity(n);
+        for e in self.entries {
+            let row = members.len();
+            let slot = &mut into.crops[row * per..(row + 1) * per];
+            let shaped = if e.sample.features.len() == per_features {
+                normalize_into(&e.sample.crop, policy.input_size, slot).map_err(|e| e.to_string())
+            } else {
+                Err(format!(
+                    "{} box features, the model takes {per_features}",
+                    e.sample.features.len(),
+                ))
+            };
+            if let Err(why) = shaped {
+                tracing::error!(batch = self.id, %why, "malformed sample left out of its batch");
+                let _ = e.reply.send(Err(ServerError::Internal(format!(
+                    "malformed sample: {why}"
+                ))));
+                continue;
+            }
+            into.features[row * per_features..(row + 1) * per_features]
+                .copy_from_slice(&e.sample.features);
+            members.push(Member {
+                reply: e.reply,
+                enqueued: e.enqueued,
+            });
+        }
+        into.rows = members.len();
+        members
     }
 }
 
@@ -231,18 +255,29 @@ mod tests {
         out
     }
 
-    fn start(max_batch_size: usize, delay_ms: u64) -> (Queue, mpsc::Receiver<Batch>, Arc<Drops>) {
-        let (queue, rx) = Queue::new(1024);
-        let (tx, batches) = mpsc::channel(1);
-        let drops = Arc::new(Drops::default());
-        let policy = Policy {
+    fn policy(max_batch_size: usize, delay_ms: u64) -> Policy {
+        Policy {
             max_batch_size,
             max_queue_delay: Duration::from_millis(delay_ms),
             input_size: 1,
             feature_len: 1,
-        };
-        tokio::spawn(run(rx, tx, policy, drops.clone()));
+        }
+    }
+
+    fn start(max_batch_size: usize, delay_ms: u64) -> (Queue, mpsc::Receiver<Batch>, Arc<Drops>) {
+        let (queue, rx) = Queue::new(1024);
+        let (tx, batches) = mpsc::channel(1);
+        let drops = Arc::new(Drops::default());
+        tokio::spawn(run(rx, tx, policy(max_batch_size, delay_ms), drops.clone()));
         (queue, batches, drops)
+    }
+
+    /// The box features of a formed batch, in batch order.
+    fn features(b: &Batch) -> Vec<f32> {
+        b.entries
+            .iter()
+            .flat_map(|e| e.sample.features.iter().copied())
+            .collect()
     }
 
     fn push(q: &Queue, v: f32) -> Rx {
@@ -261,8 +296,11 @@ mod tests {
             Duration::ZERO,
             "a full batch must not wait for the delay"
         );
-        assert_eq!(b.crops, [row(0.0), row(1.0), row(2.0)].concat());
-        assert_eq!(b.features, vec![0.0, 1.0, 2.0]);
+        assert_eq!(features(&b), vec![0.0, 1.0, 2.0]);
+        let mut t = Tensors::default();
+        assert_eq!(b.assemble(&policy(3, 1000), &mut t).len(), 3);
+        assert_eq!(t.crops(), [row(0.0), row(1.0), row(2.0)].concat());
+        assert_eq!(t.features(), [0.0, 1.0, 2.0]);
     }
 
     #[tokio::test(start_paused = true)]
@@ -320,7 +358,7 @@ mod tests {
         let _kept = push(&q, 3.0);
         let b = batches.recv().await.unwrap();
         assert_eq!(b.len(), 1);
-        assert_eq!(b.features, vec![3.0]);
+        assert_eq!(features(&b), vec![3.0]);
         assert_eq!(drops.cancelled.load(Ordering::Relaxed), 1);
         assert_eq!(drops.expired.load(Ordering::Relaxed), 1);
         assert!(matches!(
@@ -351,10 +389,16 @@ mod tests {
         let mut bad_features = q.enqueue(wide_features, None).unwrap();
         let _b = q.enqueue(sample(7.0), None).unwrap();
         let entries: Vec<Entry> = (0..4).map(|_| rx.try_recv().unwrap()).collect();
-        let b = assemble(9, entries, &policy);
-        assert_eq!((b.id, b.len()), (9, 2));
-        assert_eq!(b.crops, [row(5.0), row(7.0)].concat());
-        assert_eq!(b.features, vec![5.0, 7.0]);
+        // Tensors left by a larger batch: the new rows replace what they cover.
+        let mut t = Tensors {
+            crops: vec![9.0; 5 * 3],
+            features: vec![9.0; 5],
+            ..Tensors::default()
+        };
+        let members = Batch { id: 9, entries }.assemble(&policy, &mut t);
+        assert_eq!((members.len(), t.rows()), (2, 2));
+        assert_eq!(t.crops(), [row(5.0), row(7.0)].concat());
+        assert_eq!(t.features(), [5.0, 7.0]);
         for rx in [&mut bad_crop, &mut bad_features] {
             assert!(matches!(rx.try_recv(), Ok(Err(ServerError::Internal(_)))));
         }
@@ -388,8 +432,11 @@ mod tests {
         tokio::time::sleep(Duration::from_millis(10)).await;
         let _c: Vec<Rx> = (3..6).map(|i| push(&q, i as f32)).collect();
         tokio::time::sleep(Duration::from_millis(10)).await;
-        assert_eq!(batches.recv().await.unwrap().features, [0.0, 1.0]);
+        assert_eq!(features(&batches.recv().await.unwrap()), [0.0, 1.0]);
         // Not [2] and then [3, 4, 5]: one full batch.
-        assert_eq!(batches.recv().await.unwrap().features, [2.0, 3.0, 4.0, 5.0]);
+        assert_eq!(
+            features(&batches.recv().await.unwrap()),
+            [2.0, 3.0, 4.0, 5.0]
+        );
     }
 }

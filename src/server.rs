@@ -129,7 +129,7 @@ async fn start_engine(
     .map_err(|e| ServerError::Internal(format!("model loading task failed: {e}")))??;
     let spec = dronedar_core::sample::InputSpec::from(&checked.contract);
     let (queue, entries) = Queue::new(config.batching.max_in_flight_crops);
-    // Capacity 1: one batch waits, fully assembled, while the model runs.
+    // Capacity 1: one formed batch waits while the model runs.
     let (batch_tx, batch_rx) = mpsc::channel(1);
     let policy = Policy {
         max_batch_size: config.batching.max_batch_size,
@@ -143,7 +143,7 @@ async fn start_engine(
         policy,
         Arc::new(Drops::default()),
     ));
-    let workers = crate::worker::spawn(loaded.backends, batch_rx)?;
+    let workers = crate::worker::spawn(loaded.backends, batch_rx, policy)?;
     let info = model_info(
         &checked,
         loaded.provider,

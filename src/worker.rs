@@ -1,7 +1,8 @@
 //! Stage 5b: model workers. Each backend instance lives on its own OS
 //! thread (inference is blocking, CPU-bound work that must not stall the
-//! async runtime) and takes batches from the batcher's channel; results go
-//! back through each crop's oneshot.
+//! async runtime) and takes batches from the batcher's channel, assembles
+//! each into input tensors it keeps from batch to batch, and runs it;
+//! results go back through each crop's oneshot.
 
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -10,7 +11,7 @@ use std::time::Instant;
 use tokio::sync::mpsc;
 
 use crate::backend::Backend;
-use crate::batcher::Batch;
+use crate::batcher::{Batch, Policy, Tensors};
 use crate::error::ServerError;
 use crate::queue::Inference;
 
@@ -18,6 +19,7 @@ use crate::queue::Inference;
 pub fn spawn(
     backends: Vec<Box<dyn Backend>>,
     batches: mpsc::Receiver<Batch>,
+    policy: Policy,
 ) -> Result<Vec<JoinHandle<()>>, ServerError> {
     let shared = Arc::new(Mutex::new(batches));
     backends
@@ -27,7 +29,7 @@ pub fn spawn(
             let rx = shared.clone();
             std::thread::Builder::new()
                 .name(format!("dronedar-model-{i}"))
-                .spawn(move || work(backend, &rx))
+                .spawn(move || work(backend, &rx, &policy))
                 .map_err(|e| ServerError::Internal(format!("spawning model worker: {e}")))
         })
         .collect()
@@ -39,19 +41,27 @@ fn next(rx: &Mutex<mpsc::Receiver<Batch>>) -> Option<Batch> {
     guard.blocking_recv()
 }
 
-fn work(mut backend: Box<dyn Backend>, rx: &Mutex<mpsc::Receiver<Batch>>) {
+fn work(mut backend: Box<dyn Backend>, rx: &Mutex<mpsc::Receiver<Batch>>, policy: &Policy) {
+    let mut tensors = Tensors::default();
     while let Some(batch) = next(rx) {
-        run_batch(backend.as_mut(), batch);
+        run_batch(backend.as_mut(), batch, policy, &mut tensors);
     }
 }
 
-/// Runs one batch and answers its members.
-pub fn run_batch(backend: &mut dyn Backend, batch: Batch) {
-    let n = batch.len();
+/// Assembles one batch into `tensors`, runs it and answers its members.
+pub fn run_batch(backend: &mut dyn Backend, batch: Batch, policy: &Policy, tensors: &mut Tensors) {
+    let id = batch.id;
+    let t = Instant::now();
+    let members = batch.assemble(policy, tensors);
+    metrics::histogram!(crate::metrics::ASSEMBLY_SECONDS).record(t.elapsed().as_secs_f64());
+    if members.is_empty() {
+        return;
+    }
+    let n = members.len();
     let started = tokio::time::Instant::now();
     let t = Instant::now();
     let result = backend
-        .infer(n, &batch.crops, &batch.features)
+        .infer(n, tensors.crops(), tensors.features())
         .and_then(|out| {
             let lv_ok = out.log_var.as_ref().is_none_or(|v| v.len() == n);
             if out.range_ft.len() == n && lv_ok {
@@ -69,7 +79,7 @@ pub fn run_batch(backend: &mut dyn Backend, batch: Batch) {
     metrics::counter!(crate::metrics::CROPS).increment(n as u64);
     match result {
         Ok(out) => {
-            for (i, m) in batch.members.into_iter().enumerate() {
+            for (i, m) in members.into_iter().enumerate() {
                 let queue = started.saturating_duration_since(m.enqueued);
                 metrics::histogram!(crate::metrics::QUEUE_SECONDS).record(queue.as_secs_f64());
                 let _ = m.reply.send(Ok(Inference {
@@ -77,14 +87,14 @@ pub fn run_batch(backend: &mut dyn Backend, batch: Batch) {
                     log_var: out.log_var.as_ref().map(|v| v[i]),
                     queue_us: queue.as_micros() as u64,
                     inference_us: inference.as_micros() as u64,
-                    batch_id: batch.id,
+                    batch_id: id,
                     batch_size: n,
                 }));
             }
         }
         Err(e) => {
-            tracing::error!(error = %e, batch = batch.id, "inference failed");
-            for m in batch.members {
+            tracing::error!(error = %e, batch = id, "inference failed");
+            for m in members {
                 let _ = m
                     .reply
                     .send(Err(ServerError::Internal(format!("inference failed: {e}"))));
@@ -97,7 +107,8 @@ pub fn run_batch(backend: &mut dyn Backend, batch: Batch) {
 mod tests {
     use super::*;
     use crate::backend::BatchOutput;
-    use crate::batcher::Member;
+    use crate::preprocess::Sample;
+    use crate::queue::Entry;
     use tokio::sync::oneshot;
 
     /// range = 1000 · first feature; fails on request.
@@ -124,45 +135,56 @@ mod tests {
         }
     }
 
+    const POLICY: Policy = Policy {
+        max_batch_size: 8,
+        max_queue_delay: std::time::Duration::ZERO,
+        input_size: 1,
+        feature_len: 1,
+    };
+
+    /// A batch of `n` 1×1 crops whose features are `first`, `first + 1`, …
     fn batch(
         n: usize,
+        first: f32,
     ) -> (
         Batch,
         Vec<oneshot::Receiver<Result<Inference, ServerError>>>,
     ) {
-        let mut members = Vec::new();
+        let mut entries = Vec::new();
         let mut rxs = Vec::new();
-        for _ in 0..n {
-            let (tx, rx) = oneshot::channel();
-            members.push(Member {
-                reply: tx,
+        for i in 0..n {
+            let (reply, rx) = oneshot::channel();
+            entries.push(Entry {
+                sample: Sample {
+                    crop: vec![0; 3],
+                    features: vec![first + i as f32],
+                },
                 enqueued: tokio::time::Instant::now(),
+                deadline: None,
+                reply,
             });
             rxs.push(rx);
         }
-        let b = Batch {
-            id: 9,
-            members,
-            crops: vec![0.0; n],
-            features: (0..n).map(|i| i as f32).collect(),
-        };
-        (b, rxs)
+        (Batch { id: 9, entries }, rxs)
     }
 
     #[test]
     fn results_go_back_to_their_own_callers() {
-        let (b, rxs) = batch(3);
-        run_batch(
-            &mut Fake {
-                fail: false,
-                short: false,
-            },
-            b,
-        );
-        for (i, mut rx) in rxs.into_iter().enumerate() {
-            let inf = rx.try_recv().unwrap().unwrap();
-            assert_eq!(inf.range_ft, i as f32 * 1000.0);
-            assert_eq!((inf.batch_id, inf.batch_size), (9, 3));
+        let mut fake = Fake {
+            fail: false,
+            short: false,
+        };
+        let mut tensors = Tensors::default();
+        // A smaller batch after a larger one, in the same tensors, reads
+        // its own rows and not the rest of the earlier batch's.
+        for (n, first) in [(3, 0.0), (2, 10.0)] {
+            let (b, rxs) = batch(n, first);
+            run_batch(&mut fake, b, &POLICY, &mut tensors);
+            for (i, mut rx) in rxs.into_iter().enumerate() {
+                let inf = rx.try_recv().unwrap().unwrap();
+                assert_eq!(inf.range_ft, (first + i as f32) * 1000.0);
+                assert_eq!((inf.batch_id, inf.batch_size), (9, n));
+            }
         }
     }
 
@@ -179,8 +201,8 @@ mod tests {
             },
         ] {
             let mut fake = fake;
-            let (b, rxs) = batch(2);
-            run_batch(&mut fake, b);
+            let (b, rxs) = batch(2, 0.0);
+            run_batch(&mut fake, b, &POLICY, &mut Tensors::default());
             for mut rx in rxs {
                 assert!(matches!(
                     rx.try_recv().unwrap(),
