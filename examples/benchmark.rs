@@ -580,8 +580,8 @@ async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
          stages from the response's `timings` (decode = validating and copying the raw crop, preprocess = \
          resize and normalise into the tensor, queue = enqueued to its batch starting, inference = the \
          backend call); gRPC + transport = round trip − server total (protobuf, HTTP/2 and loopback, both \
-         ends); handoffs = server total − the four stages (the blocking pool and back, the batcher task, the \
-         model thread, the answer's channel). Raw = the raw session's mean batch-1 call in the same rounds. \
+         ends); handoffs = server total − the four stages (the batcher task, the model thread, the answer's \
+         channel; a lone raw crop is prepared on the runtime, without the blocking pool). Raw = the raw session's mean batch-1 call in the same rounds. \
          crops/s ÷ raw: the client's calls per second against the raw session's batch-1 crops/s (mean of \
          its rounds); p50 against the raw session's batch-1 p50.\n",
         a.seconds

@@ -11,11 +11,13 @@
 //!    length resolved (request, else the [`cameras`] table); typed errors.
 //! 3. [`decode_budget`]: admission by decoded bytes (per request and in
 //!    flight), then [`decode`]: JPEG/PNG frames and crops to pixels
-//!    (blocking pool), stopping when the caller leaves.
+//!    (blocking pool; a request of a few raw pixels stays on the runtime),
+//!    stopping when the caller leaves.
 //! 4. [`preprocess`]: crops and box features through `dronedar-core`.
 //! 5. [`queue`]: admission (semaphore) and a oneshot per crop.
 //! 6. [`batcher`]: dynamic batching with Triton's semantics.
-//! 7. [`worker`] and [`backend`]: model threads behind one trait.
+//! 7. [`worker`] and [`backend`]: model threads behind one trait; each
+//!    assembles its batch's tensors and runs it.
 //! 8. [`response`]: results back in request order, with timings.
 //! 9. [`tracking`]: on streams, per-track Kalman filtering of the ranges.
 //!

@@ -1,6 +1,7 @@
 //! The gRPC handler: runs each request through the stages in order —
-//! validate + decode + preprocess (blocking pool) → queue → (batcher, model)
-//! → response — and maps failures to statuses through `ServerError`.
+//! validate + decode + preprocess + enqueue (blocking pool, or inline for a
+//! few raw pixels) → (batcher, model) → response — and maps failures to
+//! statuses through `ServerError`.
 
 use std::pin::Pin;
 use std::sync::{Arc, OnceLock};
@@ -107,53 +108,30 @@ impl Shared {
                 .map(Instant::into_std),
         );
         let _stop_when_dropped = cancel.on_drop();
-        let (parent, camera) = (tracing::Span::current(), camera_id.clone());
-        let shared = Arc::clone(self);
-        // Validation reads image headers (libjpeg's marker walk, a scan
-        // count over up to `max_message_bytes`), so it runs on the blocking
-        // pool with decoding rather than on the runtime's few workers, where
-        // it would delay every other connection.
-        let (admission, prepared) = tokio::task::spawn_blocking(move || {
-            let engine = shared.engine.get().ok_or_else(|| {
-                ServerError::Internal("the model was loaded and is not any more".into())
-            })?;
-            let valid =
-                tracing::info_span!(parent: &parent, "validate", camera_id = %camera, frame_id)
-                    .in_scope(|| {
-                        validate::request(req, &shared.limits, &shared.cameras, &engine.spec)
-                    })?;
-            let admission = engine.queue.admit(valid.crops_needed())?;
-            // Released with the pixels, when this task ends, even if the
-            // caller left before.
-            let _decoded = shared.decode_budget.admit(valid.decoded_bytes)?;
-            let d = tracing::info_span!(parent: &parent, "decode", camera_id = %camera, frame_id)
-                .in_scope(|| decode::request(valid, shared.limits.max_pixels, &cancel))?;
-            let prepared =
-                tracing::info_span!(parent: &parent, "preprocess", camera_id = %camera, frame_id)
-                    .in_scope(|| preprocess::request(d, &engine.spec));
-            Ok::<_, ServerError>((admission, prepared))
-        })
-        .await
-        .map_err(|e| ServerError::Internal(format!("preprocessing task failed: {e}")))??;
-        let PreparedRequest {
+        let parent = tracing::Span::current();
+        let queued = if prepares_inline(&req) {
+            self.prepare(req, &camera_id, &parent, &cancel, deadline)?
+        } else {
+            // Validation reads image headers (libjpeg's marker walk, a scan
+            // count over up to `max_message_bytes`) and decoding is
+            // unbounded in time, so they run on the blocking pool rather
+            // than on the runtime's few workers, where they would delay
+            // every other connection.
+            let (shared, camera) = (Arc::clone(self), camera_id.clone());
+            tokio::task::spawn_blocking(move || {
+                shared.prepare(req, &camera, &parent, &cancel, deadline)
+            })
+            .await
+            .map_err(|e| ServerError::Internal(format!("preprocessing task failed: {e}")))??
+        };
+        let Queued {
             meta,
             ids,
-            slots,
+            pending,
             decode_us,
             preprocess_us,
-        } = prepared;
-
-        // Enqueue every crop first so they can share batches, then wait.
-        let mut pending = Vec::with_capacity(slots.len());
-        for slot in slots {
-            pending.push(match slot {
-                Slot::Ready(sample) => Ok((
-                    std::time::SystemTime::now(),
-                    engine.queue.enqueue(sample, deadline)?,
-                )),
-                Slot::Skipped(skip) => Err(skip),
-            });
-        }
+            admission,
+        } = queued;
         let mut outcomes = Vec::with_capacity(pending.len());
         for (i, p) in pending.into_iter().enumerate() {
             outcomes.push(match p {
@@ -180,6 +158,117 @@ impl Shared {
                 total_us: started.elapsed().as_micros() as u64,
             },
         ))
+    }
+}
+
+impl Shared {
+    /// Validate, admit, decode, preprocess and enqueue: everything before
+    /// the wait for the model. The crops are queued from here, so the
+    /// batcher sees them before the caller's task has been woken.
+    fn prepare(
+        &self,
+        req: proto::EstimateRequest,
+        camera: &str,
+        parent: &tracing::Span,
+        cancel: &Cancel,
+        deadline: Option<Instant>,
+    ) -> Result<Queued, ServerError> {
+        let engine = self.engine.get().ok_or_else(|| {
+            ServerError::Internal("the model was loaded and is not any more".into())
+        })?;
+        let frame_id = req.frame_id;
+        let valid = tracing::info_span!(parent: parent, "validate", camera_id = %camera, frame_id)
+            .in_scope(|| validate::request(req, &self.limits, &self.cameras, &engine.spec))?;
+        let admission = engine.queue.admit(valid.crops_needed())?;
+        // Released with the pixels, when this returns, even if the caller
+        // left before.
+        let _decoded = self.decode_budget.admit(valid.decoded_bytes)?;
+        let d = tracing::info_span!(parent: parent, "decode", camera_id = %camera, frame_id)
+            .in_scope(|| decode::request(valid, self.limits.max_pixels, cancel))?;
+        let prepared =
+            tracing::info_span!(parent: parent, "preprocess", camera_id = %camera, frame_id)
+                .in_scope(|| preprocess::request(d, &engine.spec));
+        Queued::enqueue(prepared, admission, &engine.queue, deadline)
+    }
+}
+
+/// Raw pixels up to this many bytes in all are prepared on the runtime's
+/// worker: one pre-cut crop at a model's size (220² RGB is 145 KB) costs
+/// tens of microseconds to check, copy and resize, less than sending it to
+/// the blocking pool and back, which a lone crop waits out twice.
+pub const INLINE_RAW_BYTES: usize = 256 << 10;
+
+/// Whether a request is cheap enough to prepare without the blocking pool:
+/// no encoded image anywhere (no header to parse, nothing to decode) and at
+/// most [`INLINE_RAW_BYTES`] of raw pixels. Checked on the message as it
+/// arrived, before validation, so it costs nothing for the others.
+fn prepares_inline(req: &proto::EstimateRequest) -> bool {
+    use proto::estimate_request::Image as Frame;
+    let mut bytes = match &req.image {
+        Some(Frame::Encoded(_)) => return false,
+        Some(Frame::Raw(r)) => r.data.len(),
+        None => 0,
+    };
+    for d in &req.detections {
+        match d.crop.as_ref().and_then(|c| c.kind.as_ref()) {
+            Some(proto::image::Kind::Encoded(_)) => return false,
+            Some(proto::image::Kind::Raw(r)) => bytes = bytes.saturating_add(r.data.len()),
+            None => {}
+        }
+        if bytes > INLINE_RAW_BYTES {
+            return false;
+        }
+    }
+    bytes <= INLINE_RAW_BYTES
+}
+
+/// A prepared request whose crops are in the queue: per detection, when
+/// its crop was queued and where its answer comes, or why it was skipped.
+struct Queued {
+    meta: RequestMeta,
+    ids: Vec<crate::preprocess::DetectionIds>,
+    pending: Vec<Result<(std::time::SystemTime, QueueReply), validate::Skip>>,
+    decode_us: u64,
+    preprocess_us: u64,
+    /// Held until the answer is built (or the caller leaves).
+    admission: crate::queue::Admission,
+}
+
+type QueueReply = tokio::sync::oneshot::Receiver<Result<crate::queue::Inference, ServerError>>;
+
+impl Queued {
+    /// Enqueues every crop first, so that they can share batches.
+    fn enqueue(
+        prepared: PreparedRequest,
+        admission: crate::queue::Admission,
+        queue: &Queue,
+        deadline: Option<Instant>,
+    ) -> Result<Self, ServerError> {
+        let PreparedRequest {
+            meta,
+            ids,
+            slots,
+            decode_us,
+            preprocess_us,
+        } = prepared;
+        let mut pending = Vec::with_capacity(slots.len());
+        for slot in slots {
+            pending.push(match slot {
+                Slot::Ready(sample) => Ok((
+                    std::time::SystemTime::now(),
+                    queue.enqueue(sample, deadline)?,
+                )),
+                Slot::Skipped(skip) => Err(skip),
+            });
+        }
+        Ok(Self {
+            meta,
+            ids,
+            pending,
+            decode_us,
+            preprocess_us,
+            admission,
+        })
     }
 }
 
@@ -350,5 +439,54 @@ impl Ranging for RangingService {
             .map_or_else(ServerError::code, |_| tonic::Code::Ok);
         record("GetModelInfo", code, started);
         result.map(Response::new).map_err(Status::from)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::estimate_request::Image as Frame;
+
+    fn raw(len: usize) -> proto::RawImage {
+        proto::RawImage {
+            data: vec![0; len],
+            ..Default::default()
+        }
+    }
+
+    fn crop(kind: proto::image::Kind) -> proto::Detection {
+        proto::Detection {
+            crop: Some(proto::Image { kind: Some(kind) }),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn only_small_raw_requests_skip_the_blocking_pool() {
+        let mut req = proto::EstimateRequest {
+            image: Some(Frame::Raw(raw(INLINE_RAW_BYTES))),
+            detections: vec![proto::Detection::default()],
+            ..Default::default()
+        };
+        assert!(prepares_inline(&req), "a raw frame at the limit");
+        req.detections.push(crop(proto::image::Kind::Raw(raw(1))));
+        assert!(!prepares_inline(&req), "frame and crops count together");
+        req.image = None;
+        assert!(prepares_inline(&req), "raw crops under the limit");
+        req.detections
+            .push(crop(proto::image::Kind::Encoded(proto::EncodedImage {
+                data: vec![0; 16],
+            })));
+        assert!(!prepares_inline(&req), "an encoded crop, however small");
+        req.detections.pop();
+        req.image = Some(Frame::Encoded(proto::EncodedImage { data: vec![0; 16] }));
+        assert!(!prepares_inline(&req), "an encoded frame, however small");
+        let many = proto::EstimateRequest {
+            detections: (0..3)
+                .map(|_| crop(proto::image::Kind::Raw(raw(INLINE_RAW_BYTES / 2))))
+                .collect(),
+            ..Default::default()
+        };
+        assert!(!prepares_inline(&many), "crops adding up past the limit");
     }
 }
