@@ -547,11 +547,12 @@ async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
     let default_delay = Config::default().batching.max_queue_delay_us;
     let servers = [
         Running::start(&a.model, |_| {}).await?,
+        Running::start(&a.model, |c| c.server.inline_prepare_bytes = 0).await?,
         Running::start(&a.model, |c| c.batching.max_queue_delay_us = OLD_DELAY_US).await?,
     ];
     let mut raw_lat = Vec::new();
     let mut raw_rates = Vec::new();
-    let mut sums = [Stages::default(), Stages::default()];
+    let mut sums = [Stages::default(), Stages::default(), Stages::default()];
     for _ in 0..ROUNDS {
         let (rate, lat) =
             tokio::task::block_in_place(|| raw_run(backend.as_mut(), 1, s, f, a.seconds))?;
@@ -576,12 +577,13 @@ async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
     writeln!(
         md,
         "One client, one pre-cut crop per call, calls back to back; {ROUNDS} rounds of {:.1} s in which the raw \
-         session at batch 1 and the two configs take turns. Mean ms per call: round trip at the client; the \
+         session at batch 1 and the three configs take turns. Mean ms per call: round trip at the client; the \
          stages from the response's `timings` (decode = validating and copying the raw crop, preprocess = \
          resize and normalise into the tensor, queue = enqueued to its batch starting, inference = the \
          backend call); gRPC + transport = round trip − server total (protobuf, HTTP/2 and loopback, both \
          ends); handoffs = server total − the four stages (the batcher task, the model thread, the answer's \
-         channel; a lone raw crop is prepared on the runtime, without the blocking pool). Raw = the raw session's mean batch-1 call in the same rounds. \
+         channel; by default a lone raw crop is prepared on the runtime, without the blocking pool: \
+         `server.inline_prepare_bytes`). Raw = the raw session's mean batch-1 call in the same rounds. \
          crops/s ÷ raw: the client's calls per second against the raw session's batch-1 crops/s (mean of \
          its rounds); p50 against the raw session's batch-1 p50.\n",
         a.seconds
@@ -596,6 +598,7 @@ async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
     )?;
     for (name, st) in [
         format!("default (`max_queue_delay_us` = {default_delay})"),
+        "`inline_prepare_bytes` = 0 (the crop through the blocking pool, as before)".to_owned(),
         format!("`max_queue_delay_us` = {OLD_DELAY_US} (the old default)"),
     ]
     .iter()

@@ -65,7 +65,17 @@ pub struct ServerConfig {
     /// Bytes of incomplete request messages one connection may hold
     /// (RESOURCE_EXHAUSTED for the stream that would pass it).
     pub max_connection_partial_bytes: u64,
+    /// A request with no encoded image whose raw pixels plus the crops it
+    /// makes (3·S² bytes per detection) come to at most this many bytes is
+    /// validated and preprocessed on the runtime's worker instead of the
+    /// blocking pool; 0 sends every request to the pool.
+    pub inline_prepare_bytes: usize,
 }
+
+/// Largest `server.inline_prepare_bytes`: reading and writing 4 MiB of
+/// pixels takes a runtime worker for about a millisecond, already long
+/// beside the other connections it serves.
+pub const MAX_INLINE_PREPARE_BYTES: usize = 4 << 20;
 
 /// Longest `server.idle_timeout_s`: a week is already "never" for a
 /// connection, and a bound keeps the timer arithmetic far from overflow.
@@ -192,6 +202,9 @@ impl Default for ServerConfig {
             message_timeout_s: 10.0,
             // Four largest messages at once.
             max_connection_partial_bytes: 64 << 20,
+            // One pre-cut crop at a model's size and the crop made from it
+            // (220² RGB: 145 KB each).
+            inline_prepare_bytes: 512 << 10,
         }
     }
 }
@@ -366,6 +379,15 @@ impl Config {
             return Err(bad(
                 "server.idle_timeout_s",
                 format!("must be ≤ {MAX_IDLE_TIMEOUT_S} (a week), or 0 for no idle timeout"),
+            ));
+        }
+        if sv.inline_prepare_bytes > MAX_INLINE_PREPARE_BYTES {
+            return Err(bad(
+                "server.inline_prepare_bytes",
+                format!(
+                    "must be ≤ {MAX_INLINE_PREPARE_BYTES} (4 MiB): larger requests would hold a runtime worker \
+                     for milliseconds; 0 sends every request to the blocking pool"
+                ),
             ));
         }
         if !(sv.message_timeout_s.is_finite() && sv.message_timeout_s > 0.0) {
@@ -694,6 +716,10 @@ mod tests {
             (
                 |c| c.server.idle_timeout_s = u64::MAX,
                 "server.idle_timeout_s",
+            ),
+            (
+                |c| c.server.inline_prepare_bytes = usize::MAX,
+                "server.inline_prepare_bytes",
             ),
             (
                 |c| c.limits.max_box_frame_ratio = f64::NAN,

@@ -228,6 +228,7 @@ pub async fn run(
             config.limits.max_decoded_bytes_per_request,
         ),
         draining: draining_rx.clone(),
+        inline_prepare_bytes: config.server.inline_prepare_bytes,
     });
 
     if let Some(l) = listeners.metrics {

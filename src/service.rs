@@ -50,6 +50,8 @@ pub struct Shared {
     pub decode_budget: crate::decode_budget::DecodeBudget,
     /// Flips to true when shutdown starts.
     pub draining: watch::Receiver<bool>,
+    /// `server.inline_prepare_bytes`.
+    pub inline_prepare_bytes: usize,
 }
 
 /// The `dronedar.v1.Ranging` implementation.
@@ -90,15 +92,17 @@ impl Shared {
         Ok(())
     }
 
-    /// One request through every stage.
+    /// One request through every stage. `camera_id` is the request's, as
+    /// echoed (`validate::echoable_id`), which the caller already made for
+    /// its span.
     pub async fn estimate(
         self: &Arc<Self>,
         req: proto::EstimateRequest,
+        camera_id: String,
         deadline: Option<Instant>,
     ) -> Result<proto::EstimateResponse, ServerError> {
         let started = std::time::Instant::now();
         let engine = self.engine()?;
-        let camera_id = validate::echoable_id(&req.camera_id, &self.limits);
         let frame_id = req.frame_id;
         // Dropping this future (the caller left) does not stop a blocking
         // task; the guard's cancel, polled by the decoder, does.
@@ -109,7 +113,8 @@ impl Shared {
         );
         let _stop_when_dropped = cancel.on_drop();
         let parent = tracing::Span::current();
-        let queued = if prepares_inline(&req) {
+        let crop_bytes = 3 * (engine.spec.size as usize).pow(2);
+        let queued = if prepares_inline(&req, self.inline_prepare_bytes, crop_bytes) {
             self.prepare(req, &camera_id, &parent, &cancel, deadline)?
         } else {
             // Validation reads image headers (libjpeg's marker walk, a scan
@@ -192,34 +197,36 @@ impl Shared {
     }
 }
 
-/// Raw pixels up to this many bytes in all are prepared on the runtime's
-/// worker: one pre-cut crop at a model's size (220² RGB is 145 KB) costs
-/// tens of microseconds to check, copy and resize, less than sending it to
-/// the blocking pool and back, which a lone crop waits out twice.
-pub const INLINE_RAW_BYTES: usize = 256 << 10;
-
-/// Whether a request is cheap enough to prepare without the blocking pool:
-/// no encoded image anywhere (no header to parse, nothing to decode) and at
-/// most [`INLINE_RAW_BYTES`] of raw pixels. Checked on the message as it
-/// arrived, before validation, so it costs nothing for the others.
-fn prepares_inline(req: &proto::EstimateRequest) -> bool {
+/// Whether a request is cheap enough to prepare without the blocking pool
+/// (`server.inline_prepare_bytes`): no encoded image anywhere (no header to
+/// parse, nothing to decode), and the raw pixels read plus the crops made
+/// (`crop_bytes` per detection) come to at most `limit` bytes. One pre-cut
+/// 220² crop (145 KB in, 145 KB out) costs tens of microseconds to check,
+/// copy and resize, less than sending it to the blocking pool and back,
+/// which a lone crop waits out twice. Checked on the message as it arrived,
+/// before validation, so it costs the others nothing.
+fn prepares_inline(req: &proto::EstimateRequest, limit: usize, crop_bytes: usize) -> bool {
     use proto::estimate_request::Image as Frame;
+    if limit == 0 {
+        return false;
+    }
     let mut bytes = match &req.image {
         Some(Frame::Encoded(_)) => return false,
         Some(Frame::Raw(r)) => r.data.len(),
         None => 0,
     };
     for d in &req.detections {
+        bytes = bytes.saturating_add(crop_bytes);
         match d.crop.as_ref().and_then(|c| c.kind.as_ref()) {
             Some(proto::image::Kind::Encoded(_)) => return false,
             Some(proto::image::Kind::Raw(r)) => bytes = bytes.saturating_add(r.data.len()),
             None => {}
         }
-        if bytes > INLINE_RAW_BYTES {
+        if bytes > limit {
             return false;
         }
     }
-    bytes <= INLINE_RAW_BYTES
+    bytes <= limit
 }
 
 /// A prepared request whose crops are in the queue: per detection, when
@@ -334,7 +341,10 @@ impl Ranging for RangingService {
         let camera_id = validate::echoable_id(&req.camera_id, &self.shared.limits);
         let span = tracing::info_span!("estimate", camera_id = %camera_id, frame_id = req.frame_id);
         crate::telemetry::Caller::from_metadata(&metadata).adopt(&span);
-        let work = self.shared.estimate(req, deadline).instrument(span);
+        let work = self
+            .shared
+            .estimate(req, camera_id, deadline)
+            .instrument(span);
         let result = match deadline.and_then(|d| d.checked_sub(DEADLINE_MARGIN)) {
             Some(give_up) => tokio::time::timeout_at(give_up, work)
                 .await
@@ -383,7 +393,10 @@ impl Ranging for RangingService {
                     };
                     let span = tracing::info_span!("estimate_stream", camera_id = %meta.camera_id, frame_id = meta.frame_id);
                     caller.adopt(&span);
-                    let result = shared.estimate(req, None).instrument(span).await;
+                    let result = shared
+                        .estimate(req, meta.camera_id.clone(), None)
+                        .instrument(span)
+                        .await;
                     let code = result.as_ref().map_or_else(ServerError::code, |_| tonic::Code::Ok);
                     record("EstimateStream", code, started);
                     // A bad request fails only its own response; the stream goes on.
@@ -447,6 +460,8 @@ mod tests {
     use super::*;
     use proto::estimate_request::Image as Frame;
 
+    const LIMIT: usize = 256 << 10;
+
     fn raw(len: usize) -> proto::RawImage {
         proto::RawImage {
             data: vec![0; len],
@@ -464,29 +479,59 @@ mod tests {
     #[test]
     fn only_small_raw_requests_skip_the_blocking_pool() {
         let mut req = proto::EstimateRequest {
-            image: Some(Frame::Raw(raw(INLINE_RAW_BYTES))),
+            image: Some(Frame::Raw(raw(LIMIT))),
             detections: vec![proto::Detection::default()],
             ..Default::default()
         };
-        assert!(prepares_inline(&req), "a raw frame at the limit");
+        assert!(prepares_inline(&req, LIMIT, 0), "a raw frame at the limit");
         req.detections.push(crop(proto::image::Kind::Raw(raw(1))));
-        assert!(!prepares_inline(&req), "frame and crops count together");
+        assert!(
+            !prepares_inline(&req, LIMIT, 0),
+            "frame and crops count together"
+        );
         req.image = None;
-        assert!(prepares_inline(&req), "raw crops under the limit");
+        assert!(prepares_inline(&req, LIMIT, 0), "raw crops under the limit");
         req.detections
             .push(crop(proto::image::Kind::Encoded(proto::EncodedImage {
                 data: vec![0; 16],
             })));
-        assert!(!prepares_inline(&req), "an encoded crop, however small");
+        assert!(
+            !prepares_inline(&req, LIMIT, 0),
+            "an encoded crop, however small"
+        );
         req.detections.pop();
         req.image = Some(Frame::Encoded(proto::EncodedImage { data: vec![0; 16] }));
-        assert!(!prepares_inline(&req), "an encoded frame, however small");
+        assert!(
+            !prepares_inline(&req, LIMIT, 0),
+            "an encoded frame, however small"
+        );
         let many = proto::EstimateRequest {
             detections: (0..3)
-                .map(|_| crop(proto::image::Kind::Raw(raw(INLINE_RAW_BYTES / 2))))
+                .map(|_| crop(proto::image::Kind::Raw(raw(LIMIT / 2))))
                 .collect(),
             ..Default::default()
         };
-        assert!(!prepares_inline(&many), "crops adding up past the limit");
+        assert!(
+            !prepares_inline(&many, LIMIT, 0),
+            "crops adding up past the limit"
+        );
+        let one = proto::EstimateRequest {
+            detections: vec![crop(proto::image::Kind::Raw(raw(1)))],
+            ..Default::default()
+        };
+        assert!(prepares_inline(&one, 1, 0));
+        assert!(
+            !prepares_inline(&one, 0, 0),
+            "0 sends every request to the pool"
+        );
+        // The crops a request makes count too: a small raw frame with many
+        // boxes is many resizes.
+        let boxes = proto::EstimateRequest {
+            image: Some(Frame::Raw(raw(1000))),
+            detections: vec![proto::Detection::default(); 4],
+            ..Default::default()
+        };
+        assert!(prepares_inline(&boxes, 1000 + 4 * 100, 100));
+        assert!(!prepares_inline(&boxes, 1000 + 4 * 100 - 1, 100));
     }
 }

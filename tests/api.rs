@@ -148,8 +148,23 @@ async fn raw_frames_and_precut_crops_give_the_same_answer() {
         detections: vec![precut],
         ..Default::default()
     };
-    let a = client.estimate(from_raw).await.unwrap().into_inner();
-    let b = client.estimate(from_crop).await.unwrap().into_inner();
+    // Small raw requests are prepared on the runtime (the PNG one on the
+    // blocking pool); a server told to send everything to the pool must
+    // answer them the same.
+    let mut cfg = config(write_model(false));
+    cfg.server.inline_prepare_bytes = 0;
+    let pooled = TestServer::start(cfg).await;
+    let mut pooled_client = pooled.client().await;
+    let a = client
+        .estimate(from_raw.clone())
+        .await
+        .unwrap()
+        .into_inner();
+    let b = client
+        .estimate(from_crop.clone())
+        .await
+        .unwrap()
+        .into_inner();
     let c = client
         .estimate(frame_request(
             1,
@@ -158,11 +173,20 @@ async fn raw_frames_and_precut_crops_give_the_same_answer() {
         .await
         .unwrap()
         .into_inner();
+    let a_pooled = pooled_client.estimate(from_raw).await.unwrap().into_inner();
+    let b_pooled = pooled_client
+        .estimate(from_crop)
+        .await
+        .unwrap()
+        .into_inner();
     assert_eq!(a.estimates[0].status, DetectionStatus::Ok as i32);
     assert_eq!(a.estimates[0].range_ft, b.estimates[0].range_ft);
     assert_eq!(a.estimates[0].range_ft, c.estimates[0].range_ft);
+    assert_eq!(a.estimates[0].range_ft, a_pooled.estimates[0].range_ft);
+    assert_eq!(b.estimates[0].range_ft, b_pooled.estimates[0].range_ft);
     assert_eq!(a.estimates[0].range_variance_m2, None);
     server.stop().await.unwrap();
+    pooled.stop().await.unwrap();
 }
 
 #[tokio::test]
