@@ -121,6 +121,30 @@ pub fn normalize_into(rgb: &[u8], size: u32, out: &mut [f32]) -> Result<()> {
             got: out.len(),
         });
     }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        unsafe { normalize_planes_avx2(rgb, plane, out) };
+        return Ok(());
+    }
+    normalize_planes(rgb, plane, out);
+    Ok(())
+}
+
+/// [`normalize_planes`] compiled for AVX2. The baseline x86-64 build
+/// leaves the RGB-to-planes loop scalar (45 µs for a 220² crop here);
+/// with AVX2 the compiler vectorises it (13 µs). Rust never contracts
+/// `v·a + c` into an FMA, so both give the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn normalize_planes_avx2(rgb: &[u8], plane: usize, out: &mut [f32]) {
+    normalize_planes(rgb, plane, out);
+}
+
+/// The normalisation itself, on checked lengths: `rgb` is `3·plane` bytes
+/// (HWC), `out` `3·plane` values (CHW).
+#[inline(always)]
+fn normalize_planes(rgb: &[u8], plane: usize, out: &mut [f32]) {
     let (r, rest) = out.split_at_mut(plane);
     let (g, b) = rest.split_at_mut(plane);
     // Precomputed affine per channel: (v/255 − mean)/std = v·a + c.
@@ -131,12 +155,26 @@ pub fn normalize_into(rgb: &[u8], size: u32, out: &mut [f32]) -> Result<()> {
         g[i] = f32::from(px[1]) * a[1] + c[1];
         b[i] = f32::from(px[2]) * a[2] + c[2];
     }
-    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_dispatched_normalisation_gives_the_portable_bits() {
+        // Every byte value in every channel, at a size whose plane is not a
+        // multiple of any vector width.
+        let size = 37u32;
+        let plane = (size * size) as usize;
+        let rgb: Vec<u8> = (0..3 * plane).map(|i| (i * 7 % 256) as u8).collect();
+        let mut dispatched = vec![0.0f32; 3 * plane];
+        let mut portable = vec![0.0f32; 3 * plane];
+        normalize_into(&rgb, size, &mut dispatched).unwrap();
+        normalize_planes(&rgb, plane, &mut portable);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&dispatched), bits(&portable));
+    }
 
     /// Pillow's antialiased bilinear resampling of one axis, written
     /// independently of fast_image_resize: output pixel centre maps to
