@@ -616,7 +616,7 @@ async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
         );
         writeln!(
             md,
-            "| {name} | {} | {rtt:.2} | {:.2} | {dec:.2} | {pre:.2} | {q:.2} | {inf:.2} | {:.2} | {total:.2} | {raw:.2} | {:.2} | {rate:.1} / {raw_rate:.1} | **{:.2}** | {:.1} / {raw_p50:.1} |",
+            "| {name} | {} | {rtt:.2} | {:.2} | {dec:.2} | {pre:.2} | {q:.2} | {inf:.2} | {:.2} | {total:.2} | {raw:.2} | {:.2} | {rate:.1} / {raw_rate:.1} | **{:.3}** | {:.1} / {raw_p50:.1} |",
             st.calls,
             rtt - total,
             total - dec - pre - q - inf,
