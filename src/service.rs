@@ -130,11 +130,8 @@ impl Shared {
             .map_err(|e| ServerError::Internal(format!("preprocessing task failed: {e}")))??
         };
         let Queued {
-            meta,
-            ids,
+            prepared,
             pending,
-            decode_us,
-            preprocess_us,
             admission,
         } = queued;
         let mut outcomes = Vec::with_capacity(pending.len());
@@ -152,14 +149,14 @@ impl Shared {
         }
         drop(admission);
         Ok(response::build(
-            meta,
+            prepared.meta,
             &engine.identity,
             &engine.bounds,
-            ids,
+            prepared.ids,
             outcomes,
             StageTimes {
-                decode_us,
-                preprocess_us,
+                decode_us: prepared.decode_us,
+                preprocess_us: prepared.preprocess_us,
                 total_us: started.elapsed().as_micros() as u64,
             },
         ))
@@ -232,11 +229,9 @@ fn prepares_inline(req: &proto::EstimateRequest, limit: usize, crop_bytes: usize
 /// A prepared request whose crops are in the queue: per detection, when
 /// its crop was queued and where its answer comes, or why it was skipped.
 struct Queued {
-    meta: RequestMeta,
-    ids: Vec<crate::preprocess::DetectionIds>,
+    /// The request, its slots moved into `pending`.
+    prepared: PreparedRequest,
     pending: Vec<Result<(std::time::SystemTime, QueueReply), validate::Skip>>,
-    decode_us: u64,
-    preprocess_us: u64,
     /// Held until the answer is built (or the caller leaves).
     admission: crate::queue::Admission,
 }
@@ -246,18 +241,12 @@ type QueueReply = tokio::sync::oneshot::Receiver<Result<crate::queue::Inference,
 impl Queued {
     /// Enqueues every crop first, so that they can share batches.
     fn enqueue(
-        prepared: PreparedRequest,
+        mut prepared: PreparedRequest,
         admission: crate::queue::Admission,
         queue: &Queue,
         deadline: Option<Instant>,
     ) -> Result<Self, ServerError> {
-        let PreparedRequest {
-            meta,
-            ids,
-            slots,
-            decode_us,
-            preprocess_us,
-        } = prepared;
+        let slots = std::mem::take(&mut prepared.slots);
         let mut pending = Vec::with_capacity(slots.len());
         for slot in slots {
             pending.push(match slot {
@@ -269,11 +258,8 @@ impl Queued {
             });
         }
         Ok(Self {
-            meta,
-            ids,
+            prepared,
             pending,
-            decode_us,
-            preprocess_us,
             admission,
         })
     }
