@@ -6,15 +6,9 @@
 #
 #   bash scripts/shifted-eval.sh [WORK_DIR]     # about 25 minutes on 2 cores
 #
-# Data (generated, never committed), under WORK_DIR (default /tmp/dd_shifted):
-#   classic/      the original generator, exactly the shipped model's training
-#                 set (seed 2026); its test split is the model's own distribution
-#   families/     --families: training families only in train/val/test, and
-#                 families/shifted/{val,test}: 30 flights of held-out families
-#                 (airframe, background, lighting, sensor and camera all unseen)
-#   own-camera/   --families --fixed-camera: every flight at the shipped model's
-#                 camera (1920×1080, 50° HFOV); own-camera/shifted/ holds out
-#                 airframe, background, lighting and sensor families only
+# Data (generated, never committed): scripts/shifted-data.sh's roots under
+# WORK_DIR (default /tmp/dd_shifted): classic/, families/ (with
+# families/shifted/) and own-camera/ (with own-camera/shifted/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${1:-/tmp/dd_shifted}
@@ -25,11 +19,7 @@ export ORT_DYLIB_PATH="$PWD/.cache/onnxruntime/1.31.1/cpu/libonnxruntime.so.1.31
 cargo build --release -p dronedar-trainer
 T=./target/release/dronedar-train
 
-[ -d "$W/classic" ] || $T synth --out "$W/classic" --seed 2026 --flights 40 --frames-per-flight 50
-[ -d "$W/families" ] || $T synth --out "$W/families" --families --seed 2026 \
-  --flights 40 --frames-per-flight 20 --shifted-flights 30
-[ -d "$W/own-camera" ] || $T synth --out "$W/own-camera" --families --fixed-camera --seed 2027 \
-  --flights 20 --frames-per-flight 20 --shifted-flights 24
+bash scripts/shifted-data.sh "$W"
 
 # The pinhole row's span prior is the shipped model's: the mean span of its
 # training split (classic/train), the same 0.3984 m pinhole-hfov50.onnx holds.
