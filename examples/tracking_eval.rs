@@ -53,6 +53,13 @@ struct Args {
     /// Markdown report to write.
     #[arg(long)]
     out: PathBuf,
+    /// The server's `limits.range_margin` (default: the server's). A frame
+    /// whose answer falls outside the model's training range widened by it
+    /// is refused, and a refused frame stops the evaluation, since every
+    /// series must hold every frame; a wider margin lets such a model be
+    /// scored without changing any answer the default lets through.
+    #[arg(long)]
+    range_margin: Option<f64>,
 }
 
 fn frame_index(img_name: &str) -> Result<u64, BoxError> {
@@ -404,7 +411,12 @@ async fn main() -> Result<(), BoxError> {
     let a = Args::parse();
     let split = Split::from_name(&a.split)
         .ok_or_else(|| format!("--split {:?}: expected train, val or test", a.split))?;
-    let server = Running::start(&a.model, |_| {}).await?;
+    let server = Running::start(&a.model, |c| {
+        if let Some(m) = a.range_margin {
+            c.limits.range_margin = m;
+        }
+    })
+    .await?;
     let info = server
         .client()
         .await?
@@ -419,9 +431,13 @@ async fn main() -> Result<(), BoxError> {
         .iter()
         .map(|d| format!(" --data {}", d.display()))
         .collect();
+    let margin_arg = a
+        .range_margin
+        .map(|m| format!(" --range-margin {m}"))
+        .unwrap_or_default();
     writeln!(
         md,
-        "Command: `cargo run --release --example tracking_eval -- --model {}{data_args} --split {} --out {}`\n",
+        "Command: `cargo run --release --example tracking_eval -- --model {}{data_args} --split {}{margin_arg} --out {}`\n",
         a.model.display(),
         split.name(),
         a.out.display()

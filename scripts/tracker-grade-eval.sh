@@ -4,7 +4,8 @@
 # filtered-vs-raw table (docs/tracking/), and the four models on camera A's
 # test split beside the shifted split of held-out style families
 # (docs/shifted/tracker-grade-*). About 80 minutes on 2 cores, most of it the
-# four trainings (≈17 min each); finished steps are skipped when run again.
+# four trainings (≈17 min each); finished steps are skipped when run again,
+# and an interrupted training is resumed.
 #
 #   bash scripts/tracker-grade-eval.sh            # work files under /tmp
 #   WORK=/data/dd bash scripts/tracker-grade-eval.sh
@@ -28,16 +29,21 @@ ORT_DYLIB_PATH=$(bash scripts/setup-onnxruntime.sh cpu | tail -1)
 export ORT_DYLIB_PATH
 T=target/release/dronedar-train
 
+# synth writes synth.json first, so a marker beside each root says that it
+# finished; an interrupted root is generated again from scratch.
 synth() { # name, flags…
     local out=$W/$1
     shift
-    [ -f "$out/synth.json" ] || $T synth --out "$out" "$@"
+    [ -f "$out.done" ] && return
+    rm -rf "$out"
+    $T synth --out "$out" "$@"
+    touch "$out.done"
 }
 synth dd_camA --seed 2026 --flights 40 --frames-per-flight 50 --hfov-deg 40,60
 synth dd_camA_jitter --seed 2026 --flights 40 --frames-per-flight 50 --hfov-deg 40,60 --box-noise 0.05
 synth dd_camB --seed 2027 --flights 40 --frames-per-flight 25 --hfov-deg 20,30 --sizes 1280x720,2560x1440
-# The shifted split of scripts/shifted-eval.sh (same command, same frames).
-synth dd_families --families --seed 2026 --flights 40 --frames-per-flight 20 --shifted-flights 30
+# The shifted split of scripts/shifted-eval.sh: the same roots.
+bash scripts/shifted-data.sh "$W/shifted"
 
 for cam in A B; do
     for fs in wh_area_aspect angular_size; do
@@ -49,9 +55,13 @@ done
 for fs in angular_size wh_area_aspect; do
     for norm in "" -boxnorm; do
         run=$W/runs/A-$fs$norm
-        [ -f "$run/summary.json" ] || $T train --cache "$W/prep_A_$fs/crops_$SIZE.ddc" --run "$run" \
+        [ -f "$run/summary.json" ] && continue
+        # An interrupted run goes on from its last finished epoch.
+        resume=
+        [ -d "$run" ] && resume=--resume
+        $T train --cache "$W/prep_A_$fs/crops_$SIZE.ddc" --run "$run" \
             --arch resnet18 --epochs "$EPOCHS" --batch-size 16 --seed 2026 --uncertainty \
-            ${norm:+--box-norm} --quiet
+            ${norm:+--box-norm} $resume --quiet
     done
 done
 
@@ -84,13 +94,15 @@ runs A B | xargs -0 $T compare --split test --bin-ft 50 --out docs/cameras \
     --title "Cross-camera: trained on camera A, tested on cameras A and B"
 
 # The served models on whole flights, exact and jittered boxes: the best
-# one, and the paper-head one (whose σ is closer to calibrated).
-target/release/examples/tracking_eval --model "$W/models/A-angular_size-boxnorm.onnx" \
-    --data "$W/dd_camA" --data "$W/dd_camA_jitter" --split test \
-    --out docs/tracking/filtered-vs-raw.md
-target/release/examples/tracking_eval --model "$W/models/A-angular_size.onnx" \
-    --data "$W/dd_camA" --data "$W/dd_camA_jitter" --split test \
-    --out docs/tracking/filtered-vs-raw-paper-head.md
+# one, and the paper-head one (whose σ is closer to calibrated). The server
+# refuses an answer outside the model's training range widened by
+# limits.range_margin (2 by default), and a refused frame would leave a hole
+# in the track; the wider margin changes no answer the default lets through.
+for m in A-angular_size-boxnorm:filtered-vs-raw A-angular_size:filtered-vs-raw-paper-head; do
+    target/release/examples/tracking_eval --model "$W/models/${m%%:*}.onnx" \
+        --data "$W/dd_camA" --data "$W/dd_camA_jitter" --split test --range-margin 1000 \
+        --out "docs/tracking/${m#*:}.md"
+done
 
 # In-distribution (camera A's test flights) beside shifted (held-out
 # airframes, backgrounds, lighting, sensors and cameras), through onnxruntime
@@ -100,11 +112,14 @@ SPAN_A=$(python3 -c 'import csv,glob,sys
 v=[float(r["span_m"]) for f in glob.glob(sys.argv[1]+"/metadata/train/*.csv")
    for r in csv.DictReader(open(f)) if r["distance_3d_ft"]!="nan"]
 print(f"{sum(v)/len(v):.4f}")' "$W/dd_camA")
+# The two shipped models beside the four: the previous default (paper head,
+# the classic generator) and the anchored default (the families set).
 MODELS=()
 for m in A-wh_area_aspect A-angular_size A-wh_area_aspect-boxnorm A-angular_size-boxnorm; do
     MODELS+=(--model "$W/models/$m.onnx")
 done
+MODELS+=(--model models/dronedar-paper-r18-220.onnx --model models/dronedar-default.onnx)
 $T eval "${MODELS[@]}" "$W/dd_camA" --split test --span-m "$SPAN_A" --quiet \
     --out docs/shifted/tracker-grade-camA
-$T eval "${MODELS[@]}" "$W/dd_families/shifted" --split test --span-m "$SPAN_A" --quiet \
+$T eval "${MODELS[@]}" "$W/shifted/families/shifted" --split test --span-m "$SPAN_A" --quiet \
     --out docs/shifted/tracker-grade-shifted
