@@ -33,13 +33,15 @@ if [ -z "${T:-}" ]; then
   T=./target/release/dronedar-train
 fi
 FAM="$W/families"
-if has synth && [ ! -f "$FAM/synth.json" ]; then
+# synth writes synth.json first; the marker says the whole set was written.
+if has synth && [ ! -f "$W/families.done" ]; then
   # 300 flights × 30 frames: 210 training flights (6,300 frames), 45
   # validation and 45 test flights of the training families; 70 shifted
   # flights (35 val, 35 test). Cameras 20–90° HFOV, 720p–4K (the families).
   rm -rf "$FAM"
   $T synth --out "$FAM" --families --seed 2031 --flights 300 --frames-per-flight 30 \
     --shifted-flights 70
+  touch "$W/families.done"
 fi
 
 # Training flights, the *shifted* validation split (for epochs and the σ
