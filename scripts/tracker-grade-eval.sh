@@ -94,7 +94,8 @@ runs A B | xargs -0 $T compare --split test --bin-ft 50 --out docs/cameras \
     --title "Cross-camera: trained on camera A, tested on cameras A and B"
 
 # The served models on whole flights, exact and jittered boxes: the best
-# one, and the paper-head one (whose σ is closer to calibrated). The server
+# one, and the paper-head one (noisier frame to frame, so the filter has
+# more to remove). The server
 # refuses an answer outside the model's training range widened by
 # limits.range_margin (2 by default), and a refused frame would leave a hole
 # in the track; the wider margin changes no answer the default lets through.
