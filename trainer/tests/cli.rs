@@ -97,12 +97,28 @@ fn synth_inspect_prepare_pinhole_contact_sheet() {
     assert!(out.contains("range ft   0-100:"), "{out}");
     assert!(prep.join("summary.json").is_file());
 
-    let out = run(&["prepare", r, "--out", p, "--size", "32,40"]);
+    let out = Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
+        .args(["prepare", r, "--out", p, "--size", "32,40"])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stderr}");
     assert!(
-        out.contains("prepare: 12 frames, 12 samples, sizes [32, 40]"),
-        "{out}"
+        stdout.contains("prepare: 12 frames, 12 samples, sizes [32, 40]"),
+        "{stdout}"
     );
     assert!(prep.join("crops_32.ddc").is_file() && prep.join("crops_40.ddc").is_file());
+    // Both sizes are below what `train` accepts, and each is named once.
+    for s in [32, 40] {
+        let warning = format!(
+            "warning: --size {s} is below the 64 px that `train` accepts; \
+             no model can be trained on crops_{s}.ddc"
+        );
+        assert_eq!(stderr.matches(&warning).count(), 1, "{stderr}");
+    }
 
     let out = run(&["pinhole", r]);
     assert!(out.contains("| Model | Full MAE | Full RMSE |"), "{out}");

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use clap::Args;
 use dronedar_core::features::BoxFeatureSet;
 use dronedar_trainer::dataset::{Split, stats};
+use dronedar_trainer::model::MIN_INPUT_SIZE;
 use dronedar_trainer::prepare::{self, PrepareOptions};
 use dronedar_trainer::{Error, Result};
 
@@ -38,6 +39,16 @@ pub(crate) fn run(a: &PrepareArgs) -> Result<()> {
         BoxFeatureSet::from_name(&a.box_features).map_err(|e| Error::Argument(e.to_string()))?;
     // Refused before the (slow) dataset read.
     prepare::check_sizes(&a.sizes)?;
+    // Small caches stay allowed (tests and `data` tools use them), but a
+    // user preparing one for training should hear before the read, not
+    // from `train` afterwards.
+    for s in a.sizes.iter().filter(|&&s| s < MIN_INPUT_SIZE) {
+        eprintln!(
+            "warning: --size {s} is below the {MIN_INPUT_SIZE} px that `train` accepts; \
+             no model can be trained on {}",
+            prepare::cache_file_name(*s)
+        );
+    }
     let existing: Vec<String> = a
         .sizes
         .iter()
