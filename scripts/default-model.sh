@@ -16,7 +16,8 @@
 # STEPS=ship then exports the chosen candidate as models/dronedar-default.onnx;
 # STEPS="wide-synth wide-prepare wide-train wide-eval" retrains the
 # EfficientNet candidates with a three times wider shifted validation split;
-# STEPS=oracle writes the span-oracle pinhole tables.
+# STEPS=oracle writes the span-oracle pinhole tables; STEPS=bound trains and
+# scores the shipped recipe with a ×1.5 bound.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${1:-/tmp/dd_default}
@@ -156,6 +157,23 @@ if has wide-eval; then
   $T eval "${WIDE_MODELS[@]}" "$WIDE" --split val --span-m "$SPAN" --seed 2031 --quiet \
     --out "$OUT/wide/shifted-val"
   cp "$WIDE/times.txt" "$OUT/wide/train-times.txt"
+fi
+
+# The shipped recipe with the correction bounded by ×1.5 instead of ×3
+# (docs/default-model/bound/): does a tighter bound stop the short answers
+# beyond 300 ft on new airframes? Scored beside the shipped default.
+if has bound; then
+  bash scripts/efficientnet-lite0.sh >/dev/null
+  MODELS=(--model models/dronedar-default.onnx)
+  run effnet-anch-log-aug-b1.5 --arch efficientnet-lite0 \
+    --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors --epochs 2 --uncertainty \
+    --box-norm --anchored --loss log --augment --box-jitter 0.05,0.08 --anchor-bound 0.405465
+  SPAN=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["span_m"])' "$OUT/in-distribution/summary.json")
+  $T eval "${MODELS[@]}" "$MIX" --split val --span-m "$SPAN" --seed 2031 --quiet --out "$OUT/bound/shifted-val"
+  $T eval "${MODELS[@]}" "$FAM" --split test --seed 2031 --quiet --out "$OUT/bound/in-distribution"
+  $T eval "${MODELS[@]}" "$FAM/shifted" --split test --span-m "$SPAN" --seed 2031 --quiet \
+    --box-noise 0,0.05,0.1,0.2 --out "$OUT/bound/shifted"
+  grep '^effnet-anch-log-aug-b1.5:' "$MIX/times.txt" >"$OUT/bound/train-times.txt"
 fi
 
 # The pinhole told each flight's true span (docs/default-model/oracle/):
