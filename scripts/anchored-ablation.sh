@@ -28,8 +28,7 @@ export ORT_DYLIB_PATH="$PWD/.cache/onnxruntime/1.31.1/cpu/libonnxruntime.so.1.31
 cargo build --release -p dronedar-trainer
 T=./target/release/dronedar-train
 FAM="$W/families"
-[ -d "$FAM" ] || $T synth --out "$FAM" --families --seed 2026 \
-  --flights 40 --frames-per-flight 20 --shifted-flights 30
+bash scripts/shifted-data.sh "$W" families
 
 MIX="$W/anchored-mix"
 mkdir -p "$MIX/metadata"

@@ -34,15 +34,12 @@ if [ -z "${T:-}" ]; then
   T=./target/release/dronedar-train
 fi
 FAM="$W/families"
-# synth writes synth.json first; the marker says the whole set was written.
-if has synth && [ ! -f "$W/families.done" ]; then
+if has synth; then
   # 300 flights × 30 frames: 210 training flights (6,300 frames), 45
   # validation and 45 test flights of the training families; 70 shifted
   # flights (35 val, 35 test). Cameras 20–90° HFOV, 720p–4K (the families).
-  rm -rf "$FAM"
-  $T synth --out "$FAM" --families --seed 2031 --flights 300 --frames-per-flight 30 \
-    --shifted-flights 70
-  touch "$W/families.done"
+  T=$T bash scripts/synth-once.sh "$FAM" --families --seed 2031 --flights 300 \
+    --frames-per-flight 30 --shifted-flights 70
 fi
 
 # Training flights, the *shifted* validation split (for epochs and the σ
@@ -103,11 +100,9 @@ fi
 # split). Same training flights, same in-distribution test split; the
 # shifted test split stays out of every cache.
 EXTRA="$W/extra"
-if has wide-synth && [ ! -f "$EXTRA/done" ]; then
-  rm -rf "$EXTRA"
-  $T synth --out "$EXTRA" --families --seed 4049 --flights 1 --frames-per-flight 15 \
-    --shifted-flights 140
-  touch "$EXTRA/done"
+if has wide-synth; then
+  T=$T bash scripts/synth-once.sh "$EXTRA" --families --seed 4049 --flights 1 \
+    --frames-per-flight 15 --shifted-flights 140
 fi
 WIDE="$W/mix-wide"
 if has wide-prepare && [ ! -f "$WIDE/prep/crops_64.ddc" ]; then

@@ -29,21 +29,16 @@ ORT_DYLIB_PATH=$(bash scripts/setup-onnxruntime.sh cpu | tail -1)
 export ORT_DYLIB_PATH
 T=target/release/dronedar-train
 
-# synth writes synth.json first, so a marker beside each root says that it
-# finished; an interrupted root is generated again from scratch.
 synth() { # name, flags…
     local out=$W/$1
     shift
-    [ -f "$out.done" ] && return
-    rm -rf "$out"
-    $T synth --out "$out" "$@"
-    touch "$out.done"
+    T=$T bash scripts/synth-once.sh "$out" "$@"
 }
 synth dd_camA --seed 2026 --flights 40 --frames-per-flight 50 --hfov-deg 40,60
 synth dd_camA_jitter --seed 2026 --flights 40 --frames-per-flight 50 --hfov-deg 40,60 --box-noise 0.05
 synth dd_camB --seed 2027 --flights 40 --frames-per-flight 25 --hfov-deg 20,30 --sizes 1280x720,2560x1440
 # The shifted split of scripts/shifted-eval.sh: the same roots.
-bash scripts/shifted-data.sh "$W/shifted"
+bash scripts/shifted-data.sh "$W/shifted" families
 
 for cam in A B; do
     for fs in wh_area_aspect angular_size; do
