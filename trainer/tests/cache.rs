@@ -182,3 +182,43 @@ fn prepare_failing_midway_leaves_no_cache() {
         .collect();
     assert!(left.is_empty(), "left behind: {left:?}");
 }
+
+#[test]
+fn range_scale_trains_on_a_crop_cache_which_knows_each_box_in_pixels() {
+    use dronedar_trainer::model::Arch;
+    use dronedar_trainer::train::data::SampleSource;
+    use dronedar_trainer::train::{CacheSource, RangeScale, Subset, TrainConfig, run};
+    let data = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    common::generate(data.path(), &common::tiny_config(23, 4));
+    let ds = read_dataset(data.path(), &ReadOptions::default()).unwrap();
+    prepare(&ds, out.path(), &[64], BoxFeatureSet::WhAreaAspect, None).unwrap();
+    let cache = CropCache::open(&out.path().join(cache_file_name(64))).unwrap();
+    let all = CacheSource { cache: &cache };
+    let b = cache.get(0).bbox;
+    assert_eq!(all.box_px(0), Some([b.width, b.height]));
+    assert_eq!(all.box_px(cache.len()), None);
+    let split = |s| Subset {
+        source: &all,
+        indices: cache.indices(s),
+    };
+    let (train, val) = (split(Split::Train), split(Split::Val));
+    assert_eq!(train.box_px(0), all.box_px(train.indices[0]));
+    let cfg = TrainConfig {
+        arch: Arch::Ranger,
+        input_size: 64,
+        epochs: 1,
+        seed: 3,
+        progress: false,
+        range_scale: Some(RangeScale {
+            p: 1.0,
+            max_factor: 4.0,
+        }),
+        ..TrainConfig::default()
+    };
+    let run_dir = out.path().join("run");
+    let summary = run(&cfg, &train, &val, &run_dir).unwrap();
+    assert_eq!(summary.epochs.len(), 1);
+    let saved = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
+    assert!(saved.contains("[range_scale]"), "{saved}");
+}

@@ -210,6 +210,14 @@ fn bad_values_are_refused_before_any_data_is_read() {
         "unknown architecture \"vgg16\"",
     );
     refused(
+        &[&train[..], &["--range-scale", "1.5,4"]].concat(),
+        "range_scale p must be in [0, 1], got 1.5",
+    );
+    refused(
+        &[&train[..], &["--range-scale", "0.5"]].concat(),
+        "expected P,MAX",
+    );
+    refused(
         &[
             "prepare",
             "/nonexistent-never",

@@ -315,6 +315,28 @@ fn uncertainty_run_records_val_nll_and_a_variance_scale_and_exports_log_var() {
 }
 
 #[test]
+fn range_scale_without_pixel_boxes_is_refused_before_training() {
+    // VecSource knows no box sizes in pixels, so it cannot say how much
+    // detail a crop holds.
+    let train = generated(8, 64, 1);
+    let val = generated(4, 64, 5);
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(Arch::Ranger, 1);
+    cfg.range_scale = Some(dronedar_trainer::train::RangeScale {
+        p: 0.5,
+        max_factor: 4.0,
+    });
+    let err = run(&cfg, &train, &val, &dir.path().join("r"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("range_scale") && err.contains("crop cache"),
+        "{err}"
+    );
+    assert!(!dir.path().join("r").exists(), "nothing written");
+}
+
+#[test]
 fn mismatched_sources_are_refused() {
     let train = generated(8, 64, 0);
     let val = generated(4, 72, 0);

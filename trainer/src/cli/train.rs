@@ -8,7 +8,9 @@ use dronedar_trainer::dataset::Split;
 use dronedar_trainer::metrics;
 use dronedar_trainer::model::Arch;
 use dronedar_trainer::train::provenance;
-use dronedar_trainer::train::{BoxJitter, CacheSource, Loss, Photometric, Subset, TrainConfig};
+use dronedar_trainer::train::{
+    BoxJitter, CacheSource, Loss, Photometric, RangeScale, Subset, TrainConfig,
+};
 use dronedar_trainer::{Error, Result};
 
 #[derive(Args)]
@@ -77,6 +79,11 @@ pub(crate) struct TrainArgs {
     /// file's `[augment]` table sets others.
     #[arg(long)]
     augment: bool,
+    /// Range-scale augmentation, P,MAX: each training sample is moved, with
+    /// probability P, to up to MAX times its range (its box shrunk, its
+    /// crop coarsened to match), within the training split's longest range.
+    #[arg(long, value_parser = parse_range_scale)]
+    range_scale: Option<RangeScale>,
     #[arg(long)]
     seed: Option<u64>,
     /// Backbone weights: torchvision-named safetensors for a ResNet, the
@@ -116,6 +123,26 @@ fn parse_jitter(s: &str) -> std::result::Result<BoxJitter, String> {
     })
 }
 
+fn parse_range_scale(s: &str) -> std::result::Result<RangeScale, String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    let [p, m] = parts[..] else {
+        return Err(format!(
+            "expected P,MAX (a probability and a factor), got {s:?}"
+        ));
+    };
+    let num = |v: &str| {
+        v.trim()
+            .parse::<f32>()
+            .map_err(|e| format!("{v:?} is not a number: {e}"))
+    };
+    let rs = RangeScale {
+        p: num(p)?,
+        max_factor: num(m)?,
+    };
+    rs.validate()?;
+    Ok(rs)
+}
+
 /// The run's config from --config and the flags; the input size is the
 /// cache's, set once it is open.
 fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
@@ -152,6 +179,9 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
     }
     if a.box_jitter.is_some() {
         c.box_jitter = a.box_jitter;
+    }
+    if a.range_scale.is_some() {
+        c.range_scale = a.range_scale;
     }
     if let Some(v) = a.epochs {
         c.epochs = v;
@@ -201,6 +231,7 @@ fn given_config_flags(a: &TrainArgs) -> Vec<&'static str> {
         ("--size-blind", a.size_blind),
         ("--box-jitter", a.box_jitter.is_some()),
         ("--augment", a.augment),
+        ("--range-scale", a.range_scale.is_some()),
         ("--seed", a.seed.is_some()),
         ("--init", a.init.is_some()),
     ]

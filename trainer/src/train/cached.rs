@@ -39,6 +39,11 @@ impl SampleSource for CacheSource<'_> {
     fn cache_identity(&self) -> Option<crate::cache::CacheIdentity> {
         Some(self.cache.identity())
     }
+    fn box_px(&self, index: usize) -> Option<[f32; 2]> {
+        self.check(index).ok()?;
+        let b = self.cache.get(index).bbox;
+        Some([b.width, b.height])
+    }
 }
 
 impl CacheSource<'_> {

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use super::augment::Photometric;
 use super::data::BoxJitter;
+use super::range_scale::RangeScale;
 use crate::error::{Error, Result};
 use crate::model::{Arch, ModelSpec};
 
@@ -43,6 +44,8 @@ pub struct TrainConfig {
     pub box_jitter: Option<BoxJitter>,
     /// Photometric augmentation of the training crops ([`Photometric`]).
     pub augment: Option<Photometric>,
+    /// Training samples moved to longer ranges ([`RangeScale`]).
+    pub range_scale: Option<RangeScale>,
     /// Train a second output, `log_var`, with a Gaussian NLL on the
     /// (detached) range residual beside the range loss.
     pub uncertainty: bool,
@@ -76,6 +79,7 @@ impl Default for TrainConfig {
             init: None,
             box_jitter: None,
             augment: None,
+            range_scale: None,
             uncertainty: false,
             box_norm: false,
             anchored: false,
@@ -135,6 +139,9 @@ impl TrainConfig {
         }
         if let Some(a) = &self.augment {
             a.validate().map_err(Error::Config)?;
+        }
+        if let Some(r) = &self.range_scale {
+            r.validate().map_err(Error::Config)?;
         }
         self.model_spec(4).validate()
     }

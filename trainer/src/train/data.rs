@@ -52,6 +52,13 @@ pub trait SampleSource: Sync {
         Ok(self.get(index)?.features)
     }
 
+    /// The sample's box size in frame pixels, `[w, h]`, where the source
+    /// knows it (the crop cache does): what range-scale augmentation needs
+    /// to know how much detail the crop holds.
+    fn box_px(&self, _index: usize) -> Option<[f32; 2]> {
+        None
+    }
+
     /// The sample with its box jittered. The default can only perturb what
     /// it has, the box features: it scales w and h by `1 + σ·ε` and
     /// recomputes the derived features, leaving the crop and the centre
@@ -64,37 +71,41 @@ pub trait SampleSource: Sync {
         rng: &mut dyn rand::RngCore,
     ) -> Result<Sample> {
         let mut s = self.get(index)?;
-        match self.box_features() {
-            BoxFeatureSet::WhAreaAspect | BoxFeatureSet::AngularSize => {
-                let mut scale = || 1.0 + jitter.size_sigma * normal(rng);
-                let w = (s.features[0] * scale()).max(1e-6);
-                let h = (s.features[1] * scale()).max(1e-6);
-                // Re-derive every feature with the core's own code (on a
-                // stand-in frame and lens, since w and h are frame fractions
-                // or angles), so jitter cannot drift from what the server
-                // computes.
-                let side = 10_000u32;
-                let ctx = BoxContext {
-                    frame: FrameSize::new(side, side)?,
-                    intrinsics: Some(dronedar_core::geometry::Intrinsics {
-                        fx: f64::from(side),
-                        fy: f64::from(side),
-                        cx: 0.0,
-                        cy: 0.0,
-                    }),
-                };
-                let bx = BoxPx {
-                    x_min: 0.0,
-                    y_min: 0.0,
-                    width: w * side as f32,
-                    height: h * side as f32,
-                };
-                self.box_features()
-                    .compute_into(&bx, &ctx, &mut s.features)?;
-            }
-        }
+        let mut scale = || 1.0 + jitter.size_sigma * normal(rng);
+        let w = (s.features[0] * scale()).max(1e-6);
+        let h = (s.features[1] * scale()).max(1e-6);
+        set_box_size(self.box_features(), &mut s.features, w, h)?;
         Ok(s)
     }
+}
+
+/// Gives `features` (of `set`) the box size `w`, `h` in the set's own
+/// unit (frame fractions or angles), re-deriving every other feature with
+/// the core's own code on a stand-in frame and lens, so that augmentation
+/// cannot drift from what the server computes.
+pub fn set_box_size(set: BoxFeatureSet, features: &mut [f32], w: f32, h: f32) -> Result<()> {
+    match set {
+        BoxFeatureSet::WhAreaAspect | BoxFeatureSet::AngularSize => {
+            let side = 10_000u32;
+            let ctx = BoxContext {
+                frame: FrameSize::new(side, side)?,
+                intrinsics: Some(dronedar_core::geometry::Intrinsics {
+                    fx: f64::from(side),
+                    fy: f64::from(side),
+                    cx: 0.0,
+                    cy: 0.0,
+                }),
+            };
+            let bx = BoxPx {
+                x_min: 0.0,
+                y_min: 0.0,
+                width: w * side as f32,
+                height: h * side as f32,
+            };
+            set.compute_into(&bx, &ctx, features)?;
+        }
+    }
+    Ok(())
 }
 
 /// A standard normal draw (Box–Muller), to avoid another dependency.
@@ -213,6 +224,9 @@ impl SampleSource for Subset<'_> {
     fn features(&self, index: usize) -> Result<Vec<f32>> {
         let i = self.source_index(index)?;
         self.source.features(i)
+    }
+    fn box_px(&self, index: usize) -> Option<[f32; 2]> {
+        self.source.box_px(self.source_index(index).ok()?)
     }
     fn get_jittered(
         &self,

@@ -32,6 +32,7 @@ use serde::{Deserialize, Serialize};
 use super::config::{CONFIG_FILE, LOG_HUBER_DELTA, Loss, TrainConfig};
 use super::data::{Batch, SampleSource, make_batch};
 use super::predict::{mae_rmse, predict_all, targets};
+use super::range_scale::RangeScale;
 use super::{atomic, checkpoint, interrupt};
 use crate::calibration::{self, LOG_VAR_MAX, LOG_VAR_MIN};
 use crate::error::{Error, Result};
@@ -226,6 +227,13 @@ fn check_sources(
     if train.box_features() != val.box_features() {
         return Err(Error::Data(
             "training and validation box feature sets differ".into(),
+        ));
+    }
+    if config.range_scale.is_some() && train.box_px(0).is_none() {
+        return Err(Error::Config(
+            "range_scale needs each training box's size in pixels, which only a crop cache \
+             (--cache) records"
+                .into(),
         ));
     }
     Ok(())
@@ -477,6 +485,12 @@ fn fit(
     let eval_dev: Device = device();
     let spec = model.spec;
     let val_truth = targets(val)?;
+    // Range-scale augmentation moves samples no farther than the training
+    // split's longest range, so it teaches nothing the data does not span.
+    let longest_ft = match config.range_scale {
+        Some(_) => targets(train)?.into_iter().fold(0f32, f32::max),
+        None => 0.0,
+    };
     for epoch in state.epochs_done + 1..=config.epochs {
         let started = Instant::now();
         // The order depends only on seed and epoch, so a resumed run sees
@@ -493,6 +507,8 @@ fn fit(
         let mut jitter_rng = StdRng::seed_from_u64(config.seed.wrapping_add(epoch as u64));
         let mut augment_rng =
             StdRng::seed_from_u64(config.seed.wrapping_add(epoch as u64) ^ 0xA5A5_5A5A);
+        let mut scale_rng =
+            StdRng::seed_from_u64(config.seed.wrapping_add(epoch as u64) ^ 0x5CA1_E0FF);
         let bar = progress(config, order.len(), epoch);
         let (mut loss_sum, mut abs_sum, mut seen, mut steps) = (0.0, 0.0, 0usize, 0usize);
         for chunk in order.chunks(config.batch_size) {
@@ -513,6 +529,15 @@ fn fit(
                     None => train.get(i),
                 })
                 .collect::<Result<Vec<_>>>()?;
+            if let Some(rs) = &config.range_scale {
+                for (s, &i) in samples.iter_mut().zip(chunk) {
+                    let px = train.box_px(i).ok_or_else(|| {
+                        Error::Data(format!("training sample {i} has no box size in pixels"))
+                    })?;
+                    let k = rs.draw(s.range_ft, px, longest_ft, &mut scale_rng);
+                    RangeScale::apply(s, train.box_features(), px, spec.input_size, k)?;
+                }
+            }
             if let Some(aug) = &config.augment {
                 for s in &mut samples {
                     aug.apply(&mut s.crop, spec.input_size, &mut augment_rng);

@@ -12,6 +12,7 @@ pub mod fit;
 pub mod interrupt;
 pub mod predict;
 pub mod provenance;
+pub mod range_scale;
 
 pub use augment::Photometric;
 pub use cached::CacheSource;
@@ -21,3 +22,4 @@ pub use fit::{
     EpochMetrics, RunSummary, epochs_done, has_resume_state, interrupted_before_first_epoch,
     resume, run,
 };
+pub use range_scale::RangeScale;

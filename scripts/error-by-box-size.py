@@ -1,0 +1,79 @@
+#!/usr/bin/env python3
+"""Error by box size: where a range model gains on the pinhole, and where
+it loses, as a function of how many pixels the drone covers.
+
+Reads an `eval` output directory (its `samples.csv`, with each sample's box
+in pixels, and the `predictions-<name>.csv` files beside it or in its
+`box-noise-0/`) and prints, per band of the box's longer side, the MAE of
+each model and its geometric-mean ratio of answer to true range (below 1:
+short). Box size, not range, is what the image branch sees: a far drone
+and a small one look alike. Standard library only.
+
+    python3 scripts/error-by-box-size.py EVAL_DIR [--models a,b,...]
+"""
+
+import argparse
+import csv
+import math
+import os
+import signal
+
+BANDS = [(0, 4), (4, 6), (6, 8), (8, 12), (12, 16), (16, 24), (24, 40), (40, math.inf)]
+
+
+def read(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def main():
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("eval_dir")
+    ap.add_argument("--models", help="comma-separated prediction names (default: all)")
+    a = ap.parse_args()
+    samples = read(os.path.join(a.eval_dir, "samples.csv"))
+    pdir = a.eval_dir
+    if os.path.isdir(os.path.join(pdir, "box-noise-0")):
+        pdir = os.path.join(pdir, "box-noise-0")
+    names = sorted(
+        f[len("predictions-") : -len(".csv")]
+        for f in os.listdir(pdir)
+        if f.startswith("predictions-") and f.endswith(".csv")
+    )
+    if a.models:
+        want = a.models.split(",")
+        missing = [m for m in want if m not in names]
+        if missing:
+            ap.error(f"no predictions for {missing} in {pdir} (there are {names})")
+        names = want
+    side = [max(float(s["width"]), float(s["height"])) for s in samples]
+    preds = {}
+    for n in names:
+        rows = read(os.path.join(pdir, f"predictions-{n}.csv"))
+        if len(rows) != len(samples):
+            ap.error(f"predictions-{n}.csv has {len(rows)} rows, samples.csv {len(samples)}")
+        preds[n] = [(float(r["true_ft"]), float(r["pred_ft"])) for r in rows]
+    print(f"# {a.eval_dir}: {len(samples)} samples")
+    print()
+    print("MAE ft (answer ÷ true, geometric mean) by the box's longer side:")
+    print()
+    print("| longer side px | n | mean true ft | " + " | ".join(names) + " |")
+    print("|---|---:|---:|" + "---:|" * len(names))
+    for lo, hi in BANDS + [(0, math.inf)]:
+        idx = [i for i, s in enumerate(side) if lo <= s < hi]
+        if not idx:
+            continue
+        label = "all" if (lo, hi) == (0, math.inf) else (f"{lo}+" if hi == math.inf else f"{lo}–{hi}")
+        true = sum(preds[names[0]][i][0] for i in idx) / len(idx) if names else 0.0
+        cells = []
+        for n in names:
+            p = preds[n]
+            mae = sum(abs(p[i][1] - p[i][0]) for i in idx) / len(idx)
+            ratio = math.exp(sum(math.log(p[i][1] / p[i][0]) for i in idx) / len(idx))
+            cells.append(f"{mae:.2f} ({ratio:.2f})")
+        print(f"| {label} | {len(idx)} | {true:.0f} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
