@@ -17,7 +17,8 @@
 # STEPS="wide-synth wide-prepare wide-train wide-eval" retrains the
 # EfficientNet candidates with a three times wider shifted validation split;
 # STEPS=oracle writes the span-oracle pinhole tables; STEPS=bound trains and
-# scores the shipped recipe with a ×1.5 bound.
+# scores the shipped recipe with a ×1.5 bound, STEPS=rscale with range-scale
+# augmentation.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${1:-/tmp/dd_default}
@@ -169,6 +170,45 @@ if has bound; then
   $T eval "${MODELS[@]}" "$FAM/shifted" --split test --span-m "$SPAN" --seed 2031 --quiet \
     --box-noise 0,0.05,0.1,0.2 --out "$OUT/bound/shifted"
   grep '^effnet-anch-log-aug-b1.5:' "$MIX/times.txt" >"$OUT/bound/train-times.txt"
+fi
+
+# The shipped recipe with range-scale augmentation (docs/default-model/
+# range-scale/): training samples moved to up to 4 times their range, with
+# probability 0.5 or 1, so that box size stops telling which airframe it is
+# (the shipped model shortens every tiny box, right for the training
+# families' mini quads, wrong for new airframes). Scored beside the shipped
+# default; the shifted validation split decides.
+if has rscale; then
+  bash scripts/efficientnet-lite0.sh >/dev/null
+  MODELS=(--model models/dronedar-default.onnx)
+  RS=(--arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors
+    --epochs 2 --uncertainty --box-norm --anchored --loss log --augment --box-jitter 0.05,0.08)
+  # Three trainings share the 2 cores, one thread each; the rerun is the
+  # shipped recipe trained by the same binary, the baseline of the two.
+  pids=()
+  (export RAYON_NUM_THREADS=1; run effnet-anch-log-aug-rerun "${RS[@]}") & pids+=($!)
+  (export RAYON_NUM_THREADS=1; run effnet-anch-log-aug-rs0.5x4 "${RS[@]}" --range-scale 0.5,4) & pids+=($!)
+  (export RAYON_NUM_THREADS=1; run effnet-anch-log-aug-rs1x4 "${RS[@]}" --range-scale 1,4) & pids+=($!)
+  for p in "${pids[@]}"; do wait "$p"; done
+  for n in effnet-anch-log-aug-rerun effnet-anch-log-aug-rs0.5x4 effnet-anch-log-aug-rs1x4; do
+    MODELS+=(--model "$MIX/onnx/$n.onnx")
+  done
+  R="$OUT/range-scale"
+  SPAN=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["span_m"])' "$OUT/in-distribution/summary.json")
+  $T eval "${MODELS[@]}" "$MIX" --split val --span-m "$SPAN" --seed 2031 --quiet --out "$R/shifted-val"
+  $T eval "${MODELS[@]}" "$FAM" --split test --seed 2031 --quiet --out "$R/in-distribution"
+  $T eval "${MODELS[@]}" "$FAM/shifted" --split test --span-m "$SPAN" --seed 2031 --quiet \
+    --box-noise 0,0.05,0.1,0.2 --out "$R/shifted"
+  # The second shifted test split of docs/shifted/ and docs/tracker-grade.md
+  # (30 flights of the same held-out families, seed 2026), on which the
+  # shipped default is worse than the pinhole.
+  T=$T bash scripts/shifted-data.sh "$W/small" families
+  $T eval "${MODELS[@]}" "$W/small/families/shifted" --split test --span-m "$SPAN" --seed 2031 \
+    --quiet --out "$R/small-shifted"
+  grep -E '^effnet-anch-log-aug-(rs|rerun)' "$MIX/times.txt" >"$R/train-times.txt"
+  for d in shifted-val in-distribution shifted small-shifted; do
+    python3 scripts/error-by-box-size.py "$R/$d" >"$R/$d/error-by-box-size.md"
+  done
 fi
 
 # The pinhole told each flight's true span (docs/default-model/oracle/):
