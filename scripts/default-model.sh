@@ -59,12 +59,13 @@ if has prepare && [ ! -f "$CACHE" ]; then
   $T prepare "$MIX" --out "$MIX/prep" --size 64 --box-features angular_size
 fi
 
-COMMON=(--cache "$CACHE" --batch-size 16 --seed 2031 --quiet)
+# RUN_SEED=N (default 2031) trains a run with another seed.
+COMMON=(--cache "$CACHE" --batch-size 16 --quiet)
 run() {
   local name=$1; shift
   if [ ! -f "$MIX/runs/$name/summary.json" ]; then
     /usr/bin/time -f "$name: %e s wall, %M KiB peak RSS" -a -o "$MIX/times.txt" \
-      $T train --run "$MIX/runs/$name" "${COMMON[@]}" "$@"
+      $T train --run "$MIX/runs/$name" "${COMMON[@]}" --seed "${RUN_SEED:-2031}" "$@"
   fi
   # --cache: test figures into the metadata, σ scale refitted on the
   # (shifted) validation split.
@@ -174,7 +175,7 @@ fi
 
 # The shipped recipe with range-scale augmentation (docs/default-model/
 # range-scale/): training samples moved to up to 4 times their range, with
-# probability 0.5 or 1, so that box size stops telling which airframe it is
+# probability 0.5 or 1 (and with a second seed for P = 1 and the baseline), so that box size stops telling which airframe it is
 # (the shipped model shortens every tiny box, right for the training
 # families' mini quads, wrong for new airframes). Scored beside the shipped
 # default; the shifted validation split decides.
@@ -190,7 +191,14 @@ if has rscale; then
   (export RAYON_NUM_THREADS=1; run effnet-anch-log-aug-rs0.5x4 "${RS[@]}" --range-scale 0.5,4) & pids+=($!)
   (export RAYON_NUM_THREADS=1; run effnet-anch-log-aug-rs1x4 "${RS[@]}" --range-scale 1,4) & pids+=($!)
   for p in "${pids[@]}"; do wait "$p"; done
-  for n in effnet-anch-log-aug-rerun effnet-anch-log-aug-rs0.5x4 effnet-anch-log-aug-rs1x4; do
+  # The same two recipes with another seed: how far apart two trainings of
+  # one recipe land, against which the differences above are read.
+  pids=()
+  (export RAYON_NUM_THREADS=1 RUN_SEED=2032; run effnet-anch-log-aug-rerun-s2032 "${RS[@]}") & pids+=($!)
+  (export RAYON_NUM_THREADS=1 RUN_SEED=2032; run effnet-anch-log-aug-rs1x4-s2032 "${RS[@]}" --range-scale 1,4) & pids+=($!)
+  for p in "${pids[@]}"; do wait "$p"; done
+  for n in effnet-anch-log-aug-rerun effnet-anch-log-aug-rs0.5x4 effnet-anch-log-aug-rs1x4 \
+    effnet-anch-log-aug-rerun-s2032 effnet-anch-log-aug-rs1x4-s2032; do
     MODELS+=(--model "$MIX/onnx/$n.onnx")
   done
   R="$OUT/range-scale"
