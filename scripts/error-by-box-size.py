@@ -10,10 +10,17 @@ short). Box size, not range, is what the image branch sees: a far drone
 and a small one look alike. Standard library only.
 
     python3 scripts/error-by-box-size.py EVAL_DIR [--models a,b,...]
+    python3 scripts/error-by-box-size.py --spans SYNTH_ROOT [--split test]
+
+`--spans` reads a `synth` root's metadata instead (each labelled frame's
+true box, span and airframe) and prints, per band, the mean true span and
+the commonest airframes: which drones the small boxes are.
 """
 
 import argparse
+import collections
 import csv
+import glob
 import math
 import os
 import signal
@@ -26,12 +33,52 @@ def read(path):
         return list(csv.DictReader(f))
 
 
+def band_of(side):
+    for lo, hi in BANDS:
+        if lo <= side < hi:
+            return (lo, hi)
+    return None
+
+
+def label(lo, hi):
+    return f"{lo}+" if hi == math.inf else f"{lo}–{hi}"
+
+
+def spans(root, split):
+    bands = collections.defaultdict(list)
+    for path in sorted(glob.glob(os.path.join(root, "metadata", split, "*_metadata.csv"))):
+        for r in read(path):
+            if math.isnan(float(r["distance_3d_ft"])):
+                continue
+            side = max(float(r["true_width"]), float(r["true_height"]))
+            bands[band_of(side)].append((float(r["span_m"]), r["airframe"]))
+    n = sum(len(v) for v in bands.values())
+    print(f"# {root}, {split} split: {n} labelled frames")
+    print()
+    print("| longer side px | n | mean true span m | commonest airframes |")
+    print("|---|---:|---:|---|")
+    for lo, hi in BANDS:
+        v = bands.get((lo, hi))
+        if not v:
+            continue
+        common = collections.Counter(a for _, a in v).most_common(3)
+        names = ", ".join(f"{a} {c}" for a, c in common)
+        print(f"| {label(lo, hi)} | {len(v)} | {sum(s for s, _ in v) / len(v):.3f} | {names} |")
+
+
 def main():
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("eval_dir")
+    ap.add_argument("eval_dir", nargs="?")
     ap.add_argument("--models", help="comma-separated prediction names (default: all)")
+    ap.add_argument("--spans", metavar="SYNTH_ROOT", help="a synth root: spans by box size")
+    ap.add_argument("--split", default="test")
     a = ap.parse_args()
+    if a.spans:
+        spans(a.spans, a.split)
+        return
+    if not a.eval_dir:
+        ap.error("give an eval directory, or --spans SYNTH_ROOT")
     samples = read(os.path.join(a.eval_dir, "samples.csv"))
     pdir = a.eval_dir
     if os.path.isdir(os.path.join(pdir, "box-noise-0")):
@@ -64,7 +111,7 @@ def main():
         idx = [i for i, s in enumerate(side) if lo <= s < hi]
         if not idx:
             continue
-        label = "all" if (lo, hi) == (0, math.inf) else (f"{lo}+" if hi == math.inf else f"{lo}–{hi}")
+        name = "all" if (lo, hi) == (0, math.inf) else label(lo, hi)
         true = sum(preds[names[0]][i][0] for i in idx) / len(idx) if names else 0.0
         cells = []
         for n in names:
@@ -72,7 +119,7 @@ def main():
             mae = sum(abs(p[i][1] - p[i][0]) for i in idx) / len(idx)
             ratio = math.exp(sum(math.log(p[i][1] / p[i][0]) for i in idx) / len(idx))
             cells.append(f"{mae:.2f} ({ratio:.2f})")
-        print(f"| {label} | {len(idx)} | {true:.0f} | " + " | ".join(cells) + " |")
+        print(f"| {name} | {len(idx)} | {true:.0f} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

@@ -1,9 +1,10 @@
 //! Range-scale augmentation: a cached training sample moved farther away.
 //!
 //! Why: at the generator's range distribution, box size says which airframe
-//! it is. The smallest boxes are mostly the smallest airframes, so in
-//! distribution the pinhole overshoots them (1.2–2.4 × the true range below
-//! 8 px) and a model learns to shorten every tiny box. On airframe families
+//! it is. The smallest boxes are the smallest airframes (mean span 0.34 m
+//! under 4 px, 0.55 m from 40 px), so in distribution the pinhole
+//! overshoots them (1.2–2.4 × the true range below 8 px) and a model learns
+//! to shorten every tiny box. On airframe families
 //! it never saw that is wrong: on the shifted test split the shipped default
 //! answers 0.75–0.82 × the true range for boxes under 8 px, where the
 //! pinhole is right (`scripts/error-by-box-size.py`). Showing each airframe
@@ -17,6 +18,12 @@
 //! `w/k × h/k` px and stretched back to `S×S`, as the smaller box's crop
 //! would be. Haze and sensor noise at the longer range are not modelled; the
 //! photometric augmentation, applied after this, varies both.
+//!
+//! Measured, it does not do what it was for: retrained with it, the
+//! shipped recipe still answers 0.59–0.77 × the true range under 6 px on
+//! new airframes, and its figures are within the spread of two seeds of the
+//! recipe without it (`docs/default-model/README.md`, "Range-scale
+//! augmentation"). It stays an option, off unless asked for.
 
 use image::imageops::{FilterType, resize};
 use image::{ImageBuffer, Rgb};
