@@ -175,10 +175,11 @@ fi
 
 # The shipped recipe with range-scale augmentation (docs/default-model/
 # range-scale/): training samples moved to up to 4 times their range, with
-# probability 0.5 or 1 (and with a second seed for P = 1 and the baseline), so that box size stops telling which airframe it is
-# (the shipped model shortens every tiny box, right for the training
-# families' mini quads, wrong for new airframes). Scored beside the shipped
-# default; the shifted validation split decides.
+# probability 0.5 or 1 (P = 1 and the baseline also with a second seed), so
+# that box size stops telling which airframe it is (the shipped model
+# shortens every tiny box: right for the training families' smallest
+# airframes, wrong for new ones). Scored beside the shipped default; the
+# shifted validation split decides.
 if has rscale; then
   bash scripts/efficientnet-lite0.sh >/dev/null
   MODELS=(--model models/dronedar-default.onnx)

@@ -107,38 +107,32 @@ pub(crate) fn parse_loss(l: &str) -> Result<Loss> {
     }
 }
 
-fn parse_jitter(s: &str) -> std::result::Result<BoxJitter, String> {
+/// `A,B`: two numbers, for the flags that take a pair; `what` names them
+/// in the message.
+fn parse_pair(s: &str, what: &str) -> std::result::Result<(f32, f32), String> {
     let parts: Vec<&str> = s.split(',').collect();
-    let [c, z] = parts[..] else {
-        return Err(format!("expected CENTER,SIZE (two fractions), got {s:?}"));
+    let [a, b] = parts[..] else {
+        return Err(format!("expected {what}, got {s:?}"));
     };
     let num = |v: &str| {
         v.trim()
             .parse::<f32>()
             .map_err(|e| format!("{v:?} is not a number: {e}"))
     };
+    Ok((num(a)?, num(b)?))
+}
+
+fn parse_jitter(s: &str) -> std::result::Result<BoxJitter, String> {
+    let (center_sigma, size_sigma) = parse_pair(s, "CENTER,SIZE (two fractions)")?;
     Ok(BoxJitter {
-        center_sigma: num(c)?,
-        size_sigma: num(z)?,
+        center_sigma,
+        size_sigma,
     })
 }
 
 fn parse_range_scale(s: &str) -> std::result::Result<RangeScale, String> {
-    let parts: Vec<&str> = s.split(',').collect();
-    let [p, m] = parts[..] else {
-        return Err(format!(
-            "expected P,MAX (a probability and a factor), got {s:?}"
-        ));
-    };
-    let num = |v: &str| {
-        v.trim()
-            .parse::<f32>()
-            .map_err(|e| format!("{v:?} is not a number: {e}"))
-    };
-    let rs = RangeScale {
-        p: num(p)?,
-        max_factor: num(m)?,
-    };
+    let (p, max_factor) = parse_pair(s, "P,MAX (a probability and a factor)")?;
+    let rs = RangeScale { p, max_factor };
     rs.validate()?;
     Ok(rs)
 }

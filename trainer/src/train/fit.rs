@@ -485,12 +485,10 @@ fn fit(
     let eval_dev: Device = device();
     let spec = model.spec;
     let val_truth = targets(val)?;
+    let train_range_ft = finite_span(&targets(train)?);
     // Range-scale augmentation moves samples no farther than the training
     // split's longest range, so it teaches nothing the data does not span.
-    let longest_ft = match config.range_scale {
-        Some(_) => targets(train)?.into_iter().fold(0f32, f32::max),
-        None => 0.0,
-    };
+    let longest_ft = train_range_ft.map_or(0.0, |(_, hi)| hi as f32);
     for epoch in state.epochs_done + 1..=config.epochs {
         let started = Instant::now();
         // The order depends only on seed and epoch, so a resumed run sees
@@ -632,7 +630,7 @@ fn fit(
         best_val_rmse: state.best_val_rmse,
         best_val_var_scale: state.best_val_var_scale,
         box_features: train.box_features().name().to_owned(),
-        train_range_ft: finite_span(&targets(train)?),
+        train_range_ft,
     };
     write_json(&run_dir.join("summary.json"), &summary)?;
     Ok(summary)
