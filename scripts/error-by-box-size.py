@@ -9,12 +9,17 @@ each model and its geometric-mean ratio of answer to true range (below 1:
 short). Box size, not range, is what the image branch sees: a far drone
 and a small one look alike. Standard library only.
 
-    python3 scripts/error-by-box-size.py EVAL_DIR [--models a,b,...]
+    python3 scripts/error-by-box-size.py EVAL_DIR [--models a,b,...] [--by family|airframe]
     python3 scripts/error-by-box-size.py --spans SYNTH_ROOT [--split test]
 
 `--spans` reads a `synth` root's metadata instead (each labelled frame's
 true box, span and airframe) and prints, per band, the mean true span and
 the commonest airframes: which drones the small boxes are.
+
+`--by family` (or `airframe`) groups the samples by the airframe family (or
+airframe) that the synth metadata beside each sample's frame names, instead
+of by box size: a model can gain on the pinhole overall by gaining on one
+new airframe family and losing on another.
 """
 
 import argparse
@@ -66,6 +71,31 @@ def spans(root, split):
         print(f"| {label(lo, hi)} | {len(v)} | {sum(s for s, _ in v) / len(v):.3f} | {names} |")
 
 
+def airframes(samples, column):
+    """The metadata's `column` for each sample, found through the sample's
+    frame path (ROOT/SPLIT/DATE/FLIGHT/images/NAME)."""
+    tables = {}
+    out = []
+    for s in samples:
+        parts = s["image"].split(os.sep)
+        if len(parts) < 6 or parts[-2] != "images":
+            raise SystemExit(f"{s['image']}: not a ROOT/SPLIT/DATE/FLIGHT/images/NAME path")
+        root = os.sep.join(parts[:-5])
+        split, date, flight, name = parts[-5], parts[-4], parts[-3], parts[-1]
+        key = (root, split, date, flight)
+        if key not in tables:
+            path = os.path.join(root, "metadata", split, f"{date}_{flight}_metadata.csv")
+            rows = read(path)
+            if rows and column not in rows[0]:
+                raise SystemExit(f"{path} has no {column} column (not a synth --families root?)")
+            tables[key] = {r["img_name"]: r[column] for r in rows}
+        try:
+            out.append(tables[key][name])
+        except KeyError:
+            raise SystemExit(f"{name} is not in the metadata of {date}/{flight}") from None
+    return out
+
+
 def main():
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -73,6 +103,8 @@ def main():
     ap.add_argument("--models", help="comma-separated prediction names (default: all)")
     ap.add_argument("--spans", metavar="SYNTH_ROOT", help="a synth root: spans by box size")
     ap.add_argument("--split", default="test")
+    ap.add_argument("--by", choices=["box", "family", "airframe"], default="box",
+                    help="group by box size (default), airframe family or airframe")
     a = ap.parse_args()
     if a.spans:
         spans(a.spans, a.split)
@@ -94,7 +126,15 @@ def main():
         if missing:
             ap.error(f"no predictions for {missing} in {pdir} (there are {names})")
         names = want
-    side = [max(float(s["width"]), float(s["height"])) for s in samples]
+    if a.by == "box":
+        side = [max(float(s["width"]), float(s["height"])) for s in samples]
+        groups = [(label(lo, hi), [i for i, x in enumerate(side) if lo <= x < hi]) for lo, hi in BANDS]
+        what, head = "the box's longer side", "longer side px"
+    else:
+        keys = airframes(samples, "airframe_family" if a.by == "family" else "airframe")
+        groups = [(k, [i for i, x in enumerate(keys) if x == k]) for k in sorted(set(keys))]
+        what, head = f"{a.by}", a.by
+    groups.append(("all", list(range(len(samples)))))
     preds = {}
     for n in names:
         rows = read(os.path.join(pdir, f"predictions-{n}.csv"))
@@ -103,15 +143,13 @@ def main():
         preds[n] = [(float(r["true_ft"]), float(r["pred_ft"])) for r in rows]
     print(f"# {a.eval_dir}: {len(samples)} samples")
     print()
-    print("MAE ft (answer ÷ true, geometric mean) by the box's longer side:")
+    print(f"MAE ft (answer ÷ true, geometric mean) by {what}:")
     print()
-    print("| longer side px | n | mean true ft | " + " | ".join(names) + " |")
+    print(f"| {head} | n | mean true ft | " + " | ".join(names) + " |")
     print("|---|---:|---:|" + "---:|" * len(names))
-    for lo, hi in BANDS + [(0, math.inf)]:
-        idx = [i for i, s in enumerate(side) if lo <= s < hi]
+    for name, idx in groups:
         if not idx:
             continue
-        name = "all" if (lo, hi) == (0, math.inf) else label(lo, hi)
         true = sum(preds[names[0]][i][0] for i in idx) / len(idx) if names else 0.0
         cells = []
         for n in names:

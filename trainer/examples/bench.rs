@@ -31,6 +31,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 box_norm: false,
                 anchored: false,
                 size_blind: false,
+                aspect_blind: false,
             };
             let r = measure(spec, batch, 1, steps)?;
             println!(

@@ -84,6 +84,7 @@ fn model(arch: Arch) -> RangeModel {
         box_norm: false,
         anchored: false,
         size_blind: false,
+        aspect_blind: false,
     };
     RangeModel::new(spec, &device()).unwrap()
 }

@@ -239,6 +239,7 @@ fn spec(arch: Arch, gate: bool) -> ModelSpec {
         box_norm: false,
         anchored: false,
         size_blind: false,
+        aspect_blind: false,
     }
 }
 
@@ -314,20 +315,28 @@ fn anchored_head_matches_onnxruntime() {
 }
 
 #[test]
-fn size_blind_anchored_ranger_matches_onnxruntime() {
-    // The box mask after box norm (a Mul by a constant) on DroneRanger.
-    let mut sp = spec(Arch::Ranger, true);
-    sp.anchored = true;
-    sp.size_blind = true;
-    sp.uncertainty = true;
-    sp.box_norm = true;
-    let p = parity(sp, 5, 9);
-    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
-    assert!(
-        p.max_log_var <= 1e-4,
-        "log_var difference {}",
-        p.max_log_var
-    );
+fn box_blind_anchored_rangers_match_onnxruntime() {
+    // The box mask after box norm (a Mul by a constant) on DroneRanger,
+    // for each blindness: size, aspect, both.
+    for (size, aspect) in [(true, false), (false, true), (true, true)] {
+        let mut sp = spec(Arch::Ranger, true);
+        sp.anchored = true;
+        sp.size_blind = size;
+        sp.aspect_blind = aspect;
+        sp.uncertainty = true;
+        sp.box_norm = true;
+        let p = parity(sp, 5, 9);
+        assert!(
+            p.max_rel <= 1e-4,
+            "size {size} aspect {aspect}: max relative difference {}",
+            p.max_rel
+        );
+        assert!(
+            p.max_log_var <= 1e-4,
+            "size {size} aspect {aspect}: log_var difference {}",
+            p.max_log_var
+        );
+    }
 }
 
 #[test]
@@ -425,6 +434,7 @@ fn onnx_checker_accepts_the_exports() {
             uncertainty: true,
             anchored: true,
             size_blind: false,
+            aspect_blind: false,
             box_norm: true,
             ..spec(Arch::Resnet18, true)
         },

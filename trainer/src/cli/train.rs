@@ -70,6 +70,12 @@ pub(crate) struct TrainArgs {
     /// its size, so it cannot learn the training set's range distribution.
     #[arg(long)]
     size_blind: bool,
+    /// With --anchored: the correction sees the box's size but not its
+    /// shape (aspect), which on the families set is an airframe cue that
+    /// does not carry over to new airframes; with --size-blind, no box
+    /// feature at all.
+    #[arg(long)]
+    aspect_blind: bool,
     /// Detector-like box jitter in training, CENTER,SIZE: σ of the box
     /// centre shift and of each edge's size change, as fractions of the box.
     #[arg(long, value_parser = parse_jitter)]
@@ -168,6 +174,9 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
     if a.size_blind {
         c.size_blind = true;
     }
+    if a.aspect_blind {
+        c.aspect_blind = true;
+    }
     if a.augment && c.augment.is_none() {
         c.augment = Some(Photometric::default());
     }
@@ -223,6 +232,7 @@ fn given_config_flags(a: &TrainArgs) -> Vec<&'static str> {
         ("--anchored", a.anchored),
         ("--anchor-bound", a.anchor_bound.is_some()),
         ("--size-blind", a.size_blind),
+        ("--aspect-blind", a.aspect_blind),
         ("--box-jitter", a.box_jitter.is_some()),
         ("--augment", a.augment),
         ("--range-scale", a.range_scale.is_some()),

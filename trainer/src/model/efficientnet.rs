@@ -369,6 +369,7 @@ mod tests {
             box_norm: false,
             anchored: true,
             size_blind: false,
+            aspect_blind: false,
         };
         let mut m = RangeModel::new(spec, &dev).unwrap();
         adopt_imagenet_normalisation(m.backbone_effnet.as_mut().unwrap());
@@ -382,6 +383,7 @@ mod tests {
             input_size: 64,
             anchored: true,
             size_blind: false,
+            aspect_blind: false,
             progress: false,
             ..Default::default()
         };

@@ -18,6 +18,21 @@ pub const DROPOUT: f64 = 0.2;
 /// Index of the aspect ratio `w/h` in both box feature sets
 /// (`[w, h, w·h, w/h]`): the one feature that says nothing about range.
 pub const BOX_ASPECT: usize = 3;
+/// Index of the area `w·h`: the box's size without its shape.
+pub const BOX_AREA: usize = 2;
+
+/// Whether the correction of a head blind to the box's `size` and/or
+/// `aspect` sees box feature `i` of `[w, h, w·h, w/h]`. Width and height
+/// each carry both (their logs' difference is the aspect), so either
+/// blindness hides them; the area is the size alone, the aspect the shape
+/// alone; blind to both, the correction sees no box feature.
+pub fn box_visible(i: usize, size: bool, aspect: bool) -> bool {
+    match i {
+        BOX_AREA => !size,
+        BOX_ASPECT => !aspect,
+        _ => !size && !aspect,
+    }
+}
 
 /// `ln(b)` standardised with the training set's mean and spread, per
 /// feature. Box features are a few hundredths beside image features of
@@ -184,17 +199,26 @@ impl Head {
         self
     }
 
-    /// Hides the box's size from the correction: the gate and the MLP see
-    /// only the aspect ratio ([`BOX_ASPECT`]); the prior still reads the
-    /// raw width and height. Why: given the box size the MLP can learn the
-    /// training set's range distribution (few far samples, so small boxes
-    /// are pulled nearer), a bias that is right on its generator and
-    /// wrong wherever the ranges are distributed otherwise. Without the
-    /// size, the correction can only come from what the drone looks like
-    /// and how it is turned.
-    pub fn size_blind(mut self, box_features: usize, device: &Device) -> Self {
+    /// Hides part of the box from the correction: the gate and the MLP see
+    /// only the features [`box_visible`] allows; the prior still reads the
+    /// raw width and height. Why hide the size: given it, the MLP can learn
+    /// the training set's range distribution (few far samples, so small
+    /// boxes are pulled nearer), a bias that is right on its generator and
+    /// wrong wherever ranges are distributed otherwise. Why hide the shape:
+    /// on the families set the flattest boxes are the smallest airframes
+    /// (quadcopters), so the aspect becomes an airframe-size cue, and a new
+    /// airframe with flat boxes (a fixed wing, which is larger) is
+    /// shortened by it. Without either, the correction can only come from
+    /// what the drone looks like.
+    pub fn blind_to(
+        mut self,
+        box_features: usize,
+        size: bool,
+        aspect: bool,
+        device: &Device,
+    ) -> Self {
         let mask: Vec<f32> = (0..box_features)
-            .map(|i| f32::from(u8::from(i == BOX_ASPECT)))
+            .map(|i| f32::from(u8::from(box_visible(i, size, aspect))))
             .collect();
         self.box_mask = Some(RunningState::new(Tensor::from_data(
             TensorData::new(mask, [box_features]),
@@ -431,7 +455,7 @@ mod tests {
                 .with_prior(0.5, 3.0, &dev)
                 .with_box_stats(&[0.01, 0.01, 1e-4, 1.0, 0.1, 0.05, 5e-3, 2.0], 4, &dev);
             if blind {
-                head = head.size_blind(4, &dev);
+                head = head.blind_to(4, true, false, &dev);
             }
             head.fc2.weight = Param::from_tensor(head.fc2.weight.val().mul_scalar(30.0));
             let (r, _) = head.forward(features.clone(), bbox.clone());
@@ -442,5 +466,55 @@ mod tests {
         assert!((blind / k - 1.0).abs() < 1e-4, "size-blind ratio {blind}");
         let sighted = ratio(false);
         assert!((sighted / k - 1.0).abs() > 1e-2, "sighted ratio {sighted}");
+    }
+
+    #[test]
+    fn aspect_blind_correction_ignores_the_box_shape() {
+        // Two boxes of one area, the second a times flatter: with p = 0.5
+        // the prior reads only the area, so through an aspect-blind head
+        // they get the same range whatever the (loud) network says.
+        let dev = device();
+        let a = 3.0f32;
+        let (w, h) = (0.02f32, 0.01f32);
+        let bbox = Tensor::from_data(
+            TensorData::new(
+                vec![w, h, w * h, w / h, w * a, h / a, w * h, w * a * a / h],
+                [2, 4],
+            ),
+            &dev,
+        );
+        let features: Tensor<2> = Tensor::ones([2, 8], &dev);
+        let ratio = |size: bool, aspect: bool| {
+            let mut head = Head::new(8, 4, true, false, true, &dev)
+                .anchored(1.0, &dev)
+                .with_prior(0.5, 3.0, &dev)
+                .with_box_stats(&[0.01, 0.01, 1e-4, 1.0, 0.1, 0.05, 5e-3, 2.0], 4, &dev)
+                .blind_to(4, size, aspect, &dev);
+            head.fc2.weight = Param::from_tensor(head.fc2.weight.val().mul_scalar(30.0));
+            let (r, _) = head.forward(features.clone(), bbox.clone());
+            let r = r.into_data().try_to_vec::<f32>().unwrap();
+            r[0] / r[1]
+        };
+        for size in [false, true] {
+            let blind = ratio(size, true);
+            assert!((blind - 1.0).abs() < 1e-4, "aspect-blind ratio {blind}");
+        }
+        let sighted = ratio(false, false);
+        assert!((sighted - 1.0).abs() > 1e-2, "sighted ratio {sighted}");
+        // Blind to the size only, the aspect still moves the answer.
+        let size_blind = ratio(true, false);
+        assert!(
+            (size_blind - 1.0).abs() > 1e-2,
+            "size-blind ratio {size_blind}"
+        );
+    }
+
+    #[test]
+    fn box_visibility_follows_the_blindness() {
+        let seen = |s, a| (0..4).filter(|&i| box_visible(i, s, a)).collect::<Vec<_>>();
+        assert_eq!(seen(false, false), [0, 1, 2, 3]);
+        assert_eq!(seen(true, false), [BOX_ASPECT]);
+        assert_eq!(seen(false, true), [BOX_AREA]);
+        assert!(seen(true, true).is_empty());
     }
 }

@@ -112,9 +112,14 @@ pub struct ModelSpec {
     #[serde(default)]
     pub anchored: bool,
     /// The anchored head's correction sees the box's aspect ratio but not
-    /// its size ([`head::Head::size_blind`]).
+    /// its size ([`head::Head::blind_to`]).
     #[serde(default)]
     pub size_blind: bool,
+    /// The anchored head's correction sees the box's size (its area) but
+    /// not its shape ([`head::Head::blind_to`]); with `size_blind`, no box
+    /// feature at all.
+    #[serde(default)]
+    pub aspect_blind: bool,
 }
 
 impl ModelSpec {
@@ -130,10 +135,12 @@ impl ModelSpec {
         } else {
             format!("{base}-nogate")
         };
-        match (self.anchored, self.size_blind) {
-            (false, _) => base,
-            (true, false) => format!("{base}-anchored"),
-            (true, true) => format!("{base}-anchored-sizeblind"),
+        match (self.anchored, self.size_blind, self.aspect_blind) {
+            (false, _, _) => base,
+            (true, false, false) => format!("{base}-anchored"),
+            (true, true, false) => format!("{base}-anchored-sizeblind"),
+            (true, false, true) => format!("{base}-anchored-aspectblind"),
+            (true, true, true) => format!("{base}-anchored-boxblind"),
         }
     }
 
@@ -158,12 +165,16 @@ impl ModelSpec {
                 "the model needs at least one box feature".into(),
             ));
         }
-        if self.size_blind && !(self.anchored && self.box_features == head::BOX_ASPECT + 1) {
-            return Err(Error::Config(
-                "size_blind needs the anchored head and the four box features \
-                 [w, h, w·h, w/h] (it keeps the aspect, the fourth)"
-                    .into(),
-            ));
+        for (key, on) in [
+            ("size_blind", self.size_blind),
+            ("aspect_blind", self.aspect_blind),
+        ] {
+            if on && !(self.anchored && self.box_features == head::BOX_ASPECT + 1) {
+                return Err(Error::Config(format!(
+                    "{key} needs the anchored head and the four box features \
+                     [w, h, w·h, w/h] (it hides some of them from the correction)"
+                )));
+            }
         }
         Ok(())
     }
@@ -210,8 +221,13 @@ impl RangeModel {
         } else {
             head
         };
-        let head = if spec.size_blind {
-            head.size_blind(spec.box_features, device)
+        let head = if spec.size_blind || spec.aspect_blind {
+            head.blind_to(
+                spec.box_features,
+                spec.size_blind,
+                spec.aspect_blind,
+                device,
+            )
         } else {
             head
         };
@@ -287,7 +303,29 @@ mod tests {
             box_norm: false,
             anchored: false,
             size_blind: false,
+            aspect_blind: false,
         }
+    }
+
+    #[test]
+    fn blind_heads_are_named_and_need_the_anchored_head() {
+        let mut sp = spec(Arch::Ranger, true);
+        sp.aspect_blind = true;
+        let err = sp.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("aspect_blind needs the anchored head"),
+            "{err}"
+        );
+        sp.anchored = true;
+        sp.validate().unwrap();
+        assert_eq!(sp.architecture(), "droneranger-anchored-aspectblind");
+        sp.size_blind = true;
+        assert_eq!(sp.architecture(), "droneranger-anchored-boxblind");
+        sp.aspect_blind = false;
+        assert_eq!(sp.architecture(), "droneranger-anchored-sizeblind");
+        sp.box_features = 3;
+        let err = sp.validate().unwrap_err().to_string();
+        assert!(err.contains("size_blind needs"), "{err}");
     }
 
     #[test]

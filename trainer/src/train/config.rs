@@ -58,8 +58,12 @@ pub struct TrainConfig {
     pub anchored: bool,
     pub anchor_bound: f32,
     /// The anchored correction sees the box's aspect, not its size
-    /// ([`crate::model::head::Head::size_blind`]).
+    /// ([`crate::model::head::Head::blind_to`]).
     pub size_blind: bool,
+    /// The anchored correction sees the box's size, not its shape; with
+    /// `size_blind`, no box feature
+    /// ([`crate::model::head::Head::blind_to`]).
+    pub aspect_blind: bool,
     /// Draw a progress bar (off in tests and when stderr is not a terminal).
     pub progress: bool,
 }
@@ -85,6 +89,7 @@ impl Default for TrainConfig {
             anchored: false,
             anchor_bound: crate::model::head::Anchor::DEFAULT_BOUND,
             size_blind: false,
+            aspect_blind: false,
             progress: true,
         }
     }
@@ -156,6 +161,7 @@ impl TrainConfig {
             box_norm: self.box_norm,
             anchored: self.anchored,
             size_blind: self.size_blind,
+            aspect_blind: self.aspect_blind,
         }
     }
 
