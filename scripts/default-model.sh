@@ -18,7 +18,8 @@
 # EfficientNet candidates with a three times wider shifted validation split;
 # STEPS=oracle writes the span-oracle pinhole tables; STEPS=bound trains and
 # scores the shipped recipe with a ×1.5 bound, STEPS=rscale with range-scale
-# augmentation.
+# augmentation, STEPS=blind with a correction blind to the box's shape,
+# STEPS=probe what sets the correction (scripts/correction-probe.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 W=${1:-/tmp/dd_default}
@@ -220,6 +221,67 @@ if has rscale; then
   done
 fi
 
+# The shipped recipe with the correction blind to the box's shape
+# (docs/default-model/blind/): on the training families the flattest boxes
+# are the quadcopters, the smallest airframes, so the shipped model reads a
+# flat box as "small, nearer", and both new families have flat boxes: the
+# fixed wings (larger than the prior) are answered short. `--aspect-blind`
+# lets the correction see the box's area but not its aspect (seeds 2031 and
+# 2032); with `--size-blind` too it sees no box feature. Scored beside the
+# shipped default and the two reruns of its recipe (STEPS=rscale), by split
+# and by airframe family.
+if has blind; then
+  bash scripts/efficientnet-lite0.sh >/dev/null
+  MODELS=(--model models/dronedar-default.onnx)
+  BL=(--arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors
+    --epochs 2 --uncertainty --box-norm --anchored --loss log --augment --box-jitter 0.05,0.08)
+  pids=()
+  (export RAYON_NUM_THREADS=1; run effnet-anch-log-aug-aspblind "${BL[@]}" --aspect-blind) & pids+=($!)
+  (export RAYON_NUM_THREADS=1 RUN_SEED=2032; run effnet-anch-log-aug-aspblind-s2032 "${BL[@]}" --aspect-blind) & pids+=($!)
+  (export RAYON_NUM_THREADS=1; run effnet-anch-log-aug-boxblind "${BL[@]}" --aspect-blind --size-blind) & pids+=($!)
+  for p in "${pids[@]}"; do wait "$p"; done
+  for n in effnet-anch-log-aug-rerun effnet-anch-log-aug-rerun-s2032 effnet-anch-log-aug-aspblind \
+    effnet-anch-log-aug-aspblind-s2032 effnet-anch-log-aug-boxblind; do
+    [ -f "$MIX/onnx/$n.onnx" ] || { echo "$MIX/onnx/$n.onnx missing (STEPS=rscale trains the reruns)" >&2; exit 1; }
+    MODELS+=(--model "$MIX/onnx/$n.onnx")
+  done
+  B="$OUT/blind"
+  SPAN=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["span_m"])' "$OUT/in-distribution/summary.json")
+  $T eval "${MODELS[@]}" "$MIX" --split val --span-m "$SPAN" --seed 2031 --quiet --out "$B/shifted-val"
+  $T eval "${MODELS[@]}" "$FAM" --split test --seed 2031 --quiet --out "$B/in-distribution"
+  $T eval "${MODELS[@]}" "$FAM/shifted" --split test --span-m "$SPAN" --seed 2031 --quiet \
+    --box-noise 0,0.05,0.1,0.2 --out "$B/shifted"
+  T=$T bash scripts/shifted-data.sh "$W/small" families
+  $T eval "${MODELS[@]}" "$W/small/families/shifted" --split test --span-m "$SPAN" --seed 2031 \
+    --quiet --out "$B/small-shifted"
+  grep -E '^effnet-anch-log-aug-(aspblind|boxblind)' "$MIX/times.txt" >"$B/train-times.txt"
+  for d in shifted-val in-distribution shifted small-shifted; do
+    python3 scripts/error-by-box-size.py "$B/$d" --by family >"$B/$d/error-by-family.md"
+    python3 scripts/error-by-box-size.py "$B/$d" >"$B/$d/error-by-box-size.md"
+  done
+fi
+
+# What sets the correction, and whether anything in a model knows a new
+# airframe when it sees one (docs/default-model/blind/probe-*.md): the
+# previous default (2.0.0, the run effnet-anch-log-aug, with its recipe's
+# two reruns as an ensemble) and the two aspect-blind models (2.1.0 is the
+# first), probed on the training
+# cache and on caches of both shifted splits (val and test; only the probe
+# reads them, never a training run).
+if has probe; then
+  for s in shifted small; do
+    root="$FAM/shifted"; [ "$s" = small ] && root="$W/small/families/shifted"
+    [ -f "$W/probe/$s/crops_64.ddc" ] || $T prepare "$root" --out "$W/probe/$s" --size 64 --box-features angular_size
+  done
+  PR=(--train "$CACHE" "mix=$CACHE" "shifted=$W/probe/shifted/crops_64.ddc" "small=$W/probe/small/crops_64.ddc")
+  bash scripts/correction-probe.sh "$MIX/onnx/effnet-anch-log-aug.onnx" "${PR[@]}" \
+    --ensemble "$MIX/onnx/effnet-anch-log-aug-rerun.onnx" "$MIX/onnx/effnet-anch-log-aug-rerun-s2032.onnx" \
+    >"$OUT/blind/probe-effnet-anch-log-aug.md"
+  for n in effnet-anch-log-aug-aspblind effnet-anch-log-aug-aspblind-s2032; do
+    bash scripts/correction-probe.sh "$MIX/onnx/$n.onnx" "${PR[@]}" >"$OUT/blind/probe-$n.md"
+  done
+fi
+
 # The pinhole told each flight's true span (docs/default-model/oracle/):
 # how much of the pinhole's error is the unknown span.
 if has oracle; then
@@ -243,8 +305,11 @@ fi
 # (docs/default-model/README.md), with its name, version and dataset in the
 # metadata, and the shifted validation split scored on its own.
 if has ship; then
-  $T export --run "$MIX/runs/effnet-anch-log-aug" --out models/dronedar-default.onnx \
-    --name dronedar-effnet-anchored-synthetic --version 2.0.0 \
+  # 2.0.0 was the run effnet-anch-log-aug (STEPS=effnet), exported the
+  # same way; 2.1.0 is the aspect-blind run of STEPS=blind, the lowest
+  # shifted-validation MAE of every candidate (docs/default-model/README.md).
+  $T export --run "$MIX/runs/effnet-anch-log-aug-aspblind" --out models/dronedar-default.onnx \
+    --name dronedar-effnet-anchored-synthetic --version 2.1.0 \
     --dataset "synthetic style families: dronedar-train synth --families --seed 2031 --flights 300 --frames-per-flight 30 --shifted-flights 70; validation = the shifted (held-out families) val split" \
     --cache "$CACHE"
   SPAN=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["span_m"])' "$OUT/in-distribution/summary.json")
