@@ -298,6 +298,7 @@ if has eval; then
   SPAN=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["span_m"])' "$OUT/in-distribution/summary.json")
   $T eval "${MODELS[@]}" "$FAM/shifted" --split test --span-m "$SPAN" --seed 2031 --quiet \
     --box-noise 0,0.05,0.1,0.2 --out "$OUT/shifted"
+  python3 scripts/error-by-box-size.py "$OUT/shifted" --by family >"$OUT/shifted/error-by-family.md"
   cp "$MIX/times.txt" "$OUT/train-times.txt"
 fi
 
