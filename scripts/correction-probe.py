@@ -16,9 +16,9 @@ each sample's frame), it prints:
   the median Mahalanobis distance of the pooled feature from the training
   split's (whitened on its top 8 and 32 principal components, as a ratio to
   the training split's own median);
-* the mean correction when every box keeps its width but is given one
-  aspect (1.5, 2, 3, 4; its height and area follow): how much of the
-  correction the box's shape sets.
+* the mean correction when every box keeps its area but is given one
+  aspect (1.5, 2, 3, 4; width and height follow): how much of the
+  correction the box's shape sets, its size held.
 
     scripts/correction-probe.sh MODEL.onnx --train TRAIN.ddc NAME=CACHE.ddc ... \
         [--ensemble OTHER.onnx ...]
@@ -130,8 +130,12 @@ class Model:
 
 
 def with_aspect(features, aspect):
+    """`[w, h, w·h, w/(h+1e-6)]` reshaped to `aspect` at the same area,
+    through the core's formula for the last feature."""
     f = features.copy()
-    f[:, 1] = f[:, 0] / aspect
+    area = f[:, 0] * f[:, 1]
+    f[:, 0] = np.sqrt(area * aspect)
+    f[:, 1] = np.sqrt(area / aspect)
     f[:, 2] = f[:, 0] * f[:, 1]
     f[:, 3] = f[:, 0] / (f[:, 1] + 1e-6)
     return f
@@ -169,7 +173,7 @@ def main():
     print(f"Reference: the train split of {a.train} ({len(ref)} samples). c = ln(answer ÷ prior);")
     print("σ/r median relative σ; spread: median std of c across the model and --ensemble;")
     print("d8, d32: median Mahalanobis distance of the pooled feature, ÷ the train split's median.")
-    print("c @ aspect A: mean c with every box given aspect A at its own width (height and area follow).")
+    print("c @ aspect A: mean c with every box given aspect A at its own area (width and height follow).")
     print()
     head = "| cache | split | family | n | MAE | prior MAE | mean c | true c | σ/r | spread | d8 | d32 |"
     head += "".join(f" c @ aspect {x:g} |" for x in ASPECTS)

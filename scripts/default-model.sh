@@ -138,7 +138,7 @@ wide_run() {
   [ -f "$WIDE/onnx/$name.onnx" ] || $T export --run "$WIDE/runs/$name" --out "$WIDE/onnx/$name.onnx" --cache "$WIDE_CACHE"
   WIDE_MODELS+=(--model "$WIDE/onnx/$name.onnx")
 }
-WIDE_MODELS=(--model models/dronedar-default.onnx)
+WIDE_MODELS=(--model "$MIX/onnx/effnet-anch-log-aug.onnx")
 if has wide-train; then
   bash scripts/efficientnet-lite0.sh >/dev/null
   EFF=(--arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors
@@ -162,7 +162,7 @@ fi
 # beyond 300 ft on new airframes? Scored beside the shipped default.
 if has bound; then
   bash scripts/efficientnet-lite0.sh >/dev/null
-  MODELS=(--model models/dronedar-default.onnx)
+  MODELS=(--model "$MIX/onnx/effnet-anch-log-aug.onnx")
   run effnet-anch-log-aug-b1.5 --arch efficientnet-lite0 \
     --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors --epochs 2 --uncertainty \
     --box-norm --anchored --loss log --augment --box-jitter 0.05,0.08 --anchor-bound 0.405465
@@ -183,7 +183,8 @@ fi
 # shifted validation split decides.
 if has rscale; then
   bash scripts/efficientnet-lite0.sh >/dev/null
-  MODELS=(--model models/dronedar-default.onnx)
+  # The 2.0.0 default: the run effnet-anch-log-aug as STEPS=effnet exported it.
+  MODELS=(--model "$MIX/onnx/effnet-anch-log-aug.onnx")
   RS=(--arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors
     --epochs 2 --uncertainty --box-norm --anchored --loss log --augment --box-jitter 0.05,0.08)
   # Three trainings share the 2 cores, one thread each; the rerun is the
@@ -229,10 +230,11 @@ fi
 # lets the correction see the box's area but not its aspect (seeds 2031 and
 # 2032); with `--size-blind` too it sees no box feature. Scored beside the
 # shipped default and the two reruns of its recipe (STEPS=rscale), by split
-# and by airframe family.
+# and by airframe family; then two more seeds of the aspect-blind recipe.
 if has blind; then
   bash scripts/efficientnet-lite0.sh >/dev/null
-  MODELS=(--model models/dronedar-default.onnx)
+  # The 2.0.0 default: the run effnet-anch-log-aug as STEPS=effnet exported it.
+  MODELS=(--model "$MIX/onnx/effnet-anch-log-aug.onnx")
   BL=(--arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors
     --epochs 2 --uncertainty --box-norm --anchored --loss log --augment --box-jitter 0.05,0.08)
   pids=()
@@ -240,8 +242,16 @@ if has blind; then
   (export RAYON_NUM_THREADS=1 RUN_SEED=2032; run effnet-anch-log-aug-aspblind-s2032 "${BL[@]}" --aspect-blind) & pids+=($!)
   (export RAYON_NUM_THREADS=1; run effnet-anch-log-aug-boxblind "${BL[@]}" --aspect-blind --size-blind) & pids+=($!)
   for p in "${pids[@]}"; do wait "$p"; done
+  # Two more seeds of the aspect-blind recipe: how often a training leaves
+  # the new airframes to geometry, as 2031 does and 2032 does not.
+  pids=()
+  for seed in 2033 2034; do
+    (export RAYON_NUM_THREADS=1 RUN_SEED=$seed; run "effnet-anch-log-aug-aspblind-s$seed" "${BL[@]}" --aspect-blind) & pids+=($!)
+  done
+  for p in "${pids[@]}"; do wait "$p"; done
   for n in effnet-anch-log-aug-rerun effnet-anch-log-aug-rerun-s2032 effnet-anch-log-aug-aspblind \
-    effnet-anch-log-aug-aspblind-s2032 effnet-anch-log-aug-boxblind; do
+    effnet-anch-log-aug-aspblind-s2032 effnet-anch-log-aug-aspblind-s2033 \
+    effnet-anch-log-aug-aspblind-s2034 effnet-anch-log-aug-boxblind; do
     [ -f "$MIX/onnx/$n.onnx" ] || { echo "$MIX/onnx/$n.onnx missing (STEPS=rscale trains the reruns)" >&2; exit 1; }
     MODELS+=(--model "$MIX/onnx/$n.onnx")
   done
@@ -269,6 +279,7 @@ fi
 # cache and on caches of both shifted splits (val and test; only the probe
 # reads them, never a training run).
 if has probe; then
+  mkdir -p "$OUT/blind"
   for s in shifted small; do
     root="$FAM/shifted"; [ "$s" = small ] && root="$W/small/families/shifted"
     [ -f "$W/probe/$s/crops_64.ddc" ] || $T prepare "$root" --out "$W/probe/$s" --size 64 --box-features angular_size
@@ -277,8 +288,14 @@ if has probe; then
   bash scripts/correction-probe.sh "$MIX/onnx/effnet-anch-log-aug.onnx" "${PR[@]}" \
     --ensemble "$MIX/onnx/effnet-anch-log-aug-rerun.onnx" "$MIX/onnx/effnet-anch-log-aug-rerun-s2032.onnx" \
     >"$OUT/blind/probe-effnet-anch-log-aug.md"
-  for n in effnet-anch-log-aug-aspblind effnet-anch-log-aug-aspblind-s2032; do
-    bash scripts/correction-probe.sh "$MIX/onnx/$n.onnx" "${PR[@]}" >"$OUT/blind/probe-$n.md"
+  # Each aspect-blind seed with the other three as its ensemble.
+  AB=(effnet-anch-log-aug-aspblind effnet-anch-log-aug-aspblind-s2032
+    effnet-anch-log-aug-aspblind-s2033 effnet-anch-log-aug-aspblind-s2034)
+  for n in "${AB[@]}"; do
+    others=()
+    for m in "${AB[@]}"; do [ "$m" = "$n" ] || others+=("$MIX/onnx/$m.onnx"); done
+    bash scripts/correction-probe.sh "$MIX/onnx/$n.onnx" "${PR[@]}" --ensemble "${others[@]}" \
+      >"$OUT/blind/probe-$n.md"
   done
 fi
 
