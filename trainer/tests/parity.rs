@@ -46,8 +46,11 @@ fn uniform<const D: usize>(shape: [usize; D], lo: f64, hi: f64) -> Tensor<D> {
 /// A model as after training: random BN statistics and affine, and an
 /// output layer scaled so that outputs are ranges of real size that vary
 /// by tens of feet between inputs: then the relative error is dominated
-/// neither by outputs near zero nor by a constant bias.
-fn trained_like(spec: ModelSpec, seed: u64) -> RangeModel {
+/// neither by outputs near zero nor by a constant bias. `calib` is the batch
+/// the output layer is scaled on; the parity tests pass their own inputs,
+/// because real crops are much alike and a layer scaled on noise spread
+/// them over only a few feet (once 238–245 ft, which failed the spread check).
+fn trained_like(spec: ModelSpec, seed: u64, calib: Option<(Tensor<4>, Tensor<2>)>) -> RangeModel {
     let dev = device();
     dev.seed(seed);
     let mut m = RangeModel::new(spec, &dev).unwrap();
@@ -77,11 +80,15 @@ fn trained_like(spec: ModelSpec, seed: u64) -> RangeModel {
         }
         return m.valid();
     }
-    // Scale the output layer so that a calibration batch spreads over
+    // Scale the output layer so that the calibration batch spreads over
     // 50 ft around 250 ft.
     let s = spec.input_size as usize;
-    let calib_crop: Tensor<4> = Tensor::random([8, 3, s, s], Distribution::Normal(0.0, 1.0), &dev);
-    let calib_box: Tensor<2> = uniform([8, spec.box_features], 0.01, 0.6);
+    let (calib_crop, calib_box) = calib.unwrap_or_else(|| {
+        (
+            Tensor::random([8, 3, s, s], Distribution::Normal(0.0, 1.0), &dev),
+            uniform([8, spec.box_features], 0.01, 0.6),
+        )
+    });
     let y = m
         .valid()
         .forward(calib_crop, calib_box)
@@ -146,7 +153,7 @@ fn parity(spec: ModelSpec, n: usize, seed: u64) -> Parity {
 
 /// burn eval forward vs onnxruntime on the exported graph, for given inputs.
 fn parity_on(spec: ModelSpec, seed: u64, crop: Tensor<4>, bbox: Tensor<2>) -> Parity {
-    let model = trained_like(spec, seed);
+    let model = trained_like(spec, seed, Some((crop.clone(), bbox.clone())));
     let s = spec.input_size as usize;
     let f = spec.box_features;
     let n = crop.dims()[0];
@@ -363,7 +370,7 @@ fn anchored_correction_is_real_and_bounded() {
     // that it never leaves exp(±bound).
     let mut sp = spec(Arch::Resnet18, true);
     sp.anchored = true;
-    let model = trained_like(sp, 9);
+    let model = trained_like(sp, 9, None);
     let bbox = uniform([16, 4], 0.01, 0.6);
     let crop: Tensor<4> =
         Tensor::random([16, 3, 64, 64], Distribution::Normal(0.0, 1.0), &device());
@@ -442,7 +449,7 @@ fn onnx_checker_accepts_the_exports() {
     .into_iter()
     .enumerate()
     {
-        let model = trained_like(sp, 10 + i as u64);
+        let model = trained_like(sp, 10 + i as u64, None);
         let contract = ModelContract {
             name: "checker".into(),
             version: "0".into(),
