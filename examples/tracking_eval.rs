@@ -31,7 +31,7 @@ use dronedar_server::proto::{
     self, CameraIntrinsics, Detection, EncodedImage, EstimateRequest, EstimateResponse,
     RangeEstimate, estimate_request,
 };
-use dronedar_server::tracking::{Tracker, TrackingConfig};
+use dronedar_server::{Tracker, TrackingConfig};
 use inproc::{BoxError, Running};
 
 #[derive(Parser)]

@@ -7,6 +7,17 @@ use ort::value::TensorRef;
 
 use crate::error::ServerError;
 
+/// The model's answer for one crop, with where its time went.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Inference {
+    pub range_ft: f32,
+    pub log_var: Option<f32>,
+    pub queue_us: u64,
+    pub inference_us: u64,
+    pub batch_id: u64,
+    pub batch_size: usize,
+}
+
 /// Outputs for `n` rows.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BatchOutput {

@@ -21,11 +21,62 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use dronedar_core::crop::{crop_len, normalize_into};
+use serde::Deserialize;
 use tokio::sync::mpsc;
 use tokio::time::{Instant, sleep_until};
 
 use crate::error::ServerError;
 use crate::queue::{Entry, Reply};
+
+/// Dynamic batching (Triton's semantics).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct BatchingConfig {
+    /// Largest batch sent to the model.
+    pub max_batch_size: usize,
+    /// How long a non-full batch waits for more crops, µs. 0 (the
+    /// default): a free model takes whatever is queued at once, and while
+    /// it runs the crops that arrive form the next batch (continuous
+    /// batching), so a lone crop never waits on an idle model.
+    pub max_queue_delay_us: u64,
+    /// Crops admitted at once across all requests; beyond it RESOURCE_EXHAUSTED.
+    pub max_in_flight_crops: usize,
+}
+
+impl Default for BatchingConfig {
+    fn default() -> Self {
+        Self {
+            max_batch_size: 16,
+            max_queue_delay_us: 0,
+            max_in_flight_crops: 512,
+        }
+    }
+}
+
+impl BatchingConfig {
+    /// Checks values that parse but cannot work, naming the key. That a
+    /// full request fits `max_in_flight_crops` depends on `[limits]` and is
+    /// checked by the config.
+    pub fn check(&self) -> Result<(), ServerError> {
+        if self.max_batch_size == 0 || self.max_batch_size > 1024 {
+            return Err(ServerError::config(
+                "batching.max_batch_size",
+                "must be within 1..=1024",
+            ));
+        }
+        if self.max_queue_delay_us > 1_000_000 {
+            return Err(ServerError::config(
+                "batching.max_queue_delay_us",
+                "must be ≤ 1 s (1000000)",
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn max_queue_delay(&self) -> Duration {
+        Duration::from_micros(self.max_queue_delay_us)
+    }
+}
 
 /// How batches are formed.
 #[derive(Debug, Clone, Copy)]
@@ -58,13 +109,11 @@ pub struct Batch {
     pub entries: Vec<Entry>,
 }
 
+// Only tests ask a batch its size; the worker takes its entries.
+#[cfg(test)]
 impl Batch {
     pub fn len(&self) -> usize {
         self.entries.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.entries.is_empty()
     }
 }
 
@@ -83,6 +132,7 @@ pub struct Tensors {
 
 impl Tensors {
     /// Rows of the last assembled batch.
+    #[cfg(test)]
     pub fn rows(&self) -> usize {
         self.rows
     }
@@ -204,12 +254,12 @@ impl Batch {
         for e in self.entries {
             let row = members.len();
             let slot = &mut into.crops[row * per..(row + 1) * per];
-            let shaped = if e.sample.features.len() == per_features {
-                normalize_into(&e.sample.crop, policy.input_size, slot).map_err(|e| e.to_string())
+            let shaped = if e.input.features.len() == per_features {
+                normalize_into(&e.input.crop, policy.input_size, slot).map_err(|e| e.to_string())
             } else {
                 Err(format!(
                     "{} box features, the model takes {per_features}",
-                    e.sample.features.len(),
+                    e.input.features.len(),
                 ))
             };
             if let Err(why) = shaped {
@@ -220,7 +270,7 @@ impl Batch {
                 continue;
             }
             into.features[row * per_features..(row + 1) * per_features]
-                .copy_from_slice(&e.sample.features);
+                .copy_from_slice(&e.input.features);
             members.push(Member {
                 reply: e.reply,
                 enqueued: e.enqueued,
@@ -234,21 +284,22 @@ impl Batch {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::preprocess::Sample;
-    use crate::queue::{Inference, Queue};
+    use crate::backend::Inference;
+    use crate::preprocess::ModelInput;
+    use crate::queue::Queue;
     use tokio::sync::oneshot;
 
     type Rx = oneshot::Receiver<Result<Inference, ServerError>>;
 
     /// A 1×1 crop whose three bytes and one feature are `v`.
-    fn sample(v: f32) -> Sample {
-        Sample {
+    fn input(v: f32) -> ModelInput {
+        ModelInput {
             crop: vec![v as u8; 3],
             features: vec![v],
         }
     }
 
-    /// What `sample(v)` normalises to.
+    /// What `input(v)` normalises to.
     fn row(v: f32) -> Vec<f32> {
         let mut out = vec![0.0; 3];
         normalize_into(&[v as u8; 3], 1, &mut out).unwrap();
@@ -276,12 +327,12 @@ mod tests {
     fn features(b: &Batch) -> Vec<f32> {
         b.entries
             .iter()
-            .flat_map(|e| e.sample.features.iter().copied())
+            .flat_map(|e| e.input.features.iter().copied())
             .collect()
     }
 
     fn push(q: &Queue, v: f32) -> Rx {
-        q.enqueue(sample(v), None).unwrap()
+        q.enqueue(input(v), None).unwrap()
     }
 
     #[tokio::test(start_paused = true)]
@@ -354,7 +405,7 @@ mod tests {
         let gone = push(&q, 1.0);
         drop(gone); // caller went away
         let soon = Instant::now() + Duration::from_millis(5);
-        let expired = q.enqueue(sample(2.0), Some(soon)).unwrap();
+        let expired = q.enqueue(input(2.0), Some(soon)).unwrap();
         let _kept = push(&q, 3.0);
         let b = batches.recv().await.unwrap();
         assert_eq!(b.len(), 1);
@@ -376,18 +427,18 @@ mod tests {
             feature_len: 1,
         };
         let (q, mut rx) = Queue::new(8);
-        let _a = q.enqueue(sample(5.0), None).unwrap();
-        let short_crop = Sample {
+        let _a = q.enqueue(input(5.0), None).unwrap();
+        let short_crop = ModelInput {
             crop: vec![1; 2],
             features: vec![1.0],
         };
         let mut bad_crop = q.enqueue(short_crop, None).unwrap();
-        let wide_features = Sample {
+        let wide_features = ModelInput {
             crop: vec![1; 3],
             features: vec![1.0, 2.0],
         };
         let mut bad_features = q.enqueue(wide_features, None).unwrap();
-        let _b = q.enqueue(sample(7.0), None).unwrap();
+        let _b = q.enqueue(input(7.0), None).unwrap();
         let entries: Vec<Entry> = (0..4).map(|_| rx.try_recv().unwrap()).collect();
         // Tensors left by a larger batch: the new rows replace what they cover.
         let mut t = Tensors {

@@ -21,8 +21,8 @@ use std::collections::{BTreeMap, HashMap};
 use dronedar_core::geometry::{FrameSize, Intrinsics};
 use serde::Deserialize;
 
-use crate::config::Limits;
 use crate::error::ServerError;
+use crate::limits::Limits;
 
 /// How far apart the x and y scale factors between the configured and the
 /// request's frame size may be for the frame to count as a uniform resize:

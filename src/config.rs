@@ -1,16 +1,31 @@
 //! The server's one typed configuration: defaults, then an optional TOML
 //! file, then `DRONEDAR_*` environment variables (`DRONEDAR_MODEL__PATH`,
 //! double underscore between section and key), then command-line flags.
-//! [`Config::validate`] runs at start-up and names the bad key.
+//!
+//! Each section's type and its own checks live with the module that uses
+//! it (`[model]` in `model`, `[batching]` in `batcher`, `[limits]` in
+//! `limits`, `[tracking]` in `tracking`, `[telemetry]` in `telemetry`,
+//! `[cameras]` in `cameras`); this module holds the sections only the
+//! assembly reads (`[server]`, `[log]`, `[tls]`), loads the whole, and runs
+//! the checks that span sections. [`Config::validate`] runs at start-up and
+//! names the bad key.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
+// Aliased: this module's own `Config` is the server's, the crate's is a
+// loader of layered sources.
+use ::config as layered;
 use serde::Deserialize;
 
+use crate::batcher::BatchingConfig;
+use crate::cameras::{CameraConfig, CameraTable};
 use crate::error::ServerError;
+use crate::limits::Limits;
+use crate::model::ModelConfig;
+use crate::telemetry::TelemetryConfig;
+use crate::tracking::{TrackingConfig, track_bytes};
 
 /// Everything the server can be told.
 #[derive(Debug, Clone, Default, Deserialize, PartialEq)]
@@ -21,13 +36,13 @@ pub struct Config {
     pub batching: BatchingConfig,
     pub limits: Limits,
     pub log: LogConfig,
-    pub tracking: crate::tracking::TrackingConfig,
+    pub tracking: TrackingConfig,
     pub tls: Option<TlsConfig>,
     /// OpenTelemetry trace export (`[telemetry]`); see [`crate::telemetry`].
-    pub telemetry: crate::telemetry::TelemetryConfig,
+    pub telemetry: TelemetryConfig,
     /// Focal length per `camera_id` (`[cameras.<id>]`), for requests that
     /// send no intrinsics; see [`crate::cameras`].
-    pub cameras: BTreeMap<String, crate::cameras::CameraConfig>,
+    pub cameras: BTreeMap<String, CameraConfig>,
 }
 
 /// Network endpoints.
@@ -81,83 +96,6 @@ pub const MAX_INLINE_PREPARE_BYTES: usize = 4 << 20;
 /// connection, and a bound keeps the timer arithmetic far from overflow.
 const MAX_IDLE_TIMEOUT_S: u64 = 7 * 24 * 3600;
 
-/// Where execution happens.
-#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum ExecutionProvider {
-    Cpu,
-    Cuda,
-    /// CUDA when the loaded onnxruntime has it, else CPU.
-    Auto,
-}
-
-/// The model and how it runs.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
-pub struct ModelConfig {
-    /// ONNX file satisfying the dronedar-core contract.
-    pub path: PathBuf,
-    pub execution_provider: ExecutionProvider,
-    /// onnxruntime sessions, each on its own thread (Triton's instance group).
-    pub instances: usize,
-    /// Intra-op threads per session; 0 lets onnxruntime choose.
-    pub intra_threads: usize,
-    /// Let onnxruntime's intra-op threads spin-wait between runs. Spinning
-    /// shaves wake-up latency on dedicated cores but steals them from the
-    /// gRPC, decoding and batching threads when they are shared.
-    pub intra_op_spinning: bool,
-    /// Run one batch through every session before reporting SERVING.
-    pub warmup: bool,
-}
-
-/// Dynamic batching (Triton's semantics).
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
-pub struct BatchingConfig {
-    /// Largest batch sent to the model.
-    pub max_batch_size: usize,
-    /// How long a non-full batch waits for more crops, µs. 0 (the
-    /// default): a free model takes whatever is queued at once, and while
-    /// it runs the crops that arrive form the next batch (continuous
-    /// batching), so a lone crop never waits on an idle model.
-    pub max_queue_delay_us: u64,
-    /// Crops admitted at once across all requests; beyond it RESOURCE_EXHAUSTED.
-    pub max_in_flight_crops: usize,
-}
-
-/// Request limits, checked before work is done.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
-pub struct Limits {
-    /// Largest accepted gRPC message, bytes.
-    pub max_message_bytes: usize,
-    /// Most detections in one request.
-    pub max_detections: usize,
-    /// Most pixels an image (frame or crop) may declare.
-    pub max_pixels: u64,
-    /// Most bytes one request's images may decode to (3 a pixel, plus a
-    /// progressive JPEG's coefficients), costed from their headers.
-    pub max_decoded_bytes_per_request: u64,
-    /// Most decoded bytes of all requests being decoded at once.
-    pub max_decoded_bytes_in_flight: u64,
-    /// Longest `camera_id`, `detection_id` or `track_id`, bytes. Ids are
-    /// echoed and streams key track state on them, so an unbounded id is
-    /// unbounded memory and an unbounded answer.
-    pub max_id_bytes: usize,
-    /// A box wider or taller than this many frame widths or heights is
-    /// INVALID_BOX: no detector draws one, and the model was never shown
-    /// box features that large.
-    pub max_box_frame_ratio: f64,
-    /// Answers are accepted within [min ÷ margin, max × margin] of the
-    /// training range the model's metadata records.
-    pub range_margin: f64,
-    /// Plausible answers for a model whose metadata records no training
-    /// range, ft.
-    pub fallback_min_range_ft: f64,
-    /// See `fallback_min_range_ft`.
-    pub fallback_max_range_ft: f64,
-}
-
 /// Logging.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -209,52 +147,6 @@ impl Default for ServerConfig {
     }
 }
 
-impl Default for ModelConfig {
-    fn default() -> Self {
-        Self {
-            path: PathBuf::from("models/dronedar-default.onnx"),
-            execution_provider: ExecutionProvider::Auto,
-            instances: 1,
-            intra_threads: 0,
-            // onnxruntime's own default; `make bench` measures both.
-            intra_op_spinning: true,
-            warmup: true,
-        }
-    }
-}
-
-impl Default for BatchingConfig {
-    fn default() -> Self {
-        Self {
-            max_batch_size: 16,
-            max_queue_delay_us: 0,
-            max_in_flight_crops: 512,
-        }
-    }
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Self {
-            max_message_bytes: 16 * 1024 * 1024,
-            max_detections: 64,
-            // Two 4K frames' worth: room for 4K plus odd sensor sizes.
-            max_pixels: 2 * 3840 * 2160,
-            // A largest-allowed progressive frame (9 bytes a pixel) fits.
-            max_decoded_bytes_per_request: 256 * 1024 * 1024,
-            // 768 MiB: with the decoders' working memory, under 1 GB.
-            max_decoded_bytes_in_flight: 768 * 1024 * 1024,
-            max_id_bytes: 256,
-            max_box_frame_ratio: 4.0,
-            range_margin: 2.0,
-            // 0.3 m to 6 km: beyond what a camera detector resolves a
-            // drone at, either way.
-            fallback_min_range_ft: 1.0,
-            fallback_max_range_ft: 20_000.0,
-        }
-    }
-}
-
 impl Default for LogConfig {
     fn default() -> Self {
         Self {
@@ -265,9 +157,68 @@ impl Default for LogConfig {
 }
 
 fn bad(key: &str, reason: impl Into<String>) -> ServerError {
-    ServerError::Config {
-        key: key.to_owned(),
-        reason: reason.into(),
+    ServerError::config(key, reason)
+}
+
+impl ServerConfig {
+    /// Checks the `[server]` keys alone, naming the bad one.
+    fn check(&self) -> Result<(), ServerError> {
+        self.listen
+            .parse::<SocketAddr>()
+            .map_err(|e| bad("server.listen", format!("{:?}: {e}", self.listen)))?;
+        if !self.metrics_listen.is_empty() {
+            self.metrics_listen.parse::<SocketAddr>().map_err(|e| {
+                bad(
+                    "server.metrics_listen",
+                    format!("{:?}: {e}", self.metrics_listen),
+                )
+            })?;
+        }
+        if self.stream_pipeline_depth == 0 {
+            return Err(bad("server.stream_pipeline_depth", "must be ≥ 1"));
+        }
+        if self.http2_stream_window_bytes < 65_535 || self.http2_stream_window_bytes > (1 << 31) - 1
+        {
+            return Err(bad(
+                "server.http2_stream_window_bytes",
+                "must be within 65535..=2147483647 (HTTP/2's limits)",
+            ));
+        }
+        if self.http2_connection_window_bytes > (1 << 31) - 1
+            || u64::from(self.http2_connection_window_bytes)
+                < 8 * u64::from(self.http2_stream_window_bytes)
+        {
+            return Err(bad(
+                "server.http2_connection_window_bytes",
+                "must be ≥ 8 × server.http2_stream_window_bytes and ≤ 2147483647, \
+                 or one fast stream of small requests exhausts h2's frame-overhead budget",
+            ));
+        }
+        if self.http2_keepalive_interval_s > 0 && self.http2_keepalive_timeout_s == 0 {
+            return Err(bad(
+                "server.http2_keepalive_timeout_s",
+                "must be ≥ 1 when keepalive pings are on",
+            ));
+        }
+        if self.idle_timeout_s > MAX_IDLE_TIMEOUT_S {
+            return Err(bad(
+                "server.idle_timeout_s",
+                format!("must be ≤ {MAX_IDLE_TIMEOUT_S} (a week), or 0 for no idle timeout"),
+            ));
+        }
+        if self.inline_prepare_bytes > MAX_INLINE_PREPARE_BYTES {
+            return Err(bad(
+                "server.inline_prepare_bytes",
+                format!(
+                    "must be ≤ {MAX_INLINE_PREPARE_BYTES} (4 MiB): larger requests would hold a runtime worker \
+                     for milliseconds; 0 sends every request to the blocking pool"
+                ),
+            ));
+        }
+        if !(self.message_timeout_s.is_finite() && self.message_timeout_s > 0.0) {
+            return Err(bad("server.message_timeout_s", "must be > 0"));
+        }
+        Ok(())
     }
 }
 
@@ -283,19 +234,22 @@ impl Config {
         file: Option<&Path>,
         env: impl IntoIterator<Item = (String, String)>,
     ) -> Result<Self, ServerError> {
-        let env: config::Map<String, String> = env
+        let env: layered::Map<String, String> = env
             .into_iter()
             .filter(|(k, _)| k.starts_with("DRONEDAR_") && k != "DRONEDAR_CONFIG")
             .collect();
-        let mut b = config::Config::builder();
+        let mut b = layered::Config::builder();
         if let Some(f) = file {
             if !f.exists() {
-                return Err(bad("--config", format!("{} does not exist", f.display())));
+                return Err(ServerError::config(
+                    "--config",
+                    format!("{} does not exist", f.display()),
+                ));
             }
-            b = b.add_source(config::File::from(f).format(config::FileFormat::Toml));
+            b = b.add_source(layered::File::from(f).format(layered::FileFormat::Toml));
         }
         b = b.add_source(
-            config::Environment::with_prefix("DRONEDAR")
+            layered::Environment::with_prefix("DRONEDAR")
                 .prefix_separator("_")
                 .separator("__")
                 .try_parsing(true)
@@ -303,204 +257,55 @@ impl Config {
         );
         let cfg: Config = b
             .build()
-            .and_then(config::Config::try_deserialize)
-            .map_err(|e| bad("config", e.to_string()))?;
+            .and_then(layered::Config::try_deserialize)
+            .map_err(|e| ServerError::config("config", e.to_string()))?;
         Ok(cfg)
     }
 
-    /// Checks values that parse but cannot work, naming the key.
-    pub fn validate(&self) -> Result<(), ServerError> {
-        self.server
-            .listen
-            .parse::<SocketAddr>()
-            .map_err(|e| bad("server.listen", format!("{:?}: {e}", self.server.listen)))?;
-        if !self.server.metrics_listen.is_empty() {
-            self.server
-                .metrics_listen
-                .parse::<SocketAddr>()
-                .map_err(|e| {
-                    bad(
-                        "server.metrics_listen",
-                        format!("{:?}: {e}", self.server.metrics_listen),
-                    )
-                })?;
-        }
-        if self.server.stream_pipeline_depth == 0 {
-            return Err(bad("server.stream_pipeline_depth", "must be ≥ 1"));
-        }
-        if self.model.instances == 0 || self.model.instances > 64 {
-            return Err(bad("model.instances", "must be within 1..=64"));
-        }
-        if self.batching.max_batch_size == 0 || self.batching.max_batch_size > 1024 {
-            return Err(bad("batching.max_batch_size", "must be within 1..=1024"));
-        }
-        if self.batching.max_queue_delay_us > 1_000_000 {
-            return Err(bad(
-                "batching.max_queue_delay_us",
-                "must be ≤ 1 s (1000000)",
-            ));
-        }
-        if self.limits.max_detections == 0 {
-            return Err(bad("limits.max_detections", "must be ≥ 1"));
-        }
-        if self.batching.max_in_flight_crops < self.limits.max_detections {
+    /// Checks values that parse but cannot work, naming the key: each
+    /// section's own checks, then those that span sections. Returns the
+    /// camera table it checked, so that start-up builds it once.
+    pub fn validate(&self) -> Result<CameraTable, ServerError> {
+        self.server.check()?;
+        self.model.check()?;
+        self.batching.check()?;
+        self.limits.check()?;
+        self.tracking.check()?;
+        let l = &self.limits;
+        if self.batching.max_in_flight_crops < l.max_detections {
             return Err(bad(
                 "batching.max_in_flight_crops",
                 format!(
                     "must be ≥ limits.max_detections ({}) or a full request could never be admitted",
-                    self.limits.max_detections
+                    l.max_detections
                 ),
             ));
         }
-        let sv = &self.server;
-        if sv.http2_stream_window_bytes < 65_535 || sv.http2_stream_window_bytes > (1 << 31) - 1 {
-            return Err(bad(
-                "server.http2_stream_window_bytes",
-                "must be within 65535..=2147483647 (HTTP/2's limits)",
-            ));
-        }
-        if sv.http2_connection_window_bytes > (1 << 31) - 1
-            || u64::from(sv.http2_connection_window_bytes)
-                < 8 * u64::from(sv.http2_stream_window_bytes)
-        {
-            return Err(bad(
-                "server.http2_connection_window_bytes",
-                "must be ≥ 8 × server.http2_stream_window_bytes and ≤ 2147483647, \
-                 or one fast stream of small requests exhausts h2's frame-overhead budget",
-            ));
-        }
-        if sv.http2_keepalive_interval_s > 0 && sv.http2_keepalive_timeout_s == 0 {
-            return Err(bad(
-                "server.http2_keepalive_timeout_s",
-                "must be ≥ 1 when keepalive pings are on",
-            ));
-        }
-        if sv.idle_timeout_s > MAX_IDLE_TIMEOUT_S {
-            return Err(bad(
-                "server.idle_timeout_s",
-                format!("must be ≤ {MAX_IDLE_TIMEOUT_S} (a week), or 0 for no idle timeout"),
-            ));
-        }
-        if sv.inline_prepare_bytes > MAX_INLINE_PREPARE_BYTES {
-            return Err(bad(
-                "server.inline_prepare_bytes",
-                format!(
-                    "must be ≤ {MAX_INLINE_PREPARE_BYTES} (4 MiB): larger requests would hold a runtime worker \
-                     for milliseconds; 0 sends every request to the blocking pool"
-                ),
-            ));
-        }
-        if !(sv.message_timeout_s.is_finite() && sv.message_timeout_s > 0.0) {
-            return Err(bad("server.message_timeout_s", "must be > 0"));
-        }
-        if sv.max_connection_partial_bytes < self.limits.max_message_bytes as u64 {
+        if self.server.max_connection_partial_bytes < l.max_message_bytes as u64 {
             return Err(bad(
                 "server.max_connection_partial_bytes",
                 "must be ≥ limits.max_message_bytes or the largest message could never arrive",
             ));
         }
-        if self.limits.max_message_bytes < 1024 {
-            return Err(bad("limits.max_message_bytes", "must be ≥ 1024"));
-        }
-        if self.limits.max_pixels == 0 {
-            return Err(bad("limits.max_pixels", "must be ≥ 1"));
-        }
-        let l = &self.limits;
-        let largest = l
-            .max_pixels
-            .saturating_mul(crate::validate::PROGRESSIVE_BYTES_PER_PIXEL);
-        if l.max_decoded_bytes_per_request < largest {
-            return Err(bad(
-                "limits.max_decoded_bytes_per_request",
-                format!(
-                    "must be ≥ {largest} (limits.max_pixels × {} bytes, a largest progressive JPEG) \
-                     or such a frame could never be admitted",
-                    crate::validate::PROGRESSIVE_BYTES_PER_PIXEL
-                ),
-            ));
-        }
-        if l.max_decoded_bytes_in_flight < l.max_decoded_bytes_per_request {
-            return Err(bad(
-                "limits.max_decoded_bytes_in_flight",
-                "must be ≥ limits.max_decoded_bytes_per_request or a full request could never be admitted",
-            ));
-        }
-        if l.max_id_bytes == 0 || l.max_id_bytes > 65_536 {
-            return Err(bad("limits.max_id_bytes", "must be within 1..=65536"));
-        }
-        if !(l.max_box_frame_ratio.is_finite() && l.max_box_frame_ratio >= 1.0) {
-            return Err(bad("limits.max_box_frame_ratio", "must be ≥ 1"));
-        }
-        if !(l.range_margin.is_finite() && l.range_margin >= 1.0) {
-            return Err(bad("limits.range_margin", "must be ≥ 1"));
-        }
-        if !(l.fallback_min_range_ft.is_finite() && l.fallback_min_range_ft > 0.0) {
-            return Err(bad("limits.fallback_min_range_ft", "must be > 0"));
-        }
-        if !(l.fallback_max_range_ft.is_finite()
-            && l.fallback_max_range_ft > l.fallback_min_range_ft)
-        {
-            return Err(bad(
-                "limits.fallback_max_range_ft",
-                "must be finite and > limits.fallback_min_range_ft",
-            ));
-        }
-        let t = &self.tracking;
-        if t.max_tracks == 0 {
-            return Err(bad("tracking.max_tracks", "must be ≥ 1"));
-        }
-        if !(t.idle_timeout_s.is_finite() && t.idle_timeout_s > 0.0) {
-            return Err(bad("tracking.idle_timeout_s", "must be > 0"));
-        }
-        if !(t.accel_sigma_mps2.is_finite() && t.accel_sigma_mps2 > 0.0) {
-            return Err(bad("tracking.accel_sigma_mps2", "must be > 0"));
-        }
-        if !(t.relative_sigma.is_finite() && t.relative_sigma > 0.0) {
-            return Err(bad("tracking.relative_sigma", "must be > 0"));
-        }
-        if !(t.max_time_jump_s.is_finite() && t.max_time_jump_s > 0.0) {
-            return Err(bad("tracking.max_time_jump_s", "must be > 0"));
-        }
         // At least one track with ids of the longest allowed size must fit.
-        let one = crate::tracking::track_bytes(l.max_id_bytes, l.max_id_bytes);
-        if t.max_stream_track_bytes < one {
+        let one = track_bytes(l.max_id_bytes, l.max_id_bytes);
+        if self.tracking.max_stream_track_bytes < one {
             return Err(bad(
                 "tracking.max_stream_track_bytes",
                 format!("must be ≥ {one} (one track whose ids are limits.max_id_bytes long)"),
             ));
         }
-        if t.max_total_track_bytes < t.max_stream_track_bytes {
-            return Err(bad(
-                "tracking.max_total_track_bytes",
-                "must be ≥ tracking.max_stream_track_bytes",
-            ));
-        }
-        if !(0.0..1.0).contains(&t.persistent_error_fraction) {
-            return Err(bad(
-                "tracking.persistent_error_fraction",
-                "must be in [0, 1)",
-            ));
-        }
         tracing_subscriber::EnvFilter::try_new(&self.log.filter)
             .map_err(|e| bad("log.filter", e.to_string()))?;
         self.telemetry.check()?;
-        self.camera_table()?;
-        Ok(())
-    }
-
-    /// The checked camera table (what [`Config::validate`] checks).
-    pub fn camera_table(&self) -> Result<crate::cameras::CameraTable, ServerError> {
-        crate::cameras::CameraTable::new(&self.cameras, &self.limits)
-    }
-
-    pub fn max_queue_delay(&self) -> Duration {
-        Duration::from_micros(self.batching.max_queue_delay_us)
+        CameraTable::new(&self.cameras, l)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::ExecutionProvider;
 
     #[test]
     fn defaults_are_valid() {
@@ -583,7 +388,7 @@ mod tests {
         ]
         .map(|(k, v)| (k.to_owned(), v.to_owned()));
         let c = Config::load_from(Some(&f), env).unwrap();
-        c.validate().unwrap();
+        let t = c.validate().unwrap();
         let ids: Vec<&str> = c.cameras.keys().map(String::as_str).collect();
         assert_eq!(
             ids,
@@ -601,7 +406,6 @@ mod tests {
         let cam7 = &c.cameras["cam7"];
         assert_eq!((cam7.hfov_deg, cam7.width), (Some(60.0), Some(1280)));
         assert_eq!(c.cameras["dock_1"].fx, Some(1200.5));
-        let t = c.camera_table().unwrap();
         let k = t
             .get("cam7")
             .unwrap()

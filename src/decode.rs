@@ -20,7 +20,8 @@ use dronedar_core::sample::CropSource;
 
 use crate::error::ServerError;
 use crate::proto;
-use crate::validate::{ImageInput, RequestMeta, Skip, ValidRequest};
+use crate::request::{ImageInput, RequestMeta, Skip};
+use crate::validate::ValidRequest;
 
 /// Pixels ready for cropping.
 #[derive(Debug)]

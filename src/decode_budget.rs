@@ -79,7 +79,8 @@ impl DecodeBudget {
         })
     }
 
-    /// Bytes admitted now (to KiB).
+    /// Bytes admitted now (to KiB), for the tests' accounting.
+    #[cfg(test)]
     pub fn in_flight_bytes(&self) -> u64 {
         (self.in_flight_units - self.sem.available_permits() as u64) * UNIT
     }

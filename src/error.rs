@@ -52,6 +52,15 @@ pub enum ServerError {
 }
 
 impl ServerError {
+    /// A bad configuration value: `key` is its dotted name
+    /// (`batching.max_batch_size`), `reason` what it must be.
+    pub fn config(key: &str, reason: impl Into<String>) -> Self {
+        ServerError::Config {
+            key: key.to_owned(),
+            reason: reason.into(),
+        }
+    }
+
     /// The gRPC code a client sees for this error.
     pub fn code(&self) -> tonic::Code {
         use tonic::Code;

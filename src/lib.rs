@@ -1,59 +1,85 @@
 //! # dronedar-server
 //!
 //! The ranging service: gRPC in, one range estimate per detection out.
-//! Every stage of the request path is one module, and data flows one way:
+//! Every stage of the request path is one module, numbered as in each
+//! file's own header, and data flows one way: a stage imports the stages
+//! before it (for their output types) and the leaves below, never a later
+//! stage.
 //!
-//! 0. [`idle`]: connections with no call open for a while are closed;
-//!    [`body_guard`]: request bytes as they arrive: a timeout for
-//!    incomplete messages and a per-connection bound on their bytes.
-//! 1. [`service`]: the gRPC handler, which runs the stages below in order.
-//! 2. [`validate`]: limits, frame layout and boxes checked, the focal
-//!    length resolved (request, else the [`cameras`] table); typed errors.
-//! 3. [`decode_budget`]: admission by decoded bytes (per request and in
-//!    flight), then [`decode`]: JPEG/PNG frames and crops to pixels
-//!    (blocking pool; a request of a few raw pixels stays on the runtime),
-//!    stopping when the caller leaves.
-//! 4. [`preprocess`]: crops and box features through `dronedar-core`.
-//! 5. [`queue`]: admission (semaphore) and a oneshot per crop.
-//! 6. [`batcher`]: dynamic batching with Triton's semantics.
-//! 7. [`worker`] and [`backend`]: model threads behind one trait; each
-//!    assembles its batch's tensors and runs it.
-//! 8. [`response`]: results back in request order, with timings.
-//! 9. [`tracking`]: on streams, per-track Kalman filtering of the ranges.
+//! 0. The transport. [`idle`]: connections with no call open for a while
+//!    are closed; [`body_guard`]: request bytes as they arrive, a timeout
+//!    for incomplete messages and a per-connection bound on their bytes;
+//!    [`deadline`]: the caller's `grpc-timeout`; [`service`]: the tonic
+//!    adapter, which hands each request to the [`pipeline`] (stages 1–6
+//!    for one request, apart from any transport);
+//!    [`codec`]: the protobuf codec of the generated [`proto`] API.
+//! 1. [`validate`]: frame layout and boxes checked against [`limits`], the
+//!    focal length resolved (request, else the [`cameras`] table).
+//! 2. [`decode_budget`]: admission by decoded bytes (per request and in
+//!    flight), then [`decode`]: JPEG/PNG frames and crops to pixels, only
+//!    the rows the boxes need, stopping when the caller leaves.
+//! 3. [`preprocess`]: crops and box features through `dronedar-core`.
+//! 4. [`queue`]: admission by crops (a semaphore) and a oneshot per crop;
+//!    [`batcher`]: dynamic batching with Triton's semantics.
+//! 5. [`backend`] and [`worker`]: the model behind one trait, on threads
+//!    that each assemble their batch's tensors and run it; [`engine`]
+//!    starts the batcher and the workers once the model is loaded.
+//! 6. [`response`]: results back in request order, with timings.
+//! 7. [`tracking`]: on streams, per-track Kalman filtering of the ranges.
 //!
-//! Around them: [`config`] (typed, validated), [`cameras`] (the per-camera
-//! focal lengths, checked once at start-up), [`model`] (loading and
-//! contract check), [`server`] (`run(config, listeners, shutdown)`),
-//! [`metrics`] (Prometheus), [`telemetry`] (OpenTelemetry traces), [`error`] (one enum, mapped to gRPC statuses in
-//! one place), [`proto`] (the generated `dronedar.v1` API) and [`codec`]
-//! (its protobuf codec).
+//! Below every stage: [`request`] (the request-scoped types the stages hand
+//! down: identity, images as they arrived, why a detection is skipped),
+//! [`limits`], [`error`] (one enum, mapped to gRPC statuses in one place)
+//! and [`metrics`] (Prometheus names and endpoint). Above them:
+//! [`config`] (the sections, each owned by the module that uses it, loaded
+//! and checked together), [`model`] (loading and contract check),
+//! [`telemetry`] (OpenTelemetry traces) and [`server`] (`run(config,
+//! listeners, shutdown)`, which assembles everything).
 //!
 //! Crops, box features, units and the model contract are not implemented
 //! here but in `dronedar-core`, which the trainer uses too.
+//!
+//! The public API is what the binaries, tests, benchmarks and fuzz targets
+//! use: the generated [`proto`], [`run`] with its [`Config`], [`model`]
+//! loading, [`telemetry`] set-up, and the items re-exported below.
 
-pub mod backend;
-pub mod batcher;
-pub mod body_guard;
-pub mod cameras;
-pub mod codec;
-pub mod config;
-pub mod decode;
-pub mod decode_budget;
-pub mod error;
-pub mod idle;
-pub mod metrics;
+mod backend;
+mod batcher;
+mod body_guard;
+mod cameras;
+mod codec;
+mod config;
+mod deadline;
+mod decode;
+mod decode_budget;
+mod engine;
+mod error;
+mod idle;
+mod limits;
+mod metrics;
 pub mod model;
-pub mod preprocess;
+mod pipeline;
+mod preprocess;
 pub mod proto;
-pub mod queue;
-pub mod response;
-pub mod server;
-pub mod service;
+mod queue;
+mod request;
+mod response;
+mod server;
+mod service;
 pub mod telemetry;
-pub mod tracking;
-pub mod validate;
-pub mod worker;
+mod tracking;
+mod validate;
+mod worker;
 
-pub use config::Config;
+pub use backend::{Backend, BatchOutput};
+pub use batcher::BatchingConfig;
+pub use cameras::{CameraConfig, CameraTable};
+pub use config::{Config, LogConfig, LogFormat, ServerConfig, TlsConfig};
 pub use error::ServerError;
+pub use limits::Limits;
+pub use model::{ExecutionProvider, ModelConfig};
+pub use pipeline::prepare_offline;
+pub use preprocess::{ModelInput, PreparedRequest, Slot};
 pub use server::{Listeners, run};
+pub use telemetry::TelemetryConfig;
+pub use tracking::{Tracker, TrackingConfig, track_bytes};

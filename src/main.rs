@@ -4,8 +4,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
-use dronedar_server::config::{ExecutionProvider, LogFormat};
 use dronedar_server::{Config, Listeners, ServerError};
+use dronedar_server::{ExecutionProvider, LogFormat};
 
 #[derive(Parser, Debug)]
 #[command(version, about = "DroneDAR ranging service")]

@@ -11,10 +11,66 @@ use ort::environment::Environment;
 use ort::ep::{self, ExecutionProvider as _};
 use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
+use serde::Deserialize;
 
 use crate::backend::{Backend, OrtBackend};
-use crate::config::{ExecutionProvider, ModelConfig};
 use crate::error::ServerError;
+
+/// Where execution happens.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum ExecutionProvider {
+    Cpu,
+    Cuda,
+    /// CUDA when the loaded onnxruntime has it, else CPU.
+    Auto,
+}
+
+/// The model and how it runs.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// ONNX file satisfying the dronedar-core contract.
+    pub path: PathBuf,
+    pub execution_provider: ExecutionProvider,
+    /// onnxruntime sessions, each on its own thread (Triton's instance group).
+    pub instances: usize,
+    /// Intra-op threads per session; 0 lets onnxruntime choose.
+    pub intra_threads: usize,
+    /// Let onnxruntime's intra-op threads spin-wait between runs. Spinning
+    /// shaves wake-up latency on dedicated cores but steals them from the
+    /// gRPC, decoding and batching threads when they are shared.
+    pub intra_op_spinning: bool,
+    /// Run one batch through every session before reporting SERVING.
+    pub warmup: bool,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            path: PathBuf::from("models/dronedar-default.onnx"),
+            execution_provider: ExecutionProvider::Auto,
+            instances: 1,
+            intra_threads: 0,
+            // onnxruntime's own default; `make bench` measures both.
+            intra_op_spinning: true,
+            warmup: true,
+        }
+    }
+}
+
+impl ModelConfig {
+    /// Checks values that parse but cannot work, naming the key.
+    pub fn check(&self) -> Result<(), ServerError> {
+        if self.instances == 0 || self.instances > 64 {
+            return Err(ServerError::config(
+                "model.instances",
+                "must be within 1..=64",
+            ));
+        }
+        Ok(())
+    }
+}
 
 /// A model file that passed the contract check.
 #[derive(Debug, Clone)]

@@ -13,12 +13,12 @@ use dronedar_core::sample::{CropSource, InputSpec, Preprocessor};
 
 use crate::decode::DecodedRequest;
 use crate::proto;
-use crate::validate::{RequestMeta, Skip};
+use crate::request::{DetectionIds, RequestMeta, Skip};
 
 /// One model input row before normalisation: `crop` is the resized crop,
 /// `S·S·3` RGB bytes (HWC), `features` the box feature vector.
 #[derive(Debug, Clone)]
-pub struct Sample {
+pub struct ModelInput {
     pub crop: Vec<u8>,
     pub features: Vec<f32>,
 }
@@ -26,15 +26,8 @@ pub struct Sample {
 /// What happens to one detection.
 #[derive(Debug)]
 pub enum Slot {
-    Ready(Sample),
+    Ready(ModelInput),
     Skipped(Skip),
-}
-
-/// Echo data of one detection.
-#[derive(Debug, Clone)]
-pub struct DetectionIds {
-    pub detection_id: String,
-    pub track_id: String,
 }
 
 /// A request ready to enqueue.
@@ -74,7 +67,7 @@ pub fn request(decoded: DecodedRequest, spec: &InputSpec) -> PreparedRequest {
                     "no pixels for this detection".into(),
                 )),
             };
-            let mut sample = Sample {
+            let mut input = ModelInput {
                 crop: vec![0; spec.crop_len()],
                 features: vec![0.0; spec.feature_len()],
             };
@@ -84,12 +77,12 @@ pub fn request(decoded: DecodedRequest, spec: &InputSpec) -> PreparedRequest {
                     source,
                     &d.bx,
                     &decoded.ctx,
-                    &mut sample.crop,
-                    &mut sample.features,
+                    &mut input.crop,
+                    &mut input.features,
                 )
             });
             slots.push(match result {
-                Ok(()) => Slot::Ready(sample),
+                Ok(()) => Slot::Ready(input),
                 Err(e) => Slot::Skipped(Skip {
                     status: match (&e, d.crop.is_some()) {
                         (_, true) => proto::DetectionStatus::InvalidCrop,

@@ -8,19 +8,9 @@ use std::sync::Arc;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc, oneshot};
 use tokio::time::Instant;
 
+use crate::backend::Inference;
 use crate::error::ServerError;
-use crate::preprocess::Sample;
-
-/// The model's answer for one crop, with where its time went.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Inference {
-    pub range_ft: f32,
-    pub log_var: Option<f32>,
-    pub queue_us: u64,
-    pub inference_us: u64,
-    pub batch_id: u64,
-    pub batch_size: usize,
-}
+use crate::preprocess::ModelInput;
 
 /// Reply channel of one crop.
 pub type Reply = oneshot::Sender<Result<Inference, ServerError>>;
@@ -28,7 +18,7 @@ pub type Reply = oneshot::Sender<Result<Inference, ServerError>>;
 /// One crop waiting for the model.
 #[derive(Debug)]
 pub struct Entry {
-    pub sample: Sample,
+    pub input: ModelInput,
     pub enqueued: Instant,
     /// The caller's deadline, if it sent one.
     pub deadline: Option<Instant>,
@@ -103,13 +93,13 @@ impl Queue {
     /// Puts one admitted crop in the queue.
     pub fn enqueue(
         &self,
-        sample: Sample,
+        input: ModelInput,
         deadline: Option<Instant>,
     ) -> Result<oneshot::Receiver<Result<Inference, ServerError>>, ServerError> {
         let (reply, rx) = oneshot::channel();
         self.tx
             .send(Entry {
-                sample,
+                input,
                 enqueued: Instant::now(),
                 deadline,
                 reply,

@@ -4,12 +4,11 @@
 use dronedar_core::contract::range_variance_ft2;
 use dronedar_core::units::{ft_to_m, variance_ft2_to_m2};
 
-use crate::config::Limits;
+use crate::backend::Inference;
 use crate::error::ServerError;
-use crate::preprocess::DetectionIds;
+use crate::limits::Limits;
 use crate::proto;
-use crate::queue::Inference;
-use crate::validate::{RequestMeta, Skip};
+use crate::request::{DetectionIds, RequestMeta, Skip};
 
 /// What became of one detection.
 #[derive(Debug)]
@@ -183,6 +182,20 @@ pub fn failed(
         }),
         ..Default::default()
     }
+}
+
+/// OUT_OF_RANGE when `resp` would not fit `limits.max_message_bytes`.
+/// tonic would refuse to encode it too, but on a stream that ends the
+/// whole stream; checked here, it fails only its own request.
+pub fn check_size(resp: &proto::EstimateResponse, limits: &Limits) -> Result<(), ServerError> {
+    let len = prost::Message::encoded_len(resp);
+    if len > limits.max_message_bytes {
+        return Err(ServerError::OutOfRange(format!(
+            "the answer would be {len} bytes, above the limit of {} (limits.max_message_bytes)",
+            limits.max_message_bytes
+        )));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -13,21 +13,19 @@ use std::sync::{Arc, OnceLock};
 
 use futures::StreamExt;
 use tokio::net::TcpListener;
-use tokio::sync::{mpsc, oneshot, watch};
+use tokio::sync::{oneshot, watch};
 use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 use tonic_health::ServingStatus;
 use tonic_health::server::HealthReporter;
 
-use crate::batcher::{self, Drops, Policy};
-use crate::cameras::CameraTable;
 use crate::config::Config;
+use crate::engine::Engine;
 use crate::error::ServerError;
-use crate::model::{self, CheckedModel};
+use crate::model;
+use crate::pipeline::Pipeline;
 use crate::proto::{self, ranging_server::RangingServer};
-use crate::queue::Queue;
-use crate::response::ModelIdentity;
-use crate::service::{Engine, RangingService, Shared};
+use crate::service::{RangingService, StreamSettings};
 
 /// The sockets the server answers on.
 #[derive(Debug)]
@@ -92,88 +90,6 @@ fn tls(config: &Config) -> Result<Option<ServerTlsConfig>, ServerError> {
     Ok(Some(tls))
 }
 
-fn model_info(
-    m: &CheckedModel,
-    provider: &str,
-    max_batch_size: usize,
-    cameras: &CameraTable,
-) -> proto::ModelInfo {
-    let c = &m.contract;
-    proto::ModelInfo {
-        name: c.name.clone(),
-        version: c.version.clone(),
-        architecture: c.architecture.clone(),
-        input_size: c.input_size,
-        box_features: c.box_features.name().into(),
-        box_feature_dim: c.box_features.dim() as u32,
-        output_unit: c.output_unit.name().into(),
-        has_uncertainty: m.signature.has_log_var,
-        execution_provider: provider.into(),
-        max_batch_size: max_batch_size as u32,
-        training_summary: c.training.clone().unwrap_or_default(),
-        needs_focal_length: c.box_features.needs_intrinsics(),
-        camera_ids: cameras.ids(),
-    }
-}
-
-/// Loads sessions and starts the batcher and model workers.
-async fn start_engine(
-    config: &Config,
-    checked: CheckedModel,
-) -> Result<(Engine, Vec<std::thread::JoinHandle<()>>), ServerError> {
-    let model_cfg = config.model.clone();
-    let (loaded, checked) = tokio::task::spawn_blocking(move || {
-        model::load(&model_cfg, &checked).map(|l| (l, checked))
-    })
-    .await
-    .map_err(|e| ServerError::Internal(format!("model loading task failed: {e}")))??;
-    let spec = dronedar_core::sample::InputSpec::from(&checked.contract);
-    let (queue, entries) = Queue::new(config.batching.max_in_flight_crops);
-    // Capacity 1: one formed batch waits while the model runs.
-    let (batch_tx, batch_rx) = mpsc::channel(1);
-    let policy = Policy {
-        max_batch_size: config.batching.max_batch_size,
-        max_queue_delay: config.max_queue_delay(),
-        input_size: spec.size,
-        feature_len: spec.feature_len(),
-    };
-    tokio::spawn(batcher::run(
-        entries,
-        batch_tx,
-        policy,
-        Arc::new(Drops::default()),
-    ));
-    let workers = crate::worker::spawn(loaded.backends, batch_rx, policy)?;
-    let info = model_info(
-        &checked,
-        loaded.provider,
-        config.batching.max_batch_size,
-        &config.camera_table()?,
-    );
-    tracing::info!(
-        model = %checked.path.display(),
-        name = %info.name,
-        version = %info.version,
-        provider = loaded.provider,
-        instances = config.model.instances,
-        "model ready"
-    );
-    let engine = Engine {
-        queue,
-        spec,
-        identity: ModelIdentity {
-            name: info.name.clone(),
-            version: info.version.clone(),
-        },
-        bounds: crate::response::RangeBounds::new(
-            checked.contract.training_range_ft(),
-            &config.limits,
-        ),
-        info,
-    };
-    Ok((engine, workers))
-}
-
 /// Runs the server until `shutdown` resolves (or the model fails to load),
 /// then drains. Returns an error if start-up failed.
 pub async fn run(
@@ -181,8 +97,7 @@ pub async fn run(
     listeners: Listeners,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
-    config.validate()?;
-    let cameras = config.camera_table()?;
+    let cameras = config.validate()?;
     let checked = model::check(&config.model.path)?;
     if !cameras.is_empty() {
         let needs = checked.contract.box_features.needs_intrinsics();
@@ -214,15 +129,10 @@ pub async fn run(
         .map_err(|e| ServerError::Internal(format!("reflection: {e}")))?;
 
     let (draining_tx, draining_rx) = watch::channel(false);
-    let shared = Arc::new(Shared {
+    let pipeline = Arc::new(Pipeline {
         engine: OnceLock::new(),
         limits: config.limits.clone(),
         cameras,
-        stream_depth: config.server.stream_pipeline_depth,
-        tracking: config.tracking.clone(),
-        track_budget: Arc::new(crate::tracking::TrackBudget::new(
-            config.tracking.max_total_track_bytes,
-        )),
         decode_budget: crate::decode_budget::DecodeBudget::new(
             config.limits.max_decoded_bytes_in_flight,
             config.limits.max_decoded_bytes_per_request,
@@ -230,6 +140,13 @@ pub async fn run(
         draining: draining_rx.clone(),
         inline_prepare_bytes: config.server.inline_prepare_bytes,
     });
+    let streams = StreamSettings {
+        depth: config.server.stream_pipeline_depth,
+        tracking: config.tracking.clone(),
+        track_budget: Arc::new(crate::tracking::TrackBudget::new(
+            config.tracking.max_total_track_bytes,
+        )),
+    };
 
     if let Some(l) = listeners.metrics {
         let mut d = draining_rx.clone();
@@ -241,13 +158,13 @@ pub async fn run(
     // Load in the background so probes can see NOT_SERVING meanwhile.
     let (fatal_tx, fatal_rx) = oneshot::channel::<ServerError>();
     let loader = {
-        let shared = shared.clone();
+        let pipeline = pipeline.clone();
         let health = health.clone();
         let config = config.clone();
         tokio::spawn(async move {
-            match start_engine(&config, checked).await {
+            match Engine::start(&config, checked, &pipeline.cameras).await {
                 Ok((engine, workers)) => {
-                    let _ = shared.engine.set(engine);
+                    let _ = pipeline.engine.set(engine);
                     metrics::gauge!(crate::metrics::READY).set(1.0);
                     set_health(&health, ServingStatus::Serving).await;
                     workers
@@ -317,10 +234,10 @@ pub async fn run(
         })?;
     }
     let ranging = tonic::service::interceptor::InterceptedService::new(
-        RangingServer::new(RangingService::new(shared.clone()))
+        RangingServer::new(RangingService::new(pipeline.clone(), streams))
             .max_decoding_message_size(config.limits.max_message_bytes)
             .max_encoding_message_size(config.limits.max_message_bytes),
-        crate::service::refuse_expired,
+        crate::deadline::refuse_expired,
     );
     let serve = builder
         .layer(idle.layer())
@@ -353,10 +270,10 @@ pub async fn run(
         () = &mut bounded => false,
     };
 
-    let in_flight_crops = shared.engine.get().map_or(0, |e| e.queue.in_flight());
+    let in_flight_crops = pipeline.engine.get().map_or(0, |e| e.queue.in_flight());
     // Every handler is done: dropping the last queue handle ends the batcher,
     // which ends the workers.
-    drop(shared);
+    drop(pipeline);
     let joined = drained && {
         let join = async {
             let workers = loader.await.unwrap_or_default();

@@ -33,8 +33,8 @@ use serde::Deserialize;
 use tracing_opentelemetry::OpenTelemetrySpanExt;
 use tracing_subscriber::Layer;
 
+use crate::backend::Inference;
 use crate::error::ServerError;
-use crate::queue::Inference;
 
 /// Read when `telemetry.otlp_endpoint` is empty.
 pub const ENDPOINT_VAR: &str = "OTEL_EXPORTER_OTLP_ENDPOINT";
@@ -221,7 +221,7 @@ impl Telemetry {
 /// The caller's trace, from a W3C `traceparent` in the request metadata
 /// (none when export is off or the header is absent or invalid).
 #[derive(Clone, Default)]
-pub struct Caller(Option<Context>);
+pub(crate) struct Caller(Option<Context>);
 
 impl Caller {
     pub fn from_metadata(metadata: &tonic::metadata::MetadataMap) -> Self {
@@ -263,7 +263,7 @@ impl Extractor for Metadata<'_> {
 /// Records a crop's `queue` and `inference` spans under the current
 /// (request) span, from its answer's timings; `enqueued` is when it entered
 /// the queue.
-pub fn record_crop(
+pub(crate) fn record_crop(
     enqueued: SystemTime,
     inf: &Inference,
     camera_id: &str,

@@ -1,6 +1,7 @@
-//! Per-track temporal filtering for streams: trackers fuse measurements over
-//! time, so a stream keeps one constant-velocity Kalman filter on range per
-//! (camera, track) and returns the filtered range beside the raw one.
+//! Stage 7, on streams: per-track temporal filtering. Trackers fuse
+//! measurements over time, so a stream keeps one constant-velocity Kalman
+//! filter on range per (camera, track) and returns the filtered range
+//! beside the raw one.
 //!
 //! State `[r, ṙ]` (m, m/s); process noise is white acceleration with
 //! spectral density `σ_a²` (the discrete Q below); the measurement is the
@@ -34,6 +35,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use serde::Deserialize;
 
+use crate::error::ServerError;
 use crate::proto;
 
 /// Filter settings (`[tracking]` in the config).
@@ -117,6 +119,54 @@ impl Default for TrackingConfig {
             max_stream_track_bytes: 1 << 20,
             max_total_track_bytes: 64 << 20,
         }
+    }
+}
+
+impl TrackingConfig {
+    /// Checks values that parse but cannot work, naming the key. That one
+    /// track with the longest allowed ids fits `max_stream_track_bytes`
+    /// depends on `[limits]` and is checked by the config.
+    pub fn check(&self) -> Result<(), ServerError> {
+        if self.max_tracks == 0 {
+            return Err(ServerError::config("tracking.max_tracks", "must be ≥ 1"));
+        }
+        if !(self.idle_timeout_s.is_finite() && self.idle_timeout_s > 0.0) {
+            return Err(ServerError::config(
+                "tracking.idle_timeout_s",
+                "must be > 0",
+            ));
+        }
+        if !(self.accel_sigma_mps2.is_finite() && self.accel_sigma_mps2 > 0.0) {
+            return Err(ServerError::config(
+                "tracking.accel_sigma_mps2",
+                "must be > 0",
+            ));
+        }
+        if !(self.relative_sigma.is_finite() && self.relative_sigma > 0.0) {
+            return Err(ServerError::config(
+                "tracking.relative_sigma",
+                "must be > 0",
+            ));
+        }
+        if !(self.max_time_jump_s.is_finite() && self.max_time_jump_s > 0.0) {
+            return Err(ServerError::config(
+                "tracking.max_time_jump_s",
+                "must be > 0",
+            ));
+        }
+        if self.max_total_track_bytes < self.max_stream_track_bytes {
+            return Err(ServerError::config(
+                "tracking.max_total_track_bytes",
+                "must be ≥ tracking.max_stream_track_bytes",
+            ));
+        }
+        if !(0.0..1.0).contains(&self.persistent_error_fraction) {
+            return Err(ServerError::config(
+                "tracking.persistent_error_fraction",
+                "must be in [0, 1)",
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -6,56 +6,17 @@
 //! become that detection's status.
 
 use dronedar_core::decode::Header;
+use dronedar_core::decode::{DECODED_BYTES_PER_PIXEL, PROGRESSIVE_BYTES_PER_PIXEL};
 use dronedar_core::features::BoxContext;
 use dronedar_core::frame::{FrameView, PixelFormat};
 use dronedar_core::geometry::{BoxPx, FrameSize, Intrinsics};
 use dronedar_core::sample::InputSpec;
 
 use crate::cameras::{CameraTable, toml_key};
-use crate::config::Limits;
 use crate::error::ServerError;
+use crate::limits::Limits;
 use crate::proto;
-
-/// An image as received: compressed bytes with their header read and
-/// checked (decoding reads neither again), or raw pixels whose layout has
-/// been checked.
-#[derive(Debug)]
-pub enum ImageInput {
-    Encoded {
-        data: Vec<u8>,
-        header: dronedar_core::decode::Checked,
-    },
-    Raw {
-        data: Vec<u8>,
-        width: u32,
-        height: u32,
-        format: PixelFormat,
-        stride: usize,
-    },
-}
-
-impl ImageInput {
-    /// A view of raw pixels (None for encoded images, which need decoding).
-    pub fn raw_view(&self) -> Option<Result<FrameView<'_>, dronedar_core::Error>> {
-        match self {
-            ImageInput::Encoded { .. } => None,
-            ImageInput::Raw {
-                data,
-                width,
-                height,
-                format,
-                stride,
-            } => Some(FrameView::new(data, *width, *height, *format, *stride)),
-        }
-    }
-}
-
-/// Why one detection is not ranged.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Skip {
-    pub status: proto::DetectionStatus,
-    pub message: String,
-}
+use crate::request::{ImageInput, RequestMeta, Skip};
 
 /// One detection after validation.
 #[derive(Debug)]
@@ -66,14 +27,6 @@ pub struct DetectionInput {
     pub crop: Option<ImageInput>,
     /// Set when the box itself is unusable; the detection is then skipped.
     pub skip: Option<Skip>,
-}
-
-/// Echoed request identity.
-#[derive(Debug, Clone, Default)]
-pub struct RequestMeta {
-    pub camera_id: String,
-    pub frame_id: u64,
-    pub capture_time: Option<prost_types::Timestamp>,
 }
 
 /// A request whose every field has been checked.
@@ -115,15 +68,6 @@ fn id_too_long(field: &str, id: &str, limits: &Limits) -> Option<String> {
             limits.max_id_bytes
         )
     })
-}
-
-/// `id` if it is within the limit, else empty: what is safe to echo or log.
-pub fn echoable_id(id: &str, limits: &Limits) -> String {
-    if id.len() > limits.max_id_bytes {
-        String::new()
-    } else {
-        id.to_owned()
-    }
 }
 
 fn check_timestamp(t: Option<&prost_types::Timestamp>) -> Result<(), ServerError> {
@@ -169,13 +113,6 @@ fn check_scans(what: &str, header: &Header) -> Result<(), ServerError> {
     Ok(())
 }
 
-/// Bytes a pixel of a decoded image costs: RGB8 out.
-const BYTES_PER_PIXEL: u64 = 3;
-
-/// A progressive JPEG also holds every DCT coefficient while it decodes
-/// (2 bytes a sample, up to 3 full-size components): 3 + 6.
-pub const PROGRESSIVE_BYTES_PER_PIXEL: u64 = 9;
-
 /// Memory that decoding `img` of `size` takes; raw pixels are used in place.
 fn decoded_cost(img: &ImageInput, size: FrameSize) -> u64 {
     let ImageInput::Encoded { header, .. } = img else {
@@ -184,7 +121,7 @@ fn decoded_cost(img: &ImageInput, size: FrameSize) -> u64 {
     let per_pixel = if header.header().progressive {
         PROGRESSIVE_BYTES_PER_PIXEL
     } else {
-        BYTES_PER_PIXEL
+        DECODED_BYTES_PER_PIXEL
     };
     u64::from(size.width) * u64::from(size.height) * per_pixel
 }
@@ -341,9 +278,11 @@ fn box_skip(bx: &BoxPx, ctx: &BoxContext, spec: &InputSpec, limits: &Limits) -> 
 }
 
 /// Validates a request against the limits, the camera table and the
-/// model's input spec.
+/// model's input spec; `meta` is its identity as the caller took it
+/// ([`RequestMeta::echoed`]), carried on to the answer.
 pub fn request(
     req: proto::EstimateRequest,
+    meta: RequestMeta,
     limits: &Limits,
     cameras: &CameraTable,
     spec: &InputSpec,
@@ -359,11 +298,6 @@ pub fn request(
         return Err(invalid(msg));
     }
     check_timestamp(req.capture_time.as_ref())?;
-    let meta = RequestMeta {
-        camera_id: req.camera_id,
-        frame_id: req.frame_id,
-        capture_time: req.capture_time,
-    };
     let (frame, frame_size) = match req.image {
         Some(proto::estimate_request::Image::Encoded(e)) => {
             let (img, size) = image("frame", Some(e), None, limits)?;
@@ -397,8 +331,7 @@ pub fn request(
             req.frame_width, req.frame_height, frame_size.width, frame_size.height
         )));
     }
-    let intrinsics =
-        resolve_intrinsics(req.intrinsics, &meta.camera_id, frame_size, cameras, spec)?;
+    let intrinsics = resolve_intrinsics(req.intrinsics, &req.camera_id, frame_size, cameras, spec)?;
     let ctx = BoxContext {
         frame: frame_size,
         intrinsics,

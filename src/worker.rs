@@ -11,9 +11,9 @@ use std::time::Instant;
 use tokio::sync::mpsc;
 
 use crate::backend::Backend;
+use crate::backend::Inference;
 use crate::batcher::{Batch, Policy, Tensors};
 use crate::error::ServerError;
-use crate::queue::Inference;
 
 /// Starts one thread per backend; they exit when the batch channel closes.
 pub fn spawn(
@@ -107,7 +107,7 @@ pub fn run_batch(backend: &mut dyn Backend, batch: Batch, policy: &Policy, tenso
 mod tests {
     use super::*;
     use crate::backend::BatchOutput;
-    use crate::preprocess::Sample;
+    use crate::preprocess::ModelInput;
     use crate::queue::Entry;
     use tokio::sync::oneshot;
 
@@ -155,7 +155,7 @@ mod tests {
         for i in 0..n {
             let (reply, rx) = oneshot::channel();
             entries.push(Entry {
-                sample: Sample {
+                input: ModelInput {
                     crop: vec![0; 3],
                     features: vec![first + i as f32],
                 },

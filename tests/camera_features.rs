@@ -14,7 +14,7 @@ mod common;
 use common::{TestServer, config, detection, png_frame, temp_dir};
 use dronedar_core::contract::ModelContract;
 use dronedar_core::features::BoxFeatureSet;
-use dronedar_server::cameras::CameraConfig;
+use dronedar_server::CameraConfig;
 use dronedar_server::proto::{
     self, CameraIntrinsics, EstimateRequest, GetModelInfoRequest, estimate_request,
 };

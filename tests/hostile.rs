@@ -148,7 +148,7 @@ async fn over_long_ids_are_refused_and_never_echoed() {
 
 #[tokio::test]
 async fn track_state_is_bounded_in_bytes_per_stream_and_server_wide() {
-    let one = dronedar_server::tracking::track_bytes(3, 256);
+    let one = dronedar_server::track_bytes(3, 256);
     let mut cfg = config(write_model(false));
     cfg.tracking.max_stream_track_bytes = 4 * one;
     cfg.tracking.max_total_track_bytes = 4 * one;
@@ -426,7 +426,7 @@ async fn shipped_model_sweep_has_no_impossible_ok_range() {
     // `cam` its focal length, as an operator's config would.
     cfg.cameras.insert(
         "cam".into(),
-        dronedar_server::cameras::CameraConfig {
+        dronedar_server::CameraConfig {
             fx: Some(1000.0),
             ..Default::default()
         },
@@ -733,7 +733,7 @@ async fn a_jpeg_with_more_scans_than_the_limit_is_refused_before_decoding() {
     use dronedar_core::fixtures::progressive_scan_bomb;
     let mut c = config(write_model(false));
     // The server's default: two 4K frames, so 4072² is allowed.
-    c.limits.max_pixels = dronedar_server::config::Limits::default().max_pixels;
+    c.limits.max_pixels = dronedar_server::Limits::default().max_pixels;
     let server = TestServer::start(c).await;
     // Issue 18's shape: 64 KB, 1000 refinement scans, 15 CPU-s to decode.
     let bomb = progressive_scan_bomb(4072, 1000);
@@ -853,7 +853,7 @@ fn inflating_png(side: u32) -> Vec<u8> {
 async fn crops_that_decode_past_the_memory_budget_are_refused_before_decoding() {
     let mut c = config(write_model(false));
     // The server's default: two 4K frames, so 4072² is allowed.
-    c.limits.max_pixels = dronedar_server::config::Limits::default().max_pixels;
+    c.limits.max_pixels = dronedar_server::Limits::default().max_pixels;
     c.limits.max_detections = 64;
     c.batching.max_in_flight_crops = 128;
     c.limits.max_message_bytes = 16 << 20;

@@ -51,7 +51,7 @@ async fn strict_cuda_without_a_cuda_build_refuses_to_start() {
     // The CPU onnxruntime wheel has no CUDA provider: `cuda` (strict) must
     // fail start-up saying so, where `auto` (every other test) serves on CPU.
     let mut cfg = config(write_model(false));
-    cfg.model.execution_provider = dronedar_server::config::ExecutionProvider::Cuda;
+    cfg.model.execution_provider = dronedar_server::ExecutionProvider::Cuda;
     let e = start_err(cfg).await;
     let msg = e.to_string();
     assert!(

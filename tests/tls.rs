@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use dronedar_server::config::TlsConfig;
+use dronedar_server::TlsConfig;
 use dronedar_server::proto::{GetModelInfoRequest, ranging_client::RangingClient};
 use rcgen::{BasicConstraints, CertificateParams, IsCa, Issuer, KeyPair};
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Identity};

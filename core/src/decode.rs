@@ -15,7 +15,10 @@ use crate::frame::RgbImage;
 use crate::image_limits::{check_scan_count, check_size};
 use crate::jpeg_rows::{self, Support};
 
-pub use crate::image_limits::{MAX_JPEG_SCANS, jpeg_is_progressive, jpeg_scans};
+pub use crate::image_limits::{
+    DECODED_BYTES_PER_PIXEL, MAX_JPEG_SCANS, PROGRESSIVE_BYTES_PER_PIXEL, jpeg_is_progressive,
+    jpeg_scans,
+};
 
 /// Encoded formats we accept.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -29,6 +29,15 @@ pub(crate) fn check_size(width: u32, height: u32, max_pixels: u64) -> Result<()>
 /// with 1000 of them cost 15 CPU-seconds. Checked before any decoding.
 pub const MAX_JPEG_SCANS: usize = 64;
 
+/// Bytes a pixel of a decoded image costs its caller: RGB8 out. With
+/// [`PROGRESSIVE_BYTES_PER_PIXEL`], what a server admits a frame by before
+/// it decodes (its header gives the size, not the memory).
+pub const DECODED_BYTES_PER_PIXEL: u64 = 3;
+
+/// A progressive JPEG also holds every DCT coefficient while it decodes
+/// (2 bytes a sample, up to 3 full-size components): 3 + 6.
+pub const PROGRESSIVE_BYTES_PER_PIXEL: u64 = 9;
+
 /// The JPEG's start-of-scan markers, counted without parsing: entropy-coded
 /// data stuffs every 0xFF byte with 0x00, so FF DA appears only as a marker
 /// (or inside an embedded thumbnail, which only makes the count safer).

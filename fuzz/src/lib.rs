@@ -5,10 +5,8 @@
 
 use dronedar_core::features::BoxFeatureSet;
 use dronedar_core::sample::InputSpec;
-use dronedar_server::cameras::CameraTable;
-use dronedar_server::config::Limits;
 use dronedar_server::proto::EstimateRequest;
-use dronedar_server::{decode, preprocess, validate};
+use dronedar_server::{CameraTable, Limits, Slot, prepare_offline};
 
 pub const SPEC: InputSpec = InputSpec {
     size: 32,
@@ -27,15 +25,13 @@ pub fn limits() -> Limits {
 /// Runs one request through every pre-model stage.
 pub fn run(req: EstimateRequest) {
     let limits = limits();
-    let Ok(valid) = validate::request(req, &limits, &CameraTable::default(), &SPEC) else {
+    let cancel = dronedar_core::cancel::Cancel::default();
+    let Ok(prepared) = prepare_offline(req, &limits, &CameraTable::default(), &SPEC, &cancel)
+    else {
         return;
     };
-    let Ok(decoded) = decode::request(valid, limits.max_pixels, &dronedar_core::cancel::Cancel::default()) else {
-        return;
-    };
-    let prepared = preprocess::request(decoded, &SPEC);
     for slot in &prepared.slots {
-        if let preprocess::Slot::Ready(s) = slot {
+        if let Slot::Ready(s) = slot {
             assert_eq!(s.crop.len(), SPEC.crop_len());
             assert!(s.features.iter().all(|v| v.is_finite()));
         }
