@@ -25,8 +25,8 @@ use std::path::{Path, PathBuf};
 
 use clap::Parser;
 use dronedar_core::units::m_to_ft;
-use dronedar_dataset::metrics::{self, RegimeMetrics};
-use dronedar_dataset::{ReadOptions, Sample, Split, read_dataset};
+use dronedar_dataset::scoring::{self, RegimeMetrics};
+use dronedar_dataset::{LabelledBox, ReadOptions, Split, read_dataset};
 use dronedar_server::proto::{
     self, CameraIntrinsics, Detection, EncodedImage, EstimateRequest, EstimateResponse,
     RangeEstimate, estimate_request,
@@ -77,7 +77,7 @@ fn synth_config(root: &Path) -> Result<serde_json::Value, BoxError> {
     Ok(v["config"].clone())
 }
 
-fn request(camera: &str, s: &Sample, fps: f64) -> Result<EstimateRequest, BoxError> {
+fn request(camera: &str, s: &LabelledBox, fps: f64) -> Result<EstimateRequest, BoxError> {
     let frame = frame_index(&s.provenance.img_name)?;
     let t = frame as f64 / fps;
     let bytes = std::fs::read(&s.image).map_err(|e| format!("{}: {e}", s.image.display()))?;
@@ -132,7 +132,7 @@ fn sigma_ft(var_m2: f32) -> f32 {
 async fn stream_flight(
     server: &Running,
     camera: &str,
-    samples: &[&Sample],
+    samples: &[&LabelledBox],
     fps: f64,
 ) -> Result<Flight, BoxError> {
     let requests = samples
@@ -285,7 +285,7 @@ async fn stream_split(
     let data = ds
         .split(split)
         .ok_or_else(|| format!("{}: no {} split", root.display(), split.name()))?;
-    let mut groups: BTreeMap<String, Vec<&Sample>> = BTreeMap::new();
+    let mut groups: BTreeMap<String, Vec<&LabelledBox>> = BTreeMap::new();
     for s in &data.samples {
         let key = format!("{}/{}", s.provenance.date, s.provenance.flight);
         groups.entry(key).or_default().push(s);
@@ -382,9 +382,9 @@ async fn section(
     let mut table: Vec<(String, Vec<RegimeMetrics>)> = Vec::new();
     for (name, s) in &series {
         let values: Vec<f32> = s.iter().map(|v| v.0).collect();
-        table.push((name.clone(), metrics::evaluate(&truth, &values)?));
+        table.push((name.clone(), scoring::evaluate(&truth, &values)?));
     }
-    md.push_str(&metrics::markdown(&table));
+    md.push_str(&scoring::markdown(&table));
     writeln!(
         md,
         "\nρ = {rho:.3}: share of the raw error energy that persists along a track, measured on \

@@ -48,7 +48,7 @@ STD = np.array([0.229, 0.224, 0.225], np.float32)
 
 
 class Cache:
-    """A `prepare` crop cache (trainer/src/cache.rs documents the layout)."""
+    """A `prepare` crop cache (trainer/src/cache/mod.rs documents the layout)."""
 
     def __init__(self, path):
         raw = np.memmap(path, dtype=np.uint8, mode="r")

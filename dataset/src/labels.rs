@@ -5,7 +5,7 @@ use std::path::Path;
 
 use dronedar_core::geometry::{BoxPx, FrameSize};
 
-use crate::SkippedLine;
+use crate::drops::SkippedLine;
 use crate::error::{Error, Result};
 
 /// Normalised coordinates a little outside [0, 1] occur in hand labels of

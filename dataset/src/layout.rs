@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::Split;
+use crate::split::Split;
 
 /// Image extensions the reader picks up (the core decodes JPEG and PNG).
 pub const IMAGE_EXTENSIONS: [&str; 3] = ["jpg", "jpeg", "png"];

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use crate::SkippedLine;
+use crate::drops::SkippedLine;
 use crate::error::{Error, Result};
 
 /// Column naming the image a row describes.

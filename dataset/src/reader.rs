@@ -7,14 +7,26 @@ use std::path::{Path, PathBuf};
 use dronedar_core::geometry::FrameSize;
 use rayon::prelude::*;
 
-use super::labels::{LabelFile, read_labels};
-use super::layout::{self, is_image, stem};
-use super::metadata::{Distance, MetadataFile, read_metadata};
-use super::{
-    Dataset, DropCounts, DropReason, DuplicateRows, FlightSummary, LabelDirChoice, MissingMetadata,
-    Provenance, ReadOptions, Sample, SkippedLine, Split, SplitData, UnreadableImage,
+use crate::dataset::{Dataset, FlightSummary, SplitData};
+use crate::drops::{
+    DropCounts, DropReason, DuplicateRows, LabelDirChoice, MissingMetadata, SkippedLine,
+    UnreadableImage,
 };
 use crate::error::{Error, Result};
+use crate::labelled::{LabelledBox, Provenance};
+use crate::labels::{LabelFile, read_labels};
+use crate::layout::{self, is_image, stem};
+use crate::metadata::{Distance, MetadataFile, read_metadata};
+use crate::split::Split;
+
+/// How to read a dataset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ReadOptions {
+    /// The YOLO class that is a drone; other classes are ignored.
+    pub drone_class: u32,
+    /// Skip and count malformed label/CSV lines instead of failing.
+    pub lenient: bool,
+}
 
 /// Image headers sit near the start of the file; reading a prefix keeps a
 /// scan of 100k 4K frames from reading hundreds of gigabytes. Files whose
@@ -137,7 +149,7 @@ fn sorted_subdirs(dir: &Path) -> Result<Vec<String>> {
 /// What one flight contributes to its split.
 #[derive(Default)]
 struct FlightData {
-    samples: Vec<Sample>,
+    samples: Vec<LabelledBox>,
     drops: DropCounts,
     skipped_lines: Vec<SkippedLine>,
     unreadable_images: Vec<UnreadableImage>,
@@ -370,7 +382,7 @@ fn read_flight(root: &Path, f: &FlightRef, opts: &ReadOptions) -> Result<FlightD
                 }
             }
         };
-        samples.push(Sample {
+        samples.push(LabelledBox {
             split: f.split,
             image,
             frame,

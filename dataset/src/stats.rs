@@ -5,9 +5,9 @@ use std::fmt::Write as _;
 
 use serde::Serialize;
 
-use super::{
-    Dataset, DropCounts, DropReason, DuplicateRows, FlightSummary, LabelDirChoice, MissingMetadata,
-    SplitData, UnreadableImage,
+use crate::dataset::{Dataset, FlightSummary, SplitData};
+use crate::drops::{
+    DropCounts, DropReason, DuplicateRows, LabelDirChoice, MissingMetadata, UnreadableImage,
 };
 
 /// Unreadable images named in [`render`]'s text; the JSON names them all.

@@ -11,8 +11,8 @@ use std::path::{Path, PathBuf};
 use crate::cache::{self, CropCache};
 use crate::dataset::Split;
 use crate::error::{Error, Result};
-use crate::metrics::{self, RegimeMetrics};
 use crate::model::{Arch, device};
+use crate::scoring::{self, RegimeMetrics};
 use crate::train::provenance::{self, OtherCache};
 use crate::train::{self, CacheSource, Loss, Subset, TrainConfig, checkpoint};
 
@@ -133,8 +133,8 @@ pub fn run(
     }
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     for (name, text) in [
-        ("ablation.md", metrics::markdown(&rows)),
-        ("ablation.csv", metrics::csv(&rows)),
+        ("ablation.md", scoring::markdown(&rows)),
+        ("ablation.csv", scoring::csv(&rows)),
     ] {
         let path = out.join(name);
         std::fs::write(&path, text).map_err(|e| Error::io(&path, e))?;

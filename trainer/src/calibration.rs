@@ -15,7 +15,7 @@ use std::fmt::Write as _;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::metrics::REGIMES;
+use crate::scoring::REGIMES;
 
 /// `log σ²` is clamped to the contract's range wherever it becomes a σ
 /// (loss, evaluation, the server), so one wild output means the same σ.

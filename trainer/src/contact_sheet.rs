@@ -9,17 +9,15 @@ use dronedar_core::features::BoxContext;
 use dronedar_core::geometry::BoxPx;
 use dronedar_core::sample::Preprocessor;
 
-use crate::dataset::Sample;
+use crate::dataset::LabelledBox;
 use crate::error::{Error, Result};
-
-/// Frames larger than this are refused when decoding (16K × 16K).
-pub const MAX_PIXELS: u64 = 1 << 28;
+use crate::frame::decode_frame;
 
 const LABEL_ROWS: u32 = 14;
 
 /// Picks `n` samples at evenly spaced range quantiles.
-pub fn pick_across_ranges(samples: &[Sample], n: usize) -> Vec<&Sample> {
-    let mut sorted: Vec<&Sample> = samples.iter().collect();
+pub fn pick_across_ranges(samples: &[LabelledBox], n: usize) -> Vec<&LabelledBox> {
+    let mut sorted: Vec<&LabelledBox> = samples.iter().collect();
     sorted.sort_by(|a, b| a.range_ft.total_cmp(&b.range_ft));
     if sorted.is_empty() || n == 0 {
         return Vec::new();
@@ -31,7 +29,7 @@ pub fn pick_across_ranges(samples: &[Sample], n: usize) -> Vec<&Sample> {
 
 /// Renders the sheet for `samples` (typically [`pick_across_ranges`]) with
 /// tiles of `tile`×`tile` pixels per panel, `cols` tiles a row.
-pub fn render(samples: &[&Sample], tile: u32, cols: u32, out: &Path) -> Result<()> {
+pub fn render(samples: &[&LabelledBox], tile: u32, cols: u32, out: &Path) -> Result<()> {
     if samples.is_empty() || tile < 16 || cols == 0 {
         return Err(Error::Argument(
             "contact sheet needs samples, tile ≥ 16 and cols ≥ 1".into(),
@@ -42,7 +40,7 @@ pub fn render(samples: &[&Sample], tile: u32, cols: u32, out: &Path) -> Result<(
     let cell_h = tile + LABEL_ROWS + 6;
     let width = cols * cell_w + 6;
     let first = samples[samples.len() / 2];
-    let frame = decode(first)?;
+    let frame = decode_frame(&first.image)?;
     let banner_h =
         (u64::from(frame.height) * u64::from(width - 12) / u64::from(frame.width)) as u32;
     let height = banner_h + 12 + rows * cell_h + 6;
@@ -59,7 +57,7 @@ pub fn render(samples: &[&Sample], tile: u32, cols: u32, out: &Path) -> Result<(
     let mut context = vec![0u8; (tile * tile * 3) as usize];
     let mut model = vec![0u8; (tile * tile * 3) as usize];
     for (i, sample) in samples.iter().enumerate() {
-        let img = decode(sample)?;
+        let img = decode_frame(&sample.image)?;
         let ctx = BoxContext {
             frame: sample.frame,
             intrinsics: None,
@@ -94,11 +92,6 @@ pub fn render(samples: &[&Sample], tile: u32, cols: u32, out: &Path) -> Result<(
         })
 }
 
-fn decode(s: &Sample) -> Result<dronedar_core::frame::RgbImage> {
-    let bytes = std::fs::read(&s.image).map_err(|e| Error::io(&s.image, e))?;
-    dronedar_core::decode::decode_rgb8(&bytes, MAX_PIXELS).map_err(|e| Error::core(&s.image, e))
-}
-
 /// The whole frame resized for display. The core resizes to squares only,
 /// and this picture feeds no model, so the image crate does it.
 fn resize_whole(
@@ -106,7 +99,7 @@ fn resize_whole(
     w: u32,
     h: u32,
     out: &mut [u8],
-    s: &Sample,
+    s: &LabelledBox,
 ) -> Result<()> {
     let img = image::RgbImage::from_raw(frame.width, frame.height, frame.data.clone()).ok_or_else(
         || Error::Encode {

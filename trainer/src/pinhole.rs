@@ -7,9 +7,9 @@ use std::path::Path;
 
 use dronedar_core::units::METRES_PER_FOOT;
 
-use crate::dataset::Sample;
+use crate::dataset::LabelledBox;
 use crate::error::{Error, Result};
-use crate::metrics::{self, RegimeMetrics};
+use crate::scoring::{self, RegimeMetrics};
 
 /// What the baseline assumes.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -23,14 +23,14 @@ pub struct Pinhole {
 impl Pinhole {
     /// Fits the span prior as the mean `span_m` truth over `train`; `None`
     /// when no training sample records a span (real data: pass one in).
-    pub fn mean_span_of(train: &[Sample]) -> Option<f64> {
+    pub fn mean_span_of(train: &[LabelledBox]) -> Option<f64> {
         let spans: Vec<f64> = train.iter().filter_map(|s| s.span_m).collect();
         (!spans.is_empty()).then(|| spans.iter().sum::<f64>() / spans.len() as f64)
     }
 
     /// The range in feet, or an error naming the image when the focal length
     /// is unknown.
-    pub fn predict_ft(&self, s: &Sample) -> Result<f32> {
+    pub fn predict_ft(&self, s: &LabelledBox) -> Result<f32> {
         let f = s.focal_px.or(self.focal_px).ok_or_else(|| {
             Error::Argument(format!(
                 "{}: no focal_px in metadata; pass --focal-px or --hfov-deg",
@@ -42,13 +42,13 @@ impl Pinhole {
     }
 
     /// MAE/RMSE per regime over `samples`.
-    pub fn evaluate(&self, samples: &[Sample]) -> Result<Vec<RegimeMetrics>> {
+    pub fn evaluate(&self, samples: &[LabelledBox]) -> Result<Vec<RegimeMetrics>> {
         let truth: Vec<f32> = samples.iter().map(|s| s.range_ft).collect();
         let pred = samples
             .iter()
             .map(|s| self.predict_ft(s))
             .collect::<Result<Vec<_>>>()?;
-        Ok(metrics::evaluate(&truth, &pred)?)
+        Ok(scoring::evaluate(&truth, &pred)?)
     }
 }
 
@@ -90,7 +90,7 @@ impl PinholeOptions {
 
     /// `--span-m`, else the mean `span_m` of `train` (of dataset `root`);
     /// without either the error names the flag.
-    pub fn span_of(&self, root: &Path, train: &[Sample]) -> Result<f64> {
+    pub fn span_of(&self, root: &Path, train: &[LabelledBox]) -> Result<f64> {
         self.span_m
             .or_else(|| Pinhole::mean_span_of(train))
             .ok_or_else(|| {
@@ -110,7 +110,7 @@ impl PinholeOptions {
     }
 
     /// The pinhole's range for each sample, with span `span_m`.
-    pub fn predict_ft(&self, span_m: f64, samples: &[Sample]) -> Result<Vec<f32>> {
+    pub fn predict_ft(&self, span_m: f64, samples: &[LabelledBox]) -> Result<Vec<f32>> {
         samples
             .iter()
             .map(|s| {
@@ -124,9 +124,9 @@ impl PinholeOptions {
     }
 
     /// MAE/RMSE per regime over `samples`, with span `span_m`.
-    pub fn evaluate(&self, span_m: f64, samples: &[Sample]) -> Result<Vec<RegimeMetrics>> {
+    pub fn evaluate(&self, span_m: f64, samples: &[LabelledBox]) -> Result<Vec<RegimeMetrics>> {
         let truth: Vec<f32> = samples.iter().map(|s| s.range_ft).collect();
-        Ok(metrics::evaluate(
+        Ok(scoring::evaluate(
             &truth,
             &self.predict_ft(span_m, samples)?,
         )?)
@@ -144,8 +144,8 @@ mod tests {
     use crate::dataset::{Provenance, Split};
     use dronedar_core::geometry::{BoxPx, FrameSize};
 
-    fn sample(range_ft: f32, width_px: f32, span: Option<f64>, focal: Option<f64>) -> Sample {
-        Sample {
+    fn sample(range_ft: f32, width_px: f32, span: Option<f64>, focal: Option<f64>) -> LabelledBox {
+        LabelledBox {
             split: Split::Test,
             image: "img.jpg".into(),
             frame: FrameSize::new(1920, 1080).unwrap(),

@@ -6,9 +6,9 @@ mod common;
 use dronedar_core::decode::decode_rgb8;
 use dronedar_core::features::{BoxContext, BoxFeatureSet};
 use dronedar_core::sample::Preprocessor;
-use dronedar_trainer::cache::CropCache;
+use dronedar_trainer::cache::{CropCache, cache_file_name};
 use dronedar_trainer::dataset::{ReadOptions, Split, read_dataset};
-use dronedar_trainer::prepare::{cache_file_name, prepare};
+use dronedar_trainer::prepare::prepare;
 
 #[test]
 fn cache_round_trip_equals_direct_crops_bit_for_bit() {

@@ -406,7 +406,7 @@ fn samples(n: usize, offset: usize) -> dronedar_trainer::train::VecSource {
             let r = 50.0 + 350.0 * k as f32 / n as f32;
             let (w, h) = (8.0 / r, 4.8 / r);
             let v = (120.0 + r * 0.3) as u8;
-            dronedar_trainer::train::Sample {
+            dronedar_trainer::train::TrainingSample {
                 crop: vec![v; (size * size * 3) as usize],
                 features: vec![w, h, w * h, w / h],
                 range_ft: r,

@@ -13,7 +13,7 @@ use dronedar_trainer::train::checkpoint::{load_weights, save_weights};
 use dronedar_trainer::train::config::CONFIG_FILE;
 use dronedar_trainer::train::data::make_batch;
 use dronedar_trainer::train::predict::predict;
-use dronedar_trainer::train::{EpochMetrics, Sample, TrainConfig, VecSource, resume, run};
+use dronedar_trainer::train::{EpochMetrics, TrainConfig, TrainingSample, VecSource, resume, run};
 
 /// `n` samples whose range (50–400 ft) sets both the box size (w ∝ 1/r, as
 /// a pinhole camera would) and the crop's brightness (haze), so there is
@@ -37,7 +37,7 @@ fn generated(n: usize, size: u32, offset: usize) -> VecSource {
                     crop[(y * s + x) * 3..][..3].copy_from_slice(&[v, v, v.saturating_add(20)]);
                 }
             }
-            Sample {
+            TrainingSample {
                 crop,
                 features: vec![w, h, w * h, w / (h + 1e-6)],
                 range_ft: r,

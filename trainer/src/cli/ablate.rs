@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use clap::Args;
 use dronedar_trainer::ablate::{self, Grid};
-use dronedar_trainer::metrics;
 use dronedar_trainer::model::Arch;
+use dronedar_trainer::scoring;
 use dronedar_trainer::train::TrainConfig;
 use dronedar_trainer::{Error, Result};
 
@@ -99,7 +99,7 @@ pub(crate) fn run(a: &AblateArgs) -> Result<()> {
     // again resumes it.
     dronedar_trainer::train::interrupt::install().map_err(|e| Error::io(&a.out, e))?;
     let rows = ablate::run(&base, &grid, &a.caches, &a.out, a.other_cache)?;
-    outln!("{}", metrics::markdown(&rows));
+    outln!("{}", scoring::markdown(&rows));
     outln!("wrote {}", a.out.join("ablation.md").display());
     Ok(())
 }

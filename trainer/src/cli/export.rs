@@ -10,7 +10,7 @@ use dronedar_trainer::export::TestMetrics;
 use dronedar_trainer::train::provenance::{self, OtherCache};
 use dronedar_trainer::train::{CacheSource, Subset, TrainConfig, checkpoint};
 use dronedar_trainer::{Error, Result};
-use dronedar_trainer::{calibration, metrics};
+use dronedar_trainer::{calibration, scoring};
 
 #[derive(Args)]
 pub(crate) struct ExportArgs {
@@ -81,7 +81,7 @@ fn cache_figures(run: &Path, cache: &Path, other_cache: bool) -> Result<CacheFig
     let p = dronedar_trainer::eval::predict_split("test", &model, &test, config.batch_size)?;
     let full = p.regimes()?.into_iter().next();
     let test = match full {
-        Some(metrics::RegimeMetrics {
+        Some(scoring::RegimeMetrics {
             count,
             mae_ft: Some(mae_ft),
             rmse_ft: Some(rmse_ft),

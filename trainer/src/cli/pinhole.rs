@@ -4,8 +4,8 @@
 use clap::Args;
 use dronedar_trainer::Result;
 use dronedar_trainer::dataset::Split;
-use dronedar_trainer::metrics;
 use dronedar_trainer::pinhole::PinholeOptions;
+use dronedar_trainer::scoring;
 
 use super::ReadArgs;
 
@@ -68,6 +68,6 @@ pub(crate) fn run(a: &PinholeArgs) -> Result<()> {
         "Pinhole baseline, mean span {span:.4} m, {}",
         a.read.root.display()
     );
-    out!("{title}\n\n{}", metrics::markdown(&rows));
+    out!("{title}\n\n{}", scoring::markdown(&rows));
     Ok(())
 }

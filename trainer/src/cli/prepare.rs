@@ -7,7 +7,7 @@ use dronedar_core::features::BoxFeatureSet;
 use dronedar_trainer::dataset::{Split, stats};
 use dronedar_trainer::model::MIN_INPUT_SIZE;
 use dronedar_trainer::prepare::{self, PrepareOptions};
-use dronedar_trainer::{Error, Result};
+use dronedar_trainer::{Error, Result, cache};
 
 use super::{ReadArgs, progress, save};
 
@@ -46,13 +46,13 @@ pub(crate) fn run(a: &PrepareArgs) -> Result<()> {
         eprintln!(
             "warning: --size {s} is below the {MIN_INPUT_SIZE} px that `train` accepts; \
              no model can be trained on {}",
-            prepare::cache_file_name(*s)
+            cache::cache_file_name(*s)
         );
     }
     let existing: Vec<String> = a
         .sizes
         .iter()
-        .map(|&s| a.out.join(prepare::cache_file_name(s)))
+        .map(|&s| a.out.join(cache::cache_file_name(s)))
         .filter(|p| p.exists())
         .map(|p| p.display().to_string())
         .collect();

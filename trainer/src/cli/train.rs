@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use clap::Args;
 use dronedar_trainer::cache::CropCache;
 use dronedar_trainer::dataset::Split;
-use dronedar_trainer::metrics;
 use dronedar_trainer::model::Arch;
+use dronedar_trainer::scoring;
 use dronedar_trainer::train::provenance;
 use dronedar_trainer::train::{
     BoxJitter, CacheSource, Loss, Photometric, RangeScale, Subset, TrainConfig,
@@ -422,6 +422,6 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
     // Printed once the test split's files are written: a closed stdout
     // ends the process at its print.
     outln!("{best}");
-    outln!("{}", metrics::markdown(&[(spec.architecture(), rows)]));
+    outln!("{}", scoring::markdown(&[(spec.architecture(), rows)]));
     Ok(())
 }

@@ -2,7 +2,7 @@
 //! several models (trained runs and the pinhole baseline) on one split:
 //! the regime table as Markdown and CSV, per-sample predictions, error by
 //! range bin as CSV and as a PNG plot. The figures themselves come from
-//! [`crate::metrics`], the one implementation every table uses.
+//! [`crate::scoring`], the one implementation every table uses.
 
 mod plot;
 
@@ -14,8 +14,8 @@ use burn::module::Module;
 
 use crate::calibration::{self, CalibrationMetrics};
 use crate::error::{Error, Result};
-use crate::metrics::{self, BinMetrics, RegimeMetrics};
 use crate::model::{RangeModel, device};
+use crate::scoring::{self, BinMetrics, RegimeMetrics};
 use crate::train::data::SampleSource;
 use crate::train::predict::{predict_all, targets};
 
@@ -35,11 +35,11 @@ pub struct Predictions {
 
 impl Predictions {
     pub fn regimes(&self) -> Result<Vec<RegimeMetrics>> {
-        Ok(metrics::evaluate(&self.truth_ft, &self.pred_ft)?)
+        Ok(scoring::evaluate(&self.truth_ft, &self.pred_ft)?)
     }
 
     pub fn bins(&self, bin_ft: f32) -> Result<Vec<BinMetrics>> {
-        Ok(metrics::by_range_bin(
+        Ok(scoring::by_range_bin(
             &self.truth_ft,
             &self.pred_ft,
             bin_ft,
@@ -154,7 +154,7 @@ fn tables(title: &str, models: &[Predictions]) -> Result<Tables> {
         )
     });
     Ok(Tables {
-        results: format!("{title}\n\n{}", metrics::markdown(&rows)),
+        results: format!("{title}\n\n{}", scoring::markdown(&rows)),
         rows,
         calibration: cal,
         calibration_md,
@@ -191,7 +191,7 @@ pub fn write_report(
     let mut markdown = t.results.clone();
     let mut files = vec![
         write(out_dir, "results.md", &t.results)?,
-        write(out_dir, "results.csv", &metrics::csv(&t.rows))?,
+        write(out_dir, "results.csv", &scoring::csv(&t.rows))?,
     ];
     if let Some(table) = &t.calibration_md {
         files.push(write(out_dir, "calibration.md", table)?);

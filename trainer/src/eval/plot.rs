@@ -9,7 +9,7 @@ use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 
 use crate::error::{Error, Result};
-use crate::metrics::BinMetrics;
+use crate::scoring::BinMetrics;
 
 const WIDTH: u32 = 1400;
 const HEIGHT: u32 = 560;

@@ -10,9 +10,9 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::model::device;
+use crate::train::RunSummary;
 use crate::train::checkpoint::load_weights;
 use crate::train::config::{CONFIG_FILE, TrainConfig};
-use crate::train::fit::RunSummary;
 
 /// Held-out metrics to record beside the validation ones.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -124,6 +124,6 @@ pub fn export_run(
         output_unit: RangeUnit::Feet,
         training: Some(training_json(dataset, &config, &run, test)?),
     };
-    super::write_onnx(&burn::module::Module::valid(&model), &contract, out)?;
+    super::graph::write_onnx(&burn::module::Module::valid(&model), &contract, out)?;
     Ok(contract)
 }

@@ -351,8 +351,50 @@ impl Head {
 
 #[cfg(test)]
 mod tests {
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+
     use super::*;
     use crate::model::device;
+
+    /// `linear`'s weight and bias drawn afresh from `rng`, uniform in
+    /// ±1/√fan-in as burn initialises them.
+    fn redraw(linear: &mut Linear, rng: &mut StdRng, dev: &Device) {
+        let [fan_in, fan_out] = linear.weight.dims();
+        let bound = 1.0 / (fan_in as f32).sqrt();
+        let mut draw =
+            |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-bound..bound)).collect() };
+        let w = draw(fan_in * fan_out);
+        linear.weight = Param::from_tensor(Tensor::from_data(
+            TensorData::new(w, [fan_in, fan_out]),
+            dev,
+        ));
+        if linear.bias.is_some() {
+            let b = draw(fan_out);
+            linear.bias = Some(Param::from_tensor(Tensor::from_data(
+                TensorData::new(b, [fan_out]),
+                dev,
+            )));
+        }
+    }
+
+    /// The gated 8-feature head of the blindness tests, its layers drawn
+    /// from a generator of its own before it is anchored (which scales fc2
+    /// and zeroes its bias, as in training): what the device's shared
+    /// generator hands out depends on which tests drew from it first, and
+    /// a draw whose correction happens to be flat between two boxes would
+    /// make the "sighted" checks fail for no fault of the head.
+    fn seeded_head(dev: &Device) -> Head {
+        let mut head = Head::new(8, 4, true, false, true, dev);
+        let mut rng = StdRng::seed_from_u64(29);
+        for linear in [head.gate.as_mut(), Some(&mut head.fc1), Some(&mut head.fc2)]
+            .into_iter()
+            .flatten()
+        {
+            redraw(linear, &mut rng, dev);
+        }
+        head
+    }
 
     #[test]
     fn fit_prior_recovers_a_pinhole_and_limits_p() {
@@ -450,7 +492,7 @@ mod tests {
         );
         let features: Tensor<2> = Tensor::ones([2, 8], &dev);
         let ratio = |blind: bool| {
-            let mut head = Head::new(8, 4, true, false, true, &dev)
+            let mut head = seeded_head(&dev)
                 .anchored(1.0, &dev)
                 .with_prior(0.5, 3.0, &dev)
                 .with_box_stats(&[0.01, 0.01, 1e-4, 1.0, 0.1, 0.05, 5e-3, 2.0], 4, &dev);
@@ -485,7 +527,7 @@ mod tests {
         );
         let features: Tensor<2> = Tensor::ones([2, 8], &dev);
         let ratio = |size: bool, aspect: bool| {
-            let mut head = Head::new(8, 4, true, false, true, &dev)
+            let mut head = seeded_head(&dev)
                 .anchored(1.0, &dev)
                 .with_prior(0.5, 3.0, &dev)
                 .with_box_stats(&[0.01, 0.01, 1e-4, 1.0, 0.1, 0.05, 5e-3, 2.0], 4, &dev)

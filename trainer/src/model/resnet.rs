@@ -1,6 +1,6 @@
 //! ResNet-18/34/50 backbones with torchvision's layer structure and
 //! parameter names (`conv1`, `bn1`, `layer1.0.conv1`, …), so that a
-//! torchvision state dict maps onto them by name (see [`super::init`]).
+//! torchvision state dict maps onto them by name (see `model::init`).
 //! The classifier `fc` is left out: the range head replaces it.
 
 use burn::module::Module;

@@ -6,27 +6,25 @@
 //! scored on the same samples and the same (optionally jittered) boxes.
 
 mod noise;
+mod output;
 mod predict;
 mod report;
 mod session;
 
 use std::collections::HashSet;
-use std::path::PathBuf;
 
 use dronedar_core::geometry::BoxPx;
 use indicatif::ProgressBar;
-use serde::Serialize;
 
-use crate::dataset::{Dataset, DropCounts, Sample, Split};
+use crate::dataset::{Dataset, LabelledBox, Split};
 use crate::error::{Error, Result};
 use crate::eval::Predictions;
+use crate::frame::frames_of;
 use crate::pinhole::PinholeOptions;
-use crate::prepare::frames_of;
 
 pub use noise::{BoxJitter, MAX_BOX_NOISE, check_level};
-pub use report::{
-    EvalReport, ModelInfo, ReportFiles, box_noise_csv, box_noise_markdown, write_eval_report,
-};
+pub use output::{EvalOutput, Level, ModelInfo, Skip};
+pub use report::{EvalReport, ReportFiles, box_noise_csv, box_noise_markdown, write_eval_report};
 pub use session::{BatchOutput, OnnxModel, check, environment};
 
 /// Crops per onnxruntime run: big enough to amortise a run's overhead,
@@ -83,43 +81,6 @@ impl Default for EvalOptions {
     }
 }
 
-/// Something left out of the evaluation under `--lenient`.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct Skip {
-    pub path: PathBuf,
-    /// The line, for a skipped label or metadata line.
-    pub line: Option<u64>,
-    pub reason: String,
-    /// Samples lost with it (a frame's drones; 0 for a line).
-    pub samples: usize,
-}
-
-/// One jitter level's predictions, the pinhole first when it is scored.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Level {
-    pub box_noise: f64,
-    pub predictions: Vec<Predictions>,
-}
-
-/// Everything [`evaluate`] found.
-#[derive(Debug, Clone, PartialEq)]
-pub struct EvalOutput {
-    pub root: PathBuf,
-    pub split: Split,
-    pub seed: u64,
-    /// The ONNX models, in row order after the pinhole.
-    pub models: Vec<ModelInfo>,
-    /// The evaluated samples, in prediction order.
-    pub samples: Vec<Sample>,
-    pub frames: usize,
-    pub skipped: Vec<Skip>,
-    /// The reader's drops on this split (NaN distances, missing labels…).
-    pub drops: DropCounts,
-    /// The pinhole's span, when it was scored.
-    pub span_m: Option<f64>,
-    pub levels: Vec<Level>,
-}
-
 /// Table labels: each model's file stem, made unique with ` (2)`, ` (3)`…
 /// so rows (and so file names) never collide, also not with `pinhole`.
 pub fn labels(models: &[OnnxModel], pinhole: bool) -> Vec<String> {
@@ -146,8 +107,8 @@ pub fn labels(models: &[OnnxModel], pinhole: bool) -> Vec<String> {
 }
 
 /// Frames (distinct images) among `samples`, for progress bars.
-pub fn frame_count(samples: &[Sample]) -> usize {
-    let refs: Vec<&Sample> = samples.iter().collect();
+pub fn frame_count(samples: &[LabelledBox]) -> usize {
+    let refs: Vec<&LabelledBox> = samples.iter().collect();
     frames_of(&refs).len()
 }
 
@@ -163,7 +124,7 @@ struct Row {
 fn prerequisites(
     models: &[OnnxModel],
     ds: &Dataset,
-    samples: &[Sample],
+    samples: &[LabelledBox],
     opts: &EvalOptions,
 ) -> Result<(Vec<Option<f64>>, Option<f64>)> {
     let po = opts.pinhole_options();
@@ -246,7 +207,7 @@ pub fn evaluate(
     }
     let (focal, span_m) = prerequisites(models, ds, samples, opts)?;
     let jitter = BoxJitter::new(samples.len(), opts.seed);
-    let refs: Vec<&Sample> = samples.iter().collect();
+    let refs: Vec<&LabelledBox> = samples.iter().collect();
     let frames = frames_of(&refs);
     let new_rows = || -> Vec<Row> {
         let pinhole_row = span_m.map(|_| Row {

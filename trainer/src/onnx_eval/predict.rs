@@ -4,18 +4,17 @@
 
 use std::ops::Range;
 
-use dronedar_core::decode::decode_rgb8;
 use dronedar_core::frame::RgbImage;
 use dronedar_core::geometry::BoxPx;
 use dronedar_core::sample::{CropSource, InputSpec, Preprocessor};
 use rayon::prelude::*;
 
-use super::{BatchOutput, OnnxModel, Skip};
-use crate::contact_sheet::MAX_PIXELS;
-use crate::dataset::Sample;
+use super::output::Skip;
+use super::session::{BatchOutput, OnnxModel};
+use crate::dataset::LabelledBox;
 use crate::error::{Error, Result};
+use crate::frame::{context, decode_frame};
 use crate::pinhole::Pinhole;
-use crate::prepare::context;
 
 /// The decoded frames of a chunk and its samples: `(frame, sample)`
 /// index pairs, in sample order.
@@ -28,17 +27,13 @@ pub(super) struct Chunk {
 /// or decoded is the error, or under `lenient` a [`Skip`] with its samples.
 pub(super) fn decode(
     part: &[Range<usize>],
-    samples: &[Sample],
+    samples: &[LabelledBox],
     lenient: bool,
     skipped: &mut Vec<Skip>,
 ) -> Result<Chunk> {
     let decoded: Vec<Result<RgbImage>> = part
         .par_iter()
-        .map(|r| {
-            let path = &samples[r.start].image;
-            let bytes = std::fs::read(path).map_err(Error::io_at(path))?;
-            decode_rgb8(&bytes, MAX_PIXELS).map_err(|e| Error::core(path, e))
-        })
+        .map(|r| decode_frame(&samples[r.start].image))
         .collect();
     let mut chunk = Chunk {
         frames: Vec::new(),
@@ -73,12 +68,17 @@ fn root_cause(e: &Error) -> String {
 }
 
 /// The pinhole's range for sample `s` seen with box `bx`.
-pub(super) fn pinhole_ft(s: &Sample, bx: &BoxPx, span_m: f64, focal: Option<f64>) -> Result<f32> {
+pub(super) fn pinhole_ft(
+    s: &LabelledBox,
+    bx: &BoxPx,
+    span_m: f64,
+    focal: Option<f64>,
+) -> Result<f32> {
     let p = Pinhole {
         mean_span_m: span_m,
         focal_px: focal,
     };
-    p.predict_ft(&Sample {
+    p.predict_ft(&LabelledBox {
         bbox: *bx,
         ..s.clone()
     })
@@ -91,7 +91,7 @@ pub(super) fn model(
     m: &mut OnnxModel,
     chunk: &Chunk,
     boxes: &[BoxPx],
-    samples: &[Sample],
+    samples: &[LabelledBox],
     focal: &[Option<f64>],
     batch: usize,
 ) -> Result<BatchOutput> {

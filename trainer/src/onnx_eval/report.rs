@@ -7,39 +7,11 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::{EvalOutput, Level, Skip};
+use super::output::{EvalOutput, Level, ModelInfo, Skip};
 use crate::dataset::DropCounts;
 use crate::error::{Error, Result};
 use crate::eval::{self, NoisePoint, plot_box_noise};
-use crate::metrics::RegimeMetrics;
-
-/// The model facts recorded in `summary.json`.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct ModelInfo {
-    pub label: String,
-    pub path: PathBuf,
-    pub name: String,
-    pub version: String,
-    pub architecture: String,
-    pub input_size: u32,
-    pub box_features: &'static str,
-    pub log_var: bool,
-}
-
-impl ModelInfo {
-    pub(super) fn of(m: &super::OnnxModel, label: &str) -> Self {
-        Self {
-            label: label.to_owned(),
-            path: m.path.clone(),
-            name: m.contract.name.clone(),
-            version: m.contract.version.clone(),
-            architecture: m.contract.architecture.clone(),
-            input_size: m.contract.input_size,
-            box_features: m.contract.box_features.name(),
-            log_var: m.signature.has_log_var,
-        }
-    }
-}
+use crate::scoring::RegimeMetrics;
 
 /// What [`write_eval_report`] produced.
 #[derive(Debug, Clone, PartialEq)]

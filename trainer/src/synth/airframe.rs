@@ -3,7 +3,7 @@
 //! silhouette follows from its 3-D geometry at any attitude. Sizes span the
 //! 0.25–0.85 m of common small drones and each model has its own shape and
 //! colours, so appearance carries size information as it does in real
-//! footage. The style families' extra models are in [`super::drone`].
+//! footage. The style families' extra models are in `drone`.
 
 use super::camera::{Vec3, add, cross, normalize, sub};
 

@@ -1,9 +1,9 @@
 //! One synthetic flight: its plan (camera, airframe, trajectory, scenery,
-//! sensor) and the frames it renders ([`super::writer`] writes them out).
+//! sensor) and the frames it renders (the `writer` writes them out).
 
-use super::SynthConfig;
 use super::airframe::AIRFRAMES;
 use super::camera::Camera;
+use super::config::SynthConfig;
 use super::drone::Drone;
 use super::landscape;
 use super::raster::{self, Extent, Look};

@@ -10,8 +10,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
+use super::config::{SynthConfig, flight_names, flight_split, shifted_flight_names};
 use super::flight::{FlightPlan, render_frame};
-use super::{SynthConfig, flight_names, flight_split, shifted_flight_names};
 use crate::dataset::Split;
 use crate::dataset::labels::YoloBox;
 use crate::dataset::layout;

@@ -9,7 +9,7 @@ use burn::tensor::{Distribution, Tensor};
 
 use super::config::TrainConfig;
 use super::data::Batch;
-use super::fit::{optimizer, train_step};
+use super::step::{optimizer, train_step};
 use crate::error::Result;
 use crate::model::{ModelSpec, RangeModel, device, train_device};
 

@@ -3,7 +3,7 @@
 
 use dronedar_core::features::BoxFeatureSet;
 
-use super::data::{Sample, SampleSource};
+use super::data::{SampleSource, TrainingSample};
 use crate::cache::CropCache;
 use crate::error::{Error, Result};
 
@@ -23,10 +23,10 @@ impl SampleSource for CacheSource<'_> {
     fn box_features(&self) -> BoxFeatureSet {
         self.cache.feature_set()
     }
-    fn get(&self, index: usize) -> Result<Sample> {
+    fn get(&self, index: usize) -> Result<TrainingSample> {
         self.check(index)?;
         let s = self.cache.get(index);
-        Ok(Sample {
+        Ok(TrainingSample {
             crop: s.crop_u8.to_vec(),
             features: s.features.to_vec(),
             range_ft: s.range_ft,

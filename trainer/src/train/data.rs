@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 
 /// One training example.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Sample {
+pub struct TrainingSample {
     /// `S·S·3` bytes, row-major RGB (HWC), as [`dronedar_core::crop::Cropper`] writes.
     pub crop: Vec<u8>,
     /// The box features, in the source's [`BoxFeatureSet`] order.
@@ -37,7 +37,7 @@ pub trait SampleSource: Sync {
     /// Crop side S of every sample.
     fn input_size(&self) -> u32;
     fn box_features(&self) -> BoxFeatureSet;
-    fn get(&self, index: usize) -> Result<Sample>;
+    fn get(&self, index: usize) -> Result<TrainingSample>;
 
     /// The crop cache the samples come from, which a run records
     /// (`cache.json`) so that later commands can refuse another one; `None`
@@ -69,7 +69,7 @@ pub trait SampleSource: Sync {
         index: usize,
         jitter: BoxJitter,
         rng: &mut dyn rand::RngCore,
-    ) -> Result<Sample> {
+    ) -> Result<TrainingSample> {
         let mut s = self.get(index)?;
         let mut scale = || 1.0 + jitter.size_sigma * normal(rng);
         let w = (s.features[0] * scale()).max(1e-6);
@@ -120,7 +120,7 @@ pub fn normal(rng: &mut dyn rand::RngCore) -> f32 {
 pub struct VecSource {
     pub input_size: u32,
     pub box_features: BoxFeatureSet,
-    pub samples: Vec<Sample>,
+    pub samples: Vec<TrainingSample>,
 }
 
 impl SampleSource for VecSource {
@@ -133,7 +133,7 @@ impl SampleSource for VecSource {
     fn box_features(&self) -> BoxFeatureSet {
         self.box_features
     }
-    fn get(&self, index: usize) -> Result<Sample> {
+    fn get(&self, index: usize) -> Result<TrainingSample> {
         self.samples
             .get(index)
             .cloned()
@@ -152,7 +152,7 @@ pub struct Batch {
 
 /// Normalises and stacks samples into tensors on `device`.
 pub fn make_batch(
-    samples: &[Sample],
+    samples: &[TrainingSample],
     size: u32,
     features: usize,
     device: &Device,
@@ -214,7 +214,7 @@ impl SampleSource for Subset<'_> {
     fn box_features(&self) -> BoxFeatureSet {
         self.source.box_features()
     }
-    fn get(&self, index: usize) -> Result<Sample> {
+    fn get(&self, index: usize) -> Result<TrainingSample> {
         let i = self.source_index(index)?;
         self.source.get(i)
     }
@@ -233,7 +233,7 @@ impl SampleSource for Subset<'_> {
         index: usize,
         jitter: BoxJitter,
         rng: &mut dyn rand::RngCore,
-    ) -> Result<Sample> {
+    ) -> Result<TrainingSample> {
         let i = self.source_index(index)?;
         self.source.get_jittered(i, jitter, rng)
     }
@@ -246,7 +246,7 @@ mod tests {
 
     fn source() -> VecSource {
         let samples = (0..4)
-            .map(|i| Sample {
+            .map(|i| TrainingSample {
                 crop: vec![i as u8 * 60; 2 * 2 * 3],
                 features: vec![0.2, 0.1, 0.02, 2.0],
                 range_ft: 100.0 * (i + 1) as f32,
@@ -262,7 +262,7 @@ mod tests {
     #[test]
     fn batches_are_normalised_nchw_with_targets() {
         let s = source();
-        let samples: Vec<Sample> = (0..3).map(|i| s.get(i).unwrap()).collect();
+        let samples: Vec<TrainingSample> = (0..3).map(|i| s.get(i).unwrap()).collect();
         let b = make_batch(&samples, 2, 4, &Device::flex()).unwrap();
         assert_eq!(b.crop.dims(), [3, 3, 2, 2]);
         assert_eq!(b.targets, vec![100.0, 200.0, 300.0]);

@@ -30,7 +30,7 @@ use image::{ImageBuffer, Rgb};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use super::data::{Sample, set_box_size};
+use super::data::{TrainingSample, set_box_size};
 use crate::error::{Error, Result};
 use dronedar_core::features::BoxFeatureSet;
 
@@ -89,7 +89,7 @@ impl RangeScale {
     /// Moves `s` (cropped at `size`² from a `box_px` box) to `k` times its
     /// range, as the module describes; `k = 1` leaves it as it is.
     pub fn apply(
-        s: &mut Sample,
+        s: &mut TrainingSample,
         set: BoxFeatureSet,
         box_px: [f32; 2],
         size: u32,
@@ -122,7 +122,7 @@ mod tests {
     use rand::SeedableRng;
     use rand::rngs::StdRng;
 
-    fn sample(s: u32) -> Sample {
+    fn sample(s: u32) -> TrainingSample {
         // A checkerboard: all detail, so any loss of resolution shows.
         let crop = (0..s * s)
             .flat_map(|i| {
@@ -134,7 +134,7 @@ mod tests {
                 [v, v, v]
             })
             .collect();
-        Sample {
+        TrainingSample {
             crop,
             features: vec![0.02, 0.01, 0.0002, 2.0],
             range_ft: 100.0,
