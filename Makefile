@@ -25,6 +25,7 @@ test: setup
 
 lint:
 	cargo fmt --all --check
+	python3 scripts/check-imports.py
 	cargo clippy --workspace --all-targets -- -D warnings
 
 # Python's onnx.checker (full_check) on the shipped model; installs onnx from

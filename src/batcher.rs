@@ -15,6 +15,9 @@
 //! model thread, with no trip through the blocking pool in between, and its
 //! rows land in memory that is already mapped. Each crop is normalised
 //! straight into its row, the only f32 write it gets.
+//!
+//! The `[batching]` section (largest batch, queue delay, crops in flight)
+//! and its checks live here too.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};

@@ -1,8 +1,8 @@
 //! Stage 0, the caller's deadline: the `grpc-timeout` header read into an
 //! instant, the margin the server keeps before it, and the interceptor
-//! that refuses a call already out of time. The pipeline gives up at
-//! [`give_up`] (its decoders and queue see the same instant), the service
-//! times the whole call out there.
+//! that refuses a call already out of time. The service times the whole
+//! call out at [`give_up`] and the decoders stop there; the batcher drops
+//! a crop still queued at the caller's own deadline.
 
 use std::time::Duration;
 

@@ -1,10 +1,14 @@
 //! # dronedar-server
 //!
 //! The ranging service: gRPC in, one range estimate per detection out.
-//! Every stage of the request path is one module, numbered as in each
-//! file's own header, and data flows one way: a stage imports the stages
-//! before it (for their output types) and the leaves below, never a later
-//! stage.
+//! The request path is numbered as in each file's own header, one module
+//! a stage (two for stages 2, 4 and 5). Data flows one way: the transport
+//! (stage 0) hands a request to the pipeline, which drives stages 1–6 in
+//! order; those import the stages before them (for their output types)
+//! and the leaves below, never a later stage, except that the queue
+//! carries the model's answer type, `backend::Inference`, back to the
+//! caller. `scripts/check-imports.py` checks that no two files import each
+//! other, however indirectly.
 //!
 //! 0. The transport. [`idle`]: connections with no call open for a while
 //!    are closed; [`body_guard`]: request bytes as they arrive, a timeout
@@ -22,19 +26,20 @@
 //! 4. [`queue`]: admission by crops (a semaphore) and a oneshot per crop;
 //!    [`batcher`]: dynamic batching with Triton's semantics.
 //! 5. [`backend`] and [`worker`]: the model behind one trait, on threads
-//!    that each assemble their batch's tensors and run it; [`engine`]
-//!    starts the batcher and the workers once the model is loaded.
+//!    that each assemble their batch's tensors and run it.
 //! 6. [`response`]: results back in request order, with timings.
 //! 7. [`tracking`]: on streams, per-track Kalman filtering of the ranges.
 //!
-//! Below every stage: [`request`] (the request-scoped types the stages hand
-//! down: identity, images as they arrived, why a detection is skipped),
-//! [`limits`], [`error`] (one enum, mapped to gRPC statuses in one place)
-//! and [`metrics`] (Prometheus names and endpoint). Above them:
-//! [`config`] (the sections, each owned by the module that uses it, loaded
-//! and checked together), [`model`] (loading and contract check),
-//! [`telemetry`] (OpenTelemetry traces) and [`server`] (`run(config,
-//! listeners, shutdown)`, which assembles everything).
+//! The leaves every stage may import: [`request`] (the request-scoped
+//! types the stages hand down: identity, images as they arrived, why a
+//! detection is skipped), [`limits`], [`error`] (one enum, mapped to gRPC
+//! statuses in one place), [`metrics`] (Prometheus names and endpoint),
+//! [`telemetry`] (OpenTelemetry traces and the request spans' parent) and
+//! [`model`] (the `[model]` section, loading and contract check). On top:
+//! [`engine`] (loads the model and starts stages 4–5), [`config`] (the
+//! sections, each owned by the module that uses it, loaded and checked
+//! together) and [`server`] (`run(config, listeners, shutdown)`, which
+//! assembles everything).
 //!
 //! Crops, box features, units and the model contract are not implemented
 //! here but in `dronedar-core`, which the trainer uses too.

@@ -2,6 +2,9 @@
 //! `dronedar-core` (so a bad file fails start-up with a message naming the
 //! file and the problem), create onnxruntime sessions on the chosen
 //! execution provider, and warm them up.
+//!
+//! The `[model]` section (which file, which execution provider, how many
+//! sessions) and its checks live here too.
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
