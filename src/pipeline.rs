@@ -80,7 +80,6 @@ impl Pipeline {
     ) -> Result<proto::EstimateResponse, ServerError> {
         let started = std::time::Instant::now();
         let engine = self.engine()?;
-        let (camera_id, frame_id) = (meta.camera_id.clone(), meta.frame_id);
         // Dropping this future (the caller left) does not stop a blocking
         // task; the guard's cancel, polled by the decoder, does.
         let cancel = Cancel::with_deadline(deadline::give_up(deadline).map(Instant::into_std));
@@ -114,7 +113,8 @@ impl Pipeline {
                     let inf = rx.await.map_err(|_| {
                         ServerError::Internal("the model worker dropped the request".into())
                     })??;
-                    telemetry::record_crop(enqueued, &inf, &camera_id, frame_id, i);
+                    let m = &prepared.meta;
+                    telemetry::record_crop(enqueued, &inf, &m.camera_id, m.frame_id, i);
                     Outcome::Ranged(inf)
                 }
                 Err(skip) => Outcome::Skipped(skip),
@@ -149,18 +149,20 @@ impl Pipeline {
         let engine = self.engine.get().ok_or_else(|| {
             ServerError::Internal("the model was loaded and is not any more".into())
         })?;
-        let (camera, frame_id) = (meta.camera_id.clone(), meta.frame_id);
-        let valid = tracing::info_span!(parent: parent, "validate", camera_id = %camera, frame_id)
+        // Each stage's span records the request's identity from what the
+        // stage is handed, before the stage takes it.
+        let valid = tracing::info_span!(parent: parent, "validate", camera_id = %meta.camera_id, frame_id = meta.frame_id)
             .in_scope(|| validate::request(req, meta, &self.limits, &self.cameras, &engine.spec))?;
         let admission = engine.queue.admit(valid.crops_needed())?;
         // Released with the pixels, when this returns, even if the caller
         // left before.
         let _decoded = self.decode_budget.admit(valid.decoded_bytes)?;
-        let d = tracing::info_span!(parent: parent, "decode", camera_id = %camera, frame_id)
+        let m = &valid.meta;
+        let d = tracing::info_span!(parent: parent, "decode", camera_id = %m.camera_id, frame_id = m.frame_id)
             .in_scope(|| decode::request(valid, self.limits.max_pixels, cancel))?;
-        let prepared =
-            tracing::info_span!(parent: parent, "preprocess", camera_id = %camera, frame_id)
-                .in_scope(|| preprocess::request(d, &engine.spec));
+        let m = &d.meta;
+        let prepared = tracing::info_span!(parent: parent, "preprocess", camera_id = %m.camera_id, frame_id = m.frame_id)
+            .in_scope(|| preprocess::request(d, &engine.spec));
         Queued::enqueue(prepared, admission, &engine.queue, deadline)
     }
 }
