@@ -205,7 +205,9 @@ fn refiltered(f: &Flight, cfg: &TrackingConfig, keep_variance: bool) -> Result<S
                     e.range_variance_m2 = None;
                 }
             }
-            tracker.apply(&mut r);
+            // Every flight's answers were plausible ranges already: the
+            // bound only has to exclude what no range is.
+            tracker.apply(&mut r, (f64::MIN_POSITIVE, f64::MAX));
             let e = estimate(&r);
             let m = e
                 .filtered_range_m

@@ -9,7 +9,20 @@
 //! `server.message_timeout_s` after its first byte ends its call with
 //! DEADLINE_EXCEEDED, and the bytes of incomplete messages on one
 //! connection are bounded by `server.max_connection_partial_bytes` (the
-//! stream that would pass it gets RESOURCE_EXHAUSTED). Hand-written because
+//! stream that would pass it gets RESOURCE_EXHAUSTED). Each message's
+//! deadline runs from its own first byte, wherever DATA frames split the
+//! bytes: clients that coalesce writes send frames that end one message
+//! and begin the next.
+//!
+//! A call that sends its headers and no body holds a connection open (the
+//! idle close waits for its calls to end) with nothing for the message
+//! timer to start on. So the first message of a call whose request is one
+//! message (every method but the client-streaming ones) has its deadline
+//! run from the headers: a unary call with no body within
+//! `server.message_timeout_s` ends with DEADLINE_EXCEEDED, and its
+//! connection is then idle. A stream may stay quiet for as long as it
+//! likes, before its first message as after any other: a tracker opens
+//! its camera's stream before the first detection. Hand-written because
 //! nothing in tonic or tower does it: tonic's timeout covers whole calls
 //! (a stream lives for hours) and h2 bounds only unread bytes.
 
@@ -28,6 +41,16 @@ use tonic::body::Body;
 use tonic::transport::server::{TcpConnectInfo, TlsConnectInfo};
 
 const PREFIX: usize = 5;
+
+/// The methods whose request is a stream of messages: their first message
+/// may come whenever the client likes. Every other call's first message
+/// has its deadline from the headers. (A path tonic does not serve is
+/// answered UNIMPLEMENTED without its body being read.)
+const CLIENT_STREAMING: &[&str] = &[
+    "/dronedar.v1.Ranging/EstimateStream",
+    "/grpc.reflection.v1.ServerReflection/ServerReflectionInfo",
+    "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo",
+];
 
 /// Bytes of incomplete messages per connection, keyed by the peer address
 /// (unique among open connections).
@@ -118,15 +141,8 @@ where
     fn call(&mut self, req: http::Request<Body>) -> Self::Future {
         let conn = peer(&req);
         let (parts, body) = req.into_parts();
-        let body = Body::new(Guarded {
-            inner: body,
-            framing: Framing::default(),
-            counted: 0,
-            deadline: None,
-            conn,
-            guard: self.guard.clone(),
-            failed: false,
-        });
+        let guarded = Guarded::new(body, parts.uri.path(), conn, self.guard.clone());
+        let body = Body::new(guarded);
         self.inner.call(http::Request::from_parts(parts, body))
     }
 }
@@ -140,12 +156,18 @@ struct Framing {
     left: u64,
     /// Bytes of the current message received so far, prefix included.
     received: u64,
+    /// Messages begun, the current one included: the current message is
+    /// number `started` (from 1).
+    started: u64,
 }
 
 impl Framing {
     fn advance(&mut self, mut data: &[u8]) {
         while !data.is_empty() {
             if self.have < PREFIX {
+                if self.have == 0 {
+                    self.started += 1;
+                }
                 let take = (PREFIX - self.have).min(data.len());
                 self.prefix[self.have..self.have + take].copy_from_slice(&data[..take]);
                 self.have += take;
@@ -188,15 +210,35 @@ struct Guarded {
     /// What this body has added to its connection's count.
     counted: u64,
     deadline: Option<Pin<Box<tokio::time::Sleep>>>,
+    /// The number of the message `deadline` is for (see
+    /// [`Framing::started`]); 0 with no deadline.
+    armed_for: u64,
     conn: Option<SocketAddr>,
     guard: Arc<Guard>,
     failed: bool,
 }
 
 impl Guarded {
+    fn new(inner: Body, path: &str, conn: Option<SocketAddr>, guard: Arc<Guard>) -> Self {
+        let mut guarded = Self {
+            inner,
+            framing: Framing::default(),
+            counted: 0,
+            deadline: None,
+            armed_for: 0,
+            conn,
+            guard,
+            failed: false,
+        };
+        if !CLIENT_STREAMING.contains(&path) {
+            guarded.arm(1);
+        }
+        guarded
+    }
+
     fn fail(&mut self, status: Status) -> Poll<Option<Result<Frame<Bytes>, Status>>> {
         self.failed = true;
-        self.deadline = None;
+        self.disarm();
         self.release();
         Poll::Ready(Some(Err(status)))
     }
@@ -208,14 +250,46 @@ impl Guarded {
         self.counted = 0;
     }
 
+    /// Starts message `n`'s timer now.
+    fn arm(&mut self, n: u64) {
+        self.deadline = Some(Box::pin(tokio::time::sleep(self.guard.timeout)));
+        self.armed_for = n;
+    }
+
+    fn disarm(&mut self) {
+        self.deadline = None;
+        self.armed_for = 0;
+    }
+
+    fn expired(&self) -> Status {
+        let timeout = self.guard.timeout;
+        if self.framing.started < self.armed_for {
+            Status::deadline_exceeded(format!(
+                "no request message began within {timeout:?} of the call's headers \
+                 (server.message_timeout_s)"
+            ))
+        } else {
+            Status::deadline_exceeded(format!(
+                "a message stayed incomplete for {timeout:?} (server.message_timeout_s)"
+            ))
+        }
+    }
+
     /// After a DATA frame: the timer runs while a message is incomplete,
-    /// from its first byte; the connection's count follows.
-    fn account(&mut self, was_incomplete: bool) -> Result<(), Status> {
+    /// from that message's first byte (or from the headers, for the first
+    /// message of a call that must send one); the connection's count
+    /// follows.
+    fn account(&mut self) -> Result<(), Status> {
         let now = self.framing.incomplete();
-        if now == 0 {
-            self.deadline = None;
-        } else if !was_incomplete || self.deadline.is_none() {
-            self.deadline = Some(Box::pin(tokio::time::sleep(self.guard.timeout)));
+        let current = self.framing.started;
+        if now > 0 {
+            if self.armed_for != current {
+                self.arm(current);
+            }
+        } else if self.armed_for != 0 && self.armed_for <= current {
+            // The message the timer was for has ended (an empty DATA frame
+            // before the first message ends nothing).
+            self.disarm();
         }
         if let Some(conn) = self.conn
             && now != self.counted
@@ -251,29 +325,38 @@ impl http_body::Body for Guarded {
         if this.failed {
             return Poll::Ready(None);
         }
-        if let Some(d) = this.deadline.as_mut()
-            && d.as_mut().poll(cx).is_ready()
-        {
-            let timeout = this.guard.timeout;
-            return this.fail(Status::deadline_exceeded(format!(
-                "a message stayed incomplete for {timeout:?} (server.message_timeout_s)"
-            )));
-        }
+        // Bytes that have arrived count before the timer is looked at: a
+        // message completed by data already received is not late because
+        // the server was slow to read it.
         match Pin::new(&mut this.inner).poll_frame(cx) {
             Poll::Ready(Some(Ok(frame))) => {
                 if let Some(data) = frame.data_ref() {
-                    let was_incomplete = this.framing.incomplete() > 0;
                     this.framing.advance(data);
-                    if let Err(status) = this.account(was_incomplete) {
+                    if let Err(status) = this.account() {
                         return this.fail(status);
                     }
+                }
+                // A sender of many small frames is never pending: the
+                // timer is checked without waiting on it.
+                if this.deadline.as_ref().is_some_and(|d| d.is_elapsed()) {
+                    let status = this.expired();
+                    return this.fail(status);
                 }
                 Poll::Ready(Some(Ok(frame)))
             }
             Poll::Ready(None) => {
-                this.deadline = None;
+                this.disarm();
                 this.release();
                 Poll::Ready(None)
+            }
+            Poll::Pending => {
+                if let Some(d) = this.deadline.as_mut()
+                    && d.as_mut().poll(cx).is_ready()
+                {
+                    let status = this.expired();
+                    return this.fail(status);
+                }
+                Poll::Pending
             }
             other => other,
         }
@@ -332,5 +415,153 @@ mod tests {
         assert!(g.update(conn, 60, 0));
         assert!(g.update(conn, 40, 0));
         assert!(g.partial.lock().unwrap().is_empty());
+    }
+
+    /// A request body fed by the test, frame by frame.
+    struct Fed(tokio::sync::mpsc::UnboundedReceiver<Bytes>);
+
+    impl http_body::Body for Fed {
+        type Data = Bytes;
+        type Error = Status;
+        fn poll_frame(
+            mut self: Pin<&mut Self>,
+            cx: &mut Context<'_>,
+        ) -> Poll<Option<Result<Frame<Bytes>, Status>>> {
+            self.0.poll_recv(cx).map(|b| b.map(|b| Ok(Frame::data(b))))
+        }
+    }
+
+    fn guarded(path: &str) -> (Guarded, tokio::sync::mpsc::UnboundedSender<Bytes>) {
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+        let guard = Arc::new(Guard {
+            timeout: Duration::from_secs(1),
+            per_connection: 1 << 20,
+            partial: Mutex::default(),
+        });
+        let conn = Some("127.0.0.1:9".parse().unwrap());
+        (Guarded::new(Body::new(Fed(rx)), path, conn, guard), tx)
+    }
+
+    /// Reads `body` until it ends or fails: the bytes it passed on and the
+    /// error, if any.
+    async fn drain(mut body: Guarded) -> (usize, Option<Status>) {
+        let mut passed = 0;
+        loop {
+            match std::future::poll_fn(|cx| http_body::Body::poll_frame(Pin::new(&mut body), cx))
+                .await
+            {
+                Some(Ok(f)) => passed += f.data_ref().map_or(0, Bytes::len),
+                Some(Err(e)) => return (passed, Some(e)),
+                None => return (passed, None),
+            }
+        }
+    }
+
+    const STREAM: &str = "/dronedar.v1.Ranging/EstimateStream";
+    const UNARY: &str = "/dronedar.v1.Ranging/Estimate";
+
+    #[tokio::test(start_paused = true)]
+    async fn messages_that_straddle_frames_each_get_their_own_deadline() {
+        // 25 messages of 12 bytes, sent as frames 0.4 s apart that each end
+        // one message and begin the next: 10 s in all, with a 1 s timeout.
+        let one = message(7);
+        let len = one.len();
+        for split in 1..len {
+            let (body, tx) = guarded(STREAM);
+            let stream: Vec<u8> = (0..25).flat_map(|_| one.iter().copied()).collect();
+            let total = stream.len();
+            tokio::spawn(async move {
+                let mut at = 0;
+                while at < stream.len() {
+                    let end = (at + if at == 0 { split } else { len }).min(stream.len());
+                    tx.send(Bytes::copy_from_slice(&stream[at..end])).unwrap();
+                    at = end;
+                    tokio::time::sleep(Duration::from_millis(400)).await;
+                }
+            });
+            let (passed, err) = drain(body).await;
+            assert!(err.is_none(), "split at {split}: {err:?}");
+            assert_eq!(passed, total, "split at {split}");
+        }
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_message_incomplete_past_the_timeout_still_fails_however_it_trickles() {
+        let (body, tx) = guarded(STREAM);
+        tokio::spawn(async move {
+            // One whole message, then a second one byte every 0.1 s.
+            tx.send(Bytes::from(message(3))).unwrap();
+            for b in message(100) {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                if tx.send(Bytes::copy_from_slice(&[b])).is_err() {
+                    return;
+                }
+            }
+        });
+        let started = tokio::time::Instant::now();
+        let (_, err) = drain(body).await;
+        let err = err.expect("the trickled message times out");
+        assert_eq!(err.code(), tonic::Code::DeadlineExceeded);
+        assert!(
+            err.message().contains("stayed incomplete"),
+            "{}",
+            err.message()
+        );
+        let took = started.elapsed();
+        assert!(
+            took >= Duration::from_millis(1100) && took <= Duration::from_millis(1300),
+            "{took:?}"
+        );
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_unary_call_without_a_body_times_out_from_its_headers() {
+        let (body, tx) = guarded(UNARY);
+        // Empty DATA frames begin no message and restart nothing.
+        let keep = tokio::spawn(async move {
+            for _ in 0..20 {
+                tokio::time::sleep(Duration::from_millis(300)).await;
+                let _ = tx.send(Bytes::new());
+            }
+        });
+        let started = tokio::time::Instant::now();
+        let (_, err) = drain(body).await;
+        let err = err.expect("a bodiless unary call times out");
+        assert_eq!(err.code(), tonic::Code::DeadlineExceeded);
+        assert!(
+            err.message().contains("no request message began"),
+            "{}",
+            err.message()
+        );
+        let took = started.elapsed();
+        assert!(
+            took >= Duration::from_secs(1) && took < Duration::from_millis(1010),
+            "{took:?}"
+        );
+        keep.abort();
+
+        // A unary message that arrives in time passes, its timer from the
+        // headers: 0.6 s to begin and 0.3 s to finish is inside 1 s.
+        let (body, tx) = guarded(UNARY);
+        tokio::spawn(async move {
+            let m = message(4);
+            tokio::time::sleep(Duration::from_millis(600)).await;
+            tx.send(Bytes::copy_from_slice(&m[..3])).unwrap();
+            tokio::time::sleep(Duration::from_millis(300)).await;
+            tx.send(Bytes::copy_from_slice(&m[3..])).unwrap();
+        });
+        assert!(drain(body).await.1.is_none());
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_stream_may_wait_before_its_first_message() {
+        let (body, tx) = guarded(STREAM);
+        tokio::spawn(async move {
+            tokio::time::sleep(Duration::from_secs(30)).await;
+            tx.send(Bytes::from(message(2))).unwrap();
+        });
+        let (passed, err) = drain(body).await;
+        assert!(err.is_none(), "{err:?}");
+        assert_eq!(passed, 7);
     }
 }

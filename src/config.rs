@@ -80,15 +80,21 @@ pub struct ServerConfig {
     /// Bytes of incomplete request messages one connection may hold
     /// (RESOURCE_EXHAUSTED for the stream that would pass it).
     pub max_connection_partial_bytes: u64,
-    /// A request with no encoded image whose raw pixels plus the crops it
-    /// makes (3·S² bytes per detection) come to at most this many bytes is
-    /// validated and preprocessed on the runtime's worker instead of the
-    /// blocking pool; 0 sends every request to the pool.
+    /// A request with no encoded image whose preparation touches at most
+    /// this many bytes (see `pipeline::inline_work_bytes`: each
+    /// detection's resampled source area and its crop) is validated and
+    /// preprocessed on the runtime's worker instead of the blocking pool;
+    /// 0 sends every request to the pool.
     pub inline_prepare_bytes: usize,
+    /// Connections open at once; a new one past it is closed at accept
+    /// (`dronedar_connections_refused_total`).
+    pub max_connections: usize,
 }
 
-/// Largest `server.inline_prepare_bytes`: reading and writing 4 MiB of
-/// pixels takes a runtime worker for about a millisecond, already long
+/// Largest `server.inline_prepare_bytes`: at the default (512 KiB) the
+/// costliest requests that fit take 0.4 ms at p50 and 0.6 ms at p99 on the
+/// 2-core benchmark machine (docs/BENCHMARKS.md, "Inline preparation"),
+/// so 4 MiB of work holds a runtime worker for about 3–5 ms, already long
 /// beside the other connections it serves.
 pub const MAX_INLINE_PREPARE_BYTES: usize = 4 << 20;
 
@@ -140,9 +146,13 @@ impl Default for ServerConfig {
             message_timeout_s: 10.0,
             // Four largest messages at once.
             max_connection_partial_bytes: 64 << 20,
-            // One pre-cut crop at a model's size and the crop made from it
-            // (220² RGB: 145 KB each).
+            // One pre-cut crop at a model's size, its resampling and the
+            // crop made from it (435,600 bytes at 220²).
             inline_prepare_bytes: 512 << 10,
+            // Far above any deployment's cameras and clients, and within a
+            // container's usual descriptor limit (1,048,576); a bare host's
+            // 1,024 needs `ulimit -n` raised or this lowered.
+            max_connections: 4096,
         }
     }
 }
@@ -217,6 +227,9 @@ impl ServerConfig {
         }
         if !(self.message_timeout_s.is_finite() && self.message_timeout_s > 0.0) {
             return Err(bad("server.message_timeout_s", "must be > 0"));
+        }
+        if self.max_connections == 0 {
+            return Err(bad("server.max_connections", "must be ≥ 1"));
         }
         Ok(())
     }

@@ -28,6 +28,8 @@ use tokio::time::{Instant, Sleep};
 use tonic::body::Body;
 use tonic::transport::server::Connected;
 
+use crate::connection_limit::Place;
+
 /// Calls open on one connection, and when the last one ended.
 #[derive(Debug)]
 struct Activity {
@@ -72,8 +74,9 @@ impl IdleConnections {
         }
     }
 
-    /// Wraps an accepted socket; `peer` is its remote address.
-    pub fn wrap<T>(&self, io: T, peer: Option<SocketAddr>) -> IdleIo<T> {
+    /// Wraps an accepted socket; `peer` is its remote address, `place`
+    /// its place among the open connections (held as long as it is open).
+    pub fn wrap<T>(&self, io: T, peer: Option<SocketAddr>, place: Place) -> IdleIo<T> {
         let tracked = self.timeout.zip(peer).map(|(timeout, peer)| {
             let activity = Arc::new(Activity {
                 state: Mutex::new((0, Instant::now())),
@@ -93,6 +96,7 @@ impl IdleConnections {
             inner: io,
             tracked,
             closed: false,
+            _place: place,
         }
     }
 
@@ -135,6 +139,7 @@ pub struct IdleIo<T> {
     inner: T,
     tracked: Option<Tracked>,
     closed: bool,
+    _place: Place,
 }
 
 impl<T> IdleIo<T> {

@@ -10,9 +10,11 @@
 //! caller. `scripts/check-imports.py` checks that no two files import each
 //! other, however indirectly.
 //!
-//! 0. The transport. [`idle`]: connections with no call open for a while
+//! 0. The transport. [`connection_limit`]: how many connections may be
+//!    open; [`idle`]: connections with no call open for a while
 //!    are closed; [`body_guard`]: request bytes as they arrive, a timeout
-//!    for incomplete messages and a per-connection bound on their bytes;
+//!    for incomplete messages (and for unary calls that send none) and a
+//!    per-connection bound on their bytes;
 //!    [`deadline`]: the caller's `grpc-timeout`; [`service`]: the tonic
 //!    adapter, which hands each request to the [`pipeline`] (stages 1–6
 //!    for one request, apart from any transport);
@@ -54,6 +56,7 @@ mod body_guard;
 mod cameras;
 mod codec;
 mod config;
+mod connection_limit;
 mod deadline;
 mod decode;
 mod decode_budget;
@@ -83,7 +86,7 @@ pub use config::{Config, LogConfig, LogFormat, ServerConfig, TlsConfig};
 pub use error::ServerError;
 pub use limits::Limits;
 pub use model::{ExecutionProvider, ModelConfig};
-pub use pipeline::prepare_offline;
+pub use pipeline::{inline_work_bytes, prepare_offline};
 pub use preprocess::{ModelInput, PreparedRequest, Slot};
 pub use server::{Listeners, run};
 pub use telemetry::TelemetryConfig;

@@ -32,6 +32,13 @@ pub const IN_FLIGHT: &str = "dronedar_in_flight_crops";
 pub const SPANS_DROPPED: &str = "dronedar_trace_spans_dropped_total";
 /// Connections closed after `server.idle_timeout_s` with no call open.
 pub const IDLE_CLOSED: &str = "dronedar_idle_connections_closed_total";
+/// Connections open now (`server.max_connections` bounds it).
+pub const CONNECTIONS_OPEN: &str = "dronedar_connections_open";
+/// Connections closed at accept because `server.max_connections` were open.
+pub const CONNECTIONS_REFUSED: &str = "dronedar_connections_refused_total";
+/// Requests prepared (validated, decoded, cropped) by `on`: `runtime`
+/// (inline, `server.inline_prepare_bytes`) or `pool` (the blocking pool).
+pub const PREPARED: &str = "dronedar_requests_prepared_total";
 /// 1 while the model is loaded and warm.
 pub const READY: &str = "dronedar_model_ready";
 

@@ -13,6 +13,7 @@
 use std::sync::{Arc, OnceLock};
 
 use dronedar_core::cancel::Cancel;
+use dronedar_core::geometry::{BoxPx, FrameSize};
 use dronedar_core::sample::InputSpec;
 use tokio::sync::watch;
 use tokio::time::Instant;
@@ -85,10 +86,11 @@ impl Pipeline {
         let cancel = Cancel::with_deadline(deadline::give_up(deadline).map(Instant::into_std));
         let _stop_when_dropped = cancel.on_drop();
         let parent = tracing::Span::current();
-        let crop_bytes = 3 * (engine.spec.size as usize).pow(2);
-        let queued = if prepares_inline(&req, self.inline_prepare_bytes, crop_bytes) {
+        let queued = if prepares_inline(&req, self.inline_prepare_bytes, engine.spec.size) {
+            metrics::counter!(crate::metrics::PREPARED, "on" => "runtime").increment(1);
             self.prepare(req, meta, &parent, &cancel, deadline)?
         } else {
+            metrics::counter!(crate::metrics::PREPARED, "on" => "pool").increment(1);
             // Validation reads image headers (libjpeg's marker walk, a scan
             // count over up to `max_message_bytes`) and decoding is
             // unbounded in time, so they run on the blocking pool rather
@@ -184,35 +186,64 @@ pub fn prepare_offline(
 }
 
 /// Whether a request is cheap enough to prepare without the blocking pool
-/// (`server.inline_prepare_bytes`): no encoded image anywhere (no header to
-/// parse, nothing to decode), and the raw pixels read plus the crops made
-/// (`crop_bytes` per detection) come to at most `limit` bytes. One pre-cut
-/// 220² crop (145 KB in, 145 KB out) costs tens of microseconds to check,
-/// copy and resize, less than sending it to the blocking pool and back,
-/// which a lone crop waits out twice. Checked on the message as it arrived,
-/// before validation, so it costs the others nothing.
-fn prepares_inline(req: &proto::EstimateRequest, limit: usize, crop_bytes: usize) -> bool {
+/// (`server.inline_prepare_bytes`): see [`inline_work_bytes`]. One pre-cut
+/// crop at the model's size costs tens of microseconds to check, copy and
+/// resize, less than sending it to the blocking pool and back, which a lone
+/// crop waits out twice. Checked on the message as it arrived, before
+/// validation, so it costs the others nothing.
+fn prepares_inline(req: &proto::EstimateRequest, limit: usize, size: u32) -> bool {
+    limit > 0 && inline_work_bytes(req, size).is_some_and(|w| w <= limit as u64)
+}
+
+/// Bytes that preparing `req` for a model of `size`² input touches, as a
+/// bound on its CPU time; `None` if any image is encoded (parsing and
+/// decoding are unbounded, so always the blocking pool's). Per detection:
+/// the bytes of its raw crop if it has one, the resampler's work on its
+/// source rectangle (the box clipped to the frame, or the whole crop) and
+/// the crop it writes. The work is not the source's bytes: the resampler
+/// makes two separable passes, and the intermediate one holds
+/// max(w, S) · max(h, S) pixels in the worst order, so a 65535 × 1 box
+/// resized to 64² costs what a 65535 × 64 one does (4–5 ms each, issue
+/// 35). Boxes validation will refuse cost nothing; a raw frame costs
+/// nothing by itself (it is viewed where it lies, never copied).
+pub fn inline_work_bytes(req: &proto::EstimateRequest, size: u32) -> Option<u64> {
     use proto::estimate_request::Image as Frame;
-    if limit == 0 {
-        return false;
-    }
-    let mut bytes = match &req.image {
-        Some(Frame::Encoded(_)) => return false,
-        Some(Frame::Raw(r)) => r.data.len(),
-        None => 0,
+    let frame = match &req.image {
+        Some(Frame::Encoded(_)) => return None,
+        Some(Frame::Raw(r)) => FrameSize::new(r.width, r.height).ok(),
+        None => None,
     };
+    let mut bytes = 0u64;
     for d in &req.detections {
-        bytes = bytes.saturating_add(crop_bytes);
-        match d.crop.as_ref().and_then(|c| c.kind.as_ref()) {
-            Some(proto::image::Kind::Encoded(_)) => return false,
-            Some(proto::image::Kind::Raw(r)) => bytes = bytes.saturating_add(r.data.len()),
-            None => {}
-        }
-        if bytes > limit {
-            return false;
+        let source = match d.crop.as_ref().and_then(|c| c.kind.as_ref()) {
+            Some(proto::image::Kind::Encoded(_)) => return None,
+            Some(proto::image::Kind::Raw(r)) => {
+                bytes = bytes.saturating_add(r.data.len() as u64);
+                Some((r.width, r.height))
+            }
+            None => frame.and_then(|f| {
+                let bx = BoxPx {
+                    x_min: d.x_min,
+                    y_min: d.y_min,
+                    width: d.width,
+                    height: d.height,
+                };
+                bx.crop_rect(f).ok().map(|r| (r.width, r.height))
+            }),
+        };
+        if let Some((w, h)) = source {
+            bytes = bytes.saturating_add(resample_bytes(w, h, size));
         }
     }
-    bytes <= limit
+    Some(bytes)
+}
+
+/// Bytes the resampler writes to bring a `w`×`h` RGB rectangle to
+/// `size`²: its intermediate pass (which bounds the copy of the rectangle
+/// too) and the crop.
+fn resample_bytes(w: u32, h: u32, size: u32) -> u64 {
+    let (w, h, s) = (u64::from(w), u64::from(h), u64::from(size));
+    3 * (w.max(s) * h.max(s) + s * s)
 }
 
 /// A prepared request whose crops are in the queue: per detection, when
@@ -259,11 +290,12 @@ mod tests {
     use super::*;
     use proto::estimate_request::Image as Frame;
 
-    const LIMIT: usize = 256 << 10;
-
-    fn raw(len: usize) -> proto::RawImage {
+    fn raw(w: u32, h: u32) -> proto::RawImage {
         proto::RawImage {
-            data: vec![0; len],
+            width: w,
+            height: h,
+            data: vec![0; 3 * (w * h) as usize],
+            format: proto::PixelFormat::Rgb8 as i32,
             ..Default::default()
         }
     }
@@ -275,63 +307,81 @@ mod tests {
         }
     }
 
+    fn boxed(x: f32, y: f32, w: f32, h: f32) -> proto::Detection {
+        proto::Detection {
+            x_min: x,
+            y_min: y,
+            width: w,
+            height: h,
+            ..Default::default()
+        }
+    }
+
     #[test]
-    fn only_small_raw_requests_skip_the_blocking_pool() {
-        let mut req = proto::EstimateRequest {
-            image: Some(Frame::Raw(raw(LIMIT))),
-            detections: vec![proto::Detection::default()],
+    fn inline_work_counts_each_detections_resampling_not_the_frames_bytes() {
+        let s = 64;
+        let crop_out = 3 * 64 * 64;
+        // A 4K raw frame with one small box: the frame is only viewed.
+        let small = proto::EstimateRequest {
+            image: Some(Frame::Raw(raw(3840, 2160))),
+            detections: vec![boxed(100.0, 100.0, 32.0, 16.0)],
             ..Default::default()
         };
-        assert!(prepares_inline(&req, LIMIT, 0), "a raw frame at the limit");
-        req.detections.push(crop(proto::image::Kind::Raw(raw(1))));
-        assert!(
-            !prepares_inline(&req, LIMIT, 0),
-            "frame and crops count together"
-        );
-        req.image = None;
-        assert!(prepares_inline(&req, LIMIT, 0), "raw crops under the limit");
-        req.detections
-            .push(crop(proto::image::Kind::Encoded(proto::EncodedImage {
-                data: vec![0; 16],
-            })));
-        assert!(
-            !prepares_inline(&req, LIMIT, 0),
-            "an encoded crop, however small"
-        );
-        req.detections.pop();
-        req.image = Some(Frame::Encoded(proto::EncodedImage { data: vec![0; 16] }));
-        assert!(
-            !prepares_inline(&req, LIMIT, 0),
-            "an encoded frame, however small"
-        );
-        let many = proto::EstimateRequest {
-            detections: (0..3)
-                .map(|_| crop(proto::image::Kind::Raw(raw(LIMIT / 2))))
-                .collect(),
+        assert_eq!(inline_work_bytes(&small, s), Some(3 * 64 * 64 + crop_out));
+        // Issue 35's case: a 65535×1 frame, 37 boxes over all of it. The
+        // frame is 196 KB; the work is 37 intermediates of 65535×64.
+        let mut wide = proto::EstimateRequest {
+            image: Some(Frame::Raw(raw(65535, 1))),
+            detections: vec![boxed(-10.0, -10.0, 70000.0, 30.0); 37],
             ..Default::default()
         };
-        assert!(
-            !prepares_inline(&many, LIMIT, 0),
-            "crops adding up past the limit"
-        );
+        let per_box = 3 * 65535 * 64 + crop_out;
+        assert_eq!(inline_work_bytes(&wide, s), Some(37 * per_box));
+        assert!(!prepares_inline(&wide, 512 << 10, s));
+        // Boxes validation refuses (off the frame, not finite) cost nothing.
+        wide.detections = vec![
+            boxed(70000.0, 0.0, 5.0, 5.0),
+            boxed(f32::NAN, 0.0, 1.0, 1.0),
+        ];
+        assert_eq!(inline_work_bytes(&wide, s), Some(0));
+        // A pre-cut crop: its bytes, and its own resampling.
         let one = proto::EstimateRequest {
-            detections: vec![crop(proto::image::Kind::Raw(raw(1)))],
+            detections: vec![crop(proto::image::Kind::Raw(raw(64, 64)))],
             ..Default::default()
         };
-        assert!(prepares_inline(&one, 1, 0));
+        let one_work = 3 * 64 * 64 + 3 * 64 * 64 + crop_out;
+        assert_eq!(inline_work_bytes(&one, s), Some(one_work));
+        assert!(prepares_inline(&one, one_work as usize, s));
+        assert!(!prepares_inline(&one, one_work as usize - 1, s));
         assert!(
-            !prepares_inline(&one, 0, 0),
+            !prepares_inline(&one, 0, s),
             "0 sends every request to the pool"
         );
-        // The crops a request makes count too: a small raw frame with many
-        // boxes is many resizes.
-        let boxes = proto::EstimateRequest {
-            image: Some(Frame::Raw(raw(1000))),
-            detections: vec![proto::Detection::default(); 4],
+        // The default bound takes one pre-cut crop at a 220² model's size.
+        let paper = proto::EstimateRequest {
+            detections: vec![crop(proto::image::Kind::Raw(raw(220, 220)))],
             ..Default::default()
         };
-        assert!(prepares_inline(&boxes, 1000 + 4 * 100, 100));
-        assert!(!prepares_inline(&boxes, 1000 + 4 * 100 - 1, 100));
+        assert!(prepares_inline(&paper, 512 << 10, 220));
+    }
+
+    #[test]
+    fn an_encoded_image_anywhere_goes_to_the_pool() {
+        let encoded = || proto::EncodedImage { data: vec![0; 16] };
+        let frame = proto::EstimateRequest {
+            image: Some(Frame::Encoded(encoded())),
+            ..Default::default()
+        };
+        assert_eq!(inline_work_bytes(&frame, 64), None);
+        let crops = proto::EstimateRequest {
+            detections: vec![
+                crop(proto::image::Kind::Raw(raw(2, 2))),
+                crop(proto::image::Kind::Encoded(encoded())),
+            ],
+            ..Default::default()
+        };
+        assert_eq!(inline_work_bytes(&crops, 64), None);
+        assert!(!prepares_inline(&crops, usize::MAX, 64));
     }
 
     /// The fuzz targets' entry: a good crop comes out ready for the model,

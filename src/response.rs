@@ -61,6 +61,15 @@ impl RangeBounds {
         }
     }
 
+    /// The same bounds in metres, for what is derived from ranges (the
+    /// track filter's output).
+    pub fn metres(&self) -> (f64, f64) {
+        (
+            self.min_ft * dronedar_core::units::METRES_PER_FOOT,
+            self.max_ft * dronedar_core::units::METRES_PER_FOOT,
+        )
+    }
+
     fn reject(&self, range_ft: f32) -> Option<Skip> {
         let r = f64::from(range_ft);
         // NaN fails both comparisons, so it is caught by the negation.

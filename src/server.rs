@@ -205,14 +205,20 @@ pub async fn run(
         (config.server.idle_timeout_s > 0)
             .then(|| std::time::Duration::from_secs(config.server.idle_timeout_s)),
     );
+    let limit = crate::connection_limit::ConnectionLimit::new(config.server.max_connections);
     let incoming = {
         let idle = idle.clone();
         TcpIncoming::from(listeners.grpc)
             .with_nodelay(Some(true))
-            .map(move |accepted| {
-                accepted.map(|socket| {
-                    let peer = socket.peer_addr().ok();
-                    idle.wrap(socket, peer)
+            .filter_map(move |accepted| {
+                futures::future::ready(match accepted {
+                    Ok(socket) => {
+                        let peer = socket.peer_addr().ok();
+                        limit
+                            .admit()
+                            .map(|place| Ok(idle.wrap(socket, peer, place)))
+                    }
+                    Err(e) => Some(Err(e)),
                 })
             })
     };

@@ -135,7 +135,11 @@ impl Ranging for RangingService {
         let pipeline = self.pipeline.clone();
         let out = out.map(move |r: Result<proto::EstimateResponse, Status>| {
             r.map(|mut resp| {
-                tracker.apply(&mut resp);
+                // A response without an engine is an error, which the
+                // tracker leaves alone.
+                if let Some(engine) = pipeline.engine.get() {
+                    tracker.apply(&mut resp, engine.bounds.metres());
+                }
                 match response::check_size(&resp, &pipeline.limits) {
                     Ok(()) => resp,
                     Err(e) => {

@@ -1022,24 +1022,7 @@ async fn stall_after(
     data.extend(std::iter::repeat_n(0x0A, sent));
     send.send_data(data.into(), false).unwrap();
     tokio::spawn(async move {
-        let resp = resp.await.unwrap();
-        let status = match resp.headers().get("grpc-status") {
-            Some(s) => s.to_str().unwrap().to_owned(),
-            None => {
-                let mut body = resp.into_body();
-                while let Some(d) = body.data().await {
-                    if d.is_err() {
-                        break;
-                    }
-                }
-                body.trailers()
-                    .await
-                    .ok()
-                    .flatten()
-                    .and_then(|t| t.get("grpc-status").map(|s| s.to_str().unwrap().to_owned()))
-                    .unwrap_or_else(|| "no status".into())
-            }
-        };
+        let (status, _) = h2_status(resp).await;
         drop(send);
         (status, started.elapsed())
     })

@@ -46,6 +46,7 @@ mod end_to_end;
 mod faults;
 mod frames_4k;
 mod header;
+mod inline;
 mod overload;
 mod peer;
 mod saturation;
@@ -86,7 +87,7 @@ struct Args {
     rounds: usize,
     /// Run only these sections (a partial report, for iterating on one);
     /// `server` includes the ceiling it is a ratio to.
-    #[arg(long, value_delimiter = ',', value_parser = ["ceiling", "server", "stages", "saturation", "spinning", "4k", "overload", "faults", "hostile", "peer"])]
+    #[arg(long, value_delimiter = ',', value_parser = ["ceiling", "server", "stages", "saturation", "spinning", "4k", "overload", "faults", "hostile", "inline", "peer"])]
     only: Vec<String>,
 }
 
@@ -139,6 +140,10 @@ async fn main() -> Result<(), BoxError> {
         eprintln!("benchmark: hostile clients");
         let size = model::check(&a.model)?.contract.input_size;
         hostile_load::hostile(&mut md, &a.model, &crop_request(size), a.seconds * 2.0).await?;
+    }
+    if a.runs("inline") {
+        eprintln!("benchmark: inline preparation");
+        inline::inline(&mut md, &a.model, a.seconds).await?;
     }
     if a.no_peer {
         writeln!(md, "## Python peer\n\nSkipped (`--no-peer`).\n")?;

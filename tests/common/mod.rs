@@ -482,3 +482,34 @@ pub fn grpc_frame(msg: &impl prost::Message) -> prost::bytes::Bytes {
     frame.extend(msg);
     frame.into()
 }
+
+/// The grpc-status and grpc-message a bare HTTP/2 call ended with, from
+/// its headers (a trailers-only answer) or its trailers; "no status" when
+/// it has neither.
+pub async fn h2_status(resp: h2::client::ResponseFuture) -> (String, String) {
+    let resp = resp.await.expect("a response");
+    let get = |m: &tonic::codegen::http::HeaderMap| {
+        m.get("grpc-status").map(|s| {
+            let msg = m
+                .get("grpc-message")
+                .map(|v| v.to_str().unwrap_or_default().to_owned())
+                .unwrap_or_default();
+            (s.to_str().unwrap_or_default().to_owned(), msg)
+        })
+    };
+    if let Some(s) = get(resp.headers()) {
+        return s;
+    }
+    let mut body = resp.into_body();
+    while let Some(d) = body.data().await {
+        if d.is_err() {
+            break;
+        }
+    }
+    body.trailers()
+        .await
+        .ok()
+        .flatten()
+        .and_then(|t| get(&t))
+        .unwrap_or_else(|| ("no status".into(), String::new()))
+}

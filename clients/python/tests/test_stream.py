@@ -44,6 +44,8 @@ def test_tracked_detections_are_filtered(client, frame_rgb):
     assert all(u.filtered_range_m is None and u.range_rate_mps is None for u in untracked)
     assert tracked[-1].range_rate_mps < 0  # approaching: the range shrinks
     assert tracked[-1].filtered_sigma_m is not None and tracked[-1].filtered_sigma_m > 0
+    assert [t.track_update for t in tracked] == ["STARTED"] + ["UPDATED"] * 7
+    assert all(u.track_update == "UNSPECIFIED" and u.track_message == "" for u in untracked)
 
 
 def test_a_failed_request_does_not_end_the_stream(client, frame_rgb):

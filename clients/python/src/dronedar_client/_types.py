@@ -98,7 +98,11 @@ class RangeResult:
 
     The range fields are None unless ``status`` is OK; the sigma fields
     only when the model has an uncertainty output; the filtered fields only
-    on streams, for detections with a track id.
+    on streams, for detections with a track id. ``track_update`` says what
+    the server's track filter did (the ``TrackUpdate`` enum's name without
+    its prefix: ``STARTED``, ``UPDATED``, ``RESTARTED``, ``NOT_FILTERED``,
+    or ``UNSPECIFIED`` when untracked) and ``track_message`` why, for the
+    last two.
     """
 
     detection_id: str
@@ -111,6 +115,8 @@ class RangeResult:
     filtered_range_m: Optional[float]
     filtered_sigma_m: Optional[float]
     range_rate_mps: Optional[float]
+    track_update: str = "UNSPECIFIED"
+    track_message: str = ""
 
     @property
     def ok(self) -> bool:
@@ -136,6 +142,8 @@ class RangeResult:
             filtered_range_m=opt("filtered_range_m"),
             filtered_sigma_m=math.sqrt(fvar) if fvar is not None and fvar >= 0 else None,
             range_rate_mps=opt("filtered_range_rate_mps"),
+            track_update=pb.TrackUpdate.Name(m.track_update).removeprefix("TRACK_UPDATE_"),
+            track_message=m.track_message,
         )
 
 

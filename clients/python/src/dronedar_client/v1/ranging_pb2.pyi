@@ -27,6 +27,14 @@ class DetectionStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     DETECTION_STATUS_INVALID_CROP: _ClassVar[DetectionStatus]
     DETECTION_STATUS_INVALID_ID: _ClassVar[DetectionStatus]
     DETECTION_STATUS_IMPLAUSIBLE_RANGE: _ClassVar[DetectionStatus]
+
+class TrackUpdate(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    TRACK_UPDATE_UNSPECIFIED: _ClassVar[TrackUpdate]
+    TRACK_UPDATE_STARTED: _ClassVar[TrackUpdate]
+    TRACK_UPDATE_UPDATED: _ClassVar[TrackUpdate]
+    TRACK_UPDATE_RESTARTED: _ClassVar[TrackUpdate]
+    TRACK_UPDATE_NOT_FILTERED: _ClassVar[TrackUpdate]
 PIXEL_FORMAT_UNSPECIFIED: PixelFormat
 PIXEL_FORMAT_RGB8: PixelFormat
 PIXEL_FORMAT_BGR8: PixelFormat
@@ -39,6 +47,11 @@ DETECTION_STATUS_BOX_OUTSIDE_FRAME: DetectionStatus
 DETECTION_STATUS_INVALID_CROP: DetectionStatus
 DETECTION_STATUS_INVALID_ID: DetectionStatus
 DETECTION_STATUS_IMPLAUSIBLE_RANGE: DetectionStatus
+TRACK_UPDATE_UNSPECIFIED: TrackUpdate
+TRACK_UPDATE_STARTED: TrackUpdate
+TRACK_UPDATE_UPDATED: TrackUpdate
+TRACK_UPDATE_RESTARTED: TrackUpdate
+TRACK_UPDATE_NOT_FILTERED: TrackUpdate
 
 class EncodedImage(_message.Message):
     __slots__ = ("data",)
@@ -125,7 +138,7 @@ class EstimateRequest(_message.Message):
     def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., capture_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., encoded: _Optional[_Union[EncodedImage, _Mapping]] = ..., raw: _Optional[_Union[RawImage, _Mapping]] = ..., frame_width: _Optional[int] = ..., frame_height: _Optional[int] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., intrinsics: _Optional[_Union[CameraIntrinsics, _Mapping]] = ...) -> None: ...
 
 class RangeEstimate(_message.Message):
-    __slots__ = ("detection_id", "track_id", "status", "status_message", "range_m", "range_ft", "range_variance_m2", "filtered_range_m", "filtered_range_variance_m2", "filtered_range_rate_mps")
+    __slots__ = ("detection_id", "track_id", "status", "status_message", "range_m", "range_ft", "range_variance_m2", "filtered_range_m", "filtered_range_variance_m2", "filtered_range_rate_mps", "track_update", "track_message")
     DETECTION_ID_FIELD_NUMBER: _ClassVar[int]
     TRACK_ID_FIELD_NUMBER: _ClassVar[int]
     STATUS_FIELD_NUMBER: _ClassVar[int]
@@ -136,6 +149,8 @@ class RangeEstimate(_message.Message):
     FILTERED_RANGE_M_FIELD_NUMBER: _ClassVar[int]
     FILTERED_RANGE_VARIANCE_M2_FIELD_NUMBER: _ClassVar[int]
     FILTERED_RANGE_RATE_MPS_FIELD_NUMBER: _ClassVar[int]
+    TRACK_UPDATE_FIELD_NUMBER: _ClassVar[int]
+    TRACK_MESSAGE_FIELD_NUMBER: _ClassVar[int]
     detection_id: str
     track_id: str
     status: DetectionStatus
@@ -146,7 +161,9 @@ class RangeEstimate(_message.Message):
     filtered_range_m: float
     filtered_range_variance_m2: float
     filtered_range_rate_mps: float
-    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., status: _Optional[_Union[DetectionStatus, str]] = ..., status_message: _Optional[str] = ..., range_m: _Optional[float] = ..., range_ft: _Optional[float] = ..., range_variance_m2: _Optional[float] = ..., filtered_range_m: _Optional[float] = ..., filtered_range_variance_m2: _Optional[float] = ..., filtered_range_rate_mps: _Optional[float] = ...) -> None: ...
+    track_update: TrackUpdate
+    track_message: str
+    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., status: _Optional[_Union[DetectionStatus, str]] = ..., status_message: _Optional[str] = ..., range_m: _Optional[float] = ..., range_ft: _Optional[float] = ..., range_variance_m2: _Optional[float] = ..., filtered_range_m: _Optional[float] = ..., filtered_range_variance_m2: _Optional[float] = ..., filtered_range_rate_mps: _Optional[float] = ..., track_update: _Optional[_Union[TrackUpdate, str]] = ..., track_message: _Optional[str] = ...) -> None: ...
 
 class Timings(_message.Message):
     __slots__ = ("decode_us", "preprocess_us", "queue_us", "inference_us", "total_us")

@@ -28,198 +28,29 @@
 //! restarted from the new measurement: a filter cannot predict backwards,
 //! so one frame stamped far in the future would otherwise leave every later
 //! frame "in the past" and the track frozen at that instant.
+//!
+//! A filtered range is bounded as a raw one is: a constant-velocity
+//! prediction across a gap (an approach at 60 m/s from 40 m predicts
+//! −254 m 4.9 s later), or an update, that leaves the model's span of
+//! plausible ranges or is not finite restarts the track from the
+//! measurement, and the answer says so (`TRACK_UPDATE_RESTARTED`). A
+//! `track_id` on several detections of one frame filters none of them
+//! (`TRACK_UPDATE_NOT_FILTERED`): which target is the track cannot be
+//! told, and updating one filter with both would answer a range between
+//! them with a variance that claims twice the evidence.
+
+mod budget;
+mod config;
+mod filter;
 
 use std::collections::HashMap;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
-use serde::Deserialize;
-
-use crate::error::ServerError;
 use crate::proto;
 
-/// Filter settings (`[tracking]` in the config).
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
-pub struct TrackingConfig {
-    /// Filter tracked detections on streams.
-    pub enabled: bool,
-    /// Tracks remembered per stream.
-    pub max_tracks: usize,
-    /// Forget a track not seen for this long (capture time), seconds.
-    pub idle_timeout_s: f64,
-    /// Standard deviation of the target's range acceleration, m/s².
-    pub accel_sigma_mps2: f64,
-    /// Measurement σ as a fraction of range when the model gives no variance.
-    pub relative_sigma: f64,
-    /// Fraction ρ ∈ [0, 1) of each measurement's variance that persists
-    /// along a track instead of averaging out (see the module docs).
-    pub persistent_error_fraction: f64,
-    /// A capture time this far (seconds) before or after a track's last
-    /// one restarts the track from the new measurement.
-    pub max_time_jump_s: f64,
-    /// Track state one stream may hold, bytes ([`track_bytes`] per track).
-    pub max_stream_track_bytes: usize,
-    /// Track state all streams together may hold, bytes.
-    pub max_total_track_bytes: usize,
-}
-
-/// Fixed cost charged per track beside its ids: the key's two `String`
-/// headers, the filter state and the hash table's slack.
-pub const TRACK_OVERHEAD_BYTES: usize = 128;
-
-/// Bytes one track is charged, from the lengths of its two ids.
-pub const fn track_bytes(camera_id_len: usize, track_id_len: usize) -> usize {
-    camera_id_len + track_id_len + TRACK_OVERHEAD_BYTES
-}
-
-/// Track bytes held by every stream of the server together.
-#[derive(Debug)]
-pub struct TrackBudget {
-    used: AtomicUsize,
-    limit: usize,
-}
-
-impl TrackBudget {
-    pub fn new(limit: usize) -> Self {
-        Self {
-            used: AtomicUsize::new(0),
-            limit,
-        }
-    }
-
-    /// Bytes currently charged.
-    pub fn used(&self) -> usize {
-        self.used.load(Ordering::Relaxed)
-    }
-
-    fn try_take(&self, n: usize) -> bool {
-        self.used
-            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |u| {
-                u.checked_add(n).filter(|&v| v <= self.limit)
-            })
-            .is_ok()
-    }
-
-    fn give(&self, n: usize) {
-        self.used.fetch_sub(n, Ordering::AcqRel);
-    }
-}
-
-impl Default for TrackingConfig {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            max_tracks: 256,
-            idle_timeout_s: 5.0,
-            accel_sigma_mps2: 3.0,
-            relative_sigma: 0.15,
-            persistent_error_fraction: 0.0,
-            max_time_jump_s: 5.0,
-            max_stream_track_bytes: 1 << 20,
-            max_total_track_bytes: 64 << 20,
-        }
-    }
-}
-
-impl TrackingConfig {
-    /// Checks values that parse but cannot work, naming the key. That one
-    /// track with the longest allowed ids fits `max_stream_track_bytes`
-    /// depends on `[limits]` and is checked by the config.
-    pub fn check(&self) -> Result<(), ServerError> {
-        if self.max_tracks == 0 {
-            return Err(ServerError::config("tracking.max_tracks", "must be ≥ 1"));
-        }
-        if !(self.idle_timeout_s.is_finite() && self.idle_timeout_s > 0.0) {
-            return Err(ServerError::config(
-                "tracking.idle_timeout_s",
-                "must be > 0",
-            ));
-        }
-        if !(self.accel_sigma_mps2.is_finite() && self.accel_sigma_mps2 > 0.0) {
-            return Err(ServerError::config(
-                "tracking.accel_sigma_mps2",
-                "must be > 0",
-            ));
-        }
-        if !(self.relative_sigma.is_finite() && self.relative_sigma > 0.0) {
-            return Err(ServerError::config(
-                "tracking.relative_sigma",
-                "must be > 0",
-            ));
-        }
-        if !(self.max_time_jump_s.is_finite() && self.max_time_jump_s > 0.0) {
-            return Err(ServerError::config(
-                "tracking.max_time_jump_s",
-                "must be > 0",
-            ));
-        }
-        if self.max_total_track_bytes < self.max_stream_track_bytes {
-            return Err(ServerError::config(
-                "tracking.max_total_track_bytes",
-                "must be ≥ tracking.max_stream_track_bytes",
-            ));
-        }
-        if !(0.0..1.0).contains(&self.persistent_error_fraction) {
-            return Err(ServerError::config(
-                "tracking.persistent_error_fraction",
-                "must be in [0, 1)",
-            ));
-        }
-        Ok(())
-    }
-}
-
-/// One track's filter.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Track {
-    r: f64,
-    v: f64,
-    /// Covariance [[p00, p01], [p01, p11]].
-    p00: f64,
-    p01: f64,
-    p11: f64,
-    t: f64,
-}
-
-impl Track {
-    fn new(z: f64, var: f64, t: f64) -> Self {
-        // Unknown initial rate: a wide prior (30 m/s σ) lets the first
-        // few measurements set it.
-        Self {
-            r: z,
-            v: 0.0,
-            p00: var,
-            p01: 0.0,
-            p11: 900.0,
-            t,
-        }
-    }
-
-    fn predict(&mut self, dt: f64, q: f64) {
-        if dt <= 0.0 {
-            return;
-        }
-        let (dt2, dt3, dt4) = (dt * dt, dt * dt * dt, dt * dt * dt * dt);
-        self.r += self.v * dt;
-        let p00 = self.p00 + 2.0 * dt * self.p01 + dt2 * self.p11 + q * dt4 / 4.0;
-        let p01 = self.p01 + dt * self.p11 + q * dt3 / 2.0;
-        let p11 = self.p11 + q * dt2;
-        (self.p00, self.p01, self.p11) = (p00, p01, p11);
-    }
-
-    fn update(&mut self, z: f64, var: f64) {
-        let s = self.p00 + var;
-        let (k0, k1) = (self.p00 / s, self.p01 / s);
-        let innovation = z - self.r;
-        self.r += k0 * innovation;
-        self.v += k1 * innovation;
-        let (p00, p01, p11) = (self.p00, self.p01, self.p11);
-        self.p00 = (1.0 - k0) * p00;
-        self.p01 = (1.0 - k0) * p01;
-        self.p11 = p11 - k1 * p01;
-    }
-}
+pub use budget::{TrackBudget, track_bytes};
+pub use config::TrackingConfig;
+use filter::Track;
 
 /// The filters of one stream.
 #[derive(Debug)]
@@ -278,7 +109,9 @@ impl Tracker {
 
     /// Filters every tracked, ranged detection of one response, in place.
     /// Responses must be applied in capture order (streams do).
-    pub fn apply(&mut self, resp: &mut proto::EstimateResponse) {
+    /// `plausible_m` bounds every filtered range as the raw ones are
+    /// bounded (the model's span of plausible ranges, metres).
+    pub fn apply(&mut self, resp: &mut proto::EstimateResponse, plausible_m: (f64, f64)) {
         if !self.cfg.enabled || resp.error.is_some() {
             return;
         }
@@ -295,9 +128,16 @@ impl Tracker {
             keep
         });
         self.release(freed);
-        let q = self.cfg.accel_sigma_mps2 * self.cfg.accel_sigma_mps2;
-        for e in &mut resp.estimates {
+        let counts = track_id_counts(&resp.estimates);
+        for (e, n) in resp.estimates.iter_mut().zip(counts) {
             if e.track_id.is_empty() || e.status != proto::DetectionStatus::Ok as i32 {
+                continue;
+            }
+            if n > 1 {
+                e.track_update = proto::TrackUpdate::NotFiltered as i32;
+                e.track_message = format!(
+                    "this track_id is on {n} detections of this frame: none of them is filtered"
+                );
                 continue;
             }
             let z = f64::from(e.range_m);
@@ -305,32 +145,78 @@ impl Tracker {
                 Some(v) if v.is_finite() && v > 0.0 => f64::from(v),
                 _ => (self.cfg.relative_sigma * z).powi(2).max(1e-6),
             };
-            let rho = self.cfg.persistent_error_fraction;
-            let white = (1.0 - rho) * var;
             let key = (resp.camera_id.clone(), e.track_id.clone());
-            let track = if let Some(tr) = self.tracks.get_mut(&key) {
-                if (t - tr.t).abs() > jump {
-                    *tr = Track::new(z, white, t);
-                } else {
-                    tr.predict(t - tr.t, q);
-                    tr.update(z, white);
-                    tr.t = tr.t.max(t);
-                }
-                *tr
-            } else {
-                if !self.make_room(key_bytes(&key)) {
-                    // Every byte of the server-wide budget is held by other
-                    // streams: this detection goes unfiltered.
-                    continue;
-                }
-                let tr = Track::new(z, white, t);
-                self.tracks.insert(key, tr);
-                tr
+            let Some((track, update, message)) = self.step(key, z, var, t, plausible_m) else {
+                e.track_update = proto::TrackUpdate::NotFiltered as i32;
+                e.track_message = "the server's track memory is full \
+                                   (tracking.max_total_track_bytes)"
+                    .into();
+                continue;
             };
+            let rho = self.cfg.persistent_error_fraction;
             e.filtered_range_m = Some(track.r as f32);
             e.filtered_range_variance_m2 = Some((track.p00 + rho * var) as f32);
             e.filtered_range_rate_mps = Some(track.v as f32);
+            e.track_update = update as i32;
+            e.track_message = message;
         }
+    }
+
+    /// One measurement `z` (variance `var`) of the track `key` at `t`: the
+    /// track's new state, what happened and why; `None` when a new track
+    /// does not fit the server's budget.
+    fn step(
+        &mut self,
+        key: (String, String),
+        z: f64,
+        var: f64,
+        t: f64,
+        plausible_m: (f64, f64),
+    ) -> Option<(Track, proto::TrackUpdate, String)> {
+        let q = self.cfg.accel_sigma_mps2 * self.cfg.accel_sigma_mps2;
+        let white = (1.0 - self.cfg.persistent_error_fraction) * var;
+        let jump = self.cfg.max_time_jump_s;
+        if let Some(tr) = self.tracks.get_mut(&key) {
+            let dt = t - tr.t;
+            let why = if dt.abs() > jump {
+                Some(format!(
+                    "restarted: capture_time moved {dt:.3} s from the track's last \
+                     (tracking.max_time_jump_s = {jump})"
+                ))
+            } else {
+                let mut next = *tr;
+                next.predict(dt, q);
+                match next.defect(plausible_m) {
+                    Some(d) => Some(format!("restarted: predicted across {dt:.3} s, {d}")),
+                    None => {
+                        next.update(z, white);
+                        next.t = tr.t.max(t);
+                        match next.defect(plausible_m) {
+                            Some(d) => Some(format!("restarted: after the update, {d}")),
+                            None => {
+                                *tr = next;
+                                None
+                            }
+                        }
+                    }
+                }
+            };
+            return Some(match why {
+                None => (*tr, proto::TrackUpdate::Updated, String::new()),
+                Some(why) => {
+                    *tr = Track::new(z, white, t);
+                    (*tr, proto::TrackUpdate::Restarted, why)
+                }
+            });
+        }
+        if !self.make_room(key_bytes(&key)) {
+            // Every byte of the server-wide budget is held by other
+            // streams: this detection goes unfiltered.
+            return None;
+        }
+        let tr = Track::new(z, white, t);
+        self.tracks.insert(key, tr);
+        Some((tr, proto::TrackUpdate::Started, String::new()))
     }
 
     /// Evicts this stream's least recently seen tracks until a new track of
@@ -374,6 +260,20 @@ impl Tracker {
     }
 }
 
+/// Per detection, how many detections of the frame carry its track id.
+/// Counted over every detection, ranged or not, so that whether a track is
+/// filtered never depends on the order of the boxes.
+fn track_id_counts(estimates: &[proto::RangeEstimate]) -> Vec<usize> {
+    let mut n: HashMap<&str, usize> = HashMap::new();
+    for e in estimates.iter().filter(|e| !e.track_id.is_empty()) {
+        *n.entry(e.track_id.as_str()).or_default() += 1;
+    }
+    estimates
+        .iter()
+        .map(|e| n.get(e.track_id.as_str()).copied().unwrap_or(0))
+        .collect()
+}
+
 impl Drop for Tracker {
     fn drop(&mut self) {
         self.budget.give(self.bytes);
@@ -383,6 +283,9 @@ impl Drop for Tracker {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Plausible ranges, m: the default fallback bounds (1..=20000 ft).
+    const SPAN: (f64, f64) = (0.3048, 6096.0);
 
     fn response(t: f64, estimates: Vec<(&str, f32, Option<f32>)>) -> proto::EstimateResponse {
         proto::EstimateResponse {
@@ -423,7 +326,7 @@ mod tests {
             let truth = 40.0 + 6.0 * t; // receding at 6 m/s
             let z = truth + 8.0 * noise(i); // uniform ±8 m, σ ≈ 4.6 m
             let mut r = response(t, vec![("a", z as f32, Some(21.3))]);
-            tracker.apply(&mut r);
+            tracker.apply(&mut r, SPAN);
             let e = &r.estimates[0];
             if i >= 20 {
                 raw_err += (z - truth).abs();
@@ -449,7 +352,7 @@ mod tests {
             status: proto::DetectionStatus::BoxOutsideFrame as i32,
             ..Default::default()
         });
-        tracker.apply(&mut r);
+        tracker.apply(&mut r, SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, Some(100.0));
         // Fallback variance: (0.15 · 100)².
         assert_eq!(r.estimates[0].filtered_range_variance_m2, Some(225.0));
@@ -466,16 +369,16 @@ mod tests {
             ..Default::default()
         };
         let mut tracker = Tracker::new(cfg);
-        tracker.apply(&mut response(0.0, vec![("a", 10.0, None)]));
-        tracker.apply(&mut response(0.1, vec![("b", 20.0, None)]));
-        tracker.apply(&mut response(0.2, vec![("c", 30.0, None)]));
+        tracker.apply(&mut response(0.0, vec![("a", 10.0, None)]), SPAN);
+        tracker.apply(&mut response(0.1, vec![("b", 20.0, None)]), SPAN);
+        tracker.apply(&mut response(0.2, vec![("c", 30.0, None)]), SPAN);
         assert_eq!(tracker.len(), 2, "cap of 2 tracks");
         // "a" (oldest) was evicted: it restarts from its measurement.
         let mut r = response(0.3, vec![("a", 99.0, None)]);
-        tracker.apply(&mut r);
+        tracker.apply(&mut r, SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, Some(99.0));
         // Two seconds later every track is idle and forgotten.
-        tracker.apply(&mut response(2.5, vec![]));
+        tracker.apply(&mut response(2.5, vec![]), SPAN);
         assert!(tracker.is_empty());
     }
 
@@ -491,8 +394,8 @@ mod tests {
         for _ in 0..50 {
             let mut a = response(1.0, vec![("a", 10.0, Some(100.0))]);
             let mut b = a.clone();
-            plain.apply(&mut a);
-            split.apply(&mut b);
+            plain.apply(&mut a, SPAN);
+            split.apply(&mut b, SPAN);
             p = a.estimates[0].filtered_range_variance_m2.unwrap();
             s = b.estimates[0].filtered_range_variance_m2.unwrap();
         }
@@ -502,7 +405,7 @@ mod tests {
         assert!((s - 51.0).abs() < 1e-3, "{s}");
         // A single measurement reports its full variance either way.
         let mut one = response(5.0, vec![("new", 10.0, Some(100.0))]);
-        Tracker::new(cfg(0.5)).apply(&mut one);
+        Tracker::new(cfg(0.5)).apply(&mut one, SPAN);
         assert_eq!(one.estimates[0].filtered_range_variance_m2, Some(100.0));
     }
 
@@ -511,14 +414,17 @@ mod tests {
         let mut tracker = Tracker::new(TrackingConfig::default());
         for i in 0..10 {
             let t = f64::from(i) * 0.1;
-            tracker.apply(&mut response(100.0 + t, vec![("a", 50.0 + t as f32, None)]));
+            tracker.apply(
+                &mut response(100.0 + t, vec![("a", 50.0 + t as f32, None)]),
+                SPAN,
+            );
         }
         // Year 9999, then back to the real clock.
         let mut far = response(253_402_300_000.0, vec![("a", 51.0, None)]);
-        tracker.apply(&mut far);
+        tracker.apply(&mut far, SPAN);
         assert_eq!(far.estimates[0].filtered_range_m, Some(51.0));
         let mut back = response(101.1, vec![("a", 61.0, None)]);
-        tracker.apply(&mut back);
+        tracker.apply(&mut back, SPAN);
         let e = &back.estimates[0];
         assert_eq!(
             e.filtered_range_m,
@@ -527,7 +433,7 @@ mod tests {
         );
         assert_eq!(e.filtered_range_rate_mps, Some(0.0));
         let mut next = response(102.1, vec![("a", 71.0, None)]);
-        tracker.apply(&mut next);
+        tracker.apply(&mut next, SPAN);
         let rate = next.estimates[0].filtered_range_rate_mps.unwrap();
         assert!(rate > 1.0, "the filter moves on: rate {rate}");
         assert_eq!(tracker.len(), 1);
@@ -545,21 +451,21 @@ mod tests {
         let mut a = Tracker::with_budget(cfg.clone(), budget.clone());
         for i in 0..10 {
             let name = id(i);
-            a.apply(&mut response(
-                f64::from(i as u32),
-                vec![(name.as_str(), 10.0, None)],
-            ));
+            a.apply(
+                &mut response(f64::from(i as u32), vec![(name.as_str(), 10.0, None)]),
+                SPAN,
+            );
         }
         assert_eq!(a.len(), 3, "per-stream bytes evict the oldest");
         assert_eq!(budget.used(), 3 * track_bytes(3, 100));
         let mut b = Tracker::with_budget(cfg.clone(), budget.clone());
         let mut r = response(1.0, vec![(id(1).as_str(), 10.0, None)]);
-        b.apply(&mut r);
+        b.apply(&mut r, SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, Some(10.0));
         // The server-wide budget is spent: a third stream goes unfiltered.
         let mut c = Tracker::with_budget(cfg, budget.clone());
         let mut r = response(1.0, vec![(id(1).as_str(), 10.0, None)]);
-        c.apply(&mut r);
+        c.apply(&mut r, SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, None);
         assert_eq!((c.len(), c.bytes()), (0, 0));
         assert_eq!(budget.used(), 4 * track_bytes(3, 100));
@@ -572,9 +478,9 @@ mod tests {
     #[test]
     fn repeated_timestamps_and_disabled_filtering() {
         let mut tracker = Tracker::new(TrackingConfig::default());
-        tracker.apply(&mut response(1.0, vec![("a", 10.0, Some(4.0))]));
+        tracker.apply(&mut response(1.0, vec![("a", 10.0, Some(4.0))]), SPAN);
         let mut r = response(1.0, vec![("a", 12.0, Some(4.0))]);
-        tracker.apply(&mut r);
+        tracker.apply(&mut r, SPAN);
         // Same instant: a plain average of two equal-variance measurements.
         assert!((r.estimates[0].filtered_range_m.unwrap() - 11.0).abs() < 1e-4);
         let mut off = Tracker::new(TrackingConfig {
@@ -582,7 +488,137 @@ mod tests {
             ..Default::default()
         });
         let mut r = response(1.0, vec![("a", 10.0, None)]);
-        off.apply(&mut r);
+        off.apply(&mut r, SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, None);
+    }
+
+    fn update(e: &proto::RangeEstimate) -> proto::TrackUpdate {
+        proto::TrackUpdate::try_from(e.track_update).unwrap()
+    }
+
+    #[test]
+    fn no_gap_or_ramp_gives_a_filtered_range_outside_the_span() {
+        let mut checked = 0;
+        for speed in [-400.0, -120.0, -60.0, -10.0, 10.0, 60.0, 400.0] {
+            for gap in [0.5, 1.0, 2.0, 3.0, 4.9] {
+                for after in [1.0, 40.0, 400.0, 6000.0] {
+                    let mut tracker = Tracker::new(TrackingConfig::default());
+                    let start = if speed < 0.0 { 4000.0 } else { 40.0 };
+                    let mut t = 0.0;
+                    for i in 0..40 {
+                        t = f64::from(i) * 0.1;
+                        let z = (start + speed * t).clamp(1.0, 6000.0);
+                        tracker.apply(&mut response(t, vec![("a", z as f32, None)]), SPAN);
+                    }
+                    let mut r = response(t + gap, vec![("a", after, None)]);
+                    tracker.apply(&mut r, SPAN);
+                    let e = &r.estimates[0];
+                    let f = f64::from(e.filtered_range_m.unwrap());
+                    let v = e.filtered_range_variance_m2.unwrap();
+                    assert!(
+                        (SPAN.0..=SPAN.1).contains(&f) && v.is_finite() && v > 0.0,
+                        "speed {speed}, gap {gap}, then {after} m: {f} m, {v} m²"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 140);
+    }
+
+    #[test]
+    fn a_gap_the_filter_cannot_bridge_restarts_the_track_and_says_so() {
+        // Issue 35's case: approaching at 60 m/s from 400 m to 40 m at
+        // 10 fps, then one frame 4.9 s later measuring 400 m.
+        let mut tracker = Tracker::new(TrackingConfig::default());
+        let mut t = 0.0;
+        for i in 0..61 {
+            t = f64::from(i) * 0.1;
+            let mut r = response(t, vec![("a", (400.0 - 60.0 * t) as f32, None)]);
+            tracker.apply(&mut r, SPAN);
+            let want = if i == 0 {
+                proto::TrackUpdate::Started
+            } else {
+                proto::TrackUpdate::Updated
+            };
+            assert_eq!(update(&r.estimates[0]), want, "frame {i}");
+        }
+        let mut r = response(t + 4.9, vec![("a", 400.0, None)]);
+        tracker.apply(&mut r, SPAN);
+        let e = &r.estimates[0];
+        assert_eq!(update(e), proto::TrackUpdate::Restarted);
+        assert!(
+            e.track_message.contains("predicted across 4.900 s"),
+            "{}",
+            e.track_message
+        );
+        assert_eq!(
+            e.filtered_range_m,
+            Some(400.0),
+            "restarted from the measurement"
+        );
+        assert_eq!(e.filtered_range_rate_mps, Some(0.0));
+    }
+
+    #[test]
+    fn a_time_jump_is_reported_as_a_restart() {
+        // With the defaults a jump past max_time_jump_s also passes the
+        // idle timeout, and the track is forgotten first (STARTED again).
+        let mut tracker = Tracker::new(TrackingConfig {
+            idle_timeout_s: 1000.0,
+            ..Default::default()
+        });
+        tracker.apply(&mut response(1.0, vec![("a", 50.0, None)]), SPAN);
+        let mut r = response(100.0, vec![("a", 60.0, None)]);
+        tracker.apply(&mut r, SPAN);
+        let e = &r.estimates[0];
+        assert_eq!(update(e), proto::TrackUpdate::Restarted);
+        assert!(
+            e.track_message.contains("max_time_jump_s"),
+            "{}",
+            e.track_message
+        );
+    }
+
+    #[test]
+    fn a_track_id_shared_by_two_detections_filters_neither_in_any_order() {
+        let mut tracker = Tracker::new(TrackingConfig::default());
+        tracker.apply(&mut response(0.0, vec![("a", 100.0, None)]), SPAN);
+        let before = tracker.tracks.clone();
+        for order in [[100.0, 400.0], [400.0, 100.0]] {
+            let mut r = response(
+                0.1,
+                vec![
+                    ("a", order[0], None),
+                    ("a", order[1], None),
+                    ("b", 50.0, None),
+                ],
+            );
+            // A skipped detection with the same id still counts.
+            r.estimates.push(proto::RangeEstimate {
+                track_id: "b".into(),
+                status: proto::DetectionStatus::BoxOutsideFrame as i32,
+                ..Default::default()
+            });
+            tracker.apply(&mut r, SPAN);
+            for e in &r.estimates[..3] {
+                assert_eq!(update(e), proto::TrackUpdate::NotFiltered);
+                assert_eq!(e.filtered_range_m, None);
+                assert!(
+                    e.track_message.contains("2 detections"),
+                    "{}",
+                    e.track_message
+                );
+            }
+            assert_eq!(
+                r.estimates[3].track_update, 0,
+                "a skipped detection is not tracked"
+            );
+        }
+        assert_eq!(tracker.tracks, before, "the track is left as it was");
+        // Alone again, the track goes on from where it was.
+        let mut r = response(0.2, vec![("a", 101.0, None)]);
+        tracker.apply(&mut r, SPAN);
+        assert_eq!(update(&r.estimates[0]), proto::TrackUpdate::Updated);
     }
 }
