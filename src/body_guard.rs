@@ -16,13 +16,17 @@
 //!
 //! A call that sends its headers and no body holds a connection open (the
 //! idle close waits for its calls to end) with nothing for the message
-//! timer to start on. So the first message of a call whose request is one
-//! message (every method but the client-streaming ones) has its deadline
-//! run from the headers: a unary call with no body within
-//! `server.message_timeout_s` ends with DEADLINE_EXCEEDED, and its
-//! connection is then idle. A stream may stay quiet for as long as it
-//! likes, before its first message as after any other: a tracker opens
-//! its camera's stream before the first detection. Hand-written because
+//! timer to start on. So a call whose request is one message (every
+//! method but the client-streaming ones) is timed at both ends: its
+//! message must begin within `server.message_timeout_s` of the headers,
+//! and its body must end (END_STREAM) within as long after the message
+//! is complete, or the call ends with DEADLINE_EXCEEDED and its
+//! connection is then idle. (tonic reads a unary body to its end before
+//! it calls the handler: a client that sends the whole message and never
+//! ends the body would otherwise hold the call and its decoded message
+//! for ever.) A stream may stay quiet for as long as it likes, before its
+//! first message as after any other: a tracker opens its camera's stream
+//! before the first detection. Hand-written because
 //! nothing in tonic or tower does it: tonic's timeout covers whole calls
 //! (a stream lives for hours) and h2 bounds only unread bytes.
 
@@ -204,15 +208,30 @@ impl Framing {
     }
 }
 
+/// What a body's deadline is waiting for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Timer {
+    /// Nothing: no deadline.
+    Off,
+    /// A unary call's message to begin, from the headers.
+    FirstByte,
+    /// Message number `n` (see [`Framing::started`]) to complete, from
+    /// its own first byte.
+    Message(u64),
+    /// A unary call's body to end, from its message's last byte.
+    End,
+}
+
 struct Guarded {
     inner: Body,
     framing: Framing,
     /// What this body has added to its connection's count.
     counted: u64,
     deadline: Option<Pin<Box<tokio::time::Sleep>>>,
-    /// The number of the message `deadline` is for (see
-    /// [`Framing::started`]); 0 with no deadline.
-    armed_for: u64,
+    /// What `deadline` is for.
+    timer: Timer,
+    /// One message, then the end of the body (not a client stream).
+    unary: bool,
     conn: Option<SocketAddr>,
     guard: Arc<Guard>,
     failed: bool,
@@ -220,18 +239,20 @@ struct Guarded {
 
 impl Guarded {
     fn new(inner: Body, path: &str, conn: Option<SocketAddr>, guard: Arc<Guard>) -> Self {
+        let unary = !CLIENT_STREAMING.contains(&path);
         let mut guarded = Self {
             inner,
             framing: Framing::default(),
             counted: 0,
             deadline: None,
-            armed_for: 0,
+            timer: Timer::Off,
+            unary,
             conn,
             guard,
             failed: false,
         };
-        if !CLIENT_STREAMING.contains(&path) {
-            guarded.arm(1);
+        if unary {
+            guarded.arm(Timer::FirstByte);
         }
         guarded
     }
@@ -250,46 +271,64 @@ impl Guarded {
         self.counted = 0;
     }
 
-    /// Starts message `n`'s timer now.
-    fn arm(&mut self, n: u64) {
+    /// Starts a timer for `what` now.
+    fn arm(&mut self, what: Timer) {
         self.deadline = Some(Box::pin(tokio::time::sleep(self.guard.timeout)));
-        self.armed_for = n;
+        self.timer = what;
     }
 
     fn disarm(&mut self) {
         self.deadline = None;
-        self.armed_for = 0;
+        self.timer = Timer::Off;
+    }
+
+    /// Whether the deadline has passed, without polling it (a `Sleep` not
+    /// yet polled never says it has elapsed).
+    fn overdue(&self) -> bool {
+        self.deadline
+            .as_ref()
+            .is_some_and(|d| tokio::time::Instant::now() >= d.deadline())
     }
 
     fn expired(&self) -> Status {
         let timeout = self.guard.timeout;
-        if self.framing.started < self.armed_for {
-            Status::deadline_exceeded(format!(
+        Status::deadline_exceeded(match self.timer {
+            Timer::FirstByte => format!(
                 "no request message began within {timeout:?} of the call's headers \
                  (server.message_timeout_s)"
-            ))
-        } else {
-            Status::deadline_exceeded(format!(
-                "a message stayed incomplete for {timeout:?} (server.message_timeout_s)"
-            ))
-        }
+            ),
+            Timer::End => format!(
+                "the request body did not end within {timeout:?} of its message \
+                 (server.message_timeout_s)"
+            ),
+            Timer::Message(_) | Timer::Off => {
+                format!("a message stayed incomplete for {timeout:?} (server.message_timeout_s)")
+            }
+        })
     }
 
     /// After a DATA frame: the timer runs while a message is incomplete,
-    /// from that message's first byte (or from the headers, for the first
-    /// message of a call that must send one); the connection's count
-    /// follows.
+    /// from that message's own first byte; before a unary call's message
+    /// begins it runs from the headers, and after it ends, until the body
+    /// does. The connection's count follows.
     fn account(&mut self) -> Result<(), Status> {
         let now = self.framing.incomplete();
         let current = self.framing.started;
-        if now > 0 {
-            if self.armed_for != current {
-                self.arm(current);
+        let want = if now > 0 {
+            Timer::Message(current)
+        } else if current == 0 {
+            // No message yet (an empty DATA frame): whatever was running.
+            self.timer
+        } else if self.unary {
+            Timer::End
+        } else {
+            Timer::Off
+        };
+        if want != self.timer {
+            match want {
+                Timer::Off => self.disarm(),
+                other => self.arm(other),
             }
-        } else if self.armed_for != 0 && self.armed_for <= current {
-            // The message the timer was for has ended (an empty DATA frame
-            // before the first message ends nothing).
-            self.disarm();
         }
         if let Some(conn) = self.conn
             && now != self.counted
@@ -338,7 +377,7 @@ impl http_body::Body for Guarded {
                 }
                 // A sender of many small frames is never pending: the
                 // timer is checked without waiting on it.
-                if this.deadline.as_ref().is_some_and(|d| d.is_elapsed()) {
+                if this.overdue() {
                     let status = this.expired();
                     return this.fail(status);
                 }
@@ -551,6 +590,44 @@ mod tests {
             tx.send(Bytes::copy_from_slice(&m[3..])).unwrap();
         });
         assert!(drain(body).await.1.is_none());
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_unary_message_gets_its_own_time_once_begun_and_the_body_must_end() {
+        // Begun at 0.9 s (inside the headers' 1 s), complete at 1.6 s
+        // (inside its own 1 s from its first byte), ended at once.
+        let (body, tx) = guarded(UNARY);
+        tokio::spawn(async move {
+            let m = message(4);
+            tokio::time::sleep(Duration::from_millis(900)).await;
+            tx.send(Bytes::copy_from_slice(&m[..2])).unwrap();
+            tokio::time::sleep(Duration::from_millis(700)).await;
+            tx.send(Bytes::copy_from_slice(&m[2..])).unwrap();
+        });
+        let (passed, err) = drain(body).await;
+        assert!(err.is_none(), "{err:?}");
+        assert_eq!(passed, 9);
+
+        // The whole message, then the body never ends: tonic would wait
+        // for its end before answering, holding the call.
+        let (body, tx) = guarded(UNARY);
+        let keep = tokio::spawn(async move {
+            tx.send(Bytes::from(message(4))).unwrap();
+            tokio::time::sleep(Duration::from_secs(3600)).await;
+            drop(tx);
+        });
+        let started = tokio::time::Instant::now();
+        let (passed, err) = drain(body).await;
+        let err = err.expect("a body that never ends times out");
+        assert_eq!(passed, 9, "the message itself was passed on");
+        assert_eq!(err.code(), tonic::Code::DeadlineExceeded);
+        assert!(err.message().contains("did not end"), "{}", err.message());
+        let took = started.elapsed();
+        assert!(
+            took >= Duration::from_secs(1) && took < Duration::from_millis(1010),
+            "{took:?}"
+        );
+        keep.abort();
     }
 
     #[tokio::test(start_paused = true)]

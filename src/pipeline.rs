@@ -86,7 +86,12 @@ impl Pipeline {
         let cancel = Cancel::with_deadline(deadline::give_up(deadline).map(Instant::into_std));
         let _stop_when_dropped = cancel.on_drop();
         let parent = tracing::Span::current();
-        let queued = if prepares_inline(&req, self.inline_prepare_bytes, engine.spec.size) {
+        let queued = if prepares_inline(
+            &req,
+            self.inline_prepare_bytes,
+            engine.spec.size,
+            self.limits.max_detections,
+        ) {
             metrics::counter!(crate::metrics::PREPARED, "on" => "runtime").increment(1);
             self.prepare(req, meta, &parent, &cancel, deadline)?
         } else {
@@ -191,8 +196,17 @@ pub fn prepare_offline(
 /// resize, less than sending it to the blocking pool and back, which a lone
 /// crop waits out twice. Checked on the message as it arrived, before
 /// validation, so it costs the others nothing.
-fn prepares_inline(req: &proto::EstimateRequest, limit: usize, size: u32) -> bool {
-    limit > 0 && inline_work_bytes(req, size).is_some_and(|w| w <= limit as u64)
+fn prepares_inline(
+    req: &proto::EstimateRequest,
+    limit: usize,
+    size: u32,
+    max_detections: usize,
+) -> bool {
+    // Too many detections is refused by validation; counting them all here
+    // would itself be work on the runtime.
+    limit > 0
+        && req.detections.len() <= max_detections
+        && work_within(req, size, limit as u64).is_some_and(|w| w <= limit as u64)
 }
 
 /// Bytes that preparing `req` for a model of `size`² input touches, as a
@@ -207,6 +221,12 @@ fn prepares_inline(req: &proto::EstimateRequest, limit: usize, size: u32) -> boo
 /// 35). Boxes validation will refuse cost nothing; a raw frame costs
 /// nothing by itself (it is viewed where it lies, never copied).
 pub fn inline_work_bytes(req: &proto::EstimateRequest, size: u32) -> Option<u64> {
+    work_within(req, size, u64::MAX)
+}
+
+/// [`inline_work_bytes`], counted only until it passes `stop` (any count
+/// above `stop` is returned as soon as it is reached).
+fn work_within(req: &proto::EstimateRequest, size: u32, stop: u64) -> Option<u64> {
     use proto::estimate_request::Image as Frame;
     let frame = match &req.image {
         Some(Frame::Encoded(_)) => return None,
@@ -234,6 +254,9 @@ pub fn inline_work_bytes(req: &proto::EstimateRequest, size: u32) -> Option<u64>
         if let Some((w, h)) = source {
             bytes = bytes.saturating_add(resample_bytes(w, h, size));
         }
+        if bytes > stop {
+            break;
+        }
     }
     Some(bytes)
 }
@@ -242,8 +265,14 @@ pub fn inline_work_bytes(req: &proto::EstimateRequest, size: u32) -> Option<u64>
 /// `size`²: its intermediate pass (which bounds the copy of the rectangle
 /// too) and the crop.
 fn resample_bytes(w: u32, h: u32, size: u32) -> u64 {
+    // Sides past 65535 are refused by validation (which runs after this,
+    // on whatever a client declared); saturating keeps the count an upper
+    // bound without overflowing.
     let (w, h, s) = (u64::from(w), u64::from(h), u64::from(size));
-    3 * (w.max(s) * h.max(s) + s * s)
+    w.max(s)
+        .saturating_mul(h.max(s))
+        .saturating_add(s * s)
+        .saturating_mul(3)
 }
 
 /// A prepared request whose crops are in the queue: per detection, when
@@ -337,7 +366,7 @@ mod tests {
         };
         let per_box = 3 * 65535 * 64 + crop_out;
         assert_eq!(inline_work_bytes(&wide, s), Some(37 * per_box));
-        assert!(!prepares_inline(&wide, 512 << 10, s));
+        assert!(!prepares_inline(&wide, 512 << 10, s, 64));
         // Boxes validation refuses (off the frame, not finite) cost nothing.
         wide.detections = vec![
             boxed(70000.0, 0.0, 5.0, 5.0),
@@ -351,10 +380,10 @@ mod tests {
         };
         let one_work = 3 * 64 * 64 + 3 * 64 * 64 + crop_out;
         assert_eq!(inline_work_bytes(&one, s), Some(one_work));
-        assert!(prepares_inline(&one, one_work as usize, s));
-        assert!(!prepares_inline(&one, one_work as usize - 1, s));
+        assert!(prepares_inline(&one, one_work as usize, s, 64));
+        assert!(!prepares_inline(&one, one_work as usize - 1, s, 64));
         assert!(
-            !prepares_inline(&one, 0, s),
+            !prepares_inline(&one, 0, s, 64),
             "0 sends every request to the pool"
         );
         // The default bound takes one pre-cut crop at a 220² model's size.
@@ -362,7 +391,24 @@ mod tests {
             detections: vec![crop(proto::image::Kind::Raw(raw(220, 220)))],
             ..Default::default()
         };
-        assert!(prepares_inline(&paper, 512 << 10, 220));
+        assert!(prepares_inline(&paper, 512 << 10, 220, 64));
+        assert!(
+            !prepares_inline(&paper, 512 << 10, 220, 0),
+            "more detections than validation takes"
+        );
+        // Declared sides far past validation's limits count as the most
+        // work, without overflowing.
+        let huge = proto::EstimateRequest {
+            detections: vec![crop(proto::image::Kind::Raw(proto::RawImage {
+                width: u32::MAX,
+                height: u32::MAX,
+                data: vec![0; 3],
+                ..Default::default()
+            }))],
+            ..Default::default()
+        };
+        assert_eq!(inline_work_bytes(&huge, 64), Some(u64::MAX));
+        assert!(!prepares_inline(&huge, 4 << 20, 64, 64));
     }
 
     #[test]
@@ -381,7 +427,7 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(inline_work_bytes(&crops, 64), None);
-        assert!(!prepares_inline(&crops, usize::MAX, 64));
+        assert!(!prepares_inline(&crops, usize::MAX, 64, 64));
     }
 
     /// The fuzz targets' entry: a good crop comes out ready for the model,

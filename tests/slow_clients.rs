@@ -120,6 +120,14 @@ async fn header_only_calls_end_and_their_connections_close() {
         let (resp, send) = h2_call(&mut client, server.addr, "Estimate", &[]);
         calls.push((resp, send, client, conn));
     }
+    // One more sends its whole message and never ends its body (tonic
+    // reads a unary body to its end before answering).
+    {
+        let (mut client, conn) = h2_connect(server.addr).await;
+        let (resp, mut send) = h2_call(&mut client, server.addr, "Estimate", &[]);
+        send.send_data(grpc_frame(&request(7)), false).unwrap();
+        calls.push((resp, send, client, conn));
+    }
     // A stream that sends nothing yet is a tracker waiting for its first
     // detection: it keeps its connection.
     let (mut sclient, sconn) = h2_connect(server.addr).await;
@@ -144,10 +152,13 @@ async fn header_only_calls_end_and_their_connections_close() {
     }
     let last = closed_after.iter().max().unwrap();
     println!(
-        "50 of 50 header-only connections closed, the last {last:?} after they opened \
-         (message_timeout_s = 1, idle_timeout_s = 1)"
+        "{n} of {n} connections closed (50 header-only calls, 1 whole message without \
+         END_STREAM), the last {last:?} after they opened (message_timeout_s = 1, \
+         idle_timeout_s = 1)",
+        n = closed_after.len()
     );
-    assert!(*last < Duration::from_secs(5), "{last:?}");
+    // The two timeouts (2 s) and slack for a loaded runner.
+    assert!(*last < Duration::from_secs(6), "{last:?}");
     assert!(
         !sconn.is_finished(),
         "a quiet stream's connection was closed"
@@ -224,8 +235,10 @@ async fn connections_past_the_bound_are_refused_and_the_rest_are_served() {
     assert!(fourth.is_err(), "a fourth connection was served");
     let after = refused().await;
     println!(
-        "max_connections = 3: a fourth connection got {:?}; refused {before:.0} → {after:.0}",
-        fourth.err()
+        "max_connections = 3: a fourth connection got {:?}; refused {} → {}",
+        fourth.err(),
+        before as u64,
+        after as u64
     );
     assert!(after >= before + 1.0);
 

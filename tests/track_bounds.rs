@@ -89,6 +89,14 @@ fn update(e: &proto::RangeEstimate) -> TrackUpdate {
 async fn no_ok_answer_has_a_filtered_range_outside_the_span_over_gaps_and_ramps() {
     let server = TestServer::start(config(pinhole())).await;
     let ruler = Ruler::new(&server).await;
+    // The pinhole model records no training range: its plausible span is
+    // the fallback bounds, in metres.
+    let limits = dronedar_server::Limits::default();
+    let m = dronedar_core::units::METRES_PER_FOOT;
+    let (lo, hi) = (
+        (limits.fallback_min_range_ft * m) as f32,
+        (limits.fallback_max_range_ft * m) as f32,
+    );
     let (mut answered, mut restarts) = (0, 0);
     let mut lowest = f32::INFINITY;
     // Ramps at 10 fps, approaching and receding, then one frame after a
@@ -118,7 +126,7 @@ async fn no_ok_answer_has_a_filtered_range_outside_the_span_over_gaps_and_ramps(
                         .expect("a tracked OK detection is filtered");
                     let v = e.filtered_range_variance_m2.unwrap();
                     assert!(
-                        f.is_finite() && f > 0.0 && v.is_finite() && v > 0.0,
+                        f.is_finite() && f >= lo && f <= hi && v.is_finite() && v > 0.0,
                         "{from}→{to} m in {secs} s, gap {gap} s, then {after} m: filtered {f} m, {v} m²"
                     );
                     lowest = lowest.min(f);

@@ -60,9 +60,10 @@ impl Track {
     pub(super) fn defect(&self, plausible_m: (f64, f64)) -> Option<String> {
         let (lo, hi) = plausible_m;
         // Raw ranges are checked in feet and sent in metres as f32: a
-        // measurement at the edge may round a hair outside.
-        let slack = 1e-6 * hi.abs();
-        if !(self.r.is_finite() && self.r >= lo - slack && self.r <= hi + slack) {
+        // measurement at an edge may round a hair outside it, by a part in
+        // 10⁷ of that edge. Never to 0 or below.
+        let inside = self.r > 0.0 && self.r >= lo * (1.0 - 1e-6) && self.r <= hi * (1.0 + 1e-6);
+        if !(self.r.is_finite() && inside) {
             return Some(format!(
                 "the filtered range {:.1} m left the plausible {lo:.1}..={hi:.1} m",
                 self.r
@@ -122,8 +123,19 @@ mod tests {
         ] {
             assert!(bad.defect(SPAN).is_some(), "{bad:?}");
         }
-        // At the edges, including f32 rounding of the edge itself.
+        // At the edges, including f32 rounding of the edge itself, and
+        // never at or below 0 however small the lower edge.
         assert_eq!(Track { r: 1.0, ..ok }.defect(SPAN), None);
+        assert_eq!(
+            Track {
+                r: 1.0 * (1.0 - 1e-7),
+                ..ok
+            }
+            .defect(SPAN),
+            None
+        );
+        assert!(Track { r: 0.0, ..ok }.defect((0.0, 10.0)).is_some());
+        assert!(Track { r: -1e-9, ..ok }.defect((1e-12, 10.0)).is_some());
         assert_eq!(
             Track {
                 r: 6000.0 * (1.0 + 1e-7),

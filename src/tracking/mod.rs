@@ -154,8 +154,11 @@ impl Tracker {
                 continue;
             };
             let rho = self.cfg.persistent_error_fraction;
+            // Finite as f32: after an update P ≤ (1 − ρ)·R, so P + ρ·R ≤ R,
+            // and R is a finite positive f32 (or the fallback).
+            let reported = (track.p00 + rho * var) as f32;
             e.filtered_range_m = Some(track.r as f32);
-            e.filtered_range_variance_m2 = Some((track.p00 + rho * var) as f32);
+            e.filtered_range_variance_m2 = Some(reported);
             e.filtered_range_rate_mps = Some(track.v as f32);
             e.track_update = update as i32;
             e.track_message = message;
