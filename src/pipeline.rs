@@ -13,7 +13,7 @@
 use std::sync::{Arc, OnceLock};
 
 use dronedar_core::cancel::Cancel;
-use dronedar_core::geometry::{BoxPx, FrameSize};
+use dronedar_core::geometry::FrameSize;
 use dronedar_core::sample::InputSpec;
 use tokio::sync::watch;
 use tokio::time::Instant;
@@ -27,7 +27,7 @@ use crate::limits::Limits;
 use crate::preprocess::{PreparedRequest, Slot};
 use crate::proto;
 use crate::queue::{Admission, Queue};
-use crate::request::{RequestMeta, Skip};
+use crate::request::{RequestMeta, Skip, box_px};
 use crate::response::{self, ModelIdentity, Outcome, StageTimes};
 use crate::{deadline, decode, preprocess, telemetry, validate};
 
@@ -242,13 +242,8 @@ fn work_within(req: &proto::EstimateRequest, size: u32, stop: u64) -> Option<u64
                 Some((r.width, r.height))
             }
             None => frame.and_then(|f| {
-                let bx = BoxPx {
-                    x_min: d.x_min,
-                    y_min: d.y_min,
-                    width: d.width,
-                    height: d.height,
-                };
-                bx.crop_rect(f).ok().map(|r| (r.width, r.height))
+                let r = box_px(d).crop_rect(f).ok()?;
+                Some((r.width, r.height))
             }),
         };
         if let Some((w, h)) = source {

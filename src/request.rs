@@ -1,14 +1,25 @@
 //! The request-scoped types every stage hands down: what was asked
 //! ([`RequestMeta`], echoed in the answer; [`DetectionIds`]), an image as it
-//! arrived ([`ImageInput`]), and why one detection is not ranged
-//! ([`Skip`]). They sit below every stage, so that validation, decoding,
+//! arrived ([`ImageInput`]), a detection's box ([`box_px`]), and why one
+//! detection is not ranged ([`Skip`]). They sit below every stage, so that validation, decoding,
 //! preprocessing and the response import them downward and none of those
 //! imports another only for its types.
 
 use dronedar_core::frame::{FrameView, PixelFormat};
+use dronedar_core::geometry::BoxPx;
 
 use crate::limits::Limits;
 use crate::proto;
+
+/// A detection's box as the core reads it (full-frame pixels).
+pub fn box_px(d: &proto::Detection) -> BoxPx {
+    BoxPx {
+        x_min: d.x_min,
+        y_min: d.y_min,
+        width: d.width,
+        height: d.height,
+    }
+}
 
 /// An image as received: compressed bytes with their header read and
 /// checked (decoding reads neither again), or raw pixels whose layout has

@@ -16,7 +16,7 @@ use crate::cameras::{CameraTable, toml_key};
 use crate::error::ServerError;
 use crate::limits::Limits;
 use crate::proto;
-use crate::request::{ImageInput, RequestMeta, Skip};
+use crate::request::{ImageInput, RequestMeta, Skip, box_px};
 
 /// One detection after validation.
 #[derive(Debug)]
@@ -339,12 +339,7 @@ pub fn request(
     let mut detections = Vec::with_capacity(req.detections.len());
     let mut decoded_bytes = 0u64;
     for mut d in req.detections {
-        let bx = BoxPx {
-            x_min: d.x_min,
-            y_min: d.y_min,
-            width: d.width,
-            height: d.height,
-        };
+        let bx = box_px(&d);
         let mut skip = None;
         for (field, id) in [
             ("detection_id", &mut d.detection_id),

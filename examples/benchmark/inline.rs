@@ -17,7 +17,7 @@ use dronedar_server::proto::{
 use dronedar_server::{CameraTable, Config, Limits, inline_work_bytes, model, prepare_offline};
 
 use crate::inproc::{BoxError, Running};
-use crate::stats::pct;
+use crate::stats::{ms, pct};
 
 const INTRINSICS: CameraIntrinsics = CameraIntrinsics {
     fx: 1000.0,
@@ -58,7 +58,7 @@ fn framed(frame: RawImage, detections: Vec<Detection>) -> EstimateRequest {
 }
 
 /// Issue 35's request: 66 KB that used to count as 520,191 bytes.
-pub(crate) fn issue_35_request() -> EstimateRequest {
+fn issue_35_request() -> EstimateRequest {
     framed(
         raw(65535, 1, PixelFormat::Gray8),
         vec![boxed(65535.0, 1.0); 37],
@@ -145,10 +145,6 @@ fn time_prepare(
         ms(pct(&took, 0.99)),
         ms(*took.last().unwrap_or(&Duration::ZERO)),
     ))
-}
-
-fn ms(d: Duration) -> f64 {
-    d.as_secs_f64() * 1e3
 }
 
 /// Another client's health checks for `seconds` while four clients send

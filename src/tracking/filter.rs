@@ -26,7 +26,7 @@ impl Track {
         }
     }
 
-    pub(super) fn predict(&mut self, dt: f64, q: f64) {
+    fn predict(&mut self, dt: f64, q: f64) {
         if dt <= 0.0 {
             return;
         }
@@ -38,7 +38,7 @@ impl Track {
         (self.p00, self.p01, self.p11) = (p00, p01, p11);
     }
 
-    pub(super) fn update(&mut self, z: f64, var: f64) {
+    fn update(&mut self, z: f64, var: f64) {
         let s = self.p00 + var;
         let (k0, k1) = (self.p00 / s, self.p01 / s);
         let innovation = z - self.r;
@@ -52,12 +52,37 @@ impl Track {
 }
 
 impl Track {
+    /// This track predicted to `t` and updated with the measurement `z`
+    /// (white variance `var`), or why the filter cannot go on: its
+    /// prediction across the gap, or its update, has a [`Self::defect`].
+    pub(super) fn measured(
+        &self,
+        t: f64,
+        z: f64,
+        var: f64,
+        q: f64,
+        plausible_m: (f64, f64),
+    ) -> Result<Self, String> {
+        let dt = t - self.t;
+        let mut next = *self;
+        next.predict(dt, q);
+        if let Some(d) = next.defect(plausible_m) {
+            return Err(format!("restarted: predicted across {dt:.3} s, {d}"));
+        }
+        next.update(z, var);
+        next.t = self.t.max(t);
+        match next.defect(plausible_m) {
+            Some(d) => Err(format!("restarted: after the update, {d}")),
+            None => Ok(next),
+        }
+    }
+
     /// Why this state cannot be answered, if it cannot: a range outside
     /// `plausible_m` (the same bounds a raw range must meet) or anything
     /// non-finite, or a variance that is not positive. A filter in such a
     /// state has been fed a gap or a jump its constant-velocity model
     /// cannot bridge; it is restarted rather than reported.
-    pub(super) fn defect(&self, plausible_m: (f64, f64)) -> Option<String> {
+    fn defect(&self, plausible_m: (f64, f64)) -> Option<String> {
         let (lo, hi) = plausible_m;
         // Raw ranges are checked in feet and sent in metres as f32: a
         // measurement at an edge may round a hair outside it, by a part in

@@ -181,32 +181,20 @@ impl Tracker {
         let jump = self.cfg.max_time_jump_s;
         if let Some(tr) = self.tracks.get_mut(&key) {
             let dt = t - tr.t;
-            let why = if dt.abs() > jump {
-                Some(format!(
+            let next = if dt.abs() > jump {
+                Err(format!(
                     "restarted: capture_time moved {dt:.3} s from the track's last \
                      (tracking.max_time_jump_s = {jump})"
                 ))
             } else {
-                let mut next = *tr;
-                next.predict(dt, q);
-                match next.defect(plausible_m) {
-                    Some(d) => Some(format!("restarted: predicted across {dt:.3} s, {d}")),
-                    None => {
-                        next.update(z, white);
-                        next.t = tr.t.max(t);
-                        match next.defect(plausible_m) {
-                            Some(d) => Some(format!("restarted: after the update, {d}")),
-                            None => {
-                                *tr = next;
-                                None
-                            }
-                        }
-                    }
-                }
+                tr.measured(t, z, white, q, plausible_m)
             };
-            return Some(match why {
-                None => (*tr, proto::TrackUpdate::Updated, String::new()),
-                Some(why) => {
+            return Some(match next {
+                Ok(next) => {
+                    *tr = next;
+                    (next, proto::TrackUpdate::Updated, String::new())
+                }
+                Err(why) => {
                     *tr = Track::new(z, white, t);
                     (*tr, proto::TrackUpdate::Restarted, why)
                 }
