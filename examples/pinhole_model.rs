@@ -49,6 +49,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         box_features: BoxFeatureSet::WhAreaAspect,
         output_unit: RangeUnit::Feet,
         training: Some(training.to_string()),
+        span: None,
     };
     let bytes = dronedar_core::onnx::pinhole_range_model(&contract, k_ft as f32)?;
     std::fs::write(&a.out, &bytes)?;

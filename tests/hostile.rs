@@ -304,6 +304,7 @@ async fn a_far_future_frame_restarts_the_track_instead_of_freezing_it() {
 fn signed_model() -> std::path::PathBuf {
     let contract = ModelContract {
         training: Some(r#"{"dataset":"none","range_ft":{"min":15.0,"max":660.0}}"#.into()),
+        span: None,
         ..contract()
     };
     let weights = [0.0, 0.0, 0.0, -1000.0, 0.0, 0.0, 100.0];

@@ -12,6 +12,7 @@ use std::collections::BTreeMap;
 
 use crate::error::{Error, Result};
 use crate::features::BoxFeatureSet;
+use crate::span::{PROPORTIONAL, SpanPrior, check_span};
 use crate::units::RangeUnit;
 
 /// Name of the crop input.
@@ -86,6 +87,11 @@ pub mod keys {
     pub const PREPROCESSING: &str = "dronedar.preprocessing";
     /// JSON training summary; optional.
     pub const TRAINING: &str = "dronedar.training";
+    /// How the target's span enters the answer (`"proportional"`, see
+    /// [`crate::span`]); absent for models that take no span.
+    pub const SPAN: &str = "dronedar.span";
+    /// The span every answer assumes, metres; required with [`SPAN`].
+    pub const SPAN_PRIOR_M: &str = "dronedar.span_prior_m";
 }
 
 /// What a model declares about itself.
@@ -99,6 +105,8 @@ pub struct ModelContract {
     pub output_unit: RangeUnit,
     /// JSON text; `None` when the file has no summary.
     pub training: Option<String>,
+    /// Whether a known span rescales the answer, and the span it assumes.
+    pub span: Option<SpanPrior>,
 }
 
 /// Element type of a tensor as far as the contract cares.
@@ -135,6 +143,34 @@ fn invalid(key: &'static str, value: &str, reason: impl Into<String>) -> Error {
         value: value.to_owned(),
         reason: reason.into(),
     }
+}
+
+/// `dronedar.span` and `dronedar.span_prior_m`: both or neither.
+fn span_prior(meta: &BTreeMap<String, String>) -> Result<Option<SpanPrior>> {
+    let prior = meta.get(keys::SPAN_PRIOR_M);
+    let Some(mode) = meta.get(keys::SPAN) else {
+        return match prior {
+            Some(p) => Err(invalid(
+                keys::SPAN_PRIOR_M,
+                p,
+                format!("given without {}", keys::SPAN),
+            )),
+            None => Ok(None),
+        };
+    };
+    if mode != PROPORTIONAL {
+        return Err(invalid(
+            keys::SPAN,
+            mode,
+            format!("this build knows only {PROPORTIONAL:?}"),
+        ));
+    }
+    let text = required(meta, keys::SPAN_PRIOR_M)?;
+    let prior_m = text
+        .parse::<f64>()
+        .map_err(|_| invalid(keys::SPAN_PRIOR_M, text, "not a number"))
+        .and_then(|v| check_span(v).map_err(|e| invalid(keys::SPAN_PRIOR_M, text, e)))?;
+    Ok(Some(SpanPrior { prior_m }))
 }
 
 impl ModelContract {
@@ -189,6 +225,7 @@ impl ModelContract {
                 Some(text.clone())
             }
         };
+        let span = span_prior(meta)?;
         Ok(Self {
             name: non_empty(keys::NAME)?,
             version: non_empty(keys::VERSION)?,
@@ -197,6 +234,7 @@ impl ModelContract {
             box_features,
             output_unit,
             training,
+            span,
         })
     }
 
@@ -223,6 +261,10 @@ impl ModelContract {
         put(keys::OUTPUT_UNIT, self.output_unit.name().to_owned());
         if let Some(t) = &self.training {
             put(keys::TRAINING, t.clone());
+        }
+        if let Some(s) = self.span {
+            put(keys::SPAN, PROPORTIONAL.to_owned());
+            put(keys::SPAN_PRIOR_M, s.prior_m.to_string());
         }
         m
     }
@@ -345,6 +387,37 @@ mod tests {
             box_features: BoxFeatureSet::WhAreaAspect,
             output_unit: RangeUnit::Feet,
             training: Some(r#"{"dataset":"synthetic"}"#.into()),
+            span: Some(SpanPrior { prior_m: 0.35 }),
+        }
+    }
+
+    #[test]
+    fn a_span_prior_needs_both_keys_and_a_plausible_span() {
+        let full = contract().to_metadata();
+        let mut m = full.clone();
+        m.remove(keys::SPAN);
+        m.remove(keys::SPAN_PRIOR_M);
+        assert_eq!(ModelContract::from_metadata(&m).unwrap().span, None);
+        let mut m = full.clone();
+        m.remove(keys::SPAN_PRIOR_M);
+        assert_eq!(
+            ModelContract::from_metadata(&m).unwrap_err(),
+            Error::MissingMetadata { key: keys::SPAN_PRIOR_M }
+        );
+        let mut m = full.clone();
+        m.remove(keys::SPAN);
+        let e = ModelContract::from_metadata(&m).unwrap_err().to_string();
+        assert!(e.contains(keys::SPAN_PRIOR_M) && e.contains("without"), "{e}");
+        for (key, value, says) in [
+            (keys::SPAN, "log", "proportional"),
+            (keys::SPAN_PRIOR_M, "big", "not a number"),
+            (keys::SPAN_PRIOR_M, "0", "0.05..=50 m"),
+            (keys::SPAN_PRIOR_M, "NaN", "finite"),
+        ] {
+            let mut m = full.clone();
+            m.insert(key.into(), value.into());
+            let e = ModelContract::from_metadata(&m).unwrap_err().to_string();
+            assert!(e.contains(key) && e.contains(says), "{e}");
         }
     }
 

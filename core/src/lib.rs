@@ -32,6 +32,8 @@
 //! * [`sample`]: one detection → its crop and feature slots in a batch.
 //! * [`contract`]: the model file's inputs, outputs and metadata keys, with
 //!   validation that names the offending key.
+//! * [`span`]: how a known target span rescales an answer (range ∝ span),
+//!   with the bounds a span must keep.
 //! * [`onnx`]: the project's ONNX protobuf subset, a reader for contract
 //!   checks and the graph writer the exporter uses.
 //! * [`units`]: feet ↔ metres.
@@ -54,6 +56,7 @@ pub mod jpeg_bands;
 pub mod jpeg_rows;
 pub mod onnx;
 pub mod sample;
+pub mod span;
 pub mod units;
 
 pub use error::{Error, Result};

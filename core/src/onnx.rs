@@ -417,6 +417,7 @@ mod tests {
             box_features: BoxFeatureSet::WhAreaAspect,
             output_unit: RangeUnit::Feet,
             training: None,
+            span: None,
         }
     }
 

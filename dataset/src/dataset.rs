@@ -219,6 +219,7 @@ mod tests {
                 box_index,
             },
             span_m: None,
+            class: None,
             focal_px: None,
         }
     }

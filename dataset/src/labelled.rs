@@ -28,5 +28,7 @@ pub struct LabelledBox {
     pub provenance: Provenance,
     /// Generator truths, present in synthetic metadata only.
     pub span_m: Option<f64>,
+    /// The target's class name (metadata `airframe_class`), where known.
+    pub class: Option<String>,
     pub focal_px: Option<f64>,
 }

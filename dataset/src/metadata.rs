@@ -12,6 +12,9 @@ pub const IMG_NAME: &str = "img_name";
 pub const DISTANCE: &str = "distance_3d_ft";
 /// Optional truth column: the drone's span in metres.
 pub const SPAN_M: &str = "span_m";
+/// Optional column: the target's class name (synthetic data: its airframe
+/// class, e.g. `quad` or `fixed-wing`), for size priors by class.
+pub const CLASS: &str = "airframe_class";
 /// Optional truth column: the camera's focal length in pixels.
 pub const FOCAL_PX: &str = "focal_px";
 /// Optional column: which drone of the frame's label file (0-based, in
@@ -51,6 +54,8 @@ pub struct MetaRow {
     pub img_name: String,
     pub distance: Distance,
     pub span_m: Option<f64>,
+    /// The target's class ([`CLASS`]), where the row says.
+    pub class: Option<String>,
     pub focal_px: Option<f64>,
     /// The drone the row is about ([`BOX_INDEX`]), where it says.
     pub box_index: Option<u32>,
@@ -95,6 +100,7 @@ pub fn parse_metadata(
         |name: &'static str| col(name).ok_or_else(|| csv_err(1, format!("no `{name}` column")));
     let (img_col, dist_col) = (need(IMG_NAME)?, need(DISTANCE)?);
     let (span_col, focal_col, box_col) = (col(SPAN_M), col(FOCAL_PX), col(BOX_INDEX));
+    let class_col = col(CLASS);
     let optional = |rec: &csv::StringRecord, c: Option<usize>| {
         c.and_then(|c| rec.get(c))
             .and_then(|s| s.trim().parse::<f64>().ok())
@@ -152,6 +158,11 @@ pub fn parse_metadata(
             img_name: rec.get(img_col).unwrap_or_default().trim().to_owned(),
             distance: Distance::parse(rec.get(dist_col).unwrap_or_default()),
             span_m: optional(&rec, span_col),
+            class: class_col
+                .and_then(|c| rec.get(c))
+                .map(str::trim)
+                .filter(|c| !c.is_empty())
+                .map(str::to_owned),
             focal_px: optional(&rec, focal_col),
             box_index: box_col
                 .and_then(|c| rec.get(c))

@@ -395,6 +395,7 @@ fn read_flight(root: &Path, f: &FlightRef, opts: &ReadOptions) -> Result<FlightD
                 box_index: index as u32,
             },
             span_m: row.span_m,
+            class: row.class.clone(),
             focal_px: row.focal_px,
         });
     }

@@ -31,6 +31,7 @@ pub fn contract() -> ModelContract {
         box_features: BoxFeatureSet::WhAreaAspect,
         output_unit: RangeUnit::Feet,
         training: Some(r#"{"dataset":"none","note":"test model"}"#.into()),
+        span: None,
     }
 }
 

@@ -163,6 +163,7 @@ mod tests {
                 box_index: 0,
             },
             span_m: span,
+            class: None,
             focal_px: focal,
         }
     }

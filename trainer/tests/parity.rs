@@ -171,6 +171,7 @@ fn parity_on(spec: ModelSpec, seed: u64, crop: Tensor<4>, bbox: Tensor<2>) -> Pa
         box_features: BoxFeatureSet::WhAreaAspect,
         output_unit: RangeUnit::Feet,
         training: None,
+        span: None,
     };
     let bytes = export_onnx(&model, &contract).unwrap();
     let summary = dronedar_core::onnx::inspect(&bytes).unwrap();
@@ -458,6 +459,7 @@ fn onnx_checker_accepts_the_exports() {
             box_features: BoxFeatureSet::WhAreaAspect,
             output_unit: RangeUnit::Feet,
             training: Some("{\"dataset\":\"test\"}".into()),
+            span: None,
         };
         let path = dir.path().join(format!("{}.onnx", sp.architecture()));
         dronedar_trainer::export::write_onnx(&model, &contract, &path).unwrap();

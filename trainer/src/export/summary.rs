@@ -123,6 +123,7 @@ pub fn export_run(
         box_features: set,
         output_unit: RangeUnit::Feet,
         training: Some(training_json(dataset, &config, &run, test)?),
+        span: None,
     };
     super::graph::write_onnx(&burn::module::Module::valid(&model), &contract, out)?;
     Ok(contract)
