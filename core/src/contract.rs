@@ -402,12 +402,17 @@ mod tests {
         m.remove(keys::SPAN_PRIOR_M);
         assert_eq!(
             ModelContract::from_metadata(&m).unwrap_err(),
-            Error::MissingMetadata { key: keys::SPAN_PRIOR_M }
+            Error::MissingMetadata {
+                key: keys::SPAN_PRIOR_M
+            }
         );
         let mut m = full.clone();
         m.remove(keys::SPAN);
         let e = ModelContract::from_metadata(&m).unwrap_err().to_string();
-        assert!(e.contains(keys::SPAN_PRIOR_M) && e.contains("without"), "{e}");
+        assert!(
+            e.contains(keys::SPAN_PRIOR_M) && e.contains("without"),
+            "{e}"
+        );
         for (key, value, says) in [
             (keys::SPAN, "log", "proportional"),
             (keys::SPAN_PRIOR_M, "big", "not a number"),

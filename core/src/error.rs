@@ -92,6 +92,11 @@ pub enum Error {
     /// rather than a panic because sizes come from clients).
     #[error("resize failed: {0}")]
     Resize(String),
+
+    /// A class table entry that cannot be used; `key` is its config key
+    /// (`classes.<id>.<field>`).
+    #[error("{key}: {reason}")]
+    ClassTable { key: String, reason: String },
 }
 
 /// Result with the crate's error.

@@ -11,6 +11,10 @@
 //! server and the trainer's evaluation both call it, so an evaluated model
 //! is scored exactly as it is served.
 
+use std::collections::BTreeMap;
+
+use crate::error::{Error, Result};
+
 /// Smallest span accepted, metres: a 5 cm micro-drone.
 pub const MIN_SPAN_M: f64 = 0.05;
 /// Largest span accepted, metres: a 50 m airframe is larger than any
@@ -52,6 +56,113 @@ pub fn check_spread(spread: f64) -> Result<f64, String> {
     }
 }
 
+/// One `[classes.<id>]` entry as written: what a detector's class says
+/// about the size of what it detected.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClassEntry {
+    /// The class's name (`quad`, `fixed-wing`, …); the trainer matches it
+    /// to the `airframe_class` of its samples.
+    pub name: String,
+    /// The class's characteristic span, metres.
+    pub span_m: f64,
+    /// σ of ln span within the class; 0 when absent.
+    #[serde(default)]
+    pub span_spread: Option<f64>,
+}
+
+/// A checked class entry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Class {
+    pub id: u32,
+    pub name: String,
+    pub span: SpanUsed,
+}
+
+/// The class table, keyed by the detector's class id. The server reads it
+/// from its config and the trainer's evaluation from the same kind of file,
+/// so a model is scored with class spans exactly as it is served with them.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ClassTable {
+    classes: BTreeMap<u32, Class>,
+}
+
+fn class_error(key: &str, field: &str, reason: impl Into<String>) -> Error {
+    Error::ClassTable {
+        key: if field.is_empty() {
+            format!("classes.{key}")
+        } else {
+            format!("classes.{key}.{field}")
+        },
+        reason: reason.into(),
+    }
+}
+
+impl ClassTable {
+    /// Checks every entry; the error names the key. Ids are whole numbers
+    /// (YOLO-style detectors count from 0); names are unique and not empty.
+    pub fn new(entries: &BTreeMap<String, ClassEntry>) -> Result<Self> {
+        let mut classes = BTreeMap::new();
+        for (key, e) in entries {
+            let id = key.trim().parse::<u32>().map_err(|_| {
+                class_error(
+                    key,
+                    "",
+                    "a class id must be a whole number 0..=4294967295 (the detector's class_id)",
+                )
+            })?;
+            if e.name.trim().is_empty() {
+                return Err(class_error(key, "name", "must not be empty"));
+            }
+            if let Some(other) = classes.values().find(|c: &&Class| c.name == e.name) {
+                return Err(class_error(
+                    key,
+                    "name",
+                    format!("{:?} is also the name of classes.{}", e.name, other.id),
+                ));
+            }
+            let span_m = check_span(e.span_m).map_err(|r| class_error(key, "span_m", r))?;
+            let spread = check_spread(e.span_spread.unwrap_or(0.0))
+                .map_err(|r| class_error(key, "span_spread", r))?;
+            if classes
+                .insert(
+                    id,
+                    Class {
+                        id,
+                        name: e.name.clone(),
+                        span: SpanUsed { span_m, spread },
+                    },
+                )
+                .is_some()
+            {
+                return Err(class_error(
+                    key,
+                    "",
+                    format!("class id {id} is given twice"),
+                ));
+            }
+        }
+        Ok(Self { classes })
+    }
+
+    pub fn get(&self, id: u32) -> Option<&Class> {
+        self.classes.get(&id)
+    }
+
+    pub fn by_name(&self, name: &str) -> Option<&Class> {
+        self.classes.values().find(|c| c.name == name)
+    }
+
+    /// Every class, by id.
+    pub fn iter(&self) -> impl Iterator<Item = &Class> {
+        self.classes.values()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.classes.is_empty()
+    }
+}
+
 /// The span one answer used.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SpanUsed {
@@ -88,8 +199,24 @@ mod tests {
     #[test]
     fn doubling_the_span_doubles_the_range_and_quadruples_the_variance() {
         for (r, v) in [(123.4_f32, 55.5_f32), (15.0, 0.01), (650.0, 9.0e4)] {
-            let one = rescale(r, Some(v), PRIOR, SpanUsed { span_m: 0.4, spread: 0.0 });
-            let two = rescale(r, Some(v), PRIOR, SpanUsed { span_m: 0.8, spread: 0.0 });
+            let one = rescale(
+                r,
+                Some(v),
+                PRIOR,
+                SpanUsed {
+                    span_m: 0.4,
+                    spread: 0.0,
+                },
+            );
+            let two = rescale(
+                r,
+                Some(v),
+                PRIOR,
+                SpanUsed {
+                    span_m: 0.8,
+                    spread: 0.0,
+                },
+            );
             assert!((two.0 / one.0 - 2.0).abs() < 1e-6, "{one:?} {two:?}");
             let (v1, v2) = (one.1.unwrap(), two.1.unwrap());
             assert!((v2 / v1 - 4.0).abs() < 4e-6, "{v1} {v2}");
@@ -98,17 +225,117 @@ mod tests {
 
     #[test]
     fn the_prior_itself_changes_nothing() {
-        let (r, v) = rescale(200.0, Some(100.0), PRIOR, SpanUsed { span_m: 0.35, spread: 0.0 });
+        let (r, v) = rescale(
+            200.0,
+            Some(100.0),
+            PRIOR,
+            SpanUsed {
+                span_m: 0.35,
+                spread: 0.0,
+            },
+        );
         assert_eq!((r, v), (200.0, Some(100.0)));
-        assert_eq!(rescale(200.0, None, PRIOR, SpanUsed { span_m: 0.7, spread: 0.3 }).1, None);
+        assert_eq!(
+            rescale(
+                200.0,
+                None,
+                PRIOR,
+                SpanUsed {
+                    span_m: 0.7,
+                    spread: 0.3
+                }
+            )
+            .1,
+            None
+        );
     }
 
     #[test]
     fn a_class_spread_adds_its_log_variance() {
-        let (r, v) = rescale(100.0, Some(0.0), PRIOR, SpanUsed { span_m: 0.35, spread: 0.2 });
+        let (r, v) = rescale(
+            100.0,
+            Some(0.0),
+            PRIOR,
+            SpanUsed {
+                span_m: 0.35,
+                spread: 0.2,
+            },
+        );
         assert_eq!(r, 100.0);
         // σ(ln r) = 0.2 → σ(r) ≈ 0.2·r.
         assert!((v.unwrap().sqrt() - 20.0).abs() < 1e-3, "{v:?}");
+    }
+
+    fn entry(name: &str, span_m: f64, spread: Option<f64>) -> ClassEntry {
+        ClassEntry {
+            name: name.into(),
+            span_m,
+            span_spread: spread,
+        }
+    }
+
+    #[test]
+    fn a_class_table_is_checked_and_names_the_bad_key() {
+        let good = BTreeMap::from([
+            ("0".to_owned(), entry("quad", 0.35, Some(0.2))),
+            ("7".to_owned(), entry("fixed-wing", 1.2, None)),
+        ]);
+        let t = ClassTable::new(&good).unwrap();
+        assert_eq!(
+            t.get(0).unwrap().span,
+            SpanUsed {
+                span_m: 0.35,
+                spread: 0.2
+            }
+        );
+        assert_eq!(t.by_name("fixed-wing").unwrap().id, 7);
+        assert_eq!(t.get(7).unwrap().span.spread, 0.0);
+        assert!(t.get(1).is_none());
+        for (key, e, says) in [
+            (
+                "x",
+                entry("a", 0.3, None),
+                "classes.x: a class id must be a whole number",
+            ),
+            ("-1", entry("a", 0.3, None), "classes.-1: a class id"),
+            (
+                "1",
+                entry(" ", 0.3, None),
+                "classes.1.name: must not be empty",
+            ),
+            (
+                "1",
+                entry("a", 0.0, None),
+                "classes.1.span_m: a span must be finite and within 0.05..=50 m",
+            ),
+            ("1", entry("a", f64::NAN, None), "classes.1.span_m"),
+            (
+                "1",
+                entry("a", 0.3, Some(2.0)),
+                "classes.1.span_spread: a span spread",
+            ),
+            (
+                "1",
+                entry("quad", 0.3, None),
+                "\"quad\" is also the name of classes.0",
+            ),
+        ] {
+            let mut m = BTreeMap::from([("0".to_owned(), entry("quad", 0.35, None))]);
+            m.insert(key.into(), e);
+            let err = ClassTable::new(&m).unwrap_err().to_string();
+            assert!(err.contains(says), "{err}");
+        }
+        // "01" and "1" are one id.
+        let twice = BTreeMap::from([
+            ("01".to_owned(), entry("a", 0.3, None)),
+            ("1".to_owned(), entry("b", 0.3, None)),
+        ]);
+        assert!(
+            ClassTable::new(&twice)
+                .unwrap_err()
+                .to_string()
+                .contains("given twice")
+        );
     }
 
     #[test]
