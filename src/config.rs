@@ -5,7 +5,7 @@
 //! Each section's type and its own checks live with the module that uses
 //! it (`[model]` in `model`, `[batching]` in `batcher`, `[limits]` in
 //! `limits`, `[tracking]` in `tracking`, `[telemetry]` in `telemetry`,
-//! `[cameras]` in `cameras`); this module holds the sections only the
+//! `[cameras]` in `cameras`, `[classes]` in `span`); this module holds the sections only the
 //! assembly reads (`[server]`, `[log]`, `[tls]`), loads the whole, and runs
 //! the checks that span sections. [`Config::validate`] runs at start-up and
 //! names the bad key.
@@ -24,6 +24,7 @@ use crate::cameras::{CameraConfig, CameraTable};
 use crate::error::ServerError;
 use crate::limits::Limits;
 use crate::model::ModelConfig;
+use crate::span::{ClassesConfig, class_table};
 use crate::telemetry::TelemetryConfig;
 use crate::tracking::{TrackingConfig, track_bytes};
 
@@ -43,6 +44,16 @@ pub struct Config {
     /// Focal length per `camera_id` (`[cameras.<id>]`), for requests that
     /// send no intrinsics; see [`crate::cameras`].
     pub cameras: BTreeMap<String, CameraConfig>,
+    /// What a detector's `class_id` says about the target's span
+    /// (`[classes.<id>]`); see [`crate::span`].
+    pub classes: ClassesConfig,
+}
+
+/// The tables [`Config::validate`] checked, built once at start-up.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Tables {
+    pub cameras: CameraTable,
+    pub classes: dronedar_core::span::ClassTable,
 }
 
 /// Network endpoints.
@@ -277,8 +288,8 @@ impl Config {
 
     /// Checks values that parse but cannot work, naming the key: each
     /// section's own checks, then those that span sections. Returns the
-    /// camera table it checked, so that start-up builds it once.
-    pub fn validate(&self) -> Result<CameraTable, ServerError> {
+    /// camera and class tables it checked, so that start-up builds them once.
+    pub fn validate(&self) -> Result<Tables, ServerError> {
         self.server.check()?;
         self.model.check()?;
         self.batching.check()?;
@@ -311,7 +322,10 @@ impl Config {
         tracing_subscriber::EnvFilter::try_new(&self.log.filter)
             .map_err(|e| bad("log.filter", e.to_string()))?;
         self.telemetry.check()?;
-        CameraTable::new(&self.cameras, l)
+        Ok(Tables {
+            cameras: CameraTable::new(&self.cameras, l)?,
+            classes: class_table(&self.classes)?,
+        })
     }
 }
 
@@ -384,6 +398,56 @@ mod tests {
     }
 
     #[test]
+    fn classes_load_from_the_file_and_the_environment_and_bad_ones_are_named() {
+        let (_dir, f) = write(
+            "[model]\nprior_span_m = 0.4\n\
+             [classes.0]\nname = \"quad\"\nspan_m = 0.35\nspan_spread = 0.25\n\
+             [classes.12]\nname = \"fixed-wing\"\nspan_m = 1.8\n",
+        );
+        let env = [("DRONEDAR_CLASSES__12__SPAN_SPREAD", "0.3")]
+            .map(|(k, v)| (k.to_owned(), v.to_owned()));
+        let c = Config::load_from(Some(&f), env).unwrap();
+        assert_eq!(c.model.prior_span_m, Some(0.4));
+        let t = c.validate().unwrap().classes;
+        let quad = t.get(0).unwrap();
+        assert_eq!(
+            (quad.name.as_str(), quad.span.span_m, quad.span.spread),
+            ("quad", 0.35, 0.25)
+        );
+        let wing = t.get(12).unwrap();
+        assert_eq!((wing.span.span_m, wing.span.spread), (1.8, 0.3));
+        for (text, key) in [
+            (
+                "[classes.0]\nname = \"q\"\nspan_m = 0.01\n",
+                "classes.0.span_m: a span must be finite and within 0.05..=50 m",
+            ),
+            (
+                "[classes.quad]\nname = \"q\"\nspan_m = 0.3\n",
+                "classes.quad: a class id must be a whole number",
+            ),
+            (
+                "[classes.1]\nname = \"q\"\nspan_m = 0.3\nspan_spread = 3\n",
+                "classes.1.span_spread",
+            ),
+            (
+                "[model]\nprior_span_m = 60\n",
+                "model.prior_span_m: a span must be finite and within 0.05..=50 m",
+            ),
+        ] {
+            let (_dir, f) = write(text);
+            let e = Config::load_from(Some(&f), [])
+                .and_then(|c| c.validate())
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{text}: {e}");
+        }
+        // An unknown field in an entry is refused by the loader, by name.
+        let (_dir, f) = write("[classes.1]\nname = \"q\"\nspan = 0.3\n");
+        let e = Config::load_from(Some(&f), []).unwrap_err().to_string();
+        assert!(e.contains("span"), "{e}");
+    }
+
+    #[test]
     fn cameras_load_from_the_file_and_the_environment() {
         let (_dir, f) = write(
             "[cameras.north-mast]\nhfov_deg = 50.0\nwidth = 1920\nheight = 1080\n\
@@ -420,6 +484,7 @@ mod tests {
         assert_eq!((cam7.hfov_deg, cam7.width), (Some(60.0), Some(1280)));
         assert_eq!(c.cameras["dock_1"].fx, Some(1200.5));
         let k = t
+            .cameras
             .get("cam7")
             .unwrap()
             .intrinsics(

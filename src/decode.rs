@@ -20,7 +20,7 @@ use dronedar_core::sample::CropSource;
 
 use crate::error::ServerError;
 use crate::proto;
-use crate::request::{ImageInput, RequestMeta, Skip};
+use crate::request::{ImageInput, RequestMeta, Skip, SpanChoice};
 use crate::validate::ValidRequest;
 
 /// Pixels ready for cropping.
@@ -131,6 +131,7 @@ pub struct DecodedDetection {
     pub track_id: String,
     pub bx: BoxPx,
     pub crop: Option<Pixels>,
+    pub span: SpanChoice,
     pub skip: Option<Skip>,
 }
 
@@ -211,6 +212,7 @@ pub fn request(
             track_id: d.track_id,
             bx: d.bx,
             crop,
+            span: d.span,
             skip,
         });
     }

@@ -17,6 +17,7 @@ use crate::model::{self, CheckedModel};
 use crate::proto;
 use crate::queue::Queue;
 use crate::response::{ModelIdentity, RangeBounds};
+use crate::span::Spans;
 use crate::worker;
 
 /// What exists once the model is loaded and warm.
@@ -28,6 +29,8 @@ pub struct Engine {
     pub info: proto::ModelInfo,
     /// Model answers accepted as ranges.
     pub bounds: RangeBounds,
+    /// Which span each answer assumes.
+    pub spans: Spans,
 }
 
 fn model_info(
@@ -35,9 +38,10 @@ fn model_info(
     provider: &str,
     max_batch_size: usize,
     cameras: &CameraTable,
+    spans: &Spans,
 ) -> proto::ModelInfo {
     let c = &m.contract;
-    proto::ModelInfo {
+    let mut info = proto::ModelInfo {
         name: c.name.clone(),
         version: c.version.clone(),
         architecture: c.architecture.clone(),
@@ -51,7 +55,10 @@ fn model_info(
         training_summary: c.training.clone().unwrap_or_default(),
         needs_focal_length: c.box_features.needs_intrinsics(),
         camera_ids: cameras.ids(),
-    }
+        ..Default::default()
+    };
+    spans.describe(&mut info);
+    info
 }
 
 impl Engine {
@@ -61,6 +68,7 @@ impl Engine {
         config: &Config,
         checked: CheckedModel,
         cameras: &CameraTable,
+        classes: &dronedar_core::span::ClassTable,
     ) -> Result<(Engine, Vec<std::thread::JoinHandle<()>>), ServerError> {
         let model_cfg = config.model.clone();
         let (loaded, checked) = tokio::task::spawn_blocking(move || {
@@ -85,11 +93,17 @@ impl Engine {
             Arc::new(Drops::default()),
         ));
         let workers = worker::spawn(loaded.backends, batch_rx, policy)?;
+        let spans = Spans::new(
+            classes.clone(),
+            checked.contract.span,
+            config.model.prior_span_m,
+        );
         let info = model_info(
             &checked,
             loaded.provider,
             config.batching.max_batch_size,
             cameras,
+            &spans,
         );
         tracing::info!(
             model = %checked.path.display(),
@@ -108,6 +122,7 @@ impl Engine {
             },
             bounds: RangeBounds::new(checked.contract.training_range_ft(), &config.limits),
             info,
+            spans,
         };
         Ok((engine, workers))
     }

@@ -46,6 +46,11 @@ pub struct ModelConfig {
     pub intra_op_spinning: bool,
     /// Run one batch through every session before reporting SERVING.
     pub warmup: bool,
+    /// The target span (metres) answers assume when neither the request
+    /// nor the class table gives one, instead of the model's own prior
+    /// (`dronedar.span_prior_m`): what a site mostly sees. Ignored, with a
+    /// warning, by a model that takes no span.
+    pub prior_span_m: Option<f64>,
 }
 
 impl Default for ModelConfig {
@@ -58,6 +63,7 @@ impl Default for ModelConfig {
             // onnxruntime's own default; `make bench` measures both.
             intra_op_spinning: true,
             warmup: true,
+            prior_span_m: None,
         }
     }
 }
@@ -70,6 +76,10 @@ impl ModelConfig {
                 "model.instances",
                 "must be within 1..=64",
             ));
+        }
+        if let Some(s) = self.prior_span_m {
+            dronedar_core::span::check_span(s)
+                .map_err(|r| ServerError::config("model.prior_span_m", r))?;
         }
         Ok(())
     }

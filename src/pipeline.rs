@@ -29,6 +29,7 @@ use crate::proto;
 use crate::queue::{Admission, Queue};
 use crate::request::{RequestMeta, Skip, box_px};
 use crate::response::{self, ModelIdentity, Outcome, StageTimes};
+use crate::span::Spans;
 use crate::{deadline, decode, preprocess, telemetry, validate};
 
 /// Everything a request needs besides itself, shared by every call.
@@ -40,6 +41,8 @@ pub struct Pipeline {
     pub limits: Limits,
     /// Focal lengths per camera for requests without intrinsics.
     pub cameras: CameraTable,
+    /// Span per detector class; the engine joins it with the model's prior.
+    pub classes: dronedar_core::span::ClassTable,
     /// Decoded pixels of every request together (`limits.max_decoded_bytes_*`).
     pub decode_budget: DecodeBudget,
     /// Flips to true when shutdown starts.
@@ -159,7 +162,13 @@ impl Pipeline {
         // Each stage's span records the request's identity from what the
         // stage is handed, before the stage takes it.
         let valid = tracing::info_span!(parent: parent, "validate", camera_id = %meta.camera_id, frame_id = meta.frame_id)
-            .in_scope(|| validate::request(req, meta, &self.limits, &self.cameras, &engine.spec))?;
+            .in_scope(|| {
+                let tables = validate::Tables {
+                    cameras: &self.cameras,
+                    spans: &engine.spans,
+                };
+                validate::request(req, meta, &self.limits, tables, &engine.spec)
+            })?;
         let admission = engine.queue.admit(valid.crops_needed())?;
         // Released with the pixels, when this returns, even if the caller
         // left before.
@@ -181,11 +190,13 @@ pub fn prepare_offline(
     req: proto::EstimateRequest,
     limits: &Limits,
     cameras: &CameraTable,
+    spans: &Spans,
     spec: &InputSpec,
     cancel: &Cancel,
 ) -> Result<PreparedRequest, ServerError> {
     let meta = RequestMeta::echoed(&req, limits);
-    let valid = validate::request(req, meta, limits, cameras, spec)?;
+    let tables = validate::Tables { cameras, spans };
+    let valid = validate::request(req, meta, limits, tables, spec)?;
     let decoded = decode::request(valid, limits.max_pixels, cancel)?;
     Ok(preprocess::request(decoded, spec))
 }
@@ -465,7 +476,15 @@ mod tests {
         };
         let (limits, cameras, cancel) =
             (Limits::default(), CameraTable::default(), Cancel::default());
-        let prepared = prepare_offline(req.clone(), &limits, &cameras, &spec, &cancel).unwrap();
+        let prepared = prepare_offline(
+            req.clone(),
+            &limits,
+            &cameras,
+            &Spans::default(),
+            &spec,
+            &cancel,
+        )
+        .unwrap();
         assert_eq!(prepared.meta.camera_id, "cam");
         assert_eq!(prepared.slots.len(), 2);
         match &prepared.slots[0] {
@@ -490,7 +509,15 @@ mod tests {
             detections: vec![proto::Detection::default(); limits.max_detections + 1],
             ..req
         };
-        let e = prepare_offline(too_many, &limits, &cameras, &spec, &cancel).unwrap_err();
+        let e = prepare_offline(
+            too_many,
+            &limits,
+            &cameras,
+            &Spans::default(),
+            &spec,
+            &cancel,
+        )
+        .unwrap_err();
         assert!(matches!(e, ServerError::ResourceExhausted(_)), "{e}");
     }
 }

@@ -55,6 +55,7 @@ pub fn request(decoded: DecodedRequest, spec: &InputSpec) -> PreparedRequest {
             ids.push(DetectionIds {
                 detection_id: d.detection_id,
                 track_id: d.track_id,
+                span: d.span,
             });
             if let Some(skip) = d.skip {
                 slots.push(Slot::Skipped(skip));

@@ -1,12 +1,14 @@
 //! The request-scoped types every stage hands down: what was asked
 //! ([`RequestMeta`], echoed in the answer; [`DetectionIds`]), an image as it
-//! arrived ([`ImageInput`]), a detection's box ([`box_px`]), and why one
-//! detection is not ranged ([`Skip`]). They sit below every stage, so that validation, decoding,
+//! arrived ([`ImageInput`]), a detection's box ([`box_px`]), why one
+//! detection is not ranged ([`Skip`]) and the span its answer assumes
+//! ([`SpanChoice`]). They sit below every stage, so that validation, decoding,
 //! preprocessing and the response import them downward and none of those
 //! imports another only for its types.
 
 use dronedar_core::frame::{FrameView, PixelFormat};
 use dronedar_core::geometry::BoxPx;
+use dronedar_core::span::{SpanPrior, SpanUsed};
 
 use crate::limits::Limits;
 use crate::proto;
@@ -88,4 +90,27 @@ impl RequestMeta {
 pub struct DetectionIds {
     pub detection_id: String,
     pub track_id: String,
+    /// The span the answer assumes, chosen by validation.
+    pub span: SpanChoice,
+}
+
+/// What one detection's answer assumes about its size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpanChoice {
+    pub source: proto::SpanSource,
+    /// The model's prior and the span that replaces it; `None` for a model
+    /// that takes no span.
+    pub scale: Option<(SpanPrior, SpanUsed)>,
+    /// Why the span is not what the request asked for; empty otherwise.
+    pub message: String,
+}
+
+impl Default for SpanChoice {
+    fn default() -> Self {
+        Self {
+            source: proto::SpanSource::None,
+            scale: None,
+            message: String::new(),
+        }
+    }
 }

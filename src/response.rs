@@ -1,7 +1,10 @@
 //! Stage 6: the answer. Puts each detection's result back in request order
-//! with the echoed ids, units converted in `dronedar-core`, and timings.
+//! with the echoed ids, rescaled to the span validation chose (in
+//! `dronedar-core`, as the trainer's evaluation does), units converted in
+//! `dronedar-core`, and timings.
 
 use dronedar_core::contract::range_variance_ft2;
+use dronedar_core::span::{SpanPrior, rescale};
 use dronedar_core::units::{ft_to_m, variance_ft2_to_m2};
 
 use crate::backend::Inference;
@@ -70,6 +73,18 @@ impl RangeBounds {
         )
     }
 
+    /// The bounds in metres of an answer rescaled from the model's `prior`
+    /// to `span_m_used`: the bounds hold the model's own answers, which
+    /// assume its prior, so a rescaled answer is bounded as rescaled.
+    pub fn metres_for(&self, prior: Option<SpanPrior>, span_m_used: Option<f32>) -> (f64, f64) {
+        let k = match (prior, span_m_used) {
+            (Some(p), Some(u)) => f64::from(u) / p.prior_m,
+            _ => 1.0,
+        };
+        let (lo, hi) = self.metres();
+        (lo * k, hi * k)
+    }
+
     fn reject(&self, range_ft: f32) -> Option<Skip> {
         let r = f64::from(range_ft);
         // NaN fails both comparisons, so it is caught by the negation.
@@ -101,21 +116,30 @@ fn estimate(ids: DetectionIds, outcome: Outcome, bounds: &RangeBounds) -> proto:
         skipped => skipped,
     };
     match outcome {
-        Outcome::Ranged(inf) => proto::RangeEstimate {
-            detection_id: ids.detection_id,
-            track_id: ids.track_id,
-            status: proto::DetectionStatus::Ok as i32,
-            status_message: String::new(),
-            range_m: ft_to_m(inf.range_ft),
-            range_ft: inf.range_ft,
+        Outcome::Ranged(inf) => {
             // log_var is the log of the range variance in ft² (contract).
-            range_variance_m2: inf
-                .log_var
-                .and_then(range_variance_ft2)
-                .map(variance_ft2_to_m2),
-            // Filled by the stream's tracker, which sees responses in order.
-            ..Default::default()
-        },
+            let variance = inf.log_var.and_then(range_variance_ft2);
+            // The model's answer passed its bounds as it was; the span then
+            // rescales it, exactly for a model whose range ∝ span.
+            let (range_ft, variance) = match ids.span.scale {
+                Some((prior, used)) => rescale(inf.range_ft, variance, prior, used),
+                None => (inf.range_ft, variance),
+            };
+            proto::RangeEstimate {
+                detection_id: ids.detection_id,
+                track_id: ids.track_id,
+                status: proto::DetectionStatus::Ok as i32,
+                status_message: String::new(),
+                range_m: ft_to_m(range_ft),
+                range_ft,
+                range_variance_m2: variance.map(variance_ft2_to_m2),
+                span_m_used: ids.span.scale.map(|(_, used)| used.span_m as f32),
+                span_source: ids.span.source as i32,
+                span_message: ids.span.message,
+                // Filled by the stream's tracker, which sees responses in order.
+                ..Default::default()
+            }
+        }
         Outcome::Skipped(skip) => {
             metrics::counter!(crate::metrics::SKIPPED, "status" => skip.status.as_str_name())
                 .increment(1);
@@ -240,6 +264,7 @@ mod tests {
         DetectionIds {
             detection_id: d.into(),
             track_id: format!("t-{d}"),
+            span: Default::default(),
         }
     }
 

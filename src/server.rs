@@ -90,6 +90,35 @@ fn tls(config: &Config) -> Result<Option<ServerTlsConfig>, ServerError> {
     Ok(Some(tls))
 }
 
+/// Says at start-up what sizes answers, and what of the config the model
+/// cannot use.
+fn announce_spans(
+    config: &Config,
+    classes: &dronedar_core::span::ClassTable,
+    checked: &model::CheckedModel,
+) {
+    let n = classes.iter().count();
+    match checked.contract.span {
+        Some(prior) => tracing::info!(
+            model_prior_span_m = prior.prior_m,
+            prior_span_m = config.model.prior_span_m.unwrap_or(prior.prior_m),
+            classes = n,
+            "answers scale with the target's span: request span_m, else [classes.<class_id>], \
+             else the prior span"
+        ),
+        None => {
+            if config.model.prior_span_m.is_some() || n > 0 {
+                tracing::warn!(
+                    classes = n,
+                    prior_span_m = config.model.prior_span_m,
+                    "the model takes no span (no dronedar.span in its metadata): \
+                     model.prior_span_m and the class table are ignored"
+                );
+            }
+        }
+    }
+}
+
 /// Runs the server until `shutdown` resolves (or the model fails to load),
 /// then drains. Returns an error if start-up failed.
 pub async fn run(
@@ -97,8 +126,10 @@ pub async fn run(
     listeners: Listeners,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
-    let cameras = config.validate()?;
+    let tables = config.validate()?;
+    let cameras = tables.cameras;
     let checked = model::check(&config.model.path)?;
+    announce_spans(&config, &tables.classes, &checked);
     if !cameras.is_empty() {
         let needs = checked.contract.box_features.needs_intrinsics();
         tracing::info!(
@@ -133,6 +164,7 @@ pub async fn run(
         engine: OnceLock::new(),
         limits: config.limits.clone(),
         cameras,
+        classes: tables.classes,
         decode_budget: crate::decode_budget::DecodeBudget::new(
             config.limits.max_decoded_bytes_in_flight,
             config.limits.max_decoded_bytes_per_request,
@@ -162,7 +194,7 @@ pub async fn run(
         let health = health.clone();
         let config = config.clone();
         tokio::spawn(async move {
-            match Engine::start(&config, checked, &pipeline.cameras).await {
+            match Engine::start(&config, checked, &pipeline.cameras, &pipeline.classes).await {
                 Ok((engine, workers)) => {
                     let _ = pipeline.engine.set(engine);
                     metrics::gauge!(crate::metrics::READY).set(1.0);

@@ -1,7 +1,8 @@
 //! Stage 1: validation. Turns a decoded protobuf request into typed, checked
 //! inputs before any expensive work: limits first (nothing is allocated for
 //! an oversize declaration), then the frame's layout and the focal length
-//! (the request's intrinsics, else the camera table), then each box. Errors
+//! (the request's intrinsics, else the camera table), then each box and its
+//! span (the request's, the class table's or the prior). Errors
 //! that spoil the whole request are returned; problems with one detection
 //! become that detection's status.
 
@@ -16,7 +17,15 @@ use crate::cameras::{CameraTable, toml_key};
 use crate::error::ServerError;
 use crate::limits::Limits;
 use crate::proto;
-use crate::request::{ImageInput, RequestMeta, Skip, box_px};
+use crate::request::{ImageInput, RequestMeta, Skip, SpanChoice, box_px};
+use crate::span::Spans;
+
+/// The start-up tables validation consults.
+#[derive(Debug, Clone, Copy)]
+pub struct Tables<'a> {
+    pub cameras: &'a CameraTable,
+    pub spans: &'a Spans,
+}
 
 /// One detection after validation.
 #[derive(Debug)]
@@ -25,6 +34,8 @@ pub struct DetectionInput {
     pub track_id: String,
     pub bx: BoxPx,
     pub crop: Option<ImageInput>,
+    /// The span the answer will assume.
+    pub span: SpanChoice,
     /// Set when the box itself is unusable; the detection is then skipped.
     pub skip: Option<Skip>,
 }
@@ -284,7 +295,7 @@ pub fn request(
     req: proto::EstimateRequest,
     meta: RequestMeta,
     limits: &Limits,
-    cameras: &CameraTable,
+    tables: Tables<'_>,
     spec: &InputSpec,
 ) -> Result<ValidRequest, ServerError> {
     if req.detections.len() > limits.max_detections {
@@ -331,7 +342,13 @@ pub fn request(
             req.frame_width, req.frame_height, frame_size.width, frame_size.height
         )));
     }
-    let intrinsics = resolve_intrinsics(req.intrinsics, &req.camera_id, frame_size, cameras, spec)?;
+    let intrinsics = resolve_intrinsics(
+        req.intrinsics,
+        &req.camera_id,
+        frame_size,
+        tables.cameras,
+        spec,
+    )?;
     let ctx = BoxContext {
         frame: frame_size,
         intrinsics,
@@ -357,6 +374,13 @@ pub fn request(
         if skip.is_none() {
             skip = box_skip(&bx, &ctx, spec, limits);
         }
+        let span = match tables.spans.choose(&d) {
+            Ok(span) => span,
+            Err(bad) => {
+                skip.get_or_insert(bad);
+                SpanChoice::default()
+            }
+        };
         // A crop is only looked at for detections that reach the model; a
         // bad crop spoils its own detection, never the request.
         let crop = match (d.crop.and_then(|c| c.kind), &skip) {
@@ -392,6 +416,7 @@ pub fn request(
             track_id: d.track_id,
             bx,
             crop,
+            span,
             skip,
         });
     }

@@ -14,7 +14,9 @@ use dronedar_server::proto::{
     self, CameraIntrinsics, Detection, EstimateRequest, PixelFormat, RawImage,
     estimate_request::Image,
 };
-use dronedar_server::{CameraTable, Config, Limits, inline_work_bytes, model, prepare_offline};
+use dronedar_server::{
+    CameraTable, Config, Limits, Spans, inline_work_bytes, model, prepare_offline,
+};
 
 use crate::inproc::{BoxError, Running};
 use crate::stats::{ms, pct};
@@ -136,7 +138,7 @@ fn time_prepare(
     while Instant::now() < until || took.len() < 20 {
         let r = req.clone();
         let t = Instant::now();
-        prepare_offline(r, limits, &cameras, spec, &cancel)?;
+        prepare_offline(r, limits, &cameras, &Spans::default(), spec, &cancel)?;
         took.push(t.elapsed());
     }
     took.sort();

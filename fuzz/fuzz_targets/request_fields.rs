@@ -29,6 +29,8 @@ struct Det {
     w: f32,
     h: f32,
     crop: Option<Pixels>,
+    span_m: Option<f32>,
+    class_id: Option<u32>,
 }
 
 #[derive(Arbitrary, Debug)]
@@ -92,6 +94,8 @@ fuzz_target!(|input: Input| {
                 width: d.w,
                 height: d.h,
                 crop: d.crop.map(crop),
+                span_m: d.span_m,
+                class_id: d.class_id,
                 ..Default::default()
             })
             .collect(),

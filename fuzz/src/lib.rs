@@ -6,7 +6,8 @@
 use dronedar_core::features::BoxFeatureSet;
 use dronedar_core::sample::InputSpec;
 use dronedar_server::proto::EstimateRequest;
-use dronedar_server::{CameraTable, Limits, Slot, prepare_offline};
+use dronedar_core::span::{ClassTable, SpanPrior};
+use dronedar_server::{CameraTable, Limits, Slot, Spans, prepare_offline};
 
 pub const SPEC: InputSpec = InputSpec {
     size: 32,
@@ -26,8 +27,14 @@ pub fn limits() -> Limits {
 pub fn run(req: EstimateRequest) {
     let limits = limits();
     let cancel = dronedar_core::cancel::Cancel::default();
-    let Ok(prepared) = prepare_offline(req, &limits, &CameraTable::default(), &SPEC, &cancel)
-    else {
+    // A model that takes a span, so span_m and class_id are chosen too.
+    let spans = Spans::new(
+        ClassTable::default(),
+        Some(SpanPrior { prior_m: 0.45 }),
+        None,
+    );
+    let cameras = CameraTable::default();
+    let Ok(prepared) = prepare_offline(req, &limits, &cameras, &spans, &SPEC, &cancel) else {
         return;
     };
     for slot in &prepared.slots {

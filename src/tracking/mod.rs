@@ -109,9 +109,14 @@ impl Tracker {
 
     /// Filters every tracked, ranged detection of one response, in place.
     /// Responses must be applied in capture order (streams do).
-    /// `plausible_m` bounds every filtered range as the raw ones are
-    /// bounded (the model's span of plausible ranges, metres).
-    pub fn apply(&mut self, resp: &mut proto::EstimateResponse, plausible_m: (f64, f64)) {
+    /// `plausible_m` bounds every filtered range as the estimate's raw one
+    /// is bounded (the model's span of plausible ranges, metres, rescaled
+    /// with the estimate's target span).
+    pub fn apply(
+        &mut self,
+        resp: &mut proto::EstimateResponse,
+        plausible_m: impl Fn(&proto::RangeEstimate) -> (f64, f64),
+    ) {
         if !self.cfg.enabled || resp.error.is_some() {
             return;
         }
@@ -146,7 +151,8 @@ impl Tracker {
                 _ => (self.cfg.relative_sigma * z).powi(2).max(1e-6),
             };
             let key = (resp.camera_id.clone(), e.track_id.clone());
-            let Some((track, update, message)) = self.step(key, z, var, t, plausible_m) else {
+            let bounds = plausible_m(e);
+            let Some((track, update, message)) = self.step(key, z, var, t, bounds) else {
                 e.track_update = proto::TrackUpdate::NotFiltered as i32;
                 e.track_message = "the server's track memory is full \
                                    (tracking.max_total_track_bytes)"
@@ -317,7 +323,7 @@ mod tests {
             let truth = 40.0 + 6.0 * t; // receding at 6 m/s
             let z = truth + 8.0 * noise(i); // uniform ±8 m, σ ≈ 4.6 m
             let mut r = response(t, vec![("a", z as f32, Some(21.3))]);
-            tracker.apply(&mut r, SPAN);
+            tracker.apply(&mut r, |_| SPAN);
             let e = &r.estimates[0];
             if i >= 20 {
                 raw_err += (z - truth).abs();
@@ -343,7 +349,7 @@ mod tests {
             status: proto::DetectionStatus::BoxOutsideFrame as i32,
             ..Default::default()
         });
-        tracker.apply(&mut r, SPAN);
+        tracker.apply(&mut r, |_| SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, Some(100.0));
         // Fallback variance: (0.15 · 100)².
         assert_eq!(r.estimates[0].filtered_range_variance_m2, Some(225.0));
@@ -360,16 +366,16 @@ mod tests {
             ..Default::default()
         };
         let mut tracker = Tracker::new(cfg);
-        tracker.apply(&mut response(0.0, vec![("a", 10.0, None)]), SPAN);
-        tracker.apply(&mut response(0.1, vec![("b", 20.0, None)]), SPAN);
-        tracker.apply(&mut response(0.2, vec![("c", 30.0, None)]), SPAN);
+        tracker.apply(&mut response(0.0, vec![("a", 10.0, None)]), |_| SPAN);
+        tracker.apply(&mut response(0.1, vec![("b", 20.0, None)]), |_| SPAN);
+        tracker.apply(&mut response(0.2, vec![("c", 30.0, None)]), |_| SPAN);
         assert_eq!(tracker.len(), 2, "cap of 2 tracks");
         // "a" (oldest) was evicted: it restarts from its measurement.
         let mut r = response(0.3, vec![("a", 99.0, None)]);
-        tracker.apply(&mut r, SPAN);
+        tracker.apply(&mut r, |_| SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, Some(99.0));
         // Two seconds later every track is idle and forgotten.
-        tracker.apply(&mut response(2.5, vec![]), SPAN);
+        tracker.apply(&mut response(2.5, vec![]), |_| SPAN);
         assert!(tracker.is_empty());
     }
 
@@ -385,8 +391,8 @@ mod tests {
         for _ in 0..50 {
             let mut a = response(1.0, vec![("a", 10.0, Some(100.0))]);
             let mut b = a.clone();
-            plain.apply(&mut a, SPAN);
-            split.apply(&mut b, SPAN);
+            plain.apply(&mut a, |_| SPAN);
+            split.apply(&mut b, |_| SPAN);
             p = a.estimates[0].filtered_range_variance_m2.unwrap();
             s = b.estimates[0].filtered_range_variance_m2.unwrap();
         }
@@ -396,7 +402,7 @@ mod tests {
         assert!((s - 51.0).abs() < 1e-3, "{s}");
         // A single measurement reports its full variance either way.
         let mut one = response(5.0, vec![("new", 10.0, Some(100.0))]);
-        Tracker::new(cfg(0.5)).apply(&mut one, SPAN);
+        Tracker::new(cfg(0.5)).apply(&mut one, |_| SPAN);
         assert_eq!(one.estimates[0].filtered_range_variance_m2, Some(100.0));
     }
 
@@ -407,15 +413,15 @@ mod tests {
             let t = f64::from(i) * 0.1;
             tracker.apply(
                 &mut response(100.0 + t, vec![("a", 50.0 + t as f32, None)]),
-                SPAN,
+                |_| SPAN,
             );
         }
         // Year 9999, then back to the real clock.
         let mut far = response(253_402_300_000.0, vec![("a", 51.0, None)]);
-        tracker.apply(&mut far, SPAN);
+        tracker.apply(&mut far, |_| SPAN);
         assert_eq!(far.estimates[0].filtered_range_m, Some(51.0));
         let mut back = response(101.1, vec![("a", 61.0, None)]);
-        tracker.apply(&mut back, SPAN);
+        tracker.apply(&mut back, |_| SPAN);
         let e = &back.estimates[0];
         assert_eq!(
             e.filtered_range_m,
@@ -424,7 +430,7 @@ mod tests {
         );
         assert_eq!(e.filtered_range_rate_mps, Some(0.0));
         let mut next = response(102.1, vec![("a", 71.0, None)]);
-        tracker.apply(&mut next, SPAN);
+        tracker.apply(&mut next, |_| SPAN);
         let rate = next.estimates[0].filtered_range_rate_mps.unwrap();
         assert!(rate > 1.0, "the filter moves on: rate {rate}");
         assert_eq!(tracker.len(), 1);
@@ -444,19 +450,19 @@ mod tests {
             let name = id(i);
             a.apply(
                 &mut response(f64::from(i as u32), vec![(name.as_str(), 10.0, None)]),
-                SPAN,
+                |_| SPAN,
             );
         }
         assert_eq!(a.len(), 3, "per-stream bytes evict the oldest");
         assert_eq!(budget.used(), 3 * track_bytes(3, 100));
         let mut b = Tracker::with_budget(cfg.clone(), budget.clone());
         let mut r = response(1.0, vec![(id(1).as_str(), 10.0, None)]);
-        b.apply(&mut r, SPAN);
+        b.apply(&mut r, |_| SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, Some(10.0));
         // The server-wide budget is spent: a third stream goes unfiltered.
         let mut c = Tracker::with_budget(cfg, budget.clone());
         let mut r = response(1.0, vec![(id(1).as_str(), 10.0, None)]);
-        c.apply(&mut r, SPAN);
+        c.apply(&mut r, |_| SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, None);
         assert_eq!((c.len(), c.bytes()), (0, 0));
         assert_eq!(budget.used(), 4 * track_bytes(3, 100));
@@ -469,9 +475,9 @@ mod tests {
     #[test]
     fn repeated_timestamps_and_disabled_filtering() {
         let mut tracker = Tracker::new(TrackingConfig::default());
-        tracker.apply(&mut response(1.0, vec![("a", 10.0, Some(4.0))]), SPAN);
+        tracker.apply(&mut response(1.0, vec![("a", 10.0, Some(4.0))]), |_| SPAN);
         let mut r = response(1.0, vec![("a", 12.0, Some(4.0))]);
-        tracker.apply(&mut r, SPAN);
+        tracker.apply(&mut r, |_| SPAN);
         // Same instant: a plain average of two equal-variance measurements.
         assert!((r.estimates[0].filtered_range_m.unwrap() - 11.0).abs() < 1e-4);
         let mut off = Tracker::new(TrackingConfig {
@@ -479,7 +485,7 @@ mod tests {
             ..Default::default()
         });
         let mut r = response(1.0, vec![("a", 10.0, None)]);
-        off.apply(&mut r, SPAN);
+        off.apply(&mut r, |_| SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, None);
     }
 
@@ -499,10 +505,10 @@ mod tests {
                     for i in 0..40 {
                         t = f64::from(i) * 0.1;
                         let z = (start + speed * t).clamp(1.0, 6000.0);
-                        tracker.apply(&mut response(t, vec![("a", z as f32, None)]), SPAN);
+                        tracker.apply(&mut response(t, vec![("a", z as f32, None)]), |_| SPAN);
                     }
                     let mut r = response(t + gap, vec![("a", after, None)]);
-                    tracker.apply(&mut r, SPAN);
+                    tracker.apply(&mut r, |_| SPAN);
                     let e = &r.estimates[0];
                     let f = f64::from(e.filtered_range_m.unwrap());
                     let v = e.filtered_range_variance_m2.unwrap();
@@ -526,7 +532,7 @@ mod tests {
         for i in 0..61 {
             t = f64::from(i) * 0.1;
             let mut r = response(t, vec![("a", (400.0 - 60.0 * t) as f32, None)]);
-            tracker.apply(&mut r, SPAN);
+            tracker.apply(&mut r, |_| SPAN);
             let want = if i == 0 {
                 proto::TrackUpdate::Started
             } else {
@@ -535,7 +541,7 @@ mod tests {
             assert_eq!(update(&r.estimates[0]), want, "frame {i}");
         }
         let mut r = response(t + 4.9, vec![("a", 400.0, None)]);
-        tracker.apply(&mut r, SPAN);
+        tracker.apply(&mut r, |_| SPAN);
         let e = &r.estimates[0];
         assert_eq!(update(e), proto::TrackUpdate::Restarted);
         assert!(
@@ -559,9 +565,9 @@ mod tests {
             idle_timeout_s: 1000.0,
             ..Default::default()
         });
-        tracker.apply(&mut response(1.0, vec![("a", 50.0, None)]), SPAN);
+        tracker.apply(&mut response(1.0, vec![("a", 50.0, None)]), |_| SPAN);
         let mut r = response(100.0, vec![("a", 60.0, None)]);
-        tracker.apply(&mut r, SPAN);
+        tracker.apply(&mut r, |_| SPAN);
         let e = &r.estimates[0];
         assert_eq!(update(e), proto::TrackUpdate::Restarted);
         assert!(
@@ -574,7 +580,7 @@ mod tests {
     #[test]
     fn a_track_id_shared_by_two_detections_filters_neither_in_any_order() {
         let mut tracker = Tracker::new(TrackingConfig::default());
-        tracker.apply(&mut response(0.0, vec![("a", 100.0, None)]), SPAN);
+        tracker.apply(&mut response(0.0, vec![("a", 100.0, None)]), |_| SPAN);
         let before = tracker.tracks.clone();
         for order in [[100.0, 400.0], [400.0, 100.0]] {
             let mut r = response(
@@ -591,7 +597,7 @@ mod tests {
                 status: proto::DetectionStatus::BoxOutsideFrame as i32,
                 ..Default::default()
             });
-            tracker.apply(&mut r, SPAN);
+            tracker.apply(&mut r, |_| SPAN);
             for e in &r.estimates[..3] {
                 assert_eq!(update(e), proto::TrackUpdate::NotFiltered);
                 assert_eq!(e.filtered_range_m, None);
@@ -609,7 +615,7 @@ mod tests {
         assert_eq!(tracker.tracks, before, "the track is left as it was");
         // Alone again, the track goes on from where it was.
         let mut r = response(0.2, vec![("a", 101.0, None)]);
-        tracker.apply(&mut r, SPAN);
+        tracker.apply(&mut r, |_| SPAN);
         assert_eq!(update(&r.estimates[0]), proto::TrackUpdate::Updated);
     }
 }

@@ -270,9 +270,10 @@ pub fn detection(id: &str, x: f32, y: f32, w: f32, h: f32) -> dronedar_server::p
         y_min: y,
         width: w,
         height: h,
-        class_id: 0,
+        class_id: None,
         confidence: 0.9,
         crop: None,
+        span_m: None,
     }
 }
 
