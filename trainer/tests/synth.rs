@@ -239,27 +239,41 @@ fn metadata_rows(root: &Path, columns: &[&str]) -> Vec<(String, Vec<String>)> {
 
 #[test]
 fn shifted_split_holds_only_held_out_families_and_training_never_sees_them() {
+    use dronedar_trainer::synth::drone::{UNSEEN_CLASS, find_model};
     use dronedar_trainer::synth::style::{Axis, StylePlan};
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = common::tiny_config(21, 2);
     cfg.flights = 6;
     cfg.shifted_flights = 4;
+    cfg.unseen_class_flights = 2;
     cfg.camera_scale = 0.1;
     cfg.styles = Some(StylePlan::default());
     common::generate(dir.path(), &cfg);
     let plan = StylePlan::default();
+    // The airframe axis holds out models; the class is recorded beside them.
     let axes = [
-        "airframe_family",
+        "airframe",
         "background",
         "lighting",
         "sensor",
         "camera",
+        "airframe_class",
+        "airframe_family",
     ];
     let id = metadata_rows(dir.path(), &axes);
     let shifted_root = dronedar_trainer::synth::shifted_root(dir.path());
     let shifted = metadata_rows(&shifted_root, &axes);
+    let unseen_root = dronedar_trainer::synth::unseen_class_root(dir.path());
+    let unseen = metadata_rows(&unseen_root, &axes);
     assert_eq!(id.len(), 12);
     assert_eq!(shifted.len(), 8);
+    assert_eq!(unseen.len(), 4);
+    // Every row's class is its model's class, in both class columns.
+    for (_, f) in id.iter().chain(&shifted).chain(&unseen) {
+        let class = find_model(&f[0]).map(|(c, _)| c.name);
+        assert_eq!(class, Some(f[5].as_str()), "{f:?}");
+        assert_eq!(f[5], f[6], "{f:?}");
+    }
     for (split, fams) in &shifted {
         assert!(split == "val" || split == "test", "{split}");
         for (axis, f) in Axis::ALL.iter().zip(fams) {
@@ -271,29 +285,45 @@ fn shifted_split_holds_only_held_out_families_and_training_never_sees_them() {
             assert!(plan.training(*axis).contains(&f.as_str()), "{axis} {f}");
         }
     }
-    // Both roots read as LRDDv3; the in-distribution one never reaches into
-    // shifted/, and the shifted one has no training split.
+    for (split, fams) in &unseen {
+        assert!(split == "val" || split == "test", "{split}");
+        assert_eq!(fams[5], UNSEEN_CLASS);
+        for (axis, f) in Axis::ALL.iter().zip(fams).skip(1) {
+            assert!(plan.held_out(*axis).contains(&f.as_str()), "{axis} {f}");
+        }
+    }
+    assert!(id.iter().chain(&shifted).all(|(_, f)| f[5] != UNSEEN_CLASS));
+    // The roots read as LRDDv3; the in-distribution one never reaches into
+    // shifted/ or unseen-class/, and neither of those has a training split.
     let opts = Default::default();
     let ds = dronedar_trainer::dataset::read_dataset(dir.path(), &opts).unwrap();
     let sh = dronedar_trainer::dataset::read_dataset(&shifted_root, &opts).unwrap();
+    let un = dronedar_trainer::dataset::read_dataset(&unseen_root, &opts).unwrap();
     assert_eq!(ds.samples().count(), 12);
     assert_eq!(sh.samples().count(), 8);
+    assert_eq!(un.samples().count(), 4);
     assert!(sh.split(dronedar_trainer::dataset::Split::Train).is_none());
+    assert!(un.split(dronedar_trainer::dataset::Split::Train).is_none());
+    assert!(unseen_root.join("synth.json").is_file());
     // 4:3 machine-vision frames, scaled: 128×96, 144×108 or 205×154.
-    for s in sh.samples() {
+    for s in sh.samples().chain(un.samples()) {
         let aspect = f64::from(s.frame.width) / f64::from(s.frame.height);
         assert!((aspect - 4.0 / 3.0).abs() < 0.02, "{aspect}");
         assert!(s.focal_px.is_some() && s.bbox.width > 0.0);
     }
-    // Adding shifted flights leaves the in-distribution flights unchanged.
+    // Adding shifted and unseen-class flights leaves the in-distribution
+    // flights unchanged.
     let other = tempfile::tempdir().unwrap();
     cfg.shifted_flights = 0;
+    cfg.unseen_class_flights = 0;
     common::generate(other.path(), &cfg);
     // (synth.json records the configuration, so it differs.)
     let frames = |root: &Path| -> BTreeMap<String, Vec<u8>> {
         all_files(root)
             .into_iter()
-            .filter(|(k, _)| !k.starts_with("shifted") && k != "synth.json")
+            .filter(|(k, _)| {
+                !k.starts_with("shifted") && !k.starts_with("unseen-class") && k != "synth.json"
+            })
             .collect()
     };
     let (a, b) = (frames(dir.path()), frames(other.path()));
@@ -303,12 +333,42 @@ fn shifted_split_holds_only_held_out_families_and_training_never_sees_them() {
 }
 
 #[test]
+fn classic_sets_record_the_airframe_class_of_each_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = common::tiny_config(23, 2);
+    cfg.flights = 8;
+    (cfg.width, cfg.height) = (128, 96);
+    common::generate(dir.path(), &cfg);
+    let rows = metadata_rows(
+        dir.path(),
+        &["airframe", "airframe_class", "airframe_family"],
+    );
+    assert_eq!(rows.len(), 16);
+    for (_, f) in &rows {
+        let want = if f[0] == "heavy-hex" {
+            "hexa-octo"
+        } else {
+            "quad"
+        };
+        assert_eq!(f[1], want, "{f:?}");
+        assert_eq!(f[2], "classic");
+    }
+    // The reader keeps the class with each sample.
+    let ds = dronedar_trainer::dataset::read_dataset(dir.path(), &Default::default()).unwrap();
+    assert!(
+        ds.samples()
+            .all(|s| matches!(s.class.as_deref(), Some("quad" | "hexa-octo")))
+    );
+}
+
+#[test]
 fn family_sets_are_reproducible_and_the_generator_refuses_mixed_camera_flags() {
     use dronedar_trainer::synth::style::StylePlan;
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let mut cfg = common::tiny_config(5, 1);
     cfg.flights = 4;
     cfg.shifted_flights = 2;
+    cfg.unseen_class_flights = 1;
     cfg.camera_scale = 0.1;
     cfg.styles = Some(StylePlan::default());
     common::generate(a.path(), &cfg);
@@ -326,4 +386,11 @@ fn family_sets_are_reproducible_and_the_generator_refuses_mixed_camera_flags() {
     bad.styles = None;
     let e = dronedar_trainer::synth::generate(a.path(), &bad, None).unwrap_err();
     assert!(e.to_string().contains("--families"), "{e}");
+    bad.shifted_flights = 0;
+    let e = dronedar_trainer::synth::generate(a.path(), &bad, None).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("--unseen-class-flights needs --families"),
+        "{e}"
+    );
 }

@@ -43,14 +43,21 @@ pub(crate) struct SynthArgs {
     /// original generator's one look.
     #[arg(long)]
     families: bool,
-    /// Families reserved for the shifted split, AXIS=FAMILY[,FAMILY…]
-    /// (repeatable; AXIS=none holds nothing out). Default: the documented
-    /// hold-out on every axis.
+    /// Families reserved for the shifted split, AXIS=FAMILY[,FAMILY…]; on
+    /// the airframe axis airframe models, airframe=MODEL[,MODEL…], each
+    /// class keeping a training model (repeatable; AXIS=none holds nothing
+    /// out). Default: the documented hold-out on every axis.
     #[arg(long, requires = "families")]
     hold_out: Vec<String>,
-    /// Flights of held-out families written to OUT/shifted/ (val and test).
+    /// Flights of held-out families and airframe models written to
+    /// OUT/shifted/ (val and test).
     #[arg(long, default_value_t = 0)]
     shifted_flights: u32,
+    /// Flights of the unseen airframe class (tricopters, never drawn by
+    /// training or shifted flights) with held-out families, written to
+    /// OUT/unseen-class/ (val and test).
+    #[arg(long, default_value_t = 0)]
+    unseen_class_flights: u32,
     /// Scale the camera families' frame sizes (field of view kept).
     #[arg(long, default_value_t = 1.0)]
     camera_scale: f64,
@@ -82,12 +89,14 @@ pub(crate) fn run(a: &SynthArgs) -> Result<()> {
             None
         },
         shifted_flights: a.shifted_flights,
+        unseen_class_flights: a.unseen_class_flights,
         camera_scale: a.camera_scale,
         fixed_camera: a.fixed_camera,
         ..SynthConfig::default()
     };
     let bar = progress(
-        u64::from(a.flights + a.shifted_flights) * u64::from(a.frames_per_flight),
+        (u64::from(a.flights) + u64::from(a.shifted_flights) + u64::from(a.unseen_class_flights))
+            * u64::from(a.frames_per_flight),
         "synth",
     );
     let report = synth::generate(&a.out, &cfg, Some(&bar))?;
@@ -98,7 +107,11 @@ pub(crate) fn run(a: &SynthArgs) -> Result<()> {
             .filter(|x| !plan.held_out(**x).is_empty())
             .map(|x| format!("{x}={}", plan.held_out(*x).join(",")))
             .collect();
-        vec![format!("style families; held out: {}", held.join(" "))]
+        vec![format!(
+            "style families; held out: {}; unseen airframe class: {}",
+            held.join(" "),
+            synth::drone::UNSEEN_CLASS
+        )]
     } else if a.sizes.is_empty() {
         vec![format!("{}×{}", a.width, a.height)]
     } else {
@@ -116,9 +129,17 @@ pub(crate) fn run(a: &SynthArgs) -> Result<()> {
     );
     if a.shifted_flights > 0 {
         outln!(
-            "synth: the shifted split ({} flights of held-out families, val and test) → {}",
+            "synth: the shifted split ({} flights of held-out families and airframe models, val and test) → {}",
             a.shifted_flights,
             synth::shifted_root(&a.out).display()
+        );
+    }
+    if a.unseen_class_flights > 0 {
+        outln!(
+            "synth: the unseen-class split ({} flights of {} airframes and held-out families, val and test) → {}",
+            a.unseen_class_flights,
+            synth::drone::UNSEEN_CLASS,
+            synth::unseen_class_root(&a.out).display()
         );
     }
     Ok(())

@@ -1,9 +1,10 @@
-//! The drone models: multirotors built from boxes (body, arms, motors, legs)
-//! and rotor discs, and small fixed-wing aircraft, so that a model's
-//! silhouette follows from its 3-D geometry at any attitude. Sizes span the
-//! 0.25–0.85 m of common small drones and each model has its own shape and
+//! The drone models' building blocks: multirotors built from boxes (body,
+//! arms, motors, legs) and rotor discs, so that a model's silhouette follows
+//! from its 3-D geometry at any attitude, and the original generator's
+//! catalogue ([`AIRFRAMES`], 0.26–0.60 m). Each model has its own shape and
 //! colours, so appearance carries size information as it does in real
-//! footage. The style families' extra models are in `drone`.
+//! footage. The airframe classes and their models (winged ones in `wing`)
+//! are in `drone`.
 
 use super::camera::{Vec3, add, cross, normalize, sub};
 
@@ -74,6 +75,8 @@ pub struct Airframe {
     pub body_m: Vec3,
     pub arm_thickness_m: f64,
     pub legs: bool,
+    /// Two rotors on each arm, one above and one below (an X8 on four arms).
+    pub coaxial: bool,
     pub body_colour: [f32; 3],
     pub arm_colour: [f32; 3],
 }
@@ -120,7 +123,18 @@ impl Airframe {
                 a,
                 [0.08, 0.08, 0.09],
             );
-            motors.push((motor, a));
+            motors.push((motor, a, 1.2));
+            if self.coaxial {
+                let lower = [motor[0], motor[1], bh * 0.2 - t];
+                cuboid(
+                    &mut tris,
+                    lower,
+                    [t * 1.6, t * 1.6, t * 2.0],
+                    a,
+                    [0.08, 0.08, 0.09],
+                );
+                motors.push((lower, a, -1.2));
+            }
         }
         if self.legs {
             for side in [-1.0, 1.0] {
@@ -137,10 +151,10 @@ impl Airframe {
         for t in &mut tris {
             t.skin = skin;
         }
-        for (m, a) in motors {
+        for (m, a, above) in motors {
             disc(
                 &mut tris,
-                add(m, [0.0, 0.0, t * 1.2]),
+                add(m, [0.0, 0.0, t * above]),
                 self.rotor_radius_m,
                 a,
             );
@@ -159,6 +173,7 @@ pub const AIRFRAMES: [Airframe; 5] = [
         body_m: [0.09, 0.05, 0.04],
         arm_thickness_m: 0.012,
         legs: false,
+        coaxial: false,
         body_colour: [0.12, 0.12, 0.13],
         arm_colour: [0.15, 0.15, 0.16],
     },
@@ -170,6 +185,7 @@ pub const AIRFRAMES: [Airframe; 5] = [
         body_m: [0.2, 0.09, 0.08],
         arm_thickness_m: 0.016,
         legs: false,
+        coaxial: false,
         body_colour: [0.45, 0.46, 0.47],
         arm_colour: [0.35, 0.36, 0.37],
     },
@@ -181,6 +197,7 @@ pub const AIRFRAMES: [Airframe; 5] = [
         body_m: [0.16, 0.1, 0.06],
         arm_thickness_m: 0.02,
         legs: false,
+        coaxial: false,
         body_colour: [0.75, 0.1, 0.08],
         arm_colour: [0.9, 0.9, 0.9],
     },
@@ -192,6 +209,7 @@ pub const AIRFRAMES: [Airframe; 5] = [
         body_m: [0.2, 0.2, 0.11],
         arm_thickness_m: 0.03,
         legs: true,
+        coaxial: false,
         body_colour: [0.92, 0.92, 0.9],
         arm_colour: [0.9, 0.9, 0.88],
     },
@@ -203,6 +221,7 @@ pub const AIRFRAMES: [Airframe; 5] = [
         body_m: [0.22, 0.22, 0.1],
         arm_thickness_m: 0.025,
         legs: true,
+        coaxial: false,
         body_colour: [0.1, 0.1, 0.1],
         arm_colour: [0.2, 0.2, 0.2],
     },

@@ -36,6 +36,10 @@ pub struct SynthConfig {
     /// Flights of held-out families written under `OUT/shifted/` (needs
     /// `styles`), alternating val and test.
     pub shifted_flights: u32,
+    /// Flights of the unseen airframe class (tricopters) with held-out
+    /// families, written under `OUT/unseen-class/` (needs `styles`),
+    /// alternating val and test.
+    pub unseen_class_flights: u32,
     /// Multiplies the camera families' frame sizes (fields of view are
     /// kept): small sets for quick looks and tests.
     pub camera_scale: f64,
@@ -61,6 +65,7 @@ impl Default for SynthConfig {
             fps: 5.0,
             styles: None,
             shifted_flights: 0,
+            unseen_class_flights: 0,
             camera_scale: 1.0,
             fixed_camera: false,
         }
@@ -114,6 +119,11 @@ impl SynthConfig {
                 "--shifted-flights needs --families (the shifted split is made of held-out families)",
             );
         }
+        if self.unseen_class_flights > 0 && self.styles.is_none() {
+            return bad(
+                "--unseen-class-flights needs --families (the unseen class is one of the airframe classes)",
+            );
+        }
         Ok(())
     }
 }
@@ -140,7 +150,19 @@ pub fn shifted_flight_names(k: u32) -> (String, String) {
     (format!("2025{:04}", 901 + k / 8), format!("shifted{k:03}"))
 }
 
+/// Date and flight directory names of unseen-class flight `k`; dates of
+/// their own, like the shifted flights'.
+pub fn unseen_class_flight_names(k: u32) -> (String, String) {
+    (format!("2025{:04}", 1101 + k / 8), format!("unseen{k:03}"))
+}
+
 /// The shifted root written beside an in-distribution one.
 pub fn shifted_root(out: &Path) -> PathBuf {
     out.join("shifted")
+}
+
+/// The unseen-class root written beside an in-distribution one: the
+/// airframe class no training or shifted flight draws.
+pub fn unseen_class_root(out: &Path) -> PathBuf {
+    out.join("unseen-class")
 }

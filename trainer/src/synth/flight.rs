@@ -4,12 +4,13 @@
 use super::airframe::AIRFRAMES;
 use super::camera::Camera;
 use super::config::SynthConfig;
-use super::drone::Drone;
+use super::drone::{Drone, find_model};
 use super::landscape;
 use super::raster::{self, Extent, Look};
 use super::scene::{self, Scene};
 use super::sensor::{self, Encoder, SensorNoise};
 use super::style::FlightStyle;
+use crate::error::{Error, Result};
 use rand::Rng;
 
 const FT_PER_M: f64 = 1.0 / dronedar_core::units::METRES_PER_FOOT;
@@ -59,6 +60,8 @@ pub struct FlightPlan {
     centre: (f64, f64),
     wander: (Wave, Wave),
     range_ft: f64,
+    /// The flight never comes nearer: its drone fits the frame there.
+    min_range_ft: f64,
     range_wave: Wave,
     yaw0: f64,
     yaw_rate: f64,
@@ -124,6 +127,38 @@ fn draw_range_ft(rng: &mut impl Rng) -> f64 {
     }
 }
 
+/// The deepest dip of a flight's range below its base: the range wave's
+/// largest amplitude is 0.35 (`exp(-0.35)` ≈ 0.705).
+const RANGE_DIP: f64 = 0.70;
+
+/// The widest a drone's span may appear, as a fraction of the frame width,
+/// so the track can keep it wholly in the frame.
+const MAX_SPAN_FILL: f64 = 0.5;
+
+/// The nearest range (ft) at which a drone of `span_m` spans at most
+/// [`MAX_SPAN_FILL`] of the frame: a 2 m wing before a 20° camera is 37 ft
+/// off, a quadcopter never nearer than [`MIN_RANGE_FT`] anyway.
+fn fit_range_ft(camera: &Camera, span_m: f64) -> f64 {
+    let fit_m = camera.focal_px * span_m / (MAX_SPAN_FILL * f64::from(camera.width));
+    (fit_m * FT_PER_M).clamp(MIN_RANGE_FT, MAX_RANGE_FT)
+}
+
+/// A base range from [`draw_range_ft`] at which the whole flight stays at
+/// or beyond `min_range_ft`: the LRDDv3-like distribution above that range.
+/// At [`MIN_RANGE_FT`] no draw is refused (the distribution starts at
+/// 25 ft), so such flights draw what they always drew. A few redraws
+/// suffice for real cameras; the last resort keeps the bound.
+fn draw_range_beyond(min_range_ft: f64, rng: &mut impl Rng) -> f64 {
+    let floor = min_range_ft / RANGE_DIP;
+    for _ in 0..64 {
+        let r = draw_range_ft(rng);
+        if r >= floor {
+            return r;
+        }
+    }
+    floor.min(MAX_RANGE_FT)
+}
+
 impl FlightPlan {
     pub fn new(cfg: &SynthConfig, rng: &mut impl Rng) -> Self {
         let (lo, hi) = cfg.hfov_deg;
@@ -147,6 +182,8 @@ impl FlightPlan {
         );
         let drone = Drone::classic(&AIRFRAMES[rng.random_range(0..AIRFRAMES.len())]);
         let scene = scene::build(&camera, rng);
+        // The original generator keeps its fixed nearest range whatever the
+        // camera, so its sets stay byte for byte what they were.
         Self::finish_plan(
             cfg,
             camera,
@@ -156,13 +193,17 @@ impl FlightPlan {
             scene,
             Finish::classic(cfg),
             0.25..0.6,
+            MIN_RANGE_FT,
             rng,
         )
     }
 
     /// A flight drawn from style families: camera, airframe, scenery,
-    /// lighting and sensor each from its family.
-    pub fn styled(cfg: &SynthConfig, mut style: FlightStyle, rng: &mut impl Rng) -> Self {
+    /// lighting and sensor each from its family. The airframe model must be
+    /// one of [`super::drone::CLASSES`].
+    pub fn styled(cfg: &SynthConfig, mut style: FlightStyle, rng: &mut impl Rng) -> Result<Self> {
+        let (class, model) = find_model(style.model)
+            .ok_or_else(|| Error::Argument(format!("no airframe model {:?}", style.model)))?;
         let own = [(cfg.width, cfg.height)];
         let (sizes, (lo, hi)) = match style.camera_family() {
             Some(family) if !cfg.fixed_camera => family,
@@ -194,7 +235,9 @@ impl FlightPlan {
             _ => (rng.random_range(3.0..25.0), 0.0, 0.25..0.6),
         };
         let camera = Camera::from_hfov(width, height, hfov, f64::to_radians(pitch_deg));
-        let drone = Drone::draw(style.airframe, rng);
+        let drone = Drone::draw(class.name, model, rng);
+        style.airframe = class.name;
+        let min_range_ft = fit_range_ft(&camera, drone.span_m);
         let scene = landscape::build_styled(
             &camera,
             camera_height_m,
@@ -256,6 +299,7 @@ impl FlightPlan {
             scene,
             finish,
             centre_v,
+            min_range_ft,
             rng,
         );
         match style.sensor {
@@ -267,7 +311,7 @@ impl FlightPlan {
             "noisy-sharpened" => plan.noise_sigma = rng.random_range(6.0..12.0),
             _ => {}
         }
-        plan
+        Ok(plan)
     }
 
     /// The draws every flight makes after its camera, airframe and scenery,
@@ -282,6 +326,7 @@ impl FlightPlan {
         scene: Scene,
         finish: Finish,
         centre_v: std::ops::Range<f64>,
+        min_range_ft: f64,
         rng: &mut impl Rng,
     ) -> Self {
         let duration = f64::from(cfg.frames_per_flight) / cfg.fps;
@@ -301,7 +346,8 @@ impl FlightPlan {
                 Wave::random(rng, 0.0..0.25, w, duration),
                 Wave::random(rng, 0.0..0.2, h, duration),
             ),
-            range_ft: draw_range_ft(rng),
+            range_ft: draw_range_beyond(min_range_ft, rng),
+            min_range_ft,
             range_wave: Wave::random(rng, 0.05..0.35, 1.0, duration),
             yaw0: rng.random_range(0.0..std::f64::consts::TAU),
             yaw_rate: rng.random_range(-0.3..0.3),
@@ -320,7 +366,7 @@ impl FlightPlan {
     /// above the horizon so that the drone is always wholly visible in the sky.
     fn track(&self, t: f64) -> (f64, f64, f64) {
         let range_ft =
-            (self.range_ft * self.range_wave.at(t).exp()).clamp(MIN_RANGE_FT, MAX_RANGE_FT);
+            (self.range_ft * self.range_wave.at(t).exp()).clamp(self.min_range_ft, MAX_RANGE_FT);
         let half = self.camera.focal_px * self.drone.span_m / (range_ft / FT_PER_M) * 0.6 + 4.0;
         let (w, h) = (f64::from(self.camera.width), f64::from(self.camera.height));
         let sky_floor = if self.camera_height_m > 0.0 {
@@ -408,5 +454,103 @@ pub fn render_frame(plan: &FlightPlan, i: u32, fps: f64) -> RenderedFrame {
         range_ft,
         extent,
         yaw_deg: yaw.to_degrees().rem_euclid(360.0),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::style::{Pool, StylePlan};
+    use rand::SeedableRng;
+
+    /// Styled flights of every pool, small frames (the nearest range a
+    /// drone fits at does not depend on the frame's pixel count).
+    fn plans(pool: Pool, n: u32) -> Vec<FlightPlan> {
+        let cfg = SynthConfig {
+            camera_scale: 0.1,
+            frames_per_flight: 30,
+            styles: Some(StylePlan::default()),
+            ..SynthConfig::default()
+        };
+        let plan = StylePlan::default();
+        (0..n)
+            .map(|k| {
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(u64::from(k) + 100);
+                let style = plan.draw(pool, &mut rng);
+                FlightPlan::styled(&cfg, style, &mut rng).unwrap()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn large_airframes_fit_the_frame_and_ranges_stay_lrddv3_like() {
+        let mut winged = (0, 0);
+        for pool in [Pool::Training, Pool::Shifted] {
+            let (mut under_200, mut frames, mut tail) = (0, 0, 0);
+            for p in plans(pool, 48) {
+                let mut nearest = (f64::INFINITY, 0);
+                for i in 0..30 {
+                    let (_, _, r) = p.track(f64::from(i) / 5.0);
+                    assert!((MIN_RANGE_FT..=MAX_RANGE_FT).contains(&r), "{r}");
+                    assert!(r >= p.min_range_ft - 1e-9);
+                    // The span never fills more than half the frame width.
+                    let px = p.camera.focal_px * p.drone.span_m / (r / FT_PER_M);
+                    assert!(px <= MAX_SPAN_FILL * f64::from(p.camera.width) + 1e-9);
+                    frames += 1;
+                    under_200 += usize::from(r < 200.0);
+                    tail += usize::from(r > 300.0);
+                    if r < nearest.0 {
+                        nearest = (r, i);
+                    }
+                }
+                // Where it comes nearest, the drone is wholly in the frame.
+                let f = render_frame(&p, nearest.1, 5.0);
+                assert!(
+                    f.extent.is_some(),
+                    "{} at {:.0} ft",
+                    p.drone.name,
+                    nearest.0
+                );
+                if matches!(p.drone.class, "fixed-wing" | "flying-wing") {
+                    winged.0 += 1;
+                    winged.1 += usize::from(p.min_range_ft > MIN_RANGE_FT);
+                }
+            }
+            let share = under_200 as f64 / f64::from(frames);
+            assert!(
+                (0.6..0.9).contains(&share),
+                "{pool:?}: {share} under 200 ft"
+            );
+            assert!(tail > 0, "{pool:?}: a long-range tail");
+        }
+        // Some wings were kept back by the frame, not by the fixed bound.
+        assert!(winged.0 > 10 && winged.1 > 0, "{winged:?}");
+    }
+
+    #[test]
+    fn the_nearest_range_grows_with_span_and_narrows_with_the_lens() {
+        let wide = Camera::from_hfov(1920, 1080, 90.0, 0.1);
+        let tele = Camera::from_hfov(3840, 2160, 20.0, 0.1);
+        assert_eq!(fit_range_ft(&wide, 0.5), MIN_RANGE_FT);
+        // span / tan(hfov / 2), whatever the pixel count.
+        let want = 2.0 / 10f64.to_radians().tan() * FT_PER_M;
+        assert!((fit_range_ft(&tele, 2.0) - want).abs() < 1e-6);
+        let small = Camera::from_hfov(384, 216, 20.0, 0.1);
+        assert!((fit_range_ft(&small, 2.0) - want).abs() < 1e-6);
+        // Nothing is refused at the fixed bound, so those flights draw
+        // what they always drew.
+        let (mut a, mut b) = (
+            rand_chacha::ChaCha8Rng::seed_from_u64(9),
+            rand_chacha::ChaCha8Rng::seed_from_u64(9),
+        );
+        for _ in 0..200 {
+            assert_eq!(
+                draw_range_beyond(MIN_RANGE_FT, &mut a),
+                draw_range_ft(&mut b)
+            );
+        }
+        for _ in 0..200 {
+            assert!(draw_range_beyond(60.0, &mut a) >= 60.0 / RANGE_DIP);
+        }
     }
 }

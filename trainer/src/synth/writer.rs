@@ -1,6 +1,6 @@
 //! Writing a flight out in the LRDDv3 layout: JPEG frames, YOLO labels
 //! (optionally jittered like an annotator's) and the metadata CSV with the
-//! generator's truths and the flight's style families.
+//! generator's truths, the flight's style families and its airframe class.
 
 use std::path::Path;
 
@@ -10,42 +10,45 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use super::config::{SynthConfig, flight_names, flight_split, shifted_flight_names};
+use super::config::{
+    SynthConfig, flight_names, flight_split, shifted_flight_names, unseen_class_flight_names,
+};
 use super::flight::{FlightPlan, render_frame};
+use super::style::Pool;
 use crate::dataset::Split;
 use crate::dataset::labels::YoloBox;
 use crate::dataset::layout;
 use crate::error::{Error, Result};
 
-/// Writes flight `k` (of the shifted set when `shifted`); returns how many
-/// rows got a NaN distance.
+/// Writes flight `k` of `pool` into the root `out`; returns how many rows
+/// got a NaN distance.
 pub(super) fn write_flight(
     out: &Path,
     cfg: &SynthConfig,
     k: u32,
-    shifted: bool,
+    pool: Pool,
     progress: Option<&ProgressBar>,
 ) -> Result<u64> {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    // Shifted flights have streams of their own, so adding them leaves the
-    // in-distribution flights as they were.
-    rng.set_stream(u64::from(k) | (u64::from(shifted) << 32));
+    // Shifted and unseen-class flights have streams of their own, so adding
+    // them leaves the in-distribution flights as they were.
+    rng.set_stream(u64::from(k) | (pool.index() << 32));
     let plan = match &cfg.styles {
         None => FlightPlan::new(cfg, &mut rng),
         Some(styles) => {
-            let style = styles.draw(shifted, &mut rng);
-            FlightPlan::styled(cfg, style, &mut rng)
+            let style = styles.draw(pool, &mut rng);
+            FlightPlan::styled(cfg, style, &mut rng)?
         }
     };
-    let (split, (date, flight)) = if shifted {
-        let split = if k.is_multiple_of(2) {
-            Split::Val
-        } else {
-            Split::Test
-        };
-        (split, shifted_flight_names(k))
+    let val_or_test = if k.is_multiple_of(2) {
+        Split::Val
     } else {
-        (flight_split(k), flight_names(k))
+        Split::Test
+    };
+    let (split, (date, flight)) = match pool {
+        Pool::Training => (flight_split(k), flight_names(k)),
+        Pool::Shifted => (val_or_test, shifted_flight_names(k)),
+        Pool::UnseenClass => (val_or_test, unseen_class_flight_names(k)),
     };
     let dir = layout::flight_dir(out, split, &date, &flight);
     let (images, labels) = (dir.join("images"), dir.join("labels"));
@@ -81,6 +84,7 @@ pub(super) fn write_flight(
         "lighting",
         "sensor",
         "camera",
+        crate::dataset::metadata::CLASS,
     ])
     .map_err(csv_err)?;
     let (width, height) = (plan.camera.width, plan.camera.height);
@@ -134,6 +138,7 @@ pub(super) fn write_flight(
             plan.style.lighting.to_owned(),
             plan.style.sensor.to_owned(),
             plan.style.camera.to_owned(),
+            plan.drone.class.to_owned(),
         ])
         .map_err(csv_err)?;
         if let Some(p) = progress {
