@@ -81,6 +81,9 @@ enum Command {
     Train(cli::train::TrainArgs),
     /// Export a finished run's best checkpoint as ONNX for the server.
     Export(cli::export::ExportArgs),
+    /// Copy an exported anchored model with metadata declaring the span
+    /// its graph assumes (dronedar.span, dronedar.span_prior_m).
+    DeclareSpan(cli::export::DeclareSpanArgs),
     /// Evaluate runs and the pinhole baseline side by side on one split:
     /// table, CSV, error-by-range plot.
     Compare(cli::compare::CompareArgs),
@@ -100,6 +103,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Pinhole(a) => cli::pinhole::run(&a),
         Command::Train(a) => cli::train::run(&a),
         Command::Export(a) => cli::export::run(&a),
+        Command::DeclareSpan(a) => cli::export::declare_span(&a),
         Command::Compare(a) => cli::compare::run(&a),
         Command::Eval(a) => cli::eval::run(&a),
         Command::Ablate(a) => cli::ablate::run(&a),

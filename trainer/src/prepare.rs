@@ -17,7 +17,7 @@ use dronedar_core::sample::Preprocessor;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
 
-use crate::cache::{CacheOrigin, CacheWriter, SampleRecord};
+use crate::cache::{CacheOrigin, CacheWriter, SampleRecord, SampleTarget};
 use crate::dataset::stats::{SplitStats, dataset_stats};
 use crate::dataset::{Dataset, LabelledBox, Split};
 use crate::error::{Error, Result};
@@ -144,7 +144,11 @@ pub fn prepare_with(
         source_root: ds.root.clone(),
         read_summary: serde_json::to_value(&summary).map_err(|e| Error::Argument(e.to_string()))?,
     };
-    let files = caches.finish(&plan.records(&cut.kept), &origin)?;
+    let files = caches.finish_with_targets(
+        &plan.records(&cut.kept),
+        &plan.targets(&cut.kept),
+        &origin,
+    )?;
     Ok(PrepareReport {
         files,
         summary,
@@ -356,6 +360,17 @@ impl<'a> Plan<'a> {
                     frame: s.frame,
                     provenance: &s.provenance,
                 }
+            })
+            .collect()
+    }
+
+    /// What the caches keep of the `kept` samples' targets: the true span
+    /// and the class name, where the metadata had them.
+    fn targets(&self, kept: &[usize]) -> Vec<SampleTarget<'_>> {
+        kept.iter()
+            .map(|&i| SampleTarget {
+                span_m: self.samples[i].span_m,
+                class: self.samples[i].class.as_deref(),
             })
             .collect()
     }

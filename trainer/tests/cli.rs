@@ -218,6 +218,64 @@ fn bad_values_are_refused_before_any_data_is_read() {
         "expected P,MAX",
     );
     refused(
+        &[&train[..], &["--span-prior", "size"]].concat(),
+        "--span-prior \"size\": expected none, class or sample",
+    );
+    refused(
+        &[&train[..], &["--span-prior", "sample"]].concat(),
+        "--span-prior sample: needs --anchored",
+    );
+    refused(
+        &[&train[..], &["--anchored", "--span-prior", "class"]].concat(),
+        "--span-prior class: needs --class-table FILE",
+    );
+    refused(
+        &[&train[..], &["--anchored", "--prior-span-m", "0.4"]].concat(),
+        "--prior-span-m 0.4: only with --span-prior class or sample",
+    );
+    refused(
+        &[
+            &train[..],
+            &[
+                "--anchored",
+                "--span-prior",
+                "sample",
+                "--prior-span-m",
+                "0",
+            ],
+        ]
+        .concat(),
+        "--prior-span-m 0: a span must be finite and within 0.05..=50 m",
+    );
+    refused(
+        &[
+            &train[..],
+            &[
+                "--anchored",
+                "--span-prior",
+                "sample",
+                "--class-table",
+                "/nonexistent-never/t.toml",
+            ],
+        ]
+        .concat(),
+        "--class-table /nonexistent-never/t.toml: read only with --span-prior class",
+    );
+    refused(
+        &[
+            &train[..],
+            &[
+                "--anchored",
+                "--span-prior",
+                "class",
+                "--class-table",
+                "/nonexistent-never/t.toml",
+            ],
+        ]
+        .concat(),
+        "/nonexistent-never/t.toml",
+    );
+    refused(
         &[
             "prepare",
             "/nonexistent-never",

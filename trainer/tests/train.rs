@@ -346,3 +346,140 @@ fn mismatched_sources_are_refused() {
         .to_string();
     assert!(err.contains("72²"), "{err}");
 }
+
+/// `generated` samples as angular sizes of targets whose true spans vary
+/// (0.25–0.75 m), each box the exact pinhole image of its target's span:
+/// a source that knows every sample's span, as the crop cache does.
+struct WithSpans {
+    inner: VecSource,
+    spans_m: Vec<f64>,
+}
+
+impl WithSpans {
+    fn new(n: usize, offset: usize) -> Self {
+        let mut inner = generated(n, 64, offset);
+        inner.box_features = BoxFeatureSet::AngularSize;
+        let spans_m: Vec<f64> = (0..n)
+            .map(|i| 0.25 + 0.5 * ((i * 13 + offset) % n) as f64 / n as f64)
+            .collect();
+        for (s, span) in inner.samples.iter_mut().zip(&spans_m) {
+            let w = (span / 0.3048) as f32 / s.range_ft;
+            let h = 0.6 * w;
+            s.features = vec![w, h, w * h, w / (h + 1e-6)];
+        }
+        Self { inner, spans_m }
+    }
+}
+
+impl dronedar_trainer::train::SampleSource for WithSpans {
+    fn len(&self) -> usize {
+        self.inner.samples.len()
+    }
+    fn input_size(&self) -> u32 {
+        self.inner.input_size
+    }
+    fn box_features(&self) -> BoxFeatureSet {
+        self.inner.box_features
+    }
+    fn get(&self, index: usize) -> dronedar_trainer::Result<TrainingSample> {
+        self.inner.get(index)
+    }
+    fn span_m(&self, index: usize) -> Option<f64> {
+        self.spans_m.get(index).copied()
+    }
+}
+
+#[test]
+fn a_span_prior_run_anchors_each_sample_on_its_span_resumes_and_exports_its_prior() {
+    use dronedar_trainer::train::{SampleSource, SpanMode, Spanned};
+    let (train, val) = (WithSpans::new(32, 1), WithSpans::new(8, 5));
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(Arch::Ranger, 1);
+    cfg.anchored = true;
+    cfg.box_norm = true;
+    cfg.loss = dronedar_trainer::train::Loss::Log;
+    cfg.span_prior = SpanMode::Sample;
+
+    // A sample without its span refuses the run before anything is written.
+    let mut short = WithSpans::new(8, 2);
+    short.spans_m.truncate(6);
+    let err = run(&cfg, &short, &val, &dir.path().join("r"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("2 of the 8 training samples") && err.contains("no span_m"),
+        "{err}"
+    );
+    assert!(!dir.path().join("r").exists());
+
+    run(&cfg, &train, &val, dir.path()).unwrap();
+    cfg.epochs = 2;
+    cfg.save(dir.path()).unwrap();
+    let summary = resume(dir.path(), &train, &val).unwrap();
+    assert_eq!(summary.epochs.len(), 2);
+    let saved = std::fs::read_to_string(dir.path().join(CONFIG_FILE)).unwrap();
+    assert!(saved.contains("span_prior = \"sample\""), "{saved}");
+
+    // The validation MAE is of the answers anchored on each sample's span,
+    // not on the checkpoint's one S.
+    let model = load_weights(
+        cfg.model_spec(4),
+        &dir.path().join("best.safetensors"),
+        &device(),
+    )
+    .unwrap()
+    .valid();
+    let truth: Vec<f32> = val.inner.samples.iter().map(|s| s.range_ft).collect();
+    let spanned = Spanned::new(&cfg.span_setting().unwrap(), &val, "validation").unwrap();
+    assert!(spanned.log_span(0).is_some());
+    let pred = predict(&model, &spanned, 16, &device()).unwrap();
+    let (mae, _) = dronedar_trainer::train::predict::mae_rmse(&pred, &truth).unwrap();
+    let best = summary.best_val_mae.unwrap();
+    assert!((mae - best).abs() < 1e-3 * mae.max(1.0), "{mae} vs {best}");
+    let plain = predict(&model, &val, 16, &device()).unwrap();
+    assert_ne!(plain, pred);
+    // Starting from the exact per-sample pinhole, two epochs stay near it.
+    assert!(
+        best < 0.5
+            * dronedar_trainer::train::predict::mae_rmse(&plain, &truth)
+                .unwrap()
+                .0
+    );
+
+    // Exported with the declared prior: the graph answers for a target of
+    // that span, so S′/prior rescales it to what training computed.
+    let onnx = dir.path().join("m.onnx");
+    let request = dronedar_trainer::export::ExportRequest {
+        name: "s",
+        version: "1",
+        dataset: "generated",
+        test: None,
+        var_scale: None,
+        prior_span_m: Some(0.45),
+    };
+    let c = dronedar_trainer::export::export_run_with(dir.path(), &request, &onnx).unwrap();
+    assert_eq!(
+        c.span,
+        Some(dronedar_core::span::SpanPrior { prior_m: 0.45 })
+    );
+    let training: serde_json::Value = serde_json::from_str(c.training.as_deref().unwrap()).unwrap();
+    assert_eq!(training["span_prior"]["mode"], "sample");
+    assert_eq!(training["span_prior"]["prior_m"], 0.45);
+    let mut at_prior = load_weights(
+        cfg.model_spec(4),
+        &dir.path().join("best.safetensors"),
+        &device(),
+    )
+    .unwrap();
+    at_prior
+        .head
+        .set_log_span((0.45f64 / 0.3048).ln(), &device());
+    let served = predict(&at_prior.valid(), &val, 16, &device()).unwrap();
+    for ((s, p), span) in served.iter().zip(&pred).zip(&val.spans_m) {
+        let rescaled = f64::from(*s) * span / 0.45;
+        assert!(
+            (rescaled / f64::from(*p) - 1.0).abs() < 1e-5,
+            "{rescaled} vs {p}"
+        );
+    }
+}

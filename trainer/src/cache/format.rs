@@ -126,6 +126,16 @@ pub struct Trailer {
     /// drops per reason and per flight), as `summary.json` has it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub read_summary: Option<serde_json::Value>,
+    /// Each sample's true span in metres, where its metadata records one
+    /// (`LabelledBox::span_m`). Absent in caches written before spans were
+    /// kept, and in caches none of whose samples has one: a sample then has
+    /// none. Not part of the content hash, so an older cache of the same
+    /// samples stays the same data to the runs trained on it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub span_m: Option<Vec<Option<f64>>>,
+    /// Each sample's class name (`airframe_class`), absent as `span_m` is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub class: Option<Vec<Option<String>>>,
 }
 
 /// FNV-1a, 64 bits: stable across builds and platforms (unlike std's

@@ -25,7 +25,8 @@
 //!     //   dronedar_core::sample::Preprocessor::crop_u8 cut from the frame;
 //!     // sample.features: f values of cache.feature_set() (core-computed);
 //!     // sample.range_ft, sample.split, sample.bbox, sample.frame,
-//!     // sample.provenance (date, flight, img_name, box_index).
+//!     // sample.provenance (date, flight, img_name, box_index),
+//!     // sample.span_m and sample.class where the metadata had them.
 //!     let mut nchw = vec![0f32; 3 * (s * s) as usize];
 //!     cache.normalize_into(i, &mut nchw)?; // ImageNet-normalised CHW, via the core
 //! }
@@ -43,8 +44,11 @@
 //! f32: x_min, y_min, width, height, frame width, frame height), splits
 //! (`count` u8) and a JSON trailer (feature set name, preprocessing
 //! identifier, source root, provenance per sample, the samples'
-//! content hash (`format::content_hash`) and the reader's summary; the last two are absent from
-//! caches written before they were recorded, whose hash `open` computes).
+//! content hash (`format::content_hash`), the reader's summary, and each
+//! sample's true span and class name where known; these are absent from
+//! caches written before they were recorded, whose hash `open` computes and
+//! whose samples have no span or class). The file format version stays 2:
+//! a reader of version 2 ignores trailer members it does not know.
 //!
 //! [`CacheWriter`] writes a cache as `crops_<S>.ddc.partial` with a zeroed
 //! header, fills it, and only then writes the header (completion record
@@ -61,4 +65,4 @@ mod writer;
 pub use format::cache_file_name;
 pub use identity::CacheIdentity;
 pub use reader::{CachedSample, CropCache, find_in, find_matching};
-pub use writer::{CacheOrigin, CacheWriter, SampleRecord};
+pub use writer::{CacheOrigin, CacheWriter, SampleRecord, SampleTarget};

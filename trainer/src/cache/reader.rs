@@ -25,6 +25,10 @@ pub struct CachedSample<'a> {
     pub bbox: BoxPx,
     pub frame: FrameSize,
     pub provenance: &'a Provenance,
+    /// The target's true span in metres, where the metadata recorded one.
+    pub span_m: Option<f64>,
+    /// The target's class name (`airframe_class`), where recorded.
+    pub class: Option<&'a str>,
 }
 
 /// A memory-mapped crop cache.
@@ -118,8 +122,11 @@ impl CropCache {
             .map_err(|e| bad(format!("trailer: {e}")))?;
         let feature_set =
             BoxFeatureSet::from_name(&trailer.feature_set).map_err(|e| bad(e.to_string()))?;
+        let per_sample = |n: Option<usize>| n.is_none_or(|n| n as u64 == layout.count);
         if feature_set.dim() != layout.feature_dim as usize
             || trailer.provenance.len() as u64 != layout.count
+            || !per_sample(trailer.span_m.as_ref().map(Vec::len))
+            || !per_sample(trailer.class.as_ref().map(Vec::len))
         {
             return Err(bad("trailer disagrees with the header".into()));
         }
@@ -276,6 +283,8 @@ impl CropCache {
                 height: b[5] as u32,
             },
             provenance: &self.trailer.provenance[i],
+            span_m: self.trailer.span_m.as_ref().and_then(|v| v[i]),
+            class: self.trailer.class.as_ref().and_then(|v| v[i].as_deref()),
         }
     }
 
@@ -283,5 +292,145 @@ impl CropCache {
     pub fn normalize_into(&self, i: usize, out: &mut [f32]) -> Result<()> {
         dronedar_core::crop::normalize_into(self.get(i).crop_u8, self.input_size(), out)
             .map_err(|e| Error::core(&self.path, e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use dronedar_core::features::BoxFeatureSet;
+    use dronedar_core::geometry::{BoxPx, FrameSize};
+
+    use super::*;
+    use crate::cache::{CacheOrigin, CacheWriter, SampleRecord, SampleTarget};
+
+    const SIZE: u32 = 8;
+
+    fn provenance(i: u32) -> Provenance {
+        Provenance {
+            date: "2024-01-01".into(),
+            flight: "f".into(),
+            img_name: format!("{i}.jpg"),
+            box_index: 0,
+        }
+    }
+
+    /// A three-sample cache written with `targets` (empty: none known, as
+    /// every cache was before spans and classes were kept).
+    fn write(dir: &Path, targets: &[SampleTarget]) -> PathBuf {
+        let provs: Vec<Provenance> = (0..3).map(provenance).collect();
+        let features = [0.1f32, 0.05, 0.005, 2.0];
+        let mut w = CacheWriter::create(dir, &[SIZE], 4).unwrap();
+        let records: Vec<SampleRecord> = provs
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                w.push_crops(&vec![i as u8; w.sample_bytes()]).unwrap();
+                SampleRecord {
+                    features: &features,
+                    range_ft: 100.0 + i as f32,
+                    split: Split::ALL[i],
+                    bbox: BoxPx {
+                        x_min: 1.0,
+                        y_min: 2.0,
+                        width: 10.0,
+                        height: 5.0,
+                    },
+                    frame: FrameSize {
+                        width: 100,
+                        height: 80,
+                    },
+                    provenance: p,
+                }
+            })
+            .collect();
+        let origin = CacheOrigin {
+            feature_set: BoxFeatureSet::WhAreaAspect,
+            source_root: dir.to_owned(),
+            read_summary: serde_json::json!({}),
+        };
+        w.finish_with_targets(&records, targets, &origin)
+            .unwrap()
+            .remove(0)
+    }
+
+    #[test]
+    fn spans_and_classes_round_trip_and_an_old_cache_has_none() {
+        let dir = tempfile::tempdir().unwrap();
+        let targets = [
+            SampleTarget {
+                span_m: Some(0.35),
+                class: Some("quad"),
+            },
+            SampleTarget::default(),
+            SampleTarget {
+                span_m: None,
+                class: Some("fixed-wing"),
+            },
+        ];
+        let path = write(dir.path(), &targets);
+        let cache = CropCache::open(&path).unwrap();
+        let got: Vec<(Option<f64>, Option<&str>)> = (0..3)
+            .map(|i| (cache.get(i).span_m, cache.get(i).class))
+            .collect();
+        assert_eq!(
+            got,
+            vec![
+                (Some(0.35), Some("quad")),
+                (None, None),
+                (None, Some("fixed-wing"))
+            ]
+        );
+        let with = cache.identity();
+        drop(cache);
+
+        // Written without targets, the trailer has exactly the members of
+        // a cache from before they existed, and reads as no span, no class.
+        let old_dir = tempfile::tempdir().unwrap();
+        let old = write(old_dir.path(), &[]);
+        let bytes = std::fs::read(&old).unwrap();
+        let text = String::from_utf8_lossy(&bytes);
+        assert!(!text.contains("\"span_m\"") && !text.contains("\"class\""));
+        let cache = CropCache::open(&old).unwrap();
+        assert!((0..3).all(|i| cache.get(i).span_m.is_none() && cache.get(i).class.is_none()));
+        // The same samples are the same data, spans or not.
+        assert!(cache.identity().same_data(&with));
+        assert_eq!(cache.get(2).range_ft, 102.0);
+    }
+
+    #[test]
+    fn targets_must_be_one_per_sample() {
+        let dir = tempfile::tempdir().unwrap();
+        let provs = [provenance(0)];
+        let mut w = CacheWriter::create(dir.path(), &[SIZE], 4).unwrap();
+        w.push_crops(&vec![0; w.sample_bytes()]).unwrap();
+        let records = [SampleRecord {
+            features: &[0.1, 0.1, 0.01, 1.0],
+            range_ft: 1.0,
+            split: Split::Train,
+            bbox: BoxPx {
+                x_min: 0.0,
+                y_min: 0.0,
+                width: 1.0,
+                height: 1.0,
+            },
+            frame: FrameSize {
+                width: 10,
+                height: 10,
+            },
+            provenance: &provs[0],
+        }];
+        let origin = CacheOrigin {
+            feature_set: BoxFeatureSet::WhAreaAspect,
+            source_root: dir.path().to_owned(),
+            read_summary: serde_json::json!({}),
+        };
+        let two = [SampleTarget::default(); 2];
+        let err = w
+            .finish_with_targets(&records, &two, &origin)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("2 sample targets for 1"), "{err}");
+        // Nothing is left behind.
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
     }
 }

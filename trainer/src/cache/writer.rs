@@ -31,6 +31,18 @@ pub struct SampleRecord<'a> {
     pub provenance: &'a Provenance,
 }
 
+/// What a cache records of one sample's target besides its label: what
+/// the metadata says of its size, which `train --span-prior` and
+/// `eval --span` read. Apart from [`SampleRecord`] so that a caller that
+/// knows neither (or an older one) need not name them.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SampleTarget<'a> {
+    /// The true span in metres.
+    pub span_m: Option<f64>,
+    /// The class name (`airframe_class`).
+    pub class: Option<&'a str>,
+}
+
 /// What every cache of a run records about all of its samples.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CacheOrigin {
@@ -115,8 +127,20 @@ impl CacheWriter {
 
     /// Writes the sections after the crops (`samples`, one per pushed
     /// crop, in the same order) and the header of every cache, then renames
-    /// them to their final names, which it returns.
+    /// them to their final names, which it returns. The samples' targets
+    /// are not recorded: see [`Self::finish_with_targets`].
     pub fn finish(self, samples: &[SampleRecord], origin: &CacheOrigin) -> Result<Vec<PathBuf>> {
+        self.finish_with_targets(samples, &[], origin)
+    }
+
+    /// [`Self::finish`], recording each sample's span and class too:
+    /// `targets` is empty (none known) or one per sample, in their order.
+    pub fn finish_with_targets(
+        self,
+        samples: &[SampleRecord],
+        targets: &[SampleTarget],
+        origin: &CacheOrigin,
+    ) -> Result<Vec<PathBuf>> {
         let count = self.count;
         if samples.len() as u64 != count {
             return Err(Error::Data(format!(
@@ -124,6 +148,23 @@ impl CacheWriter {
                 samples.len()
             )));
         }
+        if !targets.is_empty() && targets.len() != samples.len() {
+            return Err(Error::Data(format!(
+                "{} sample targets for {} sample records",
+                targets.len(),
+                samples.len()
+            )));
+        }
+        // Left out when no sample has one, so that such a cache's trailer
+        // is byte for byte what it was before targets were recorded.
+        let span_m = targets
+            .iter()
+            .any(|t| t.span_m.is_some())
+            .then(|| targets.iter().map(|t| t.span_m).collect());
+        let class = targets
+            .iter()
+            .any(|t| t.class.is_some())
+            .then(|| targets.iter().map(|t| t.class.map(str::to_owned)).collect());
         let sections = Sections::of(samples);
         let trailer = Trailer {
             feature_set: origin.feature_set.name().to_owned(),
@@ -136,6 +177,8 @@ impl CacheWriter {
                     .map(|s| (s.split, s.provenance, s.range_ft, s.bbox, s.frame)),
             )),
             read_summary: Some(origin.read_summary.clone()),
+            span_m,
+            class,
         };
         let trailer = serde_json::to_vec(&trailer).map_err(|e| Error::Argument(e.to_string()))?;
         for ((size, file), (partial, _)) in self.files.iter().zip(&self.outputs.files) {

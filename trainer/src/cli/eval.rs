@@ -4,10 +4,13 @@
 use std::path::PathBuf;
 
 use clap::Args;
+use dronedar_core::span::ClassTable;
 use dronedar_trainer::dataset::{ReadOptions, Split};
 use dronedar_trainer::eval::find_font;
 use dronedar_trainer::onnx_eval::{self, EvalOptions, OnnxModel, ReportFiles};
 use dronedar_trainer::pinhole::PinholeOptions;
+use dronedar_trainer::train::SpanMode;
+use dronedar_trainer::train::span::load_class_table;
 use dronedar_trainer::{Error, Result};
 use indicatif::ProgressBar;
 
@@ -48,6 +51,20 @@ pub(crate) struct EvalArgs {
     /// Leave out the pinhole row.
     #[arg(long)]
     no_pinhole: bool,
+    /// The span each sample is answered with, as the server answers a
+    /// detection whose span it knows: none (each model's own prior), class
+    /// (its airframe_class's span from --class-table, with the class's
+    /// spread) or sample (its true span_m). Models that declare a span are
+    /// rescaled to it (range × S′/S, variance × (S′/S)² plus the spread),
+    /// the pinhole row uses it too; samples without one fall back to the
+    /// prior and are counted.
+    #[arg(long, default_value = "none")]
+    span: String,
+    /// The class table for --span class: a TOML file whose [classes.<id>]
+    /// entries have name, span_m and optionally span_spread (the server's
+    /// config will do; its other sections are ignored).
+    #[arg(long)]
+    class_table: Option<PathBuf>,
     /// Box jitter levels, comma-separated: each box edge moves by a uniform
     /// amount within ±F × the box's size (F in [0, 0.5]).
     #[arg(long, default_value = "0", value_delimiter = ',')]
@@ -67,6 +84,30 @@ pub(crate) struct EvalArgs {
     /// Hide the progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+/// `--span` and `--class-table`, checked and read.
+fn span_args(a: &EvalArgs) -> Result<(SpanMode, Option<(PathBuf, ClassTable)>)> {
+    let mode = SpanMode::from_name(&a.span, "--span")?;
+    let table = match (&a.class_table, mode) {
+        (Some(path), SpanMode::Class) => {
+            Some((path.clone(), load_class_table(path, "--class-table")?.1))
+        }
+        (Some(path), _) => {
+            return Err(Error::Argument(format!(
+                "--class-table {}: read only with --span class",
+                path.display()
+            )));
+        }
+        (None, SpanMode::Class) => {
+            return Err(Error::Argument(
+                "--span class: needs --class-table FILE ([classes.<id>] with name and span_m)"
+                    .into(),
+            ));
+        }
+        (None, _) => None,
+    };
+    Ok((mode, table))
 }
 
 /// Everything that can be refused without reading the dataset.
@@ -106,6 +147,7 @@ fn check_args(a: &EvalArgs) -> Result<Split> {
 
 pub(crate) fn run(a: &EvalArgs) -> Result<()> {
     let split = check_args(a)?;
+    let (span, class_table) = span_args(a)?;
     let font = a
         .out
         .as_ref()
@@ -133,6 +175,8 @@ pub(crate) fn run(a: &EvalArgs) -> Result<()> {
         box_noise: a.box_noise.clone(),
         seed: a.seed,
         batch_size: a.batch_size,
+        span,
+        class_table,
     };
     let frames = ds
         .split(split)

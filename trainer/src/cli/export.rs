@@ -6,9 +6,9 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use dronedar_trainer::cache::CropCache;
 use dronedar_trainer::dataset::Split;
-use dronedar_trainer::export::TestMetrics;
+use dronedar_trainer::export::{ExportRequest, TestMetrics};
 use dronedar_trainer::train::provenance::{self, OtherCache};
-use dronedar_trainer::train::{CacheSource, Subset, TrainConfig, checkpoint};
+use dronedar_trainer::train::{CacheSource, Spanned, Subset, TrainConfig, checkpoint};
 use dronedar_trainer::{Error, Result};
 use dronedar_trainer::{calibration, scoring};
 
@@ -36,6 +36,24 @@ pub(crate) struct ExportArgs {
     /// dataset's, or a re-prepared one whose samples changed); said loudly.
     #[arg(long, requires = "cache")]
     other_cache: bool,
+    /// For a run trained with --span-prior class or sample: the span in
+    /// metres its graph assumes for every target and declares
+    /// (`dronedar.span_prior_m`), a documented figure for the targets it
+    /// will see; the server rescales from it to a detection's own or its
+    /// class's span. Default: the one given to train.
+    #[arg(long)]
+    prior_span_m: Option<f64>,
+}
+
+#[derive(Args)]
+pub(crate) struct DeclareSpanArgs {
+    /// An anchored model exported by this project (angular_size box
+    /// features), e.g. models/dronedar-default.onnx.
+    #[arg(long)]
+    model: PathBuf,
+    /// Where to write the copy that declares its span (not --model itself).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 /// What `--cache` gives the export: test figures for the metadata and,
@@ -72,6 +90,10 @@ fn cache_figures(run: &Path, cache: &Path, other_cache: bool) -> Result<CacheFig
         source: &all,
         indices: cache.indices(Split::Test),
     };
+    // A span-prior run is scored as training scored it: each sample
+    // anchored on its class's (or its own) span, as the server answers a
+    // detection whose class it knows.
+    let test = Spanned::new(&config.span_setting()?, &test, "test")?;
     let spec = config.model_spec(cache.feature_dim());
     let model = checkpoint::load_weights(
         spec,
@@ -98,6 +120,7 @@ fn cache_figures(run: &Path, cache: &Path, other_cache: bool) -> Result<CacheFig
             source: &all,
             indices: cache.indices(Split::Val),
         };
+        let val = Spanned::new(&config.span_setting()?, &val, "validation")?;
         let v = dronedar_trainer::eval::predict_split("val", &model, &val, config.batch_size)?;
         match &v.log_var {
             Some(lv) => calibration::variance_scale(&v.truth_ft, &v.pred_ft, lv)?
@@ -123,15 +146,15 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
         .as_deref()
         .map(|c| cache_figures(&a.run, c, a.other_cache))
         .transpose()?;
-    let c = dronedar_trainer::export::export_run(
-        &a.run,
-        &a.name,
-        &a.version,
-        &a.dataset,
-        figures.as_ref().map(|f| f.test),
-        figures.as_ref().and_then(|f| f.var_scale.map(|(s, _)| s)),
-        &a.out,
-    )?;
+    let request = ExportRequest {
+        name: &a.name,
+        version: &a.version,
+        dataset: &a.dataset,
+        test: figures.as_ref().map(|f| f.test),
+        var_scale: figures.as_ref().and_then(|f| f.var_scale.map(|(s, _)| s)),
+        prior_span_m: a.prior_span_m,
+    };
+    let c = dronedar_trainer::export::export_run_with(&a.run, &request, &a.out)?;
     // Said once the model is written: a closed stdout ends the process at
     // its first print.
     if let Some(f) = &figures {
@@ -150,12 +173,55 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
         }
     }
     outln!(
-        "wrote {} ({} {}, {}², {})",
+        "wrote {} ({} {}, {}², {}{})",
         a.out.display(),
         c.name,
         c.version,
         c.input_size,
-        c.architecture
+        c.architecture,
+        c.span.map_or_else(String::new, |s| format!(
+            "; span prior {} m, answers proportional to it",
+            s.prior_m
+        ))
+    );
+    Ok(())
+}
+
+/// `declare-span`: a copy of an exported anchored model whose metadata
+/// declares the span its graph assumes.
+pub(crate) fn declare_span(a: &DeclareSpanArgs) -> Result<()> {
+    let same = match (a.model.canonicalize(), a.out.canonicalize()) {
+        (Ok(m), Ok(o)) => m == o,
+        _ => a.model == a.out,
+    };
+    if same {
+        return Err(Error::Argument(format!(
+            "--out {}: is --model itself; write the copy elsewhere (the original is kept)",
+            a.out.display()
+        )));
+    }
+    let bytes = std::fs::read(&a.model).map_err(|e| Error::io(&a.model, e))?;
+    let d = dronedar_trainer::export::declare_span(&bytes).map_err(|reason| Error::Model {
+        path: a.model.clone(),
+        reason,
+    })?;
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    std::fs::write(&a.out, &d.bytes).map_err(|e| Error::io(&a.out, e))?;
+    if let Some(p) = d.previous.filter(|p| *p != d.span) {
+        outln!(
+            "{} declared dronedar.span_prior_m = {}, which its graph does not assume; replaced",
+            a.model.display(),
+            p.prior_m
+        );
+    }
+    outln!(
+        "wrote {}: dronedar.span = proportional, dronedar.span_prior_m = {} (exp(head.anchor.log_span) \
+         = {:.6} ft); graph and weights unchanged",
+        a.out.display(),
+        d.span.prior_m,
+        f64::from(d.log_span).exp()
     );
     Ok(())
 }

@@ -3,13 +3,15 @@
 use std::path::PathBuf;
 
 use clap::Args;
+use dronedar_core::span::check_span;
 use dronedar_trainer::cache::CropCache;
 use dronedar_trainer::dataset::Split;
 use dronedar_trainer::model::Arch;
 use dronedar_trainer::scoring;
 use dronedar_trainer::train::provenance;
+use dronedar_trainer::train::span::load_class_table;
 use dronedar_trainer::train::{
-    BoxJitter, CacheSource, Loss, Photometric, RangeScale, Subset, TrainConfig,
+    BoxJitter, CacheSource, Loss, Photometric, RangeScale, SpanMode, Spanned, Subset, TrainConfig,
 };
 use dronedar_trainer::{Error, Result};
 
@@ -96,6 +98,23 @@ pub(crate) struct TrainArgs {
     /// file `scripts/efficientnet-lite0.sh` prints for efficientnet-lite0.
     #[arg(long)]
     init: Option<PathBuf>,
+    /// With --anchored, where each training sample's anchor span comes
+    /// from: none (one learned span, the default), class (its class's span
+    /// from --class-table, by its airframe_class) or sample (its own true
+    /// span_m). The span is fixed per sample; the export declares
+    /// --prior-span-m and the server rescales from it.
+    #[arg(long)]
+    span_prior: Option<String>,
+    /// The class table for --span-prior class: a TOML file whose
+    /// [classes.<id>] entries have name, span_m and optionally span_spread
+    /// (a server config will do; its other sections are ignored).
+    #[arg(long)]
+    class_table: Option<PathBuf>,
+    /// With --span-prior class or sample: the span in metres the exported
+    /// model assumes for every target and declares (a documented figure for
+    /// the targets it will see); may be given to export instead.
+    #[arg(long)]
+    prior_span_m: Option<f64>,
     /// Hide the progress bar.
     #[arg(long)]
     quiet: bool,
@@ -204,12 +223,55 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
     if a.quiet {
         c.progress = false;
     }
+    span_flags(a, &mut c)?;
     if c.epochs == 0 {
         return Err(Error::Argument(
             "--epochs 0: train at least one epoch (best.safetensors is written after each)".into(),
         ));
     }
     Ok(c)
+}
+
+/// `--span-prior`, `--class-table` and `--prior-span-m` into `c`, refused
+/// by flag where they do not fit together (the configuration's own check
+/// says the rest in its terms).
+fn span_flags(a: &TrainArgs, c: &mut TrainConfig) -> Result<()> {
+    if let Some(m) = &a.span_prior {
+        c.span_prior = SpanMode::from_name(m, "--span-prior")?;
+    }
+    if let Some(path) = &a.class_table {
+        if c.span_prior != SpanMode::Class {
+            return Err(Error::Argument(format!(
+                "--class-table {}: read only with --span-prior class",
+                path.display()
+            )));
+        }
+        c.classes = load_class_table(path, "--class-table")?.0;
+    }
+    if let Some(m) = a.prior_span_m {
+        if c.span_prior.is_none() {
+            return Err(Error::Argument(format!(
+                "--prior-span-m {m}: only with --span-prior class or sample (without, the \
+                 model learns its own span and declares it)"
+            )));
+        }
+        check_span(m).map_err(|e| Error::Argument(format!("--prior-span-m {m}: {e}")))?;
+        c.prior_span_m = Some(m);
+    }
+    if !c.span_prior.is_none() && !c.anchored {
+        return Err(Error::Argument(format!(
+            "--span-prior {}: needs --anchored (only the anchored head's answer is \
+             proportional to a span)",
+            c.span_prior.name()
+        )));
+    }
+    if c.span_prior == SpanMode::Class && c.classes.is_empty() {
+        return Err(Error::Argument(
+            "--span-prior class: needs --class-table FILE ([classes.<id>] with name and span_m)"
+                .into(),
+        ));
+    }
+    Ok(())
 }
 
 /// `Some(x)` as `x` to 2 decimals, `None` as `absent`.
@@ -238,6 +300,9 @@ fn given_config_flags(a: &TrainArgs) -> Vec<&'static str> {
         ("--range-scale", a.range_scale.is_some()),
         ("--seed", a.seed.is_some()),
         ("--init", a.init.is_some()),
+        ("--span-prior", a.span_prior.is_some()),
+        ("--class-table", a.class_table.is_some()),
+        ("--prior-span-m", a.prior_span_m.is_some()),
     ]
     .into_iter()
     .filter_map(|(name, given)| given.then_some(name))
@@ -385,6 +450,21 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
         indices: cache.indices(s),
     };
     let (tr, va, te) = (split(Split::Train), split(Split::Val), split(Split::Test));
+    // The test split is scored after training as validation is during it,
+    // each sample on its span under the run's span prior: a test sample
+    // without one is said now, not after the training.
+    let run_config = match &fresh {
+        Some(c) => Some(c.clone()),
+        None => {
+            let path = a.run.join(dronedar_trainer::train::config::CONFIG_FILE);
+            path.is_file()
+                .then(|| TrainConfig::load(&path))
+                .transpose()?
+        }
+    };
+    if let Some(c) = &run_config {
+        Spanned::new(&c.span_setting()?, &te, "test")?;
+    }
     outln!(
         "cache {}: {} train, {} val, {} test samples at {}²",
         a.cache.display(),
@@ -417,6 +497,7 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
         &a.run.join("best.safetensors"),
         &dronedar_trainer::model::device(),
     )?;
+    let te = Spanned::new(&config.span_setting()?, &te, "test")?;
     let rows =
         dronedar_trainer::eval::evaluate(&model, &te, config.batch_size, &a.run.join("test"))?;
     // Printed once the test split's files are written: a closed stdout

@@ -10,12 +10,16 @@
 //! * `graph`: [`export_onnx`], a model's eval graph as ONNX bytes, and
 //!   [`write_onnx`]; `emit` and `efficientnet` its layers.
 //! * [`summary`]: [`export_run`], a run directory's best model with its
-//!   contract and training summary.
+//!   contract (the span it declares included) and training summary.
+//! * [`declare`]: [`declare_span`], an exported anchored model's metadata
+//!   given the span declaration its graph implies.
 
+pub mod declare;
 mod efficientnet;
 mod emit;
 mod graph;
 pub mod summary;
 
+pub use declare::{Declared, declare_span};
 pub use graph::{PRODUCER, export_onnx, write_onnx};
-pub use summary::{TestMetrics, export_run, training_json};
+pub use summary::{ExportRequest, TestMetrics, export_run, export_run_with, training_json};

@@ -5,14 +5,16 @@ use std::path::Path;
 
 use dronedar_core::contract::ModelContract;
 use dronedar_core::features::BoxFeatureSet;
+use dronedar_core::span::{SpanPrior, check_span};
 use dronedar_core::units::RangeUnit;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::model::device;
+use crate::model::{RangeModel, device};
 use crate::train::RunSummary;
 use crate::train::checkpoint::load_weights;
 use crate::train::config::{CONFIG_FILE, TrainConfig};
+use crate::train::span::{SpanSummary, log_span_ft, span_m_of_log};
 
 /// Held-out metrics to record beside the validation ones.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -40,6 +42,8 @@ struct Training<'a> {
     /// The contract's training range (`dronedar_core::contract::TRAINING_RANGE_FT`).
     #[serde(skip_serializing_if = "Option::is_none")]
     range_ft: Option<RangeFt>,
+    /// How the span entered training and the span the graph assumes.
+    span_prior: SpanSummary,
 }
 
 #[derive(Serialize)]
@@ -59,12 +63,14 @@ pub fn config_hash(config: &TrainConfig) -> Result<String> {
     Ok(format!("fnv1a64:{h:016x}"))
 }
 
-/// The training summary JSON for the contract's `training` field.
+/// The training summary JSON for the contract's `training` field; `span`
+/// is the span the exported model declares.
 pub fn training_json(
     dataset: &str,
     config: &TrainConfig,
     run: &RunSummary,
     test: Option<TestMetrics>,
+    span: Option<SpanPrior>,
 ) -> Result<String> {
     let t = Training {
         dataset,
@@ -83,8 +89,24 @@ pub fn training_json(
             .train_range_ft
             .filter(|(lo, hi)| *lo > 0.0 && lo <= hi)
             .map(|(min, max)| RangeFt { min, max }),
+        span_prior: SpanSummary::new(&config.span_setting()?, span.map(|s| s.prior_m)),
     };
     serde_json::to_string(&t).map_err(|e| Error::Data(e.to_string()))
+}
+
+/// What an export records besides the run's own files.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExportRequest<'a> {
+    pub name: &'a str,
+    pub version: &'a str,
+    /// Dataset description for the training summary.
+    pub dataset: &'a str,
+    pub test: Option<TestMetrics>,
+    /// A variance scale refitted by the caller, in place of the run's.
+    pub var_scale: Option<f64>,
+    /// `export --prior-span-m`: the span (m) a span-prior run's graph
+    /// assumes and declares, in place of the one training was given.
+    pub prior_span_m: Option<f64>,
 }
 
 /// Exports a finished run's best checkpoint as `out` (ONNX), with the
@@ -98,6 +120,107 @@ pub fn export_run(
     var_scale: Option<f64>,
     out: &Path,
 ) -> Result<ModelContract> {
+    let request = ExportRequest {
+        name,
+        version,
+        dataset,
+        test,
+        var_scale,
+        prior_span_m: None,
+    };
+    export_run_with(run_dir, &request, out)
+}
+
+/// The span an exported anchored model assumes and declares
+/// (`dronedar.span_prior_m`), with the graph's `ln S` set to it for a run
+/// trained with a span prior; `None` for a model whose answer is not a
+/// span over an angle (the paper head, or box features that are frame
+/// fractions, where `S` also holds the lens).
+fn declared_span(
+    run_dir: &Path,
+    config: &TrainConfig,
+    set: BoxFeatureSet,
+    model: &mut RangeModel,
+    given: Option<f64>,
+) -> Result<Option<SpanPrior>> {
+    let run = run_dir.display();
+    let refuse = |why: String| {
+        Err(Error::Argument(format!(
+            "--prior-span-m {}: {why}",
+            given.unwrap_or_default()
+        )))
+    };
+    if !config.anchored || set != BoxFeatureSet::AngularSize {
+        if given.is_some() {
+            return refuse(format!(
+                "run {run} is not an anchored model on angular_size box features, so its \
+                 answer takes no span"
+            ));
+        }
+        return Ok(None);
+    }
+    if config.span_prior.is_none() {
+        let learned = model
+            .head
+            .anchor
+            .as_ref()
+            .and_then(|a| super::emit::values(a.log_span.val()).ok())
+            .and_then(|v| v.first().copied())
+            .map(span_m_of_log);
+        let Some(prior_m) = learned else {
+            return Err(Error::Checkpoint {
+                path: run_dir.join("best.safetensors"),
+                reason: "the anchored head has no log_span".into(),
+            });
+        };
+        if given.is_some() {
+            return refuse(format!(
+                "run {run} learned its span (S = {prior_m:.4} m), which its model declares as \
+                 it is; --prior-span-m is for runs trained with --span-prior class or sample"
+            ));
+        }
+        return match check_span(prior_m) {
+            Ok(prior_m) => Ok(Some(SpanPrior { prior_m })),
+            Err(e) => {
+                eprintln!(
+                    "warning: the model declares no span: its learned S = {prior_m} m is not \
+                     one ({e})"
+                );
+                Ok(None)
+            }
+        };
+    }
+    let Some(prior_m) = given.or(config.prior_span_m) else {
+        return Err(Error::Argument(format!(
+            "--prior-span-m METRES is needed: run {run} was trained with --span-prior {}, so \
+             its graph must be given the span it assumes for every target (the server \
+             rescales from it to a detection's own or its class's span); give a documented \
+             figure for the targets it will see to export (or to train)",
+            config.span_prior.name()
+        )));
+    };
+    let prior_m = check_span(prior_m)
+        .map_err(|e| Error::Argument(format!("--prior-span-m {prior_m}: {e}")))?;
+    model
+        .head
+        .set_log_span(f64::from(log_span_ft(prior_m)), &device());
+    Ok(Some(SpanPrior { prior_m }))
+}
+
+/// [`export_run`] with every option of the request.
+pub fn export_run_with(
+    run_dir: &Path,
+    request: &ExportRequest<'_>,
+    out: &Path,
+) -> Result<ModelContract> {
+    let ExportRequest {
+        name,
+        version,
+        dataset,
+        test,
+        var_scale,
+        prior_span_m,
+    } = *request;
     let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
     let run = RunSummary::load(run_dir)?;
     let set = BoxFeatureSet::from_name(&run.box_features).map_err(|e| Error::Checkpoint {
@@ -115,6 +238,7 @@ pub fn export_run(
     {
         model.head = model.head.shift_log_var(scale.ln() as f32);
     }
+    let span = declared_span(run_dir, &config, set, &mut model, prior_span_m)?;
     let contract = ModelContract {
         name: name.to_owned(),
         version: version.to_owned(),
@@ -122,9 +246,173 @@ pub fn export_run(
         input_size: spec.input_size,
         box_features: set,
         output_unit: RangeUnit::Feet,
-        training: Some(training_json(dataset, &config, &run, test)?),
-        span: None,
+        training: Some(training_json(dataset, &config, &run, test, span)?),
+        span,
     };
     super::graph::write_onnx(&burn::module::Module::valid(&model), &contract, out)?;
     Ok(contract)
+}
+
+#[cfg(test)]
+mod tests {
+    use dronedar_core::onnx::{ModelProto, inspect};
+    use prost::Message;
+
+    use super::*;
+    use crate::model::Arch;
+    use crate::train::SpanMode;
+    use crate::train::checkpoint::save_weights;
+
+    /// A finished run directory of an untrained anchored DroneRanger with
+    /// `ln S = ln 1.5` (ft), as `train` leaves one.
+    fn run_dir(config: &TrainConfig) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        let dev = device();
+        let spec = config.model_spec(4);
+        let mut model = RangeModel::new(spec, &dev).unwrap();
+        model.head = model.head.with_prior(0.9, 1.5f64.ln(), &dev);
+        save_weights(&model, &dir.path().join("best.safetensors")).unwrap();
+        config.save(dir.path()).unwrap();
+        let summary = RunSummary {
+            run_dir: dir.path().to_owned(),
+            architecture: spec.architecture(),
+            train_samples: 10,
+            val_samples: 2,
+            epochs: Vec::new(),
+            best_epoch: Some(1),
+            best_val_mae: Some(10.0),
+            best_val_rmse: Some(12.0),
+            best_val_var_scale: None,
+            box_features: BoxFeatureSet::AngularSize.name().into(),
+            train_range_ft: Some((15.0, 600.0)),
+        };
+        std::fs::write(
+            dir.path().join("summary.json"),
+            serde_json::to_string(&summary).unwrap(),
+        )
+        .unwrap();
+        dir
+    }
+
+    fn config(mode: SpanMode) -> TrainConfig {
+        TrainConfig {
+            arch: Arch::Ranger,
+            input_size: 64,
+            anchored: true,
+            span_prior: mode,
+            classes: if mode == SpanMode::Class {
+                crate::train::span::tests::classes()
+            } else {
+                Default::default()
+            },
+            ..TrainConfig::default()
+        }
+    }
+
+    fn request(prior_span_m: Option<f64>) -> ExportRequest<'static> {
+        ExportRequest {
+            name: "t",
+            version: "1",
+            dataset: "synthetic",
+            test: None,
+            var_scale: None,
+            prior_span_m,
+        }
+    }
+
+    /// The graph's `ln S`, the declared span and the training summary.
+    fn exported(path: &Path) -> (f32, Option<SpanPrior>, serde_json::Value) {
+        let bytes = std::fs::read(path).unwrap();
+        let (c, _) = inspect(&bytes).unwrap().contract().unwrap();
+        let m = ModelProto::decode(bytes.as_slice()).unwrap();
+        let t = m
+            .graph
+            .unwrap()
+            .initializer
+            .into_iter()
+            .find(|t| t.name == "head.anchor.log_span")
+            .unwrap();
+        let ls = f32::from_le_bytes(t.raw_data[..4].try_into().unwrap());
+        let summary = serde_json::from_str(c.training.as_deref().unwrap()).unwrap();
+        (ls, c.span, summary)
+    }
+
+    #[test]
+    fn a_learned_span_is_declared_as_the_graph_holds_it() {
+        let run = run_dir(&config(SpanMode::None));
+        let out = run.path().join("m.onnx");
+        let c = export_run_with(run.path(), &request(None), &out).unwrap();
+        let (ls, span, summary) = exported(&out);
+        assert!((ls - 1.5f32.ln()).abs() < 1e-7);
+        let prior = span.unwrap().prior_m;
+        assert_eq!(c.span, span);
+        assert!((prior - span_m_of_log(ls)).abs() < 1e-12, "{prior}");
+        assert!((prior - 0.4572).abs() < 1e-6, "{prior}");
+        assert_eq!(summary["span_prior"]["mode"], "none");
+        assert_eq!(summary["span_prior"]["prior_m"], prior);
+        // Only a span-prior run's declared span can be chosen.
+        let err = export_run_with(run.path(), &request(Some(0.4)), &out)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("--prior-span-m 0.4") && err.contains("learned its span"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_span_prior_run_declares_the_prior_it_is_given_and_its_graph_assumes_it() {
+        let run = run_dir(&config(SpanMode::Class));
+        let out = run.path().join("m.onnx");
+        let err = export_run_with(run.path(), &request(None), &out)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("--prior-span-m METRES is needed"), "{err}");
+        let err = export_run_with(run.path(), &request(Some(99.0)), &out)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("--prior-span-m 99: a span must be"), "{err}");
+        export_run_with(run.path(), &request(Some(0.45)), &out).unwrap();
+        let (ls, span, summary) = exported(&out);
+        assert_eq!(span, Some(SpanPrior { prior_m: 0.45 }));
+        assert!(
+            (f64::from(ls) - (0.45 / 0.3048f64).ln()).abs() < 1e-6,
+            "{ls}"
+        );
+        let sp = &summary["span_prior"];
+        assert_eq!(
+            (sp["mode"].as_str(), sp["prior_m"].as_f64()),
+            (Some("class"), Some(0.45))
+        );
+        assert_eq!(sp["classes"]["small"]["span_m"], 0.3);
+        assert_eq!(sp["classes"]["small"]["spread"], 0.1);
+        assert_eq!(sp["classes"]["large"]["spread"], 0.0);
+        // The prior given to train serves when export gives none.
+        let mut with_prior = config(SpanMode::Sample);
+        with_prior.prior_span_m = Some(0.6);
+        let run = run_dir(&with_prior);
+        let out = run.path().join("m.onnx");
+        export_run_with(run.path(), &request(None), &out).unwrap();
+        let (_, span, summary) = exported(&out);
+        assert_eq!(span, Some(SpanPrior { prior_m: 0.6 }));
+        assert!(summary["span_prior"].get("classes").is_none());
+    }
+
+    #[test]
+    fn a_paper_head_declares_no_span() {
+        let run = run_dir(&TrainConfig {
+            anchored: false,
+            ..config(SpanMode::None)
+        });
+        let out = run.path().join("m.onnx");
+        let c = export_run_with(run.path(), &request(None), &out).unwrap();
+        assert_eq!(c.span, None);
+        let bytes = std::fs::read(&out).unwrap();
+        let (c, _) = inspect(&bytes).unwrap().contract().unwrap();
+        assert_eq!(c.span, None);
+        let summary: serde_json::Value =
+            serde_json::from_str(c.training.as_deref().unwrap()).unwrap();
+        assert_eq!(summary["span_prior"]["mode"], "none");
+        assert!(summary["span_prior"]["prior_m"].is_null());
+    }
 }

@@ -100,13 +100,23 @@ impl Anchor {
 
     /// `[N, F]` raw box features → the prior `ln r` `[N, 1]`.
     pub fn prior(&self, bbox: Tensor<2>) -> Tensor<2> {
+        self.prior_with(bbox, None)
+    }
+
+    /// [`Self::prior`] with `log_span` `[N, 1]` (each sample's own `ln S`,
+    /// a constant: no gradient reaches it) in place of the learned one.
+    pub fn prior_with(&self, bbox: Tensor<2>, log_span: Option<Tensor<2>>) -> Tensor<2> {
         let [n, _] = bbox.dims();
         let logs = bbox.narrow(1, 0, 2).clamp_min(BoxNorm::FLOOR).log();
         let p = sigmoid(self.mix_logit.val()).unsqueeze::<2>();
         let ones = Tensor::<2>::ones([1, 1], &p.device());
         let mix = Tensor::cat(vec![p.clone(), ones - p], 1);
         let size = (logs * mix).sum_dim(1);
-        self.log_span.val().unsqueeze::<2>().expand([n, 1]) - size
+        let s = match log_span {
+            Some(s) => s.detach(),
+            None => self.log_span.val().unsqueeze::<2>().expand([n, 1]),
+        };
+        s - size
     }
 }
 
@@ -239,6 +249,40 @@ impl Head {
         self
     }
 
+    /// Sets the anchored head's `ln S` alone (a no-op for the paper head):
+    /// how an export fixes the span its graph assumes.
+    pub fn set_log_span(&mut self, log_span: f64, device: &Device) {
+        if let Some(a) = &mut self.anchor {
+            a.log_span = Param::from_tensor(Tensor::from_data(
+                TensorData::new(vec![log_span as f32], [1]),
+                device,
+            ));
+        }
+    }
+
+    /// Starts an anchored head's correction at `offset` (log units) for
+    /// every sample, through `fc2`'s bias: `b·tanh(bias) = offset`, with
+    /// `|offset|` held within half the bound so the correction keeps room
+    /// both ways. Returns the offset set (a no-op, 0, for the paper head).
+    pub fn with_correction_offset(mut self, offset: f64, device: &Device) -> (Self, f64) {
+        let Some(bound) = self
+            .anchor
+            .as_ref()
+            .and_then(|a| a.bound.value().into_data().try_to_vec::<f32>().ok())
+            .and_then(|v| v.first().copied())
+        else {
+            return (self, 0.0);
+        };
+        let half = 0.5 * f64::from(bound);
+        let offset = offset.clamp(-half, half);
+        let bias = (offset / f64::from(bound)).atanh() as f32;
+        self.fc2.bias = Some(Param::from_tensor(Tensor::from_data(
+            TensorData::new(vec![bias], [1]),
+            device,
+        )));
+        (self, offset)
+    }
+
     /// Starts the log-variance bias at `log_var` (the log of the spread of
     /// the training ranges), so the first NLL steps see a plausible σ rather
     /// than σ = 1 ft, whose huge residual terms would jolt the shared layers.
@@ -317,6 +361,17 @@ impl Head {
     /// `features` `[N, C]`, `bbox` `[N, F]` → range `[N, 1]` and, when the
     /// head has one, `log σ²` `[N, 1]`.
     pub fn forward(&self, features: Tensor<2>, bbox: Tensor<2>) -> (Tensor<2>, Option<Tensor<2>>) {
+        self.forward_spans(features, bbox, None)
+    }
+
+    /// [`Self::forward`] with each sample's anchor span `log_span` `[N, 1]`
+    /// ([`Anchor::prior_with`]); the paper head has no span and ignores it.
+    pub fn forward_spans(
+        &self,
+        features: Tensor<2>,
+        bbox: Tensor<2>,
+        log_span: Option<Tensor<2>>,
+    ) -> (Tensor<2>, Option<Tensor<2>>) {
         let raw = bbox.clone();
         let bbox = match &self.box_norm {
             Some(n) => n.forward(bbox),
@@ -338,7 +393,7 @@ impl Head {
             None => (out, log_var),
             Some(a) => {
                 let bound = a.bound.value().unsqueeze::<2>();
-                let ln_r = a.prior(raw) + tanh(out) * bound;
+                let ln_r = a.prior_with(raw, log_span) + tanh(out) * bound;
                 // Detached: the variance is trained to fit the range's
                 // errors, and must not pull the range to where they are
                 // cheap to excuse (as the NLL's detached mean in training).
@@ -464,6 +519,71 @@ mod tests {
                 "{k}"
             );
         }
+    }
+
+    #[test]
+    fn class_spans_scale_the_answer_exactly() {
+        // Two samples of one box (so one correction), anchored on class
+        // spans 0.3 and 0.6 m: their prior ranges, and their answers, are
+        // exactly 2× apart, and the learned S plays no part.
+        use crate::train::data::{SampleSource, log_span_tensor};
+        use crate::train::span::{Spanned, tests as span_tests};
+        let dev = device();
+        let src = span_tests::Targets::new(vec![Some("small"), Some("large")], vec![None, None]);
+        let config = crate::train::TrainConfig {
+            anchored: true,
+            span_prior: crate::train::SpanMode::Class,
+            classes: span_tests::classes(),
+            ..crate::train::TrainConfig::default()
+        };
+        let spanned = Spanned::new(&config.span_setting().unwrap(), &src, "training").unwrap();
+        let spans = log_span_tensor(&spanned, 0..2, &dev).unwrap().unwrap();
+        let f = src.get(0).unwrap().features;
+        let bbox = Tensor::from_data(TensorData::new([f.clone(), f].concat(), [2, 4]), &dev);
+        let mut head = seeded_head(&dev)
+            .anchored(1.0, &dev)
+            .with_prior(0.7, 9.0, &dev);
+        head.fc2.weight = Param::from_tensor(head.fc2.weight.val().mul_scalar(30.0));
+        let anchor = head.anchor.as_ref().unwrap();
+        let prior = anchor
+            .prior_with(bbox.clone(), Some(spans.clone()))
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert!(
+            (f64::from(prior[1] - prior[0]) - 2f64.ln()).abs() < 4e-6,
+            "{prior:?}"
+        );
+        // ln(0.3 m in ft) − size: the learned ln S = 9 is not in it.
+        let size = 0.7 * 0.02f64.ln() + 0.3 * 0.01f64.ln();
+        let want = (0.3 / 0.3048f64).ln() - size;
+        assert!((f64::from(prior[0]) - want).abs() < 1e-5, "{prior:?}");
+        let features: Tensor<2> = Tensor::ones([2, 8], &dev);
+        let (r, _) = head.forward_spans(features, bbox, Some(spans));
+        let r = r.into_data().try_to_vec::<f32>().unwrap();
+        // Exact but for f32 rounding of ln S, the prior and exp.
+        assert!((f64::from(r[1] / r[0]) - 2.0).abs() < 4e-6, "{r:?}");
+    }
+
+    #[test]
+    fn a_correction_offset_starts_the_answer_off_the_prior_within_half_the_bound() {
+        let dev = device();
+        let head = Head::new(8, 4, false, false, false, &dev)
+            .anchored(1.0, &dev)
+            .with_prior(0.5, 2.0, &dev);
+        let (mut head, set) = head.with_correction_offset(-0.2, &dev);
+        assert!((set + 0.2).abs() < 1e-12);
+        head.fc2.weight = Param::from_tensor(head.fc2.weight.val().mul_scalar(0.0));
+        let bbox = Tensor::from_data(
+            TensorData::new(vec![0.02f32, 0.01, 2e-4, 2.0], [1, 4]),
+            &dev,
+        );
+        let (r, _) = head.forward(Tensor::ones([1, 8], &dev), bbox.clone());
+        let prior = head.anchor.as_ref().unwrap().prior(bbox).exp();
+        let k = r.into_data().try_to_vec::<f32>().unwrap()[0]
+            / prior.into_data().try_to_vec::<f32>().unwrap()[0];
+        assert!((f64::from(k) - (-0.2f64).exp()).abs() < 1e-5, "{k}");
+        assert_eq!(head.with_correction_offset(3.0, &dev).1, 0.5);
     }
 
     #[test]

@@ -248,6 +248,18 @@ impl RangeModel {
 
     /// [`Self::forward`] plus `log_var` `[N, 1]` when the spec asks for it.
     pub fn forward_all(&self, crop: Tensor<4>, bbox: Tensor<2>) -> (Tensor<2>, Option<Tensor<2>>) {
+        self.forward_spans(crop, bbox, None)
+    }
+
+    /// [`Self::forward_all`] with each sample's anchor span `log_span`
+    /// `[N, 1]` (`ln S`, S in ft per radian) in place of the learned one
+    /// ([`head::Head::forward_spans`]).
+    pub fn forward_spans(
+        &self,
+        crop: Tensor<4>,
+        bbox: Tensor<2>,
+        log_span: Option<Tensor<2>>,
+    ) -> (Tensor<2>, Option<Tensor<2>>) {
         let features = match (&self.backbone, &self.backbone_effnet, &self.ranger) {
             (Some(b), _, _) => b.forward(crop),
             (None, Some(e), _) => e.forward(crop),
@@ -255,7 +267,7 @@ impl RangeModel {
             // An invariant of `new`, which checkpoints are loaded onto.
             (None, None, None) => panic!("RangeModel without a backbone"),
         };
-        self.head.forward(features, bbox)
+        self.head.forward_spans(features, bbox, log_span)
     }
 }
 

@@ -10,10 +10,13 @@ mod output;
 mod predict;
 mod report;
 mod session;
+mod span;
 
 use std::collections::HashSet;
+use std::path::PathBuf;
 
 use dronedar_core::geometry::BoxPx;
+use dronedar_core::span::ClassTable;
 use indicatif::ProgressBar;
 
 use crate::dataset::{Dataset, LabelledBox, Split};
@@ -21,9 +24,10 @@ use crate::error::{Error, Result};
 use crate::eval::Predictions;
 use crate::frame::frames_of;
 use crate::pinhole::PinholeOptions;
+use crate::train::SpanMode;
 
 pub use noise::{BoxJitter, MAX_BOX_NOISE, check_level};
-pub use output::{EvalOutput, Level, ModelInfo, Skip};
+pub use output::{EvalOutput, Level, ModelInfo, Skip, SpanReport};
 pub use report::{EvalReport, ReportFiles, box_noise_csv, box_noise_markdown, write_eval_report};
 pub use session::{BatchOutput, OnnxModel, check, environment};
 
@@ -51,6 +55,12 @@ pub struct EvalOptions {
     pub box_noise: Vec<f64>,
     pub seed: u64,
     pub batch_size: usize,
+    /// The span each sample is answered with (`--span`): each model's own
+    /// prior (`none`), the sample's class's (`class`) or its true one
+    /// (`sample`); see `span`.
+    pub span: SpanMode,
+    /// `--class-table`: the file and its checked table, for `class`.
+    pub class_table: Option<(PathBuf, ClassTable)>,
 }
 
 impl EvalOptions {
@@ -77,6 +87,8 @@ impl Default for EvalOptions {
             box_noise: vec![0.0],
             seed: 0,
             batch_size: DEFAULT_BATCH,
+            span: SpanMode::None,
+            class_table: None,
         }
     }
 }
@@ -206,6 +218,7 @@ pub fn evaluate(
         )));
     }
     let (focal, span_m) = prerequisites(models, ds, samples, opts)?;
+    let spans = span::sample_spans(samples, opts.span, opts.class_table.as_ref())?;
     let jitter = BoxJitter::new(samples.len(), opts.seed);
     let refs: Vec<&LabelledBox> = samples.iter().collect();
     let frames = frames_of(&refs);
@@ -250,13 +263,22 @@ pub fn evaluate(
                 && let Some(row) = row_iter.next()
             {
                 for (&(_, i), bx) in batch.jobs.iter().zip(&boxes) {
+                    // Told the same span as the models are, where there is one.
+                    let span = span::used(&spans, i).map_or(span, |u| u.span_m);
                     row.pred
                         .push(predict::pinhole_ft(&samples[i], bx, span, focal[i])?);
                 }
             }
             for (m, row) in models.iter_mut().zip(row_iter) {
-                let (range, log_var) =
+                let (mut range, mut log_var) =
                     predict::model(m, &batch, &boxes, samples, &focal, opts.batch_size)?;
+                span::rescale_outputs(
+                    m.contract.span,
+                    &spans,
+                    batch.jobs.iter().map(|&(_, i)| i),
+                    &mut range,
+                    log_var.as_deref_mut(),
+                );
                 row.pred.extend(range);
                 if let (Some(all), Some(lv)) = (row.log_var.as_mut(), log_var) {
                     all.extend(lv);
@@ -269,6 +291,19 @@ pub fn evaluate(
         }
     }
     let model_labels = labels(models, span_m.is_some());
+    let unchanged = models
+        .iter()
+        .zip(&model_labels)
+        .filter(|(m, _)| m.contract.span.is_none())
+        .map(|(_, l)| l.clone())
+        .collect();
+    let span_report = span::report(
+        opts.span,
+        opts.class_table.as_ref(),
+        &spans,
+        &kept,
+        unchanged,
+    );
     let infos = models
         .iter()
         .zip(&model_labels)
@@ -309,6 +344,7 @@ pub fn evaluate(
         skipped,
         drops: data.drops.clone(),
         span_m,
+        span: span_report,
         levels,
     })
 }

@@ -1,6 +1,7 @@
 //! What an evaluation gives back: the models, the samples, what was left
 //! out, and each jitter level's predictions.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use serde::Serialize;
@@ -8,6 +9,7 @@ use serde::Serialize;
 use super::session::OnnxModel;
 use crate::dataset::{DropCounts, LabelledBox, Split};
 use crate::eval::Predictions;
+use crate::train::SpanMode;
 
 /// Something left out of the evaluation under `--lenient`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
@@ -41,9 +43,31 @@ pub struct EvalOutput {
     pub skipped: Vec<Skip>,
     /// The reader's drops on this split (NaN distances, missing labels…).
     pub drops: DropCounts,
-    /// The pinhole's span, when it was scored.
+    /// The pinhole's span, when it was scored (its span for samples
+    /// without one of their own under `--span`).
     pub span_m: Option<f64>,
+    /// Which span the answers used, and how many samples fell back.
+    pub span: SpanReport,
     pub levels: Vec<Level>,
+}
+
+/// `eval --span`: which span the samples were answered with, over the
+/// evaluated samples.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct SpanReport {
+    pub mode: SpanMode,
+    pub class_table: Option<PathBuf>,
+    /// Samples answered with their own (`sample`) or their class's span.
+    pub spanned: usize,
+    /// Samples answered with each model's own prior (and the pinhole's
+    /// default span), for want of one: the three counts below.
+    pub fell_back: usize,
+    pub no_class: usize,
+    /// By class name: classes the class table does not have.
+    pub unknown_class: BTreeMap<String, usize>,
+    pub no_span_m: usize,
+    /// Labels of the models that declare no span, left unchanged.
+    pub unchanged: Vec<String>,
 }
 
 /// The model facts recorded in `summary.json`.

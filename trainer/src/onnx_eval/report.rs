@@ -7,11 +7,12 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::output::{EvalOutput, Level, ModelInfo, Skip};
+use super::output::{EvalOutput, Level, ModelInfo, Skip, SpanReport};
 use crate::dataset::DropCounts;
 use crate::error::{Error, Result};
 use crate::eval::{self, NoisePoint, plot_box_noise};
 use crate::scoring::RegimeMetrics;
+use crate::train::SpanMode;
 
 /// What [`write_eval_report`] produced.
 #[derive(Debug, Clone, PartialEq)]
@@ -119,6 +120,9 @@ fn summary_text(out: &EvalOutput) -> String {
         let _ = write!(s, "; pinhole span {span:.4} m");
     }
     s.push('\n');
+    if let Some(line) = span_line(out) {
+        let _ = writeln!(s, "{line}");
+    }
     if out.drops.total() > 0 {
         let d: Vec<String> = out
             .drops
@@ -152,6 +156,63 @@ fn summary_text(out: &EvalOutput) -> String {
     s
 }
 
+/// Which span the answers used (`--span`), and how many fell back; none
+/// for `--span none`, whose report is as it always was.
+fn span_line(out: &EvalOutput) -> Option<String> {
+    let r = &out.span;
+    let (source, own) = match r.mode {
+        SpanMode::None => return None,
+        SpanMode::Class => (
+            format!(
+                "class (class table {})",
+                r.class_table
+                    .as_ref()
+                    .map_or_else(|| "?".into(), |p| p.display().to_string())
+            ),
+            "their class's span",
+        ),
+        SpanMode::Sample => (
+            "sample (each sample's true span_m)".to_owned(),
+            "their own span",
+        ),
+    };
+    let mut why = Vec::new();
+    if r.no_class > 0 {
+        why.push(format!("{} without airframe_class", r.no_class));
+    }
+    if !r.unknown_class.is_empty() {
+        let names: Vec<String> = r
+            .unknown_class
+            .iter()
+            .map(|(k, v)| format!("{k:?} {v}"))
+            .collect();
+        why.push(format!(
+            "{} of a class not in the table: {}",
+            r.unknown_class.values().sum::<usize>(),
+            names.join(", ")
+        ));
+    }
+    if r.no_span_m > 0 {
+        why.push(format!("{} without span_m", r.no_span_m));
+    }
+    let mut s = format!(
+        "span: {source}: {} samples with {own} (models rescaled from their prior, the \
+         pinhole told the same), {} fell back to the prior",
+        r.spanned, r.fell_back
+    );
+    if !why.is_empty() {
+        let _ = write!(s, " ({})", why.join("; "));
+    }
+    if !r.unchanged.is_empty() {
+        let _ = write!(
+            s,
+            "; declaring no span, unchanged: {}",
+            r.unchanged.join(", ")
+        );
+    }
+    Some(s)
+}
+
 #[derive(Serialize)]
 struct RowSummary<'a> {
     label: &'a str,
@@ -172,6 +233,7 @@ struct Summary<'a> {
     samples: usize,
     seed: u64,
     span_m: Option<f64>,
+    span: &'a SpanReport,
     models: &'a [ModelInfo],
     skipped: &'a [Skip],
     drops: &'a DropCounts,
@@ -315,6 +377,7 @@ pub fn write_eval_report(out: &EvalOutput, files: Option<ReportFiles<'_>>) -> Re
             samples: out.samples.len(),
             seed,
             span_m: out.span_m,
+            span: &out.span,
             models: &out.models,
             skipped: &out.skipped,
             drops: &out.drops,

@@ -49,6 +49,7 @@ fn random_batch(spec: ModelSpec, n: usize, dev: &burn::tensor::Device) -> Batch 
         ),
         range_ft: Tensor::random([n, 1], Distribution::Uniform(20.0, 400.0), dev),
         targets: Vec::new(),
+        log_span: None,
     }
 }
 

@@ -44,6 +44,14 @@ impl SampleSource for CacheSource<'_> {
         let b = self.cache.get(index).bbox;
         Some([b.width, b.height])
     }
+    fn span_m(&self, index: usize) -> Option<f64> {
+        self.check(index).ok()?;
+        self.cache.get(index).span_m
+    }
+    fn class(&self, index: usize) -> Option<String> {
+        self.check(index).ok()?;
+        self.cache.get(index).class.map(str::to_owned)
+    }
 }
 
 impl CacheSource<'_> {

@@ -1,13 +1,16 @@
 //! The training configuration: a TOML file plus flags, saved into the run
 //! directory (with the git revision) so a run can be reproduced and resumed.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use dronedar_core::span::{ClassTable, check_span};
 use serde::{Deserialize, Serialize};
 
 use super::augment::Photometric;
 use super::data::BoxJitter;
 use super::range_scale::RangeScale;
+use super::span::{ClassesConfig, SpanMode};
 use crate::error::{Error, Result};
 use crate::model::{Arch, ModelSpec};
 
@@ -66,6 +69,22 @@ pub struct TrainConfig {
     pub aspect_blind: bool,
     /// Draw a progress bar (off in tests and when stderr is not a terminal).
     pub progress: bool,
+    /// Where each training sample's anchor span comes from (`--span-prior`,
+    /// [`super::span`]): learned (`none`), its class's, or its own.
+    /// Left out of the file when `none`, as are the two below when unset,
+    /// so that the configuration (and its hash) of a run without them is
+    /// what it was before they existed.
+    #[serde(skip_serializing_if = "SpanMode::is_none")]
+    pub span_prior: SpanMode,
+    /// The span (m) the exported graph assumes for every target and
+    /// declares (`--prior-span-m`); `export --prior-span-m` may give it
+    /// instead. Only with a span prior.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub prior_span_m: Option<f64>,
+    /// The class table trained with (`--class-table`'s `[classes.<id>]`),
+    /// kept here so that a resumed run and its export need no other file.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub classes: ClassesConfig,
 }
 
 impl Default for TrainConfig {
@@ -91,6 +110,9 @@ impl Default for TrainConfig {
             size_blind: false,
             aspect_blind: false,
             progress: true,
+            span_prior: SpanMode::None,
+            prior_span_m: None,
+            classes: BTreeMap::new(),
         }
     }
 }
@@ -148,7 +170,60 @@ impl TrainConfig {
         if let Some(r) = &self.range_scale {
             r.validate().map_err(Error::Config)?;
         }
+        self.validate_span()?;
         self.model_spec(4).validate()
+    }
+
+    fn validate_span(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Config(m));
+        let mode = self.span_prior.name();
+        if !self.span_prior.is_none() && !self.anchored {
+            return bad(format!(
+                "span_prior = \"{mode}\" needs the anchored head (only its answer is \
+                 proportional to a span)"
+            ));
+        }
+        if let Some(m) = self.prior_span_m {
+            if self.span_prior.is_none() {
+                return bad(
+                    "prior_span_m is the span a model trained with a span prior declares; \
+                     without span_prior the model learns its own"
+                        .into(),
+                );
+            }
+            check_span(m).map_err(|e| Error::Config(format!("prior_span_m: {e}")))?;
+        }
+        match (self.span_prior, self.classes.is_empty()) {
+            (SpanMode::Class, true) => bad(
+                "span_prior = \"class\" needs a class table (--class-table FILE, or \
+                 [classes.<id>] entries in the config)"
+                    .into(),
+            ),
+            (SpanMode::None | SpanMode::Sample, false) => bad(format!(
+                "a class table is read only with span_prior = \"class\" (span_prior is \
+                 \"{mode}\")"
+            )),
+            _ => self.class_table().map(|_| ()),
+        }
+    }
+
+    /// The span prior as training applies it: the mode and its checked
+    /// class table.
+    pub fn span_setting(&self) -> Result<super::span::SpanSetting> {
+        Ok(super::span::SpanSetting {
+            mode: self.span_prior,
+            table: self.class_table()?,
+        })
+    }
+
+    /// The checked class table, when the configuration has one.
+    pub fn class_table(&self) -> Result<Option<ClassTable>> {
+        if self.classes.is_empty() {
+            return Ok(None);
+        }
+        super::span::class_table(&self.classes)
+            .map(Some)
+            .map_err(Error::Config)
     }
 
     pub fn model_spec(&self, box_features: usize) -> ModelSpec {
@@ -218,6 +293,56 @@ mod tests {
         assert_eq!(c.huber_delta, 1.0);
         let back = TrainConfig::from_toml(&toml::to_string(&c).unwrap()).unwrap();
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn a_span_prior_round_trips_and_an_old_config_has_none() {
+        let c = TrainConfig {
+            anchored: true,
+            span_prior: SpanMode::Class,
+            prior_span_m: Some(0.45),
+            classes: crate::train::span::tests::classes(),
+            ..TrainConfig::default()
+        };
+        let text = toml::to_string(&c).unwrap();
+        assert!(
+            text.contains("span_prior = \"class\"") && text.contains("[classes.1]"),
+            "{text}"
+        );
+        assert_eq!(TrainConfig::from_toml(&text).unwrap(), c);
+        let plain = toml::to_string(&TrainConfig::default()).unwrap();
+        assert!(
+            !plain.contains("span_prior") && !plain.contains("classes"),
+            "{plain}"
+        );
+        assert_eq!(
+            TrainConfig::from_toml(&plain).unwrap().span_prior,
+            SpanMode::None
+        );
+        for (text, says) in [
+            ("span_prior = \"class\"", "needs the anchored head"),
+            (
+                "anchored = true\nspan_prior = \"class\"",
+                "needs a class table",
+            ),
+            ("anchored = true\nprior_span_m = 0.4", "without span_prior"),
+            (
+                "anchored = true\nspan_prior = \"sample\"\nprior_span_m = 80.0",
+                "prior_span_m: a span must be",
+            ),
+            (
+                "anchored = true\nspan_prior = \"sample\"\n[classes.0]\nname = \"q\"\nspan_m = 0.3",
+                "read only with span_prior = \"class\"",
+            ),
+            (
+                "anchored = true\nspan_prior = \"class\"\n[classes.0]\nname = \"q\"\nspan_m = 0.01",
+                "classes.0.span_m",
+            ),
+            ("span_prior = \"always\"", "unknown variant"),
+        ] {
+            let err = TrainConfig::from_toml(text).unwrap_err().to_string();
+            assert!(err.contains(says), "{text}: {err}");
+        }
     }
 
     #[test]

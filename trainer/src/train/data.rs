@@ -59,6 +59,24 @@ pub trait SampleSource: Sync {
         None
     }
 
+    /// The sample's true span in metres, where the source knows it (the
+    /// crop cache, from the metadata's `span_m`).
+    fn span_m(&self, _index: usize) -> Option<f64> {
+        None
+    }
+
+    /// The sample's class name (`airframe_class`), where the source knows it.
+    fn class(&self, _index: usize) -> Option<String> {
+        None
+    }
+
+    /// `ln S` (S in ft per radian) that the anchored prior takes for this
+    /// sample in place of the model's learned one; `None` (every source but
+    /// [`super::span::Spanned`]): the model's own.
+    fn log_span(&self, _index: usize) -> Option<f32> {
+        None
+    }
+
     /// The sample with its box jittered. The default can only perturb what
     /// it has, the box features: it scales w and h by `1 + σ·ε` and
     /// recomputes the derived features, leaving the crop and the centre
@@ -148,6 +166,37 @@ pub struct Batch {
     /// `[N, 1]` true ranges in feet.
     pub range_ft: Tensor<2>,
     pub targets: Vec<f32>,
+    /// `[N, 1]` `ln S` per sample for the anchored prior
+    /// ([`SampleSource::log_span`]); `None`: the model's learned one.
+    pub log_span: Option<Tensor<2>>,
+}
+
+/// The anchors' `ln S` of `indices` of `source` as a `[N, 1]` tensor, or
+/// `None` when the source leaves every sample the model's own; a source
+/// that gives some and not others is an error, not a silent mix.
+pub fn log_span_tensor(
+    source: &dyn SampleSource,
+    indices: impl IntoIterator<Item = usize>,
+    device: &Device,
+) -> Result<Option<Tensor<2>>> {
+    let spans: Vec<(usize, Option<f32>)> = indices
+        .into_iter()
+        .map(|i| (i, source.log_span(i)))
+        .collect();
+    let given: Vec<f32> = spans.iter().filter_map(|s| s.1).collect();
+    if given.is_empty() {
+        return Ok(None);
+    }
+    if let Some((i, _)) = spans.iter().find(|s| s.1.is_none()) {
+        return Err(Error::Data(format!(
+            "sample {i} has no anchor span while others in its batch have one"
+        )));
+    }
+    let n = given.len();
+    Ok(Some(Tensor::from_data(
+        TensorData::new(given, [n, 1]),
+        device,
+    )))
 }
 
 /// Normalises and stacks samples into tensors on `device`.
@@ -182,6 +231,7 @@ pub fn make_batch(
         bbox: Tensor::from_data(TensorData::new(bbox, [n, features]), device),
         range_ft: Tensor::from_data(TensorData::new(targets.clone(), [n, 1]), device),
         targets,
+        log_span: None,
     })
 }
 
@@ -227,6 +277,15 @@ impl SampleSource for Subset<'_> {
     }
     fn box_px(&self, index: usize) -> Option<[f32; 2]> {
         self.source.box_px(self.source_index(index).ok()?)
+    }
+    fn span_m(&self, index: usize) -> Option<f64> {
+        self.source.span_m(self.source_index(index).ok()?)
+    }
+    fn class(&self, index: usize) -> Option<String> {
+        self.source.class(self.source_index(index).ok()?)
+    }
+    fn log_span(&self, index: usize) -> Option<f32> {
+        self.source.log_span(self.source_index(index).ok()?)
     }
     fn get_jittered(
         &self,

@@ -27,7 +27,7 @@ use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 
 use super::config::{CONFIG_FILE, TrainConfig};
-use super::data::{SampleSource, make_batch};
+use super::data::{SampleSource, log_span_tensor, make_batch};
 use super::head_start::start_head;
 use super::predict::{mae_rmse, predict_all, targets};
 use super::range_scale::RangeScale;
@@ -35,6 +35,7 @@ use super::run_dir::{
     EpochMetrics, ResumeState, RunSummary, has_resume_state, interrupted,
     interrupted_before_first_epoch, save_state, write_json, write_metrics,
 };
+use super::span::Spanned;
 use super::step::{optimizer, train_step};
 use super::{checkpoint, interrupt};
 use crate::calibration;
@@ -83,6 +84,12 @@ pub fn run(
 ) -> Result<RunSummary> {
     config.validate()?;
     check_sources(config, train, val)?;
+    // Before any file is written: a sample without its span refuses the run.
+    let (train, val) = (
+        Spanned::new(&config.span_setting()?, train, "training")?,
+        Spanned::new(&config.span_setting()?, val, "validation")?,
+    );
+    let (train, val): (&dyn SampleSource, &dyn SampleSource) = (&train, &val);
     if interrupted_before_first_epoch(run_dir) {
         return Err(Error::Config(if has_resume_state(run_dir) {
             format!(
@@ -153,6 +160,11 @@ pub fn resume(
     }
     let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
     check_sources(&config, train, val)?;
+    let (train, val) = (
+        Spanned::new(&config.span_setting()?, train, "training")?,
+        Spanned::new(&config.span_setting()?, val, "validation")?,
+    );
+    let (train, val): (&dyn SampleSource, &dyn SampleSource) = (&train, &val);
     if let Some(id) = train.cache_identity() {
         super::provenance::check_run_cache(
             run_dir,
@@ -277,7 +289,8 @@ fn fit(
                     aug.apply(&mut s.crop, spec.input_size, &mut augment_rng);
                 }
             }
-            let batch = make_batch(&samples, spec.input_size, spec.box_features, &dev)?;
+            let mut batch = make_batch(&samples, spec.input_size, spec.box_features, &dev)?;
+            batch.log_span = log_span_tensor(train, chunk.iter().copied(), &dev)?;
             let truth = batch.targets.clone();
             let (m, l, pred) = train_step(config, model, &mut optim, batch)?;
             model = m;

@@ -7,6 +7,7 @@ use burn::tensor::{Device, Tensor};
 use super::config::TrainConfig;
 use super::data::SampleSource;
 use super::predict::targets;
+use super::span::{log_span_ft, span_m_of_log};
 use crate::error::{Error, Result};
 use crate::model::ModelSpec;
 use crate::model::head::{Head, fit_prior};
@@ -45,6 +46,14 @@ pub(super) fn start_head(
 /// Starts an anchored head at the training set's least-squares pinhole
 /// (so epoch 1 begins where geometry is) with the configured bound, and its
 /// relative variance at the prior's residual spread.
+///
+/// With a span prior each sample's anchor takes its own span `S_i`, so the
+/// fit is of `ln r − ln S_i` (`p` and an offset, how far the boxes' size is
+/// from the spans' on the whole, which the correction starts at). The
+/// learned `ln S` is then unused in training; it is set to the span the
+/// export will declare (the configured prior, else the training spans'
+/// mean), so that a plain evaluation of a checkpoint (`compare`) answers
+/// as the served model does for a target of that span.
 fn anchor_head(
     config: &TrainConfig,
     mut head: Head,
@@ -53,13 +62,19 @@ fn anchor_head(
     dev: &Device,
 ) -> Result<Head> {
     let mut rows = Vec::with_capacity(train.len());
+    let mut spans_m = Vec::new();
     for (i, &t) in truth.iter().enumerate() {
         let f = train.features(i)?;
+        let (t, span) = match train.log_span(i) {
+            Some(ls) => (t / ls.exp(), Some(span_m_of_log(ls))),
+            None => (t, None),
+        };
+        spans_m.extend(span);
         if let [w, h, ..] = f[..] {
             rows.push((w, h, t));
         }
     }
-    let (p, log_span, var) = fit_prior(&rows).ok_or_else(|| {
+    let (p, fitted, var) = fit_prior(&rows).ok_or_else(|| {
         Error::Data("no training sample with a positive box and range to fit the prior".into())
     })?;
     if let Some(a) = &mut head.anchor {
@@ -68,17 +83,37 @@ fn anchor_head(
             dev,
         ));
     }
-    // Said once per run: the prior is half the model, and what it was fitted
-    // to (`S` is a span in feet for angular features) is worth a line.
+    let lv = var.max(1e-4).ln() as f32;
+    if spans_m.is_empty() {
+        // Said once per run: the prior is half the model, and what it was
+        // fitted to (`S` is a span in feet for angular features) is worth a
+        // line.
+        eprintln!(
+            "anchored prior: p = {p:.3} (width's share), S = {:.4} per unit box feature, \
+             σ(ln r) about it {:.3}, correction bound ×{:.2}",
+            fitted.exp(),
+            var.sqrt(),
+            config.anchor_bound.exp()
+        );
+        return Ok(head.with_prior(p, fitted, dev).with_log_var_bias(lv, dev));
+    }
+    let mean_m = spans_m.iter().sum::<f64>() / spans_m.len() as f64;
+    let prior_m = config.prior_span_m.unwrap_or(mean_m);
+    let head = head
+        .with_prior(p, f64::from(log_span_ft(prior_m)), dev)
+        .with_log_var_bias(lv, dev);
+    let (head, offset) = head.with_correction_offset(fitted, dev);
     eprintln!(
-        "anchored prior: p = {p:.3} (width's share), S = {:.4} per unit box feature, \
-         σ(ln r) about it {:.3}, correction bound ×{:.2}",
-        log_span.exp(),
+        "anchored prior: p = {p:.3} (width's share), each sample's {} span (mean {mean_m:.4} m), \
+         ranges ×{:.3} of its pinhole's on the whole (the correction starts at ×{:.3}), σ(ln r) about it \
+         {:.3}, correction bound ×{:.2}; the checkpoint's S is {prior_m:.4} m",
+        config.span_prior.name(),
+        fitted.exp(),
+        offset.exp(),
         var.sqrt(),
         config.anchor_bound.exp()
     );
-    let lv = var.max(1e-4).ln() as f32;
-    Ok(head.with_prior(p, log_span, dev).with_log_var_bias(lv, dev))
+    Ok(head)
 }
 
 /// The median of finite values; `None` when there are none.

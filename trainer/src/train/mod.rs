@@ -13,6 +13,8 @@
 //! * [`checkpoint`]: weights and optimiser files; [`atomic`] their
 //!   atomic replacement; [`provenance`] the cache a run was trained on.
 //! * [`predict`]: a model's predictions over a source.
+//! * [`span`]: where the anchored prior's span comes from (`--span-prior`)
+//!   and the class table file.
 //! * [`interrupt`]: Ctrl-C as a stop between batches.
 //! * [`bench`](mod@bench): the training speed bench.
 
@@ -31,6 +33,7 @@ pub mod predict;
 pub mod provenance;
 pub mod range_scale;
 mod run_dir;
+pub mod span;
 pub(crate) mod step;
 
 pub use augment::Photometric;
@@ -42,3 +45,4 @@ pub use range_scale::RangeScale;
 pub use run_dir::{
     EpochMetrics, RunSummary, epochs_done, has_resume_state, interrupted_before_first_epoch,
 };
+pub use span::{SpanMode, Spanned};

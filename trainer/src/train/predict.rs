@@ -3,7 +3,7 @@
 
 use burn::tensor::Device;
 
-use super::data::{SampleSource, make_batch};
+use super::data::{SampleSource, log_span_tensor, make_batch};
 use crate::error::{Error, Result};
 use crate::model::RangeModel;
 
@@ -18,7 +18,9 @@ pub fn predict(
     Ok(predict_all(model, source, batch_size, device)?.0)
 }
 
-/// [`predict`] plus the `log_var` output when the model has one.
+/// [`predict`] plus the `log_var` output when the model has one. A source
+/// that gives its samples' anchor spans ([`SampleSource::log_span`], a
+/// [`super::span::Spanned`]) is predicted with them.
 pub fn predict_all(
     model: &RangeModel,
     source: &dyn SampleSource,
@@ -39,7 +41,8 @@ pub fn predict_all(
             .map(|i| source.get(i))
             .collect::<Result<Vec<_>>>()?;
         let b = make_batch(&samples, spec.input_size, spec.box_features, device)?;
-        let (y, lv) = model.forward_all(b.crop, b.bbox);
+        let spans = log_span_tensor(source, start..end, device)?;
+        let (y, lv) = model.forward_spans(b.crop, b.bbox, spans);
         out.extend(values(y)?);
         if let (Some(all), Some(lv)) = (&mut log_vars, lv) {
             all.extend(values(lv)?);

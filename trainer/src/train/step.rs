@@ -22,7 +22,7 @@ pub fn train_step(
     optim: &mut ModuleOptimizer,
     batch: Batch,
 ) -> Result<(RangeModel, f64, Vec<f32>)> {
-    let (pred, log_var) = model.forward_all(batch.crop, batch.bbox);
+    let (pred, log_var) = model.forward_spans(batch.crop, batch.bbox, batch.log_span);
     let mut l = loss(config, pred.clone(), batch.range_ft.clone());
     if let Some(lv) = log_var {
         l = l + gaussian_nll(pred.clone().detach(), lv, batch.range_ft);

@@ -1,0 +1,193 @@
+//! `eval --span`: each sample answered as the server answers a detection
+//! whose span it knows. The span used is the sample's true one (`sample`)
+//! or its class's from a class table (`class`, with the class's spread),
+//! and a model that declares a span prior has its range and variance
+//! re-expressed for it by [`dronedar_core::span::rescale`], the function
+//! the server calls. A sample with no such span falls back to each model's
+//! own prior (the answer unchanged, as the server does) and to the
+//! pinhole's default span, and is counted. A model that declares no span
+//! (the paper head) is left as it is.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use dronedar_core::contract::range_variance_ft2;
+use dronedar_core::span::{ClassTable, SpanPrior, SpanUsed, check_span, rescale};
+
+use super::output::SpanReport;
+use crate::dataset::LabelledBox;
+use crate::error::{Error, Result};
+use crate::train::SpanMode;
+
+/// Why a sample has no span of its own under the mode.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(super) enum Fallback {
+    NoClass,
+    UnknownClass(String),
+    NoSpan,
+}
+
+/// The span each sample is answered with (`Err`: why it falls back), in
+/// sample order; empty for [`SpanMode::None`], where nothing is rescaled.
+/// A true span outside the plausible bounds is a label error, named.
+pub(super) fn sample_spans(
+    samples: &[LabelledBox],
+    mode: SpanMode,
+    class_table: Option<&(PathBuf, ClassTable)>,
+) -> Result<Vec<std::result::Result<SpanUsed, Fallback>>> {
+    match mode {
+        SpanMode::None => Ok(Vec::new()),
+        SpanMode::Sample => samples
+            .iter()
+            .map(|s| match s.span_m {
+                None => Ok(Err(Fallback::NoSpan)),
+                Some(m) => check_span(m)
+                    .map(|span_m| {
+                        Ok(SpanUsed {
+                            span_m,
+                            spread: 0.0,
+                        })
+                    })
+                    .map_err(|e| {
+                        Error::Data(format!(
+                            "--span sample: {}: its span_m is unusable: {e}",
+                            s.image.display()
+                        ))
+                    }),
+            })
+            .collect(),
+        SpanMode::Class => {
+            let table =
+                class_table.map(|(_, t)| t).ok_or_else(|| {
+                    Error::Argument("--span class needs --class-table FILE".into())
+                })?;
+            Ok(samples
+                .iter()
+                .map(|s| match &s.class {
+                    None => Err(Fallback::NoClass),
+                    Some(name) => table
+                        .by_name(name)
+                        .map(|c| c.span)
+                        .ok_or_else(|| Fallback::UnknownClass(name.clone())),
+                })
+                .collect())
+        }
+    }
+}
+
+/// The sample's span, where it has one of its own under the mode.
+pub(super) fn used(
+    spans: &[std::result::Result<SpanUsed, Fallback>],
+    i: usize,
+) -> Option<SpanUsed> {
+    spans.get(i).and_then(|s| s.as_ref().ok()).copied()
+}
+
+/// A model's outputs for `indices` (sample indices, one per output row)
+/// rescaled from its prior to each sample's span; outputs of a sample that
+/// falls back, and of a model without a prior, are left exactly as they
+/// are. `log_var` stays the log of the (rescaled) variance in ft².
+pub(super) fn rescale_outputs(
+    prior: Option<SpanPrior>,
+    spans: &[std::result::Result<SpanUsed, Fallback>],
+    indices: impl IntoIterator<Item = usize>,
+    range: &mut [f32],
+    mut log_var: Option<&mut [f32]>,
+) {
+    let Some(prior) = prior else {
+        return;
+    };
+    for (row, i) in indices.into_iter().enumerate() {
+        let Some(u) = used(spans, i) else {
+            continue;
+        };
+        let lv = log_var.as_deref_mut().and_then(|l| l.get_mut(row));
+        let var = lv.as_deref().and_then(|&l| range_variance_ft2(l));
+        let Some(r) = range.get_mut(row) else {
+            continue;
+        };
+        let (r2, v2) = rescale(*r, var, prior, u);
+        *r = r2;
+        if let (Some(lv), Some(v2)) = (lv, v2) {
+            *lv = v2.ln();
+        }
+    }
+}
+
+/// The counts the report gives, over the evaluated samples `kept`.
+pub(super) fn report(
+    mode: SpanMode,
+    class_table: Option<&(PathBuf, ClassTable)>,
+    spans: &[std::result::Result<SpanUsed, Fallback>],
+    kept: &[usize],
+    unchanged: Vec<String>,
+) -> SpanReport {
+    let mut r = SpanReport {
+        mode,
+        class_table: class_table.map(|(p, _)| p.clone()),
+        spanned: 0,
+        fell_back: 0,
+        no_class: 0,
+        unknown_class: BTreeMap::new(),
+        no_span_m: 0,
+        unchanged: if mode.is_none() {
+            Vec::new()
+        } else {
+            unchanged
+        },
+    };
+    for s in kept.iter().filter_map(|&i| spans.get(i)) {
+        match s {
+            Ok(_) => r.spanned += 1,
+            Err(f) => {
+                r.fell_back += 1;
+                match f {
+                    Fallback::NoClass => r.no_class += 1,
+                    Fallback::UnknownClass(n) => {
+                        *r.unknown_class.entry(n.clone()).or_default() += 1
+                    }
+                    Fallback::NoSpan => r.no_span_m += 1,
+                }
+            }
+        }
+    }
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PRIOR: SpanPrior = SpanPrior { prior_m: 0.5 };
+
+    #[test]
+    fn a_doubled_span_doubles_the_range_and_quadruples_the_variance() {
+        let one = SpanUsed {
+            span_m: 0.4,
+            spread: 0.0,
+        };
+        let two = SpanUsed {
+            span_m: 0.8,
+            spread: 0.0,
+        };
+        let spans = vec![Ok(one), Ok(two), Err(Fallback::NoClass)];
+        let mut range = vec![100.0f32, 100.0, 100.0];
+        let mut lv = vec![4.0f32, 4.0, 4.0];
+        rescale_outputs(Some(PRIOR), &spans, 0..3, &mut range, Some(&mut lv));
+        assert!(
+            (f64::from(range[1] / range[0]) - 2.0).abs() < 1e-6,
+            "{range:?}"
+        );
+        assert!((f64::from(range[0]) - 80.0).abs() < 1e-4, "{range:?}");
+        assert!(
+            (f64::from(lv[1] - lv[0]) - 4f64.ln()).abs() < 1e-6,
+            "{lv:?}"
+        );
+        // The fallen-back sample is exactly as the model said.
+        assert_eq!((range[2], lv[2]), (100.0, 4.0));
+        // A model without a prior is left alone.
+        let mut range = vec![100.0f32; 3];
+        rescale_outputs(None, &spans, 0..3, &mut range, None);
+        assert_eq!(range, vec![100.0; 3]);
+    }
+}
