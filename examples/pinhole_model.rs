@@ -12,6 +12,7 @@ use std::path::PathBuf;
 use clap::Parser;
 use dronedar_core::contract::ModelContract;
 use dronedar_core::features::BoxFeatureSet;
+use dronedar_core::span::SpanPrior;
 use dronedar_core::units::{METRES_PER_FOOT, RangeUnit};
 
 #[derive(Parser)]
@@ -31,9 +32,10 @@ struct Args {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a = Args::parse();
-    if !(a.hfov_deg > 0.0 && a.hfov_deg < 180.0) || a.span_m <= 0.0 {
-        return Err("--hfov-deg must be in (0, 180) and --span-m > 0".into());
+    if !(a.hfov_deg > 0.0 && a.hfov_deg < 180.0) {
+        return Err("--hfov-deg must be in (0, 180)".into());
     }
+    dronedar_core::span::check_span(a.span_m).map_err(|e| format!("--span-m: {e}"))?;
     let k_ft = a.span_m / METRES_PER_FOOT / (2.0 * (a.hfov_deg.to_radians() / 2.0).tan());
     let training = serde_json::json!({
         "kind": "geometric baseline, not trained",
@@ -49,7 +51,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         box_features: BoxFeatureSet::WhAreaAspect,
         output_unit: RangeUnit::Feet,
         training: Some(training.to_string()),
-        span: None,
+        // range ∝ span exactly: a known span rescales the answer.
+        span: Some(SpanPrior { prior_m: a.span_m }),
     };
     let bytes = dronedar_core::onnx::pinhole_range_model(&contract, k_ft as f32)?;
     std::fs::write(&a.out, &bytes)?;
