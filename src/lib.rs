@@ -83,7 +83,7 @@ mod worker;
 pub use backend::{Backend, BatchOutput};
 pub use batcher::BatchingConfig;
 pub use cameras::{CameraConfig, CameraTable};
-pub use config::{Config, LogConfig, LogFormat, ServerConfig, TlsConfig};
+pub use config::{Config, LogConfig, LogFormat, ServerConfig, Tables, TlsConfig};
 pub use error::ServerError;
 pub use limits::Limits;
 pub use model::{ExecutionProvider, ModelConfig};

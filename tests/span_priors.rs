@@ -344,3 +344,81 @@ fn the_binary_exits_non_zero_naming_a_bad_class_key() {
     let err = run(&[], &[("DRONEDAR_MODEL__PRIOR_SPAN_M", "0")]);
     assert!(err.contains("model.prior_span_m"), "{err}");
 }
+
+// Multi-threaded: the client binary is waited for synchronously while the
+// server answers it from the runtime's other worker.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dronedar_client_sends_spans_and_class_ids() {
+    let server = TestServer::start(config_with_classes(
+        span_model(Some(SpanPrior { prior_m: PRIOR_M })),
+        "",
+    ))
+    .await;
+    let image = temp_dir("client-image").join("frame.png");
+    std::fs::write(&image, png_frame(320, 240)).unwrap();
+    let addr = server.url();
+    let run = |extra: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_dronedar-client"))
+            .args([
+                "--addr",
+                &addr,
+                "--image",
+                image.to_str().unwrap(),
+                "--fx",
+                "800",
+            ])
+            .args(["--box", "10,10,40,20", "--box", "10,10,40,20", "--info"])
+            .args(extra)
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (ok, out, err) = run(&["--span-m", "1.0", "--class-id", "0", "--class-id", "5"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("class 0: quad 0.25 m (spread 0.2)"), "{out}");
+    // Both boxes at 1 m: twice the model's 5000 ft at its 0.5 m prior.
+    let rows: Vec<&str> = out.lines().filter(|l| l.ends_with("REQUEST OK")).collect();
+    assert_eq!(rows.len(), 2, "{out}");
+    assert!(
+        rows.iter()
+            .all(|r| r.contains("10000.00") && r.contains("1.000")),
+        "{out}"
+    );
+    let (ok, out, err) = run(&["--class-id", "0", "--class-id", "9"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("0.250 CLASS OK"), "{out}");
+    assert!(
+        out.contains("0.500 MODEL OK (class_id 9 is not in"),
+        "{out}"
+    );
+    let (ok, _, err) = run(&["--span-m", "1", "--span-m", "2", "--span-m", "3"]);
+    assert!(!ok);
+    assert!(
+        err.contains("--span-m is given 3 times for 2 boxes"),
+        "{err}"
+    );
+}
+
+#[test]
+fn the_shipped_synthetic_class_table_is_a_valid_server_config() {
+    let file =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/synthetic-classes.toml");
+    let tables = Config::load_from(Some(&file), [])
+        .and_then(|c| c.validate())
+        .unwrap();
+    let names: Vec<&str> = tables.classes.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "quad",
+            "hexa-octo",
+            "fixed-wing",
+            "flying-wing",
+            "tricopter"
+        ]
+    );
+}

@@ -2,12 +2,13 @@
 //! and print the ranges. A worked example of the API as much as a tool.
 //!
 //!     dronedar-client --image frame.jpg --box 1800,1000,40,22 --box 10,10,30,20
+//!     dronedar-client --image frame.jpg --hfov-deg 50 --box 1800,1000,40,22 --span-m 0.35
 
 use std::process::ExitCode;
 
 use clap::Parser;
 use dronedar_server::proto::{
-    CameraIntrinsics, Detection, DetectionStatus, EncodedImage, EstimateRequest,
+    self, CameraIntrinsics, Detection, DetectionStatus, EncodedImage, EstimateRequest,
     GetModelInfoRequest, estimate_request::Image, ranging_client::RangingClient,
 };
 
@@ -42,9 +43,39 @@ struct Args {
     /// length follows from the image's width.
     #[arg(long)]
     hfov_deg: Option<f64>,
+    /// The target's known span in metres (tip to tip, or wing span): once
+    /// for every box, or once per --box in order. It wins over the
+    /// server's class table and the model's prior span.
+    #[arg(long = "span-m")]
+    spans_m: Vec<f32>,
+    /// The detector's class id (0 is a class): once for every box, or once
+    /// per --box. The server's [classes.<id>] table gives its span.
+    #[arg(long = "class-id")]
+    class_ids: Vec<u32>,
     /// Also print the model's description.
     #[arg(long)]
     info: bool,
+}
+
+/// `values` for box `i` of `n`: none, one for all, or one per box.
+fn per_box<T: Copy>(flag: &str, values: &[T], n: usize) -> Result<Vec<Option<T>>, String> {
+    match values.len() {
+        0 => Ok(vec![None; n]),
+        1 => Ok(vec![Some(values[0]); n]),
+        k if k == n => Ok(values.iter().copied().map(Some).collect()),
+        k => Err(format!(
+            "{flag} is given {k} times for {n} boxes: give it once for every box or once per --box"
+        )),
+    }
+}
+
+fn span_source(e: &proto::RangeEstimate) -> String {
+    let source = proto::SpanSource::try_from(e.span_source)
+        .map_or("?", |s| s.as_str_name().trim_start_matches("SPAN_SOURCE_"));
+    match e.span_m_used {
+        Some(s) => format!("{s:.3} {source}"),
+        None => source.to_owned(),
+    }
 }
 
 fn parse_box(s: &str) -> Result<[f32; 4], String> {
@@ -101,6 +132,18 @@ async fn run(args: Args) -> Result<(), String> {
             info.box_features,
             info.execution_provider
         );
+        match info.prior_span_m {
+            Some(p) => println!(
+                "answers scale with the target's span: --span-m, else the class table, else {p} m"
+            ),
+            None => println!("the model takes no span: --span-m and --class-id change nothing"),
+        }
+        for c in &info.classes {
+            println!(
+                "class {}: {} {} m (spread {})",
+                c.class_id, c.name, c.span_m, c.span_spread
+            );
+        }
         if info.needs_focal_length {
             println!(
                 "the model ranges from angular size: send --fx or --hfov-deg unless the \
@@ -113,6 +156,9 @@ async fn run(args: Args) -> Result<(), String> {
             );
         }
     }
+    let n = args.boxes.len();
+    let spans = per_box("--span-m", &args.spans_m, n)?;
+    let classes = per_box("--class-id", &args.class_ids, n)?;
     let detections = args
         .boxes
         .iter()
@@ -123,6 +169,8 @@ async fn run(args: Args) -> Result<(), String> {
             y_min: b[1],
             width: b[2],
             height: b[3],
+            span_m: spans[i],
+            class_id: classes[i],
             ..Default::default()
         })
         .collect();
@@ -137,19 +185,28 @@ async fn run(args: Args) -> Result<(), String> {
         .await
         .map_err(|s| format!("{:?}: {}", s.code(), s.message()))?
         .into_inner();
-    println!("detection  range_m   range_ft  sigma_m  status");
+    println!("detection  range_m   range_ft  sigma_m  span_m    status");
     for e in resp.estimates {
         if e.status == DetectionStatus::Ok as i32 {
             let sigma = e
                 .range_variance_m2
                 .map_or_else(|| "-".to_owned(), |v| format!("{:.2}", v.sqrt()));
+            let note = if e.span_message.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", e.span_message)
+            };
             println!(
-                "{:<10} {:<9.2} {:<9.2} {:<8} OK",
-                e.detection_id, e.range_m, e.range_ft, sigma
+                "{:<10} {:<9.2} {:<9.2} {:<8} {:<9} OK{note}",
+                e.detection_id,
+                e.range_m,
+                e.range_ft,
+                sigma,
+                span_source(&e)
             );
         } else {
             println!(
-                "{:<10} -         -         -        {}",
+                "{:<10} -         -         -        -         {}",
                 e.detection_id, e.status_message
             );
         }

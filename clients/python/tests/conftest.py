@@ -29,11 +29,21 @@ DEFAULT_MODEL = REPO_ROOT / "models/dronedar-default.onnx"
 
 # The camera table every test server gets: the pinhole model ignores it
 # (it is still listed in ModelInfo.camera_ids); the default model uses it.
+# The class table sizes answers by class_id (both models take a span).
 CAMERA_TABLE = """
 [cameras.mast]
 hfov_deg = 50.0
 width = 640
 height = 480
+
+[classes.0]
+name = "quad"
+span_m = 0.25
+span_spread = 0.2
+
+[classes.4]
+name = "fixed-wing"
+span_m = 1.6
 """
 
 

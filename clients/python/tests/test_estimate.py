@@ -141,3 +141,32 @@ def test_unreachable_server_is_unavailable():
         with pytest.raises(DronedarError) as info:
             c.model_info()
     assert info.value.code == grpc.StatusCode.UNAVAILABLE
+
+
+def test_spans_and_classes_size_the_answer(client, frame_rgb):
+    """The pinhole's range is ∝ the span it assumes (0.3984 m, its prior):
+    a request span wins, then the class table (class 0 is a class), then
+    the prior; an unknown class falls back and says so."""
+    box = BOXES[0]
+    result = client.estimate(frame_rgb, [box] * 5, camera_id="cam-a",
+                             spans_m=[0.7968, None, None, None, 0.01],
+                             class_ids=[0, 0, 4, 9, None])
+    base = client.estimate(frame_rgb, [box], camera_id="cam-a")[0]
+    assert base.span_source == "MODEL" and base.span_m_used == pytest.approx(0.3984)
+    r = list(result)
+    assert r[0].span_source == "REQUEST"
+    assert r[0].range_m == pytest.approx(2 * base.range_m, rel=1e-6)
+    assert r[1].span_source == "CLASS" and r[1].span_m_used == pytest.approx(0.25)
+    assert r[1].range_m == pytest.approx(base.range_m * 0.25 / 0.3984, rel=1e-6)
+    assert r[2].span_source == "CLASS"
+    assert r[2].range_m == pytest.approx(base.range_m * 1.6 / 0.3984, rel=1e-6)
+    assert r[3].span_source == "MODEL" and "class_id 9" in r[3].span_message
+    assert r[3].range_m == pytest.approx(base.range_m, rel=1e-6)
+    assert r[4].status == DetectionStatus.INVALID_SPAN and "0.05..=50 m" in r[4].status_message
+    info = client.model_info()
+    assert info.accepts_span
+    assert info.model_prior_span_m == pytest.approx(0.3984)
+    assert info.prior_span_m == pytest.approx(0.3984)
+    assert [(c.class_id, c.name) for c in info.classes] == [(0, "quad"), (4, "fixed-wing")]
+    assert info.classes[0].span_spread == pytest.approx(0.2)
+

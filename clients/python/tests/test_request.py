@@ -75,6 +75,19 @@ def test_ids_and_defaults():
     assert req.frame_id == 9
 
 
+def test_class_zero_and_spans_are_sent_and_none_is_left_absent():
+    req = build_request(b"x", [[0, 0, 1, 1], [0, 0, 2, 2], [0, 0, 3, 3]], camera_id="c",
+                        class_ids=[0, None, 7], spans_m=[None, 0.45, 1.5])
+    d = req.detections
+    # Class 0 (YOLO's first class) is on the wire; None is no class at all.
+    assert [x.HasField("class_id") for x in d] == [True, False, True]
+    assert (d[0].class_id, d[2].class_id) == (0, 7)
+    assert [x.HasField("span_m") for x in d] == [False, True, True]
+    assert d[1].span_m == pytest.approx(0.45)
+    with pytest.raises(ValueError, match="spans_m has 1 entries for 3 boxes"):
+        build_request(b"x", [[0, 0, 1, 1]] * 3, camera_id="c", spans_m=[0.3])
+
+
 def test_capture_time():
     t = datetime(2026, 1, 2, 3, 4, 5, 600000, tzinfo=timezone.utc)
     a = build_request(b"x", [], camera_id="c", capture_time=t)

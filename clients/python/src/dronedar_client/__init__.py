@@ -17,6 +17,7 @@ The generated stubs are ``dronedar_client.v1.ranging_pb2`` and
 from ._channel import TLS
 from ._request import build_request
 from ._types import (
+    ClassSpan,
     DetectionStatus,
     DronedarError,
     EstimateResult,
@@ -34,6 +35,7 @@ __version__ = "0.1.0"
 __all__ = [
     "AsyncClient",
     "AsyncEstimateStream",
+    "ClassSpan",
     "Client",
     "DetectionStatus",
     "DronedarError",

@@ -107,8 +107,9 @@ def build_request(
     frame_size: Optional[Tuple[int, int]] = None,
     detection_ids: Optional[Sequence[str]] = None,
     track_ids: Optional[Sequence[str]] = None,
-    class_ids: Optional[Sequence[int]] = None,
+    class_ids: Optional[Sequence[Optional[int]]] = None,
     confidences: Optional[Sequence[float]] = None,
+    spans_m: Optional[Sequence[Optional[float]]] = None,
 ) -> pb.EstimateRequest:
     """The EstimateRequest for one frame; see ``Client.estimate``."""
     box_arr = boxes_to_array(boxes, box_format)
@@ -143,15 +144,21 @@ def build_request(
     trk_ids = _per_box("track_ids", track_ids, n)
     cls_ids = _per_box("class_ids", class_ids, n)
     confs = _per_box("confidences", confidences, n)
+    spans = _per_box("spans_m", spans_m, n)
     for i in range(n):
         x, y, w, h = box_arr[i]
         det = req.detections.add(
             detection_id=str(det_ids[i]) if det_ids[i] is not None else str(i),
             track_id=str(trk_ids[i]) if trk_ids[i] is not None else "",
             x_min=x, y_min=y, width=w, height=h,
-            class_id=int(cls_ids[i]) if cls_ids[i] is not None else 0,
             confidence=float(confs[i]) if confs[i] is not None else 0.0,
         )
+        # Presence matters: class 0 is a class (YOLO counts from 0), None
+        # is no class; a span of None is "not known".
+        if cls_ids[i] is not None:
+            det.class_id = int(cls_ids[i])
+        if spans[i] is not None:
+            det.span_m = float(spans[i])
         if crop_list[i] is not None:
             kind, msg, _ = image_message(crop_list[i], channels)
             getattr(det.crop, kind).CopyFrom(msg)

@@ -25,6 +25,7 @@ class DetectionStatus(enum.IntEnum):
     INVALID_CROP = pb.DETECTION_STATUS_INVALID_CROP
     INVALID_ID = pb.DETECTION_STATUS_INVALID_ID
     IMPLAUSIBLE_RANGE = pb.DETECTION_STATUS_IMPLAUSIBLE_RANGE
+    INVALID_SPAN = pb.DETECTION_STATUS_INVALID_SPAN
 
     @classmethod
     def from_proto(cls, value: int) -> "DetectionStatus":
@@ -92,6 +93,15 @@ class Intrinsics:
         return cls(fx=fx, fy=fy, cx=width / 2.0, cy=height / 2.0)
 
 
+def _name(enum: Any, value: int, prefix: str) -> str:
+    """An enum value's name without its prefix; a newer server's value
+    that this client does not know reads UNSPECIFIED, as statuses do."""
+    try:
+        return enum.Name(value).removeprefix(prefix)
+    except ValueError:
+        return "UNSPECIFIED"
+
+
 @dataclass(frozen=True)
 class RangeResult:
     """The range of one detection (``RangeEstimate``).
@@ -102,7 +112,10 @@ class RangeResult:
     the server's track filter did (the ``TrackUpdate`` enum's name without
     its prefix: ``STARTED``, ``UPDATED``, ``RESTARTED``, ``NOT_FILTERED``,
     or ``UNSPECIFIED`` when untracked) and ``track_message`` why, for the
-    last two.
+    last two. ``span_m_used`` is the target span the answer assumes and
+    ``span_source`` where it came from (``REQUEST``, ``CLASS``, ``MODEL``,
+    or ``NONE`` for a model that takes no span; ``UNSPECIFIED`` when not
+    OK), ``span_message`` why it is not what was asked (an unknown class).
     """
 
     detection_id: str
@@ -117,6 +130,9 @@ class RangeResult:
     range_rate_mps: Optional[float]
     track_update: str = "UNSPECIFIED"
     track_message: str = ""
+    span_m_used: Optional[float] = None
+    span_source: str = "UNSPECIFIED"
+    span_message: str = ""
 
     @property
     def ok(self) -> bool:
@@ -142,8 +158,11 @@ class RangeResult:
             filtered_range_m=opt("filtered_range_m"),
             filtered_sigma_m=math.sqrt(fvar) if fvar is not None and fvar >= 0 else None,
             range_rate_mps=opt("filtered_range_rate_mps"),
-            track_update=pb.TrackUpdate.Name(m.track_update).removeprefix("TRACK_UPDATE_"),
+            track_update=_name(pb.TrackUpdate, m.track_update, "TRACK_UPDATE_"),
             track_message=m.track_message,
+            span_m_used=opt("span_m_used"),
+            span_source=_name(pb.SpanSource, m.span_source, "SPAN_SOURCE_"),
+            span_message=m.span_message,
         )
 
 
@@ -225,6 +244,10 @@ class ModelInfo:
     training_summary: str
     needs_focal_length: bool
     camera_ids: Sequence[str]
+    accepts_span: bool = False
+    model_prior_span_m: Optional[float] = None
+    prior_span_m: Optional[float] = None
+    classes: Sequence["ClassSpan"] = ()
 
     @property
     def training_summary_json(self) -> Any:
@@ -247,4 +270,20 @@ class ModelInfo:
             training_summary=m.training_summary,
             needs_focal_length=m.needs_focal_length,
             camera_ids=tuple(m.camera_ids),
+            accepts_span=m.accepts_span,
+            model_prior_span_m=(m.model_prior_span_m
+                                if m.HasField("model_prior_span_m") else None),
+            prior_span_m=m.prior_span_m if m.HasField("prior_span_m") else None,
+            classes=tuple(ClassSpan(c.class_id, c.name, c.span_m, c.span_spread)
+                          for c in m.classes),
         )
+
+
+@dataclass(frozen=True)
+class ClassSpan:
+    """One entry of the server's class table (``[classes.<id>]``)."""
+
+    class_id: int
+    name: str
+    span_m: float
+    span_spread: float

@@ -50,8 +50,9 @@ class Client:
                  crops: Optional[Sequence[Any]] = None, frame_size: Optional[tuple] = None,
                  detection_ids: Optional[Sequence[str]] = None,
                  track_ids: Optional[Sequence[str]] = None,
-                 class_ids: Optional[Sequence[int]] = None,
+                 class_ids: Optional[Sequence[Optional[int]]] = None,
                  confidences: Optional[Sequence[float]] = None,
+                 spans_m: Optional[Sequence[Optional[float]]] = None,
                  timeout: Optional[float] = None) -> EstimateResult:
         """Ranges every box of one frame.
 
@@ -63,6 +64,11 @@ class Client:
         height; OpenCV rectangles) or ``"xyxy"`` (ultralytics
         ``Boxes.xyxy``). ``crops``: per box, an array or encoded bytes of
         exactly that box, or None. Detection ids default to the box index.
+        ``class_ids``: per box, the detector's class (0 is a class; None is
+        none), looked up in the server's class table for the target's span.
+        ``spans_m``: per box, the target's known span in metres, or None;
+        it wins over the class table (``RangeResult.span_source`` says
+        which was used).
         Raises DronedarError when the call fails; a bad box is not a failure
         but that box's ``status``.
         """
@@ -70,7 +76,8 @@ class Client:
                             capture_time=capture_time, intrinsics=intrinsics,
                             box_format=box_format, channels=channels, crops=crops,
                             frame_size=frame_size, detection_ids=detection_ids,
-                            track_ids=track_ids, class_ids=class_ids, confidences=confidences)
+                            track_ids=track_ids, class_ids=class_ids, confidences=confidences,
+                            spans_m=spans_m)
         try:
             resp = self._stub.Estimate(req, timeout=self._timeout(timeout))
         except grpc.RpcError as e:

@@ -27,6 +27,15 @@ class DetectionStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     DETECTION_STATUS_INVALID_CROP: _ClassVar[DetectionStatus]
     DETECTION_STATUS_INVALID_ID: _ClassVar[DetectionStatus]
     DETECTION_STATUS_IMPLAUSIBLE_RANGE: _ClassVar[DetectionStatus]
+    DETECTION_STATUS_INVALID_SPAN: _ClassVar[DetectionStatus]
+
+class SpanSource(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    SPAN_SOURCE_UNSPECIFIED: _ClassVar[SpanSource]
+    SPAN_SOURCE_REQUEST: _ClassVar[SpanSource]
+    SPAN_SOURCE_CLASS: _ClassVar[SpanSource]
+    SPAN_SOURCE_MODEL: _ClassVar[SpanSource]
+    SPAN_SOURCE_NONE: _ClassVar[SpanSource]
 
 class TrackUpdate(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -47,6 +56,12 @@ DETECTION_STATUS_BOX_OUTSIDE_FRAME: DetectionStatus
 DETECTION_STATUS_INVALID_CROP: DetectionStatus
 DETECTION_STATUS_INVALID_ID: DetectionStatus
 DETECTION_STATUS_IMPLAUSIBLE_RANGE: DetectionStatus
+DETECTION_STATUS_INVALID_SPAN: DetectionStatus
+SPAN_SOURCE_UNSPECIFIED: SpanSource
+SPAN_SOURCE_REQUEST: SpanSource
+SPAN_SOURCE_CLASS: SpanSource
+SPAN_SOURCE_MODEL: SpanSource
+SPAN_SOURCE_NONE: SpanSource
 TRACK_UPDATE_UNSPECIFIED: TrackUpdate
 TRACK_UPDATE_STARTED: TrackUpdate
 TRACK_UPDATE_UPDATED: TrackUpdate
@@ -94,7 +109,7 @@ class CameraIntrinsics(_message.Message):
     def __init__(self, fx: _Optional[float] = ..., fy: _Optional[float] = ..., cx: _Optional[float] = ..., cy: _Optional[float] = ...) -> None: ...
 
 class Detection(_message.Message):
-    __slots__ = ("detection_id", "track_id", "x_min", "y_min", "width", "height", "class_id", "confidence", "crop")
+    __slots__ = ("detection_id", "track_id", "x_min", "y_min", "width", "height", "class_id", "confidence", "crop", "span_m")
     DETECTION_ID_FIELD_NUMBER: _ClassVar[int]
     TRACK_ID_FIELD_NUMBER: _ClassVar[int]
     X_MIN_FIELD_NUMBER: _ClassVar[int]
@@ -104,6 +119,7 @@ class Detection(_message.Message):
     CLASS_ID_FIELD_NUMBER: _ClassVar[int]
     CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
     CROP_FIELD_NUMBER: _ClassVar[int]
+    SPAN_M_FIELD_NUMBER: _ClassVar[int]
     detection_id: str
     track_id: str
     x_min: float
@@ -113,7 +129,8 @@ class Detection(_message.Message):
     class_id: int
     confidence: float
     crop: Image
-    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., x_min: _Optional[float] = ..., y_min: _Optional[float] = ..., width: _Optional[float] = ..., height: _Optional[float] = ..., class_id: _Optional[int] = ..., confidence: _Optional[float] = ..., crop: _Optional[_Union[Image, _Mapping]] = ...) -> None: ...
+    span_m: float
+    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., x_min: _Optional[float] = ..., y_min: _Optional[float] = ..., width: _Optional[float] = ..., height: _Optional[float] = ..., class_id: _Optional[int] = ..., confidence: _Optional[float] = ..., crop: _Optional[_Union[Image, _Mapping]] = ..., span_m: _Optional[float] = ...) -> None: ...
 
 class EstimateRequest(_message.Message):
     __slots__ = ("camera_id", "frame_id", "capture_time", "encoded", "raw", "frame_width", "frame_height", "detections", "intrinsics")
@@ -138,7 +155,7 @@ class EstimateRequest(_message.Message):
     def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., capture_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., encoded: _Optional[_Union[EncodedImage, _Mapping]] = ..., raw: _Optional[_Union[RawImage, _Mapping]] = ..., frame_width: _Optional[int] = ..., frame_height: _Optional[int] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., intrinsics: _Optional[_Union[CameraIntrinsics, _Mapping]] = ...) -> None: ...
 
 class RangeEstimate(_message.Message):
-    __slots__ = ("detection_id", "track_id", "status", "status_message", "range_m", "range_ft", "range_variance_m2", "filtered_range_m", "filtered_range_variance_m2", "filtered_range_rate_mps", "track_update", "track_message")
+    __slots__ = ("detection_id", "track_id", "status", "status_message", "range_m", "range_ft", "range_variance_m2", "filtered_range_m", "filtered_range_variance_m2", "filtered_range_rate_mps", "track_update", "track_message", "span_m_used", "span_source", "span_message")
     DETECTION_ID_FIELD_NUMBER: _ClassVar[int]
     TRACK_ID_FIELD_NUMBER: _ClassVar[int]
     STATUS_FIELD_NUMBER: _ClassVar[int]
@@ -151,6 +168,9 @@ class RangeEstimate(_message.Message):
     FILTERED_RANGE_RATE_MPS_FIELD_NUMBER: _ClassVar[int]
     TRACK_UPDATE_FIELD_NUMBER: _ClassVar[int]
     TRACK_MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    SPAN_M_USED_FIELD_NUMBER: _ClassVar[int]
+    SPAN_SOURCE_FIELD_NUMBER: _ClassVar[int]
+    SPAN_MESSAGE_FIELD_NUMBER: _ClassVar[int]
     detection_id: str
     track_id: str
     status: DetectionStatus
@@ -163,7 +183,10 @@ class RangeEstimate(_message.Message):
     filtered_range_rate_mps: float
     track_update: TrackUpdate
     track_message: str
-    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., status: _Optional[_Union[DetectionStatus, str]] = ..., status_message: _Optional[str] = ..., range_m: _Optional[float] = ..., range_ft: _Optional[float] = ..., range_variance_m2: _Optional[float] = ..., filtered_range_m: _Optional[float] = ..., filtered_range_variance_m2: _Optional[float] = ..., filtered_range_rate_mps: _Optional[float] = ..., track_update: _Optional[_Union[TrackUpdate, str]] = ..., track_message: _Optional[str] = ...) -> None: ...
+    span_m_used: float
+    span_source: SpanSource
+    span_message: str
+    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., status: _Optional[_Union[DetectionStatus, str]] = ..., status_message: _Optional[str] = ..., range_m: _Optional[float] = ..., range_ft: _Optional[float] = ..., range_variance_m2: _Optional[float] = ..., filtered_range_m: _Optional[float] = ..., filtered_range_variance_m2: _Optional[float] = ..., filtered_range_rate_mps: _Optional[float] = ..., track_update: _Optional[_Union[TrackUpdate, str]] = ..., track_message: _Optional[str] = ..., span_m_used: _Optional[float] = ..., span_source: _Optional[_Union[SpanSource, str]] = ..., span_message: _Optional[str] = ...) -> None: ...
 
 class Timings(_message.Message):
     __slots__ = ("decode_us", "preprocess_us", "queue_us", "inference_us", "total_us")
@@ -212,7 +235,7 @@ class GetModelInfoRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "architecture", "input_size", "box_features", "box_feature_dim", "output_unit", "has_uncertainty", "execution_provider", "max_batch_size", "training_summary", "needs_focal_length", "camera_ids")
+    __slots__ = ("name", "version", "architecture", "input_size", "box_features", "box_feature_dim", "output_unit", "has_uncertainty", "execution_provider", "max_batch_size", "training_summary", "needs_focal_length", "camera_ids", "accepts_span", "model_prior_span_m", "prior_span_m", "classes")
     NAME_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     ARCHITECTURE_FIELD_NUMBER: _ClassVar[int]
@@ -226,6 +249,10 @@ class ModelInfo(_message.Message):
     TRAINING_SUMMARY_FIELD_NUMBER: _ClassVar[int]
     NEEDS_FOCAL_LENGTH_FIELD_NUMBER: _ClassVar[int]
     CAMERA_IDS_FIELD_NUMBER: _ClassVar[int]
+    ACCEPTS_SPAN_FIELD_NUMBER: _ClassVar[int]
+    MODEL_PRIOR_SPAN_M_FIELD_NUMBER: _ClassVar[int]
+    PRIOR_SPAN_M_FIELD_NUMBER: _ClassVar[int]
+    CLASSES_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     architecture: str
@@ -239,4 +266,20 @@ class ModelInfo(_message.Message):
     training_summary: str
     needs_focal_length: bool
     camera_ids: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., architecture: _Optional[str] = ..., input_size: _Optional[int] = ..., box_features: _Optional[str] = ..., box_feature_dim: _Optional[int] = ..., output_unit: _Optional[str] = ..., has_uncertainty: _Optional[bool] = ..., execution_provider: _Optional[str] = ..., max_batch_size: _Optional[int] = ..., training_summary: _Optional[str] = ..., needs_focal_length: _Optional[bool] = ..., camera_ids: _Optional[_Iterable[str]] = ...) -> None: ...
+    accepts_span: bool
+    model_prior_span_m: float
+    prior_span_m: float
+    classes: _containers.RepeatedCompositeFieldContainer[ClassSpan]
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., architecture: _Optional[str] = ..., input_size: _Optional[int] = ..., box_features: _Optional[str] = ..., box_feature_dim: _Optional[int] = ..., output_unit: _Optional[str] = ..., has_uncertainty: _Optional[bool] = ..., execution_provider: _Optional[str] = ..., max_batch_size: _Optional[int] = ..., training_summary: _Optional[str] = ..., needs_focal_length: _Optional[bool] = ..., camera_ids: _Optional[_Iterable[str]] = ..., accepts_span: _Optional[bool] = ..., model_prior_span_m: _Optional[float] = ..., prior_span_m: _Optional[float] = ..., classes: _Optional[_Iterable[_Union[ClassSpan, _Mapping]]] = ...) -> None: ...
+
+class ClassSpan(_message.Message):
+    __slots__ = ("class_id", "name", "span_m", "span_spread")
+    CLASS_ID_FIELD_NUMBER: _ClassVar[int]
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    SPAN_M_FIELD_NUMBER: _ClassVar[int]
+    SPAN_SPREAD_FIELD_NUMBER: _ClassVar[int]
+    class_id: int
+    name: str
+    span_m: float
+    span_spread: float
+    def __init__(self, class_id: _Optional[int] = ..., name: _Optional[str] = ..., span_m: _Optional[float] = ..., span_spread: _Optional[float] = ...) -> None: ...
