@@ -207,7 +207,7 @@ fn refiltered(f: &Flight, cfg: &TrackingConfig, keep_variance: bool) -> Result<S
             }
             // Every flight's answers were plausible ranges already: the
             // bound only has to exclude what no range is.
-            tracker.apply(&mut r, |_| (f64::MIN_POSITIVE, f64::MAX));
+            tracker.apply(&mut r, (f64::MIN_POSITIVE, f64::MAX));
             let e = estimate(&r);
             let m = e
                 .filtered_range_m

@@ -4,7 +4,9 @@
 //! `dronedar-core`, and timings.
 
 use dronedar_core::contract::range_variance_ft2;
-use dronedar_core::span::{SpanPrior, rescale};
+use std::fmt::Write as _;
+
+use dronedar_core::span::rescale;
 use dronedar_core::units::{ft_to_m, variance_ft2_to_m2};
 
 use crate::backend::Inference;
@@ -73,18 +75,6 @@ impl RangeBounds {
         )
     }
 
-    /// The bounds in metres of an answer rescaled from the model's `prior`
-    /// to `span_m_used`: the bounds hold the model's own answers, which
-    /// assume its prior, so a rescaled answer is bounded as rescaled.
-    pub fn metres_for(&self, prior: Option<SpanPrior>, span_m_used: Option<f32>) -> (f64, f64) {
-        let k = match (prior, span_m_used) {
-            (Some(p), Some(u)) => f64::from(u) / p.prior_m,
-            _ => 1.0,
-        };
-        let (lo, hi) = self.metres();
-        (lo * k, hi * k)
-    }
-
     fn reject(&self, range_ft: f32) -> Option<Skip> {
         let r = f64::from(range_ft);
         // NaN fails both comparisons, so it is caught by the negation.
@@ -107,24 +97,46 @@ impl Default for RangeBounds {
     }
 }
 
-fn estimate(ids: DetectionIds, outcome: Outcome, bounds: &RangeBounds) -> proto::RangeEstimate {
-    let outcome = match outcome {
-        Outcome::Ranged(inf) => match bounds.reject(inf.range_ft) {
-            Some(skip) => Outcome::Skipped(skip),
-            None => Outcome::Ranged(inf),
-        },
-        skipped => skipped,
+/// A model's answer as the response gives it: rescaled to the span
+/// validation chose (exactly, for a model whose range ∝ span), then
+/// bounded. The bounds hold ranges (a model's training ranges are true
+/// ranges, whatever span it was anchored on), so they apply to the answer
+/// as answered, not to the model's output at its prior.
+fn answered(
+    inf: &Inference,
+    ids: &DetectionIds,
+    bounds: &RangeBounds,
+) -> Result<(f32, Option<f32>), Skip> {
+    // log_var is the log of the range variance in ft² (contract).
+    let variance = inf.log_var.and_then(range_variance_ft2);
+    let (range_ft, variance) = match ids.span.scale {
+        Some((prior, used)) => rescale(inf.range_ft, variance, prior, used),
+        None => (inf.range_ft, variance),
     };
-    match outcome {
-        Outcome::Ranged(inf) => {
-            // log_var is the log of the range variance in ft² (contract).
-            let variance = inf.log_var.and_then(range_variance_ft2);
-            // The model's answer passed its bounds as it was; the span then
-            // rescales it, exactly for a model whose range ∝ span.
-            let (range_ft, variance) = match ids.span.scale {
-                Some((prior, used)) => rescale(inf.range_ft, variance, prior, used),
-                None => (inf.range_ft, variance),
-            };
+    match bounds.reject(range_ft) {
+        None => Ok((range_ft, variance)),
+        Some(mut skip) => {
+            if let Some((prior, used)) = ids.span.scale
+                && used.span_m != prior.prior_m
+            {
+                let _ = write!(
+                    skip.message,
+                    "; the model's {} ft at its {} m prior span, rescaled to {} m",
+                    inf.range_ft, prior.prior_m, used.span_m
+                );
+            }
+            Err(skip)
+        }
+    }
+}
+
+fn estimate(ids: DetectionIds, outcome: Outcome, bounds: &RangeBounds) -> proto::RangeEstimate {
+    let answer = match outcome {
+        Outcome::Ranged(inf) => answered(&inf, &ids, bounds),
+        Outcome::Skipped(skip) => Err(skip),
+    };
+    match answer {
+        Ok((range_ft, variance)) => {
             proto::RangeEstimate {
                 detection_id: ids.detection_id,
                 track_id: ids.track_id,
@@ -134,15 +146,21 @@ fn estimate(ids: DetectionIds, outcome: Outcome, bounds: &RangeBounds) -> proto:
                 range_ft,
                 range_variance_m2: variance.map(variance_ft2_to_m2),
                 span_m_used: ids.span.scale.map(|(_, used)| used.span_m as f32),
+                span_spread_used: ids.span.scale.map(|(_, used)| used.spread as f32),
                 span_source: ids.span.source as i32,
                 span_message: ids.span.message,
                 // Filled by the stream's tracker, which sees responses in order.
                 ..Default::default()
             }
         }
-        Outcome::Skipped(skip) => {
+        Err(mut skip) => {
             metrics::counter!(crate::metrics::SKIPPED, "status" => skip.status.as_str_name())
                 .increment(1);
+            // span_message is for OK answers; a skipped one keeps what it
+            // said (an unknown class_id) in its status message.
+            if !ids.span.message.is_empty() {
+                let _ = write!(skip.message, "; {}", ids.span.message);
+            }
             proto::RangeEstimate {
                 detection_id: ids.detection_id,
                 track_id: ids.track_id,

@@ -138,8 +138,7 @@ impl Ranging for RangingService {
                 // A response without an engine is an error, which the
                 // tracker leaves alone.
                 if let Some(engine) = pipeline.engine.get() {
-                    let (bounds, prior) = (engine.bounds, engine.spans.model());
-                    tracker.apply(&mut resp, |e| bounds.metres_for(prior, e.span_m_used));
+                    tracker.apply(&mut resp, engine.bounds.metres());
                 }
                 match response::check_size(&resp, &pipeline.limits) {
                     Ok(()) => resp,

@@ -114,6 +114,7 @@ fn assert_scaled(e: &RangeEstimate, span_m: f64, spread: f64) {
         rel(f64::from(e.span_m_used.unwrap()), span_m) < 1e-6,
         "{e:?}"
     );
+    assert_eq!(e.span_spread_used, Some(spread as f32), "{e:?}");
 }
 
 #[tokio::test]
@@ -202,7 +203,11 @@ async fn the_configured_prior_replaces_the_model_prior_and_model_info_lists_both
 
 #[tokio::test]
 async fn doubling_the_span_doubles_the_range_and_quadruples_the_variance() {
-    let server = TestServer::start(config(span_model(Some(SpanPrior { prior_m: PRIOR_M })))).await;
+    let mut cfg = config(span_model(Some(SpanPrior { prior_m: PRIOR_M })));
+    // Answers up to 500,000 ft (a 50 m span): within bounds, so every one
+    // is a range.
+    cfg.limits.fallback_max_range_ft = 1e7;
+    let server = TestServer::start(cfg).await;
     let mut client = server.client().await;
     for s in [0.1_f32, 0.35, 1.0, 7.5, 25.0] {
         let r = client
@@ -225,6 +230,41 @@ async fn doubling_the_span_doubles_the_range_and_quadruples_the_variance() {
         );
         assert_scaled(a, f64::from(s), 0.0);
     }
+}
+
+#[tokio::test]
+async fn the_bounds_hold_the_answer_as_rescaled() {
+    // The fallback bounds, 1 ..= 20000 ft: the model's 5000 ft at its
+    // 0.5 m prior is 10,000 ft for a 1 m target, 30,000 ft for a 3 m one.
+    let server = TestServer::start(config(span_model(Some(SpanPrior { prior_m: PRIOR_M })))).await;
+    let mut client = server.client().await;
+    let r = client
+        .estimate(request(vec![
+            det("one", Some(1.0), None),
+            det("three", Some(3.0), None),
+            det("tiny", Some(0.05), None),
+        ]))
+        .await
+        .unwrap()
+        .into_inner();
+    let e = &r.estimates;
+    assert_scaled(&e[0], 1.0, 0.0);
+    assert_scaled(&e[2], 0.05, 0.0);
+    assert_eq!(
+        e[1].status,
+        DetectionStatus::ImplausibleRange as i32,
+        "{:?}",
+        e[1]
+    );
+    assert!(
+        e[1].status_message.contains("answered 30000 ft")
+            && e[1]
+                .status_message
+                .contains("5000 ft at its 0.5 m prior span, rescaled to 3 m"),
+        "{}",
+        e[1].status_message
+    );
+    assert_eq!((e[1].range_m, e[1].span_m_used), (0.0, None));
 }
 
 #[tokio::test]

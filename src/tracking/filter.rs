@@ -10,6 +10,8 @@ pub(super) struct Track {
     pub(super) p01: f64,
     pub(super) p11: f64,
     pub(super) t: f64,
+    /// The target span its measurements were answered with.
+    pub(super) span_m: Option<f32>,
 }
 
 impl Track {
@@ -23,6 +25,7 @@ impl Track {
             p01: 0.0,
             p11: 900.0,
             t,
+            span_m: None,
         }
     }
 

@@ -109,14 +109,9 @@ impl Tracker {
 
     /// Filters every tracked, ranged detection of one response, in place.
     /// Responses must be applied in capture order (streams do).
-    /// `plausible_m` bounds every filtered range as the estimate's raw one
-    /// is bounded (the model's span of plausible ranges, metres, rescaled
-    /// with the estimate's target span).
-    pub fn apply(
-        &mut self,
-        resp: &mut proto::EstimateResponse,
-        plausible_m: impl Fn(&proto::RangeEstimate) -> (f64, f64),
-    ) {
+    /// `plausible_m` bounds every filtered range as a raw one is bounded
+    /// (the model's span of plausible ranges, metres).
+    pub fn apply(&mut self, resp: &mut proto::EstimateResponse, plausible_m: (f64, f64)) {
         if !self.cfg.enabled || resp.error.is_some() {
             return;
         }
@@ -146,13 +141,23 @@ impl Tracker {
                 continue;
             }
             let z = f64::from(e.range_m);
+            // The class spread's share of the variance is the target's
+            // unknown size: the same on every frame of a track, so it
+            // persists whole, however many frames the filter averages.
+            let spread = f64::from(e.span_spread_used.unwrap_or(0.0));
+            let span_var = if spread.is_finite() {
+                (z * spread).powi(2)
+            } else {
+                0.0
+            };
             let var = match e.range_variance_m2 {
-                Some(v) if v.is_finite() && v > 0.0 => f64::from(v),
+                Some(v) if v.is_finite() && v > 0.0 => (f64::from(v) - span_var).max(1e-6),
                 _ => (self.cfg.relative_sigma * z).powi(2).max(1e-6),
             };
             let key = (resp.camera_id.clone(), e.track_id.clone());
-            let bounds = plausible_m(e);
-            let Some((track, update, message)) = self.step(key, z, var, t, bounds) else {
+            let Some((track, update, message)) =
+                self.step(key, (z, var), e.span_m_used, t, plausible_m)
+            else {
                 e.track_update = proto::TrackUpdate::NotFiltered as i32;
                 e.track_message = "the server's track memory is full \
                                    (tracking.max_total_track_bytes)"
@@ -162,7 +167,7 @@ impl Tracker {
             let rho = self.cfg.persistent_error_fraction;
             // Finite as f32: after an update P ≤ (1 − ρ)·R, so P + ρ·R ≤ R,
             // and R is a finite positive f32 (or the fallback).
-            let reported = (track.p00 + rho * var) as f32;
+            let reported = (track.p00 + rho * var + span_var) as f32;
             e.filtered_range_m = Some(track.r as f32);
             e.filtered_range_variance_m2 = Some(reported);
             e.filtered_range_rate_mps = Some(track.v as f32);
@@ -171,26 +176,40 @@ impl Tracker {
         }
     }
 
-    /// One measurement `z` (variance `var`) of the track `key` at `t`: the
+    /// One measurement `z` (variance `var`, the span's share taken out) of
+    /// the track `key` at `t`, answered with target span `span_m`: the
     /// track's new state, what happened and why; `None` when a new track
     /// does not fit the server's budget.
     fn step(
         &mut self,
         key: (String, String),
-        z: f64,
-        var: f64,
+        (z, var): (f64, f64),
+        span_m: Option<f32>,
         t: f64,
         plausible_m: (f64, f64),
     ) -> Option<(Track, proto::TrackUpdate, String)> {
         let q = self.cfg.accel_sigma_mps2 * self.cfg.accel_sigma_mps2;
         let white = (1.0 - self.cfg.persistent_error_fraction) * var;
         let jump = self.cfg.max_time_jump_s;
+        let fresh = Track {
+            span_m,
+            ..Track::new(z, white, t)
+        };
         if let Some(tr) = self.tracks.get_mut(&key) {
             let dt = t - tr.t;
             let next = if dt.abs() > jump {
                 Err(format!(
                     "restarted: capture_time moved {dt:.3} s from the track's last \
                      (tracking.max_time_jump_s = {jump})"
+                ))
+            } else if tr.span_m != span_m {
+                // Every range scales with the span: a track answered with
+                // another span (a class that flickered, a span_m that
+                // arrived) would read the step as motion.
+                Err(format!(
+                    "restarted: the target span changed from {} to {} m",
+                    span_name(tr.span_m),
+                    span_name(span_m)
                 ))
             } else {
                 tr.measured(t, z, white, q, plausible_m)
@@ -201,7 +220,7 @@ impl Tracker {
                     (next, proto::TrackUpdate::Updated, String::new())
                 }
                 Err(why) => {
-                    *tr = Track::new(z, white, t);
+                    *tr = fresh;
                     (*tr, proto::TrackUpdate::Restarted, why)
                 }
             });
@@ -211,7 +230,7 @@ impl Tracker {
             // streams: this detection goes unfiltered.
             return None;
         }
-        let tr = Track::new(z, white, t);
+        let tr = fresh;
         self.tracks.insert(key, tr);
         Some((tr, proto::TrackUpdate::Started, String::new()))
     }
@@ -271,6 +290,11 @@ fn track_id_counts(estimates: &[proto::RangeEstimate]) -> Vec<usize> {
         .collect()
 }
 
+/// A track's span for a restart message.
+fn span_name(span_m: Option<f32>) -> String {
+    span_m.map_or_else(|| "none".into(), |s| s.to_string())
+}
+
 impl Drop for Tracker {
     fn drop(&mut self) {
         self.budget.give(self.bytes);
@@ -323,7 +347,7 @@ mod tests {
             let truth = 40.0 + 6.0 * t; // receding at 6 m/s
             let z = truth + 8.0 * noise(i); // uniform ±8 m, σ ≈ 4.6 m
             let mut r = response(t, vec![("a", z as f32, Some(21.3))]);
-            tracker.apply(&mut r, |_| SPAN);
+            tracker.apply(&mut r, SPAN);
             let e = &r.estimates[0];
             if i >= 20 {
                 raw_err += (z - truth).abs();
@@ -349,7 +373,7 @@ mod tests {
             status: proto::DetectionStatus::BoxOutsideFrame as i32,
             ..Default::default()
         });
-        tracker.apply(&mut r, |_| SPAN);
+        tracker.apply(&mut r, SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, Some(100.0));
         // Fallback variance: (0.15 · 100)².
         assert_eq!(r.estimates[0].filtered_range_variance_m2, Some(225.0));
@@ -366,16 +390,16 @@ mod tests {
             ..Default::default()
         };
         let mut tracker = Tracker::new(cfg);
-        tracker.apply(&mut response(0.0, vec![("a", 10.0, None)]), |_| SPAN);
-        tracker.apply(&mut response(0.1, vec![("b", 20.0, None)]), |_| SPAN);
-        tracker.apply(&mut response(0.2, vec![("c", 30.0, None)]), |_| SPAN);
+        tracker.apply(&mut response(0.0, vec![("a", 10.0, None)]), SPAN);
+        tracker.apply(&mut response(0.1, vec![("b", 20.0, None)]), SPAN);
+        tracker.apply(&mut response(0.2, vec![("c", 30.0, None)]), SPAN);
         assert_eq!(tracker.len(), 2, "cap of 2 tracks");
         // "a" (oldest) was evicted: it restarts from its measurement.
         let mut r = response(0.3, vec![("a", 99.0, None)]);
-        tracker.apply(&mut r, |_| SPAN);
+        tracker.apply(&mut r, SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, Some(99.0));
         // Two seconds later every track is idle and forgotten.
-        tracker.apply(&mut response(2.5, vec![]), |_| SPAN);
+        tracker.apply(&mut response(2.5, vec![]), SPAN);
         assert!(tracker.is_empty());
     }
 
@@ -391,8 +415,8 @@ mod tests {
         for _ in 0..50 {
             let mut a = response(1.0, vec![("a", 10.0, Some(100.0))]);
             let mut b = a.clone();
-            plain.apply(&mut a, |_| SPAN);
-            split.apply(&mut b, |_| SPAN);
+            plain.apply(&mut a, SPAN);
+            split.apply(&mut b, SPAN);
             p = a.estimates[0].filtered_range_variance_m2.unwrap();
             s = b.estimates[0].filtered_range_variance_m2.unwrap();
         }
@@ -402,7 +426,7 @@ mod tests {
         assert!((s - 51.0).abs() < 1e-3, "{s}");
         // A single measurement reports its full variance either way.
         let mut one = response(5.0, vec![("new", 10.0, Some(100.0))]);
-        Tracker::new(cfg(0.5)).apply(&mut one, |_| SPAN);
+        Tracker::new(cfg(0.5)).apply(&mut one, SPAN);
         assert_eq!(one.estimates[0].filtered_range_variance_m2, Some(100.0));
     }
 
@@ -413,15 +437,15 @@ mod tests {
             let t = f64::from(i) * 0.1;
             tracker.apply(
                 &mut response(100.0 + t, vec![("a", 50.0 + t as f32, None)]),
-                |_| SPAN,
+                SPAN,
             );
         }
         // Year 9999, then back to the real clock.
         let mut far = response(253_402_300_000.0, vec![("a", 51.0, None)]);
-        tracker.apply(&mut far, |_| SPAN);
+        tracker.apply(&mut far, SPAN);
         assert_eq!(far.estimates[0].filtered_range_m, Some(51.0));
         let mut back = response(101.1, vec![("a", 61.0, None)]);
-        tracker.apply(&mut back, |_| SPAN);
+        tracker.apply(&mut back, SPAN);
         let e = &back.estimates[0];
         assert_eq!(
             e.filtered_range_m,
@@ -430,7 +454,7 @@ mod tests {
         );
         assert_eq!(e.filtered_range_rate_mps, Some(0.0));
         let mut next = response(102.1, vec![("a", 71.0, None)]);
-        tracker.apply(&mut next, |_| SPAN);
+        tracker.apply(&mut next, SPAN);
         let rate = next.estimates[0].filtered_range_rate_mps.unwrap();
         assert!(rate > 1.0, "the filter moves on: rate {rate}");
         assert_eq!(tracker.len(), 1);
@@ -450,19 +474,19 @@ mod tests {
             let name = id(i);
             a.apply(
                 &mut response(f64::from(i as u32), vec![(name.as_str(), 10.0, None)]),
-                |_| SPAN,
+                SPAN,
             );
         }
         assert_eq!(a.len(), 3, "per-stream bytes evict the oldest");
         assert_eq!(budget.used(), 3 * track_bytes(3, 100));
         let mut b = Tracker::with_budget(cfg.clone(), budget.clone());
         let mut r = response(1.0, vec![(id(1).as_str(), 10.0, None)]);
-        b.apply(&mut r, |_| SPAN);
+        b.apply(&mut r, SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, Some(10.0));
         // The server-wide budget is spent: a third stream goes unfiltered.
         let mut c = Tracker::with_budget(cfg, budget.clone());
         let mut r = response(1.0, vec![(id(1).as_str(), 10.0, None)]);
-        c.apply(&mut r, |_| SPAN);
+        c.apply(&mut r, SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, None);
         assert_eq!((c.len(), c.bytes()), (0, 0));
         assert_eq!(budget.used(), 4 * track_bytes(3, 100));
@@ -475,9 +499,9 @@ mod tests {
     #[test]
     fn repeated_timestamps_and_disabled_filtering() {
         let mut tracker = Tracker::new(TrackingConfig::default());
-        tracker.apply(&mut response(1.0, vec![("a", 10.0, Some(4.0))]), |_| SPAN);
+        tracker.apply(&mut response(1.0, vec![("a", 10.0, Some(4.0))]), SPAN);
         let mut r = response(1.0, vec![("a", 12.0, Some(4.0))]);
-        tracker.apply(&mut r, |_| SPAN);
+        tracker.apply(&mut r, SPAN);
         // Same instant: a plain average of two equal-variance measurements.
         assert!((r.estimates[0].filtered_range_m.unwrap() - 11.0).abs() < 1e-4);
         let mut off = Tracker::new(TrackingConfig {
@@ -485,7 +509,7 @@ mod tests {
             ..Default::default()
         });
         let mut r = response(1.0, vec![("a", 10.0, None)]);
-        off.apply(&mut r, |_| SPAN);
+        off.apply(&mut r, SPAN);
         assert_eq!(r.estimates[0].filtered_range_m, None);
     }
 
@@ -505,10 +529,10 @@ mod tests {
                     for i in 0..40 {
                         t = f64::from(i) * 0.1;
                         let z = (start + speed * t).clamp(1.0, 6000.0);
-                        tracker.apply(&mut response(t, vec![("a", z as f32, None)]), |_| SPAN);
+                        tracker.apply(&mut response(t, vec![("a", z as f32, None)]), SPAN);
                     }
                     let mut r = response(t + gap, vec![("a", after, None)]);
-                    tracker.apply(&mut r, |_| SPAN);
+                    tracker.apply(&mut r, SPAN);
                     let e = &r.estimates[0];
                     let f = f64::from(e.filtered_range_m.unwrap());
                     let v = e.filtered_range_variance_m2.unwrap();
@@ -532,7 +556,7 @@ mod tests {
         for i in 0..61 {
             t = f64::from(i) * 0.1;
             let mut r = response(t, vec![("a", (400.0 - 60.0 * t) as f32, None)]);
-            tracker.apply(&mut r, |_| SPAN);
+            tracker.apply(&mut r, SPAN);
             let want = if i == 0 {
                 proto::TrackUpdate::Started
             } else {
@@ -541,7 +565,7 @@ mod tests {
             assert_eq!(update(&r.estimates[0]), want, "frame {i}");
         }
         let mut r = response(t + 4.9, vec![("a", 400.0, None)]);
-        tracker.apply(&mut r, |_| SPAN);
+        tracker.apply(&mut r, SPAN);
         let e = &r.estimates[0];
         assert_eq!(update(e), proto::TrackUpdate::Restarted);
         assert!(
@@ -565,9 +589,9 @@ mod tests {
             idle_timeout_s: 1000.0,
             ..Default::default()
         });
-        tracker.apply(&mut response(1.0, vec![("a", 50.0, None)]), |_| SPAN);
+        tracker.apply(&mut response(1.0, vec![("a", 50.0, None)]), SPAN);
         let mut r = response(100.0, vec![("a", 60.0, None)]);
-        tracker.apply(&mut r, |_| SPAN);
+        tracker.apply(&mut r, SPAN);
         let e = &r.estimates[0];
         assert_eq!(update(e), proto::TrackUpdate::Restarted);
         assert!(
@@ -580,7 +604,7 @@ mod tests {
     #[test]
     fn a_track_id_shared_by_two_detections_filters_neither_in_any_order() {
         let mut tracker = Tracker::new(TrackingConfig::default());
-        tracker.apply(&mut response(0.0, vec![("a", 100.0, None)]), |_| SPAN);
+        tracker.apply(&mut response(0.0, vec![("a", 100.0, None)]), SPAN);
         let before = tracker.tracks.clone();
         for order in [[100.0, 400.0], [400.0, 100.0]] {
             let mut r = response(
@@ -597,7 +621,7 @@ mod tests {
                 status: proto::DetectionStatus::BoxOutsideFrame as i32,
                 ..Default::default()
             });
-            tracker.apply(&mut r, |_| SPAN);
+            tracker.apply(&mut r, SPAN);
             for e in &r.estimates[..3] {
                 assert_eq!(update(e), proto::TrackUpdate::NotFiltered);
                 assert_eq!(e.filtered_range_m, None);
@@ -615,7 +639,62 @@ mod tests {
         assert_eq!(tracker.tracks, before, "the track is left as it was");
         // Alone again, the track goes on from where it was.
         let mut r = response(0.2, vec![("a", 101.0, None)]);
-        tracker.apply(&mut r, |_| SPAN);
+        tracker.apply(&mut r, SPAN);
         assert_eq!(update(&r.estimates[0]), proto::TrackUpdate::Updated);
+    }
+
+    /// Track "a" at 100 m, 20 frames 0.1 s apart, every answer with
+    /// variance `var` of which the class spread's (100 · spread)² is a part.
+    fn class_track(spread: Option<f32>, var: f32) -> proto::RangeEstimate {
+        let mut tracker = Tracker::new(TrackingConfig::default());
+        let mut last = None;
+        for i in 0..20 {
+            let mut r = response(f64::from(i) * 0.1, vec![("a", 100.0, Some(var))]);
+            r.estimates[0].span_m_used = Some(1.4);
+            r.estimates[0].span_spread_used = spread;
+            tracker.apply(&mut r, SPAN);
+            last = r.estimates.pop();
+        }
+        last.expect("twenty frames")
+    }
+
+    #[test]
+    fn the_class_spread_persists_along_a_track() {
+        // 400 m² of which 0.1² · 100² = 100 m² is the class's unknown size.
+        let with = class_track(Some(0.1), 400.0);
+        let without = class_track(None, 300.0);
+        let (w, wo) = (
+            with.filtered_range_variance_m2.expect("filtered"),
+            without.filtered_range_variance_m2.expect("filtered"),
+        );
+        // The white 300 m² averages down the same way in both; the span's
+        // 100 m² is added back whole, not averaged over 20 frames.
+        assert!((w - wo - 100.0).abs() < 1e-3, "{w} vs {wo}");
+        assert!(w > 100.0 && wo < 100.0, "{w} {wo}");
+    }
+
+    #[test]
+    fn a_changed_span_restarts_the_track() {
+        let mut tracker = Tracker::new(TrackingConfig::default());
+        let frame = |t: f64, r: f32, span: Option<f32>| {
+            let mut resp = response(t, vec![("a", r, Some(25.0))]);
+            resp.estimates[0].span_m_used = span;
+            resp
+        };
+        tracker.apply(&mut frame(0.0, 100.0, Some(0.4)), SPAN);
+        let mut same = frame(0.1, 101.0, Some(0.4));
+        tracker.apply(&mut same, SPAN);
+        assert_eq!(update(&same.estimates[0]), proto::TrackUpdate::Updated);
+        // The class flickered to a span 3.5 × larger: every range with it.
+        let mut other = frame(0.2, 354.0, Some(1.4));
+        tracker.apply(&mut other, SPAN);
+        let e = &other.estimates[0];
+        assert_eq!(update(e), proto::TrackUpdate::Restarted);
+        assert_eq!(e.filtered_range_m, Some(354.0), "from the measurement");
+        assert!(
+            e.track_message.contains("from 0.4 to 1.4 m"),
+            "{}",
+            e.track_message
+        );
     }
 }

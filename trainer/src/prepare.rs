@@ -144,11 +144,8 @@ pub fn prepare_with(
         source_root: ds.root.clone(),
         read_summary: serde_json::to_value(&summary).map_err(|e| Error::Argument(e.to_string()))?,
     };
-    let files = caches.finish_with_targets(
-        &plan.records(&cut.kept),
-        &plan.targets(&cut.kept),
-        &origin,
-    )?;
+    let files =
+        caches.finish_with_targets(&plan.records(&cut.kept), &plan.targets(&cut.kept), &origin)?;
     Ok(PrepareReport {
         files,
         summary,

@@ -157,8 +157,10 @@ def test_spans_and_classes_size_the_answer(client, frame_rgb):
     assert r[0].span_source == "REQUEST"
     assert r[0].range_m == pytest.approx(2 * base.range_m, rel=1e-6)
     assert r[1].span_source == "CLASS" and r[1].span_m_used == pytest.approx(0.25)
+    assert r[0].span_spread_used == 0 and base.span_spread_used == 0
     assert r[1].range_m == pytest.approx(base.range_m * 0.25 / 0.3984, rel=1e-6)
     assert r[2].span_source == "CLASS"
+    assert r[1].span_spread_used == pytest.approx(0.2) and r[2].span_spread_used == 0
     assert r[2].range_m == pytest.approx(base.range_m * 1.6 / 0.3984, rel=1e-6)
     assert r[3].span_source == "MODEL" and "class_id 9" in r[3].span_message
     assert r[3].range_m == pytest.approx(base.range_m, rel=1e-6)

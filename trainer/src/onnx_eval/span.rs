@@ -57,10 +57,9 @@ pub(super) fn sample_spans(
             })
             .collect(),
         SpanMode::Class => {
-            let table =
-                class_table.map(|(_, t)| t).ok_or_else(|| {
-                    Error::Argument("--span class needs --class-table FILE".into())
-                })?;
+            let table = class_table
+                .map(|(_, t)| t)
+                .ok_or_else(|| Error::Argument("--span class needs --class-table FILE".into()))?;
             Ok(samples
                 .iter()
                 .map(|s| match &s.class {

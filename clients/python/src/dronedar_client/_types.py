@@ -115,7 +115,10 @@ class RangeResult:
     last two. ``span_m_used`` is the target span the answer assumes and
     ``span_source`` where it came from (``REQUEST``, ``CLASS``, ``MODEL``,
     or ``NONE`` for a model that takes no span; ``UNSPECIFIED`` when not
-    OK), ``span_message`` why it is not what was asked (an unknown class).
+    OK), ``span_message`` why it is not what was asked (an unknown class),
+    ``span_spread_used`` the class entry's σ of ln span (0 unless
+    ``CLASS``): ``(range_m · span_spread_used)²`` of ``sigma_m²`` is the
+    target's unknown size, the same error on every frame of a track.
     """
 
     detection_id: str
@@ -133,6 +136,7 @@ class RangeResult:
     span_m_used: Optional[float] = None
     span_source: str = "UNSPECIFIED"
     span_message: str = ""
+    span_spread_used: Optional[float] = None
 
     @property
     def ok(self) -> bool:
@@ -163,6 +167,7 @@ class RangeResult:
             span_m_used=opt("span_m_used"),
             span_source=_name(pb.SpanSource, m.span_source, "SPAN_SOURCE_"),
             span_message=m.span_message,
+            span_spread_used=opt("span_spread_used"),
         )
 
 

@@ -155,7 +155,7 @@ class EstimateRequest(_message.Message):
     def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., capture_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., encoded: _Optional[_Union[EncodedImage, _Mapping]] = ..., raw: _Optional[_Union[RawImage, _Mapping]] = ..., frame_width: _Optional[int] = ..., frame_height: _Optional[int] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., intrinsics: _Optional[_Union[CameraIntrinsics, _Mapping]] = ...) -> None: ...
 
 class RangeEstimate(_message.Message):
-    __slots__ = ("detection_id", "track_id", "status", "status_message", "range_m", "range_ft", "range_variance_m2", "filtered_range_m", "filtered_range_variance_m2", "filtered_range_rate_mps", "track_update", "track_message", "span_m_used", "span_source", "span_message")
+    __slots__ = ("detection_id", "track_id", "status", "status_message", "range_m", "range_ft", "range_variance_m2", "filtered_range_m", "filtered_range_variance_m2", "filtered_range_rate_mps", "track_update", "track_message", "span_m_used", "span_source", "span_message", "span_spread_used")
     DETECTION_ID_FIELD_NUMBER: _ClassVar[int]
     TRACK_ID_FIELD_NUMBER: _ClassVar[int]
     STATUS_FIELD_NUMBER: _ClassVar[int]
@@ -171,6 +171,7 @@ class RangeEstimate(_message.Message):
     SPAN_M_USED_FIELD_NUMBER: _ClassVar[int]
     SPAN_SOURCE_FIELD_NUMBER: _ClassVar[int]
     SPAN_MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    SPAN_SPREAD_USED_FIELD_NUMBER: _ClassVar[int]
     detection_id: str
     track_id: str
     status: DetectionStatus
@@ -186,7 +187,8 @@ class RangeEstimate(_message.Message):
     span_m_used: float
     span_source: SpanSource
     span_message: str
-    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., status: _Optional[_Union[DetectionStatus, str]] = ..., status_message: _Optional[str] = ..., range_m: _Optional[float] = ..., range_ft: _Optional[float] = ..., range_variance_m2: _Optional[float] = ..., filtered_range_m: _Optional[float] = ..., filtered_range_variance_m2: _Optional[float] = ..., filtered_range_rate_mps: _Optional[float] = ..., track_update: _Optional[_Union[TrackUpdate, str]] = ..., track_message: _Optional[str] = ..., span_m_used: _Optional[float] = ..., span_source: _Optional[_Union[SpanSource, str]] = ..., span_message: _Optional[str] = ...) -> None: ...
+    span_spread_used: float
+    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., status: _Optional[_Union[DetectionStatus, str]] = ..., status_message: _Optional[str] = ..., range_m: _Optional[float] = ..., range_ft: _Optional[float] = ..., range_variance_m2: _Optional[float] = ..., filtered_range_m: _Optional[float] = ..., filtered_range_variance_m2: _Optional[float] = ..., filtered_range_rate_mps: _Optional[float] = ..., track_update: _Optional[_Union[TrackUpdate, str]] = ..., track_message: _Optional[str] = ..., span_m_used: _Optional[float] = ..., span_source: _Optional[_Union[SpanSource, str]] = ..., span_message: _Optional[str] = ..., span_spread_used: _Optional[float] = ...) -> None: ...
 
 class Timings(_message.Message):
     __slots__ = ("decode_us", "preprocess_us", "queue_us", "inference_us", "total_us")
