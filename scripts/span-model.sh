@@ -1,0 +1,111 @@
+#!/usr/bin/env bash
+# Issue 30's measurements: the shipped default and a candidate trained with
+# a known span (`train --span-prior sample`), each scored by `dronedar-train
+# eval` with no span, the class table's spans and each drone's true span
+# (`--span none|class|sample`, as the server answers a detection without a
+# span, with a class_id, with span_m), beside the pinhole told the same, on
+# the in-distribution, shifted and unseen-class test splits.
+#
+#   bash scripts/span-model.sh [WORK_DIR]
+#
+# STEPS="synth prepare train eval" (the default) picks stages; each is
+# skipped when its output exists. On 2 cores: the set ≈ 25 min, training
+# ≈ 2 min an epoch (3 epochs), the 18 evaluations ≈ 11 s each. T=path uses a trainer binary
+# built elsewhere. Tables land in WORK_DIR/eval/<model>/<split>-<span>/ and
+# the summary (every figure of the model card's "Told the span") is printed
+# by scripts/span-table.py at the end.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+W=${1:-/tmp/dd_span}
+STEPS=${STEPS:-synth prepare train eval}
+has() { [[ " $STEPS " == *" $1 "* ]]; }
+
+make setup >/dev/null
+export ORT_DYLIB_PATH="$PWD/.cache/onnxruntime/1.31.1/cpu/libonnxruntime.so.1.31.1"
+if [ -z "${T:-}" ]; then
+  cargo build --release -p dronedar-trainer
+  T=./target/release/dronedar-train
+fi
+CLASSES=models/synthetic-classes.toml
+# The prior a span-trained model answers with when nothing says the size: a
+# DJI Phantom 4 tip to tip (DJI's published 350 mm diagonal wheelbase plus
+# one 9.45-inch, 240 mm propeller), the commonest class of small drone a
+# counter-UAS system meets; not the training mix's mean (0.89 m, 40 % wings).
+PRIOR_SPAN_M=${PRIOR_SPAN_M:-0.59}
+
+SET="$W/set"
+if has synth; then
+  # 200 flights × 24 frames (140 training flights, 3,360 frames; 30 val, 30
+  # test), 50 shifted flights (held-out models in every trained class,
+  # backgrounds, sensors, cameras), 20 flights of the unseen class.
+  T=$T bash scripts/synth-once.sh "$SET" --families --seed 3030 --flights 200 \
+    --frames-per-flight 24 --shifted-flights 50 --unseen-class-flights 20
+fi
+
+# Training flights, the shifted validation split (epochs, σ scale), the
+# in-distribution test split; the shifted and unseen-class test splits are
+# never in the cache.
+MIX="$W/mix"
+mkdir -p "$MIX/metadata"
+ln -sfn "$SET/train" "$MIX/train"
+ln -sfn "$SET/shifted/val" "$MIX/val"
+ln -sfn "$SET/test" "$MIX/test"
+ln -sfn "$SET/metadata/train" "$MIX/metadata/train"
+ln -sfn "$SET/shifted/metadata/val" "$MIX/metadata/val"
+ln -sfn "$SET/metadata/test" "$MIX/metadata/test"
+CACHE="$MIX/prep/crops_64.ddc"
+if has prepare && [ ! -f "$CACHE" ]; then
+  $T prepare "$MIX" --out "$MIX/prep" --size 64 --box-features angular_size
+fi
+
+# The shipped default's recipe (models/README.md), anchored on each
+# sample's true span instead of one span for all.
+RUN="$MIX/runs/effnet-span-sample"
+CAND="$MIX/onnx/effnet-span-sample.onnx"
+if has train; then
+  [ -f .cache/efficientnet-lite0/efficientnet-lite0.safetensors ] || bash scripts/efficientnet-lite0.sh
+  if [ ! -f "$RUN/summary.json" ]; then
+    /usr/bin/time -f "effnet-span-sample: %e s wall, %M KiB peak RSS" -a -o "$MIX/times.txt" \
+      $T train --cache "$CACHE" --run "$RUN" --quiet \
+      --arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors \
+      --epochs "${EPOCHS:-3}" --batch-size 16 --seed 2031 --uncertainty --box-norm --anchored --loss log \
+      --augment --box-jitter 0.05,0.08 --aspect-blind \
+      --span-prior sample --prior-span-m "$PRIOR_SPAN_M"
+  fi
+  [ -f "$CAND" ] || $T export --run "$RUN" --out "$CAND" --cache "$CACHE"
+fi
+
+if has eval; then
+  # The pinhole's "mean span" is the training split's, on every root (the
+  # shifted and unseen-class roots have no train split of their own).
+  MEAN=$(python3 - "$SET/metadata/train" <<'EOF'
+import csv, glob, math, sys
+spans = []
+for path in glob.glob(sys.argv[1] + "/*.csv"):
+    for row in csv.DictReader(open(path)):
+        d, s = row.get("distance_3d_ft", ""), row.get("span_m", "")
+        if d and s and not math.isnan(float(d)):
+            spans.append(float(s))
+print(f"{sum(spans) / len(spans):.6f}")
+EOF
+)
+  echo "training split's mean span: $MEAN m"
+  # EVAL_MODELS="a.onnx b.onnx" scores other files.
+  for model in ${EVAL_MODELS:-models/dronedar-default.onnx $CAND}; do
+    name=$(basename "$model" .onnx)
+    for root in "$SET" "$SET/shifted" "$SET/unseen-class"; do
+      split=$(basename "$root")
+      [ "$split" = set ] && split=in-distribution
+      for span in none class sample; do
+        out="$W/eval/$name/$split-$span"
+        [ -f "$out/summary.json" ] && continue
+        table=()
+        [ "$span" = class ] && table=(--class-table "$CLASSES")
+        mkdir -p "$out"
+        $T eval "$root" --model "$model" --split test --span "$span" "${table[@]}" \
+          --span-m "$MEAN" --quiet --out "$out" >"$out/eval.log" 2>&1 || { cat "$out/eval.log"; exit 1; }
+      done
+    done
+  done
+  python3 scripts/span-table.py "$W/eval" --mean-span-m "$MEAN"
+fi
