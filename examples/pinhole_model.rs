@@ -52,7 +52,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         output_unit: RangeUnit::Feet,
         training: Some(training.to_string()),
         // range ∝ span exactly: a known span rescales the answer.
-        span: Some(SpanPrior { prior_m: a.span_m }),
+        span: Some(SpanPrior::new(a.span_m)),
     };
     let bytes = dronedar_core::onnx::pinhole_range_model(&contract, k_ft as f32)?;
     std::fs::write(&a.out, &bytes)?;

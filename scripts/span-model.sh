@@ -59,18 +59,21 @@ if has prepare && [ ! -f "$CACHE" ]; then
 fi
 
 # The shipped default's recipe (models/README.md), anchored on each
-# sample's true span instead of one span for all.
-RUN="$MIX/runs/effnet-span-sample"
-CAND="$MIX/onnx/effnet-span-sample.onnx"
+# sample's true span instead of one span for all. NAME=… EXTRA_TRAIN="…"
+# trains a variant (NAME=effnet-span-sample-blind EXTRA_TRAIN=--size-blind:
+# a correction that sees no box feature at all, only pixels).
+NAME=${NAME:-effnet-span-sample}
+RUN="$MIX/runs/$NAME"
+CAND="$MIX/onnx/$NAME.onnx"
 if has train; then
   [ -f .cache/efficientnet-lite0/efficientnet-lite0.safetensors ] || bash scripts/efficientnet-lite0.sh
   if [ ! -f "$RUN/summary.json" ]; then
-    /usr/bin/time -f "effnet-span-sample: %e s wall, %M KiB peak RSS" -a -o "$MIX/times.txt" \
+    /usr/bin/time -f "$NAME: %e s wall, %M KiB peak RSS" -a -o "$MIX/times.txt" \
       $T train --cache "$CACHE" --run "$RUN" --quiet \
       --arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors \
       --epochs "${EPOCHS:-3}" --batch-size 16 --seed 2031 --uncertainty --box-norm --anchored --loss log \
       --augment --box-jitter 0.05,0.08 --aspect-blind \
-      --span-prior sample --prior-span-m "$PRIOR_SPAN_M"
+      --span-prior sample --prior-span-m "$PRIOR_SPAN_M" ${EXTRA_TRAIN:-}
   fi
   [ -f "$CAND" ] || $T export --run "$RUN" --out "$CAND" --cache "$CACHE"
 fi

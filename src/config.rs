@@ -433,6 +433,10 @@ mod tests {
                 "[model]\nprior_span_m = 60\n",
                 "model.prior_span_m: a span must be finite and within 0.05..=50 m",
             ),
+            (
+                "[model]\nprior_span_spread = 2\n",
+                "model.prior_span_spread: a span spread (σ of ln span) must be finite and within 0..=1",
+            ),
         ] {
             let (_dir, f) = write(text);
             let e = Config::load_from(Some(&f), [])

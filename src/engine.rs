@@ -97,6 +97,7 @@ impl Engine {
             classes.clone(),
             checked.contract.span,
             config.model.prior_span_m,
+            config.model.prior_span_spread,
         );
         let info = model_info(
             &checked,

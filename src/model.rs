@@ -51,6 +51,10 @@ pub struct ModelConfig {
     /// (`dronedar.span_prior_m`): what a site mostly sees. Ignored, with a
     /// warning, by a model that takes no span.
     pub prior_span_m: Option<f64>,
+    /// σ of ln span of the targets answered at that prior (what a site's
+    /// mix of sizes spreads about it), added to their variance as a class's
+    /// spread is; instead of the model's own `dronedar.span_prior_spread`.
+    pub prior_span_spread: Option<f64>,
 }
 
 impl Default for ModelConfig {
@@ -64,6 +68,7 @@ impl Default for ModelConfig {
             intra_op_spinning: true,
             warmup: true,
             prior_span_m: None,
+            prior_span_spread: None,
         }
     }
 }
@@ -80,6 +85,10 @@ impl ModelConfig {
         if let Some(s) = self.prior_span_m {
             dronedar_core::span::check_span(s)
                 .map_err(|r| ServerError::config("model.prior_span_m", r))?;
+        }
+        if let Some(s) = self.prior_span_spread {
+            dronedar_core::span::check_spread(s)
+                .map_err(|r| ServerError::config("model.prior_span_spread", r))?;
         }
         Ok(())
     }

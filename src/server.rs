@@ -102,17 +102,21 @@ fn announce_spans(
         Some(prior) => tracing::info!(
             model_prior_span_m = prior.prior_m,
             prior_span_m = config.model.prior_span_m.unwrap_or(prior.prior_m),
+            prior_span_spread = config.model.prior_span_spread.unwrap_or(prior.spread),
             classes = n,
             "answers scale with the target's span: request span_m, else [classes.<class_id>], \
              else the prior span"
         ),
         None => {
-            if config.model.prior_span_m.is_some() || n > 0 {
+            if config.model.prior_span_m.is_some()
+                || config.model.prior_span_spread.is_some()
+                || n > 0
+            {
                 tracing::warn!(
                     classes = n,
                     prior_span_m = config.model.prior_span_m,
                     "the model takes no span (no dronedar.span in its metadata): \
-                     model.prior_span_m and the class table are ignored"
+                     model.prior_span_m, model.prior_span_spread and the class table are ignored"
                 );
             }
         }

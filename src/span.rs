@@ -3,7 +3,10 @@
 //! so a detection's span is, in order: the request's `span_m`; the class
 //! table's entry for its `class_id` (`[classes.<id>]`, with the class's
 //! spread); the configured `[model] prior_span_m`; the model's own prior
-//! (`dronedar.span_prior_m`). Validation chooses it per detection
+//! (`dronedar.span_prior_m`). An answer at the prior carries the prior's
+//! spread (`[model] prior_span_spread`, else the model's
+//! `dronedar.span_prior_spread`, else 0) as a class answer carries its
+//! class's. Validation chooses it per detection
 //! ([`Spans::choose`]); the answer rescales the model's range by it
 //! ([`dronedar_core::span::rescale`], exact for a model whose range is
 //! proportional to the span it assumes). A model that declares no span
@@ -37,14 +40,22 @@ pub struct Spans {
     model: Option<SpanPrior>,
     /// `[model] prior_span_m`, checked by the config.
     configured_m: Option<f64>,
+    /// `[model] prior_span_spread`, checked by the config.
+    configured_spread: Option<f64>,
 }
 
 impl Spans {
-    pub fn new(classes: ClassTable, model: Option<SpanPrior>, configured_m: Option<f64>) -> Self {
+    pub fn new(
+        classes: ClassTable,
+        model: Option<SpanPrior>,
+        configured_m: Option<f64>,
+        configured_spread: Option<f64>,
+    ) -> Self {
         Self {
             classes,
             model,
             configured_m,
+            configured_spread,
         }
     }
 
@@ -52,6 +63,13 @@ impl Spans {
     /// table says: the configured prior, else the model's.
     pub fn prior_m(&self) -> Option<f64> {
         self.model.map(|m| self.configured_m.unwrap_or(m.prior_m))
+    }
+
+    /// The σ of ln span an answer at that prior carries: the configured
+    /// spread, else the model's.
+    pub fn prior_spread(&self) -> Option<f64> {
+        self.model
+            .map(|m| self.configured_spread.unwrap_or(m.spread))
     }
 
     /// The span for detection `d`, or the skip its bad `span_m` earns. A
@@ -79,7 +97,7 @@ impl Spans {
         };
         let prior = SpanUsed {
             span_m: self.configured_m.unwrap_or(model.prior_m),
-            spread: 0.0,
+            spread: self.configured_spread.unwrap_or(model.spread),
         };
         let (source, used, message) = match (requested, d.class_id) {
             (Some(span_m), _) => (
@@ -116,6 +134,7 @@ impl Spans {
         info.accepts_span = self.model.is_some();
         info.model_prior_span_m = self.model.map(|m| m.prior_m as f32);
         info.prior_span_m = self.prior_m().map(|p| p as f32);
+        info.prior_span_spread = self.prior_spread().map(|p| p as f32);
         info.classes = self
             .classes
             .iter()
@@ -142,6 +161,10 @@ mod tests {
     use super::*;
 
     fn spans(model: Option<f64>, configured: Option<f64>) -> Spans {
+        spans_with(model.map(SpanPrior::new), configured, None)
+    }
+
+    fn spans_with(model: Option<SpanPrior>, configured: Option<f64>, spread: Option<f64>) -> Spans {
         let table = class_table(&BTreeMap::from([
             (
                 "0".to_owned(),
@@ -161,11 +184,7 @@ mod tests {
             ),
         ]))
         .unwrap();
-        Spans::new(
-            table,
-            model.map(|prior_m| SpanPrior { prior_m }),
-            configured,
-        )
+        Spans::new(table, model, configured, spread)
     }
 
     fn det(span_m: Option<f32>, class_id: Option<u32>) -> proto::Detection {
@@ -253,5 +272,37 @@ mod tests {
             .collect();
         assert_eq!(ids, [(0, "quad"), (3, "fixed-wing")]);
         assert_eq!(info.classes[0].span_spread, 0.2);
+        assert_eq!(info.prior_span_spread, Some(0.0));
+    }
+
+    #[test]
+    fn an_answer_at_the_prior_carries_the_prior_spread() {
+        let model = Some(SpanPrior {
+            prior_m: 0.45,
+            spread: 0.3,
+        });
+        let at_prior = |s: &Spans, d| s.choose(&det(None, d)).unwrap().scale.unwrap().1;
+        let own = spans_with(model, None, None);
+        assert_eq!(at_prior(&own, None).spread, 0.3);
+        assert_eq!(at_prior(&own, Some(9)).spread, 0.3, "an unknown class too");
+        assert_eq!(at_prior(&own, Some(3)).spread, 0.0, "a class: its own");
+        let configured = spans_with(model, Some(0.6), Some(0.1));
+        assert_eq!(
+            (
+                at_prior(&configured, None).span_m,
+                at_prior(&configured, None).spread
+            ),
+            (0.6, 0.1)
+        );
+        let request = configured.choose(&det(Some(1.0), None)).unwrap();
+        assert_eq!(
+            request.scale.unwrap().1.spread,
+            0.0,
+            "the target's own span"
+        );
+        let mut info = proto::ModelInfo::default();
+        configured.describe(&mut info);
+        assert_eq!(info.prior_span_spread, Some(0.1));
+        assert_eq!(spans_with(None, None, Some(0.1)).prior_spread(), None);
     }
 }

@@ -62,6 +62,7 @@ fn config_with_classes(model: std::path::PathBuf, extra: &str) -> Config {
         classes: loaded.classes,
         model: dronedar_server::ModelConfig {
             prior_span_m: loaded.model.prior_span_m,
+            prior_span_spread: loaded.model.prior_span_spread,
             ..config(model.clone()).model
         },
         ..config(model)
@@ -120,7 +121,7 @@ fn assert_scaled(e: &RangeEstimate, span_m: f64, spread: f64) {
 #[tokio::test]
 async fn the_request_wins_then_the_class_table_then_the_model_prior() {
     let server = TestServer::start(config_with_classes(
-        span_model(Some(SpanPrior { prior_m: PRIOR_M })),
+        span_model(Some(SpanPrior::new(PRIOR_M))),
         "",
     ))
     .await;
@@ -159,7 +160,7 @@ async fn the_request_wins_then_the_class_table_then_the_model_prior() {
 
 #[tokio::test]
 async fn the_configured_prior_replaces_the_model_prior_and_model_info_lists_both() {
-    let model = span_model(Some(SpanPrior { prior_m: PRIOR_M }));
+    let model = span_model(Some(SpanPrior::new(PRIOR_M)));
     let server =
         TestServer::start(config_with_classes(model, "[model]\nprior_span_m = 0.75\n")).await;
     let mut client = server.client().await;
@@ -203,7 +204,7 @@ async fn the_configured_prior_replaces_the_model_prior_and_model_info_lists_both
 
 #[tokio::test]
 async fn doubling_the_span_doubles_the_range_and_quadruples_the_variance() {
-    let mut cfg = config(span_model(Some(SpanPrior { prior_m: PRIOR_M })));
+    let mut cfg = config(span_model(Some(SpanPrior::new(PRIOR_M))));
     // Answers up to 500,000 ft (a 50 m span): within bounds, so every one
     // is a range.
     cfg.limits.fallback_max_range_ft = 1e7;
@@ -233,10 +234,45 @@ async fn doubling_the_span_doubles_the_range_and_quadruples_the_variance() {
 }
 
 #[tokio::test]
+async fn an_answer_at_the_prior_carries_the_prior_spread() {
+    // The model declares a 0.3 spread about its prior; the config's 0.1
+    // replaces it, and a request span or a class carries its own.
+    let model = span_model(Some(SpanPrior {
+        prior_m: PRIOR_M,
+        spread: 0.3,
+    }));
+    for (extra, spread) in [("", 0.3), ("[model]\nprior_span_spread = 0.1\n", 0.1)] {
+        let server = TestServer::start(config_with_classes(model.clone(), extra)).await;
+        let mut client = server.client().await;
+        let r = client
+            .estimate(request(vec![
+                det("prior", None, None),
+                det("unknown-class", None, Some(9)),
+                det("request", Some(1.0), None),
+                det("class-0", None, Some(0)),
+            ]))
+            .await
+            .unwrap()
+            .into_inner();
+        let e = &r.estimates;
+        assert_scaled(&e[0], PRIOR_M, spread);
+        assert_scaled(&e[1], PRIOR_M, spread);
+        assert_scaled(&e[2], 1.0, 0.0);
+        assert_scaled(&e[3], 0.25, 0.2);
+        let info = client
+            .get_model_info(GetModelInfoRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(info.prior_span_spread, Some(spread as f32));
+    }
+}
+
+#[tokio::test]
 async fn the_bounds_hold_the_answer_as_rescaled() {
     // The fallback bounds, 1 ..= 20000 ft: the model's 5000 ft at its
     // 0.5 m prior is 10,000 ft for a 1 m target, 30,000 ft for a 3 m one.
-    let server = TestServer::start(config(span_model(Some(SpanPrior { prior_m: PRIOR_M })))).await;
+    let server = TestServer::start(config(span_model(Some(SpanPrior::new(PRIOR_M))))).await;
     let mut client = server.client().await;
     let r = client
         .estimate(request(vec![
@@ -269,7 +305,7 @@ async fn the_bounds_hold_the_answer_as_rescaled() {
 
 #[tokio::test]
 async fn bad_spans_are_per_detection_errors_and_the_rest_is_answered() {
-    let server = TestServer::start(config(span_model(Some(SpanPrior { prior_m: PRIOR_M })))).await;
+    let server = TestServer::start(config(span_model(Some(SpanPrior::new(PRIOR_M))))).await;
     let mut client = server.client().await;
     let bad = [0.0, -0.3, 0.01, 51.0, f32::NAN, f32::INFINITY];
     let mut dets: Vec<_> = bad.iter().map(|&s| det("bad", Some(s), Some(0))).collect();
@@ -290,7 +326,7 @@ async fn bad_spans_are_per_detection_errors_and_the_rest_is_answered() {
 #[tokio::test]
 async fn streams_follow_the_same_rules() {
     let server = TestServer::start(config_with_classes(
-        span_model(Some(SpanPrior { prior_m: PRIOR_M })),
+        span_model(Some(SpanPrior::new(PRIOR_M))),
         "",
     ))
     .await;
@@ -390,7 +426,7 @@ fn the_binary_exits_non_zero_naming_a_bad_class_key() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dronedar_client_sends_spans_and_class_ids() {
     let server = TestServer::start(config_with_classes(
-        span_model(Some(SpanPrior { prior_m: PRIOR_M })),
+        span_model(Some(SpanPrior::new(PRIOR_M))),
         "",
     ))
     .await;

@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 
 use crate::error::{Error, Result};
 use crate::features::BoxFeatureSet;
-use crate::span::{PROPORTIONAL, SpanPrior, check_span};
+use crate::span::{PROPORTIONAL, SpanPrior, check_span, check_spread};
 use crate::units::RangeUnit;
 
 /// Name of the crop input.
@@ -92,6 +92,9 @@ pub mod keys {
     pub const SPAN: &str = "dronedar.span";
     /// The span every answer assumes, metres; required with [`SPAN`].
     pub const SPAN_PRIOR_M: &str = "dronedar.span_prior_m";
+    /// σ of ln span an answer at the prior carries; optional with
+    /// [`SPAN`], 0 when absent (see [`crate::span::SpanPrior::spread`]).
+    pub const SPAN_PRIOR_SPREAD: &str = "dronedar.span_prior_spread";
 }
 
 /// What a model declares about itself.
@@ -145,18 +148,16 @@ fn invalid(key: &'static str, value: &str, reason: impl Into<String>) -> Error {
     }
 }
 
-/// `dronedar.span` and `dronedar.span_prior_m`: both or neither.
+/// `dronedar.span` and `dronedar.span_prior_m`: both or neither, and
+/// `dronedar.span_prior_spread` only with them.
 fn span_prior(meta: &BTreeMap<String, String>) -> Result<Option<SpanPrior>> {
-    let prior = meta.get(keys::SPAN_PRIOR_M);
     let Some(mode) = meta.get(keys::SPAN) else {
-        return match prior {
-            Some(p) => Err(invalid(
-                keys::SPAN_PRIOR_M,
-                p,
-                format!("given without {}", keys::SPAN),
-            )),
-            None => Ok(None),
-        };
+        for key in [keys::SPAN_PRIOR_M, keys::SPAN_PRIOR_SPREAD] {
+            if let Some(v) = meta.get(key) {
+                return Err(invalid(key, v, format!("given without {}", keys::SPAN)));
+            }
+        }
+        return Ok(None);
     };
     if mode != PROPORTIONAL {
         return Err(invalid(
@@ -170,7 +171,14 @@ fn span_prior(meta: &BTreeMap<String, String>) -> Result<Option<SpanPrior>> {
         .parse::<f64>()
         .map_err(|_| invalid(keys::SPAN_PRIOR_M, text, "not a number"))
         .and_then(|v| check_span(v).map_err(|e| invalid(keys::SPAN_PRIOR_M, text, e)))?;
-    Ok(Some(SpanPrior { prior_m }))
+    let spread = match meta.get(keys::SPAN_PRIOR_SPREAD) {
+        None => 0.0,
+        Some(text) => text
+            .parse::<f64>()
+            .map_err(|_| invalid(keys::SPAN_PRIOR_SPREAD, text, "not a number"))
+            .and_then(|v| check_spread(v).map_err(|e| invalid(keys::SPAN_PRIOR_SPREAD, text, e)))?,
+    };
+    Ok(Some(SpanPrior { prior_m, spread }))
 }
 
 impl ModelContract {
@@ -265,6 +273,9 @@ impl ModelContract {
         if let Some(s) = self.span {
             put(keys::SPAN, PROPORTIONAL.to_owned());
             put(keys::SPAN_PRIOR_M, s.prior_m.to_string());
+            if s.spread > 0.0 {
+                put(keys::SPAN_PRIOR_SPREAD, s.spread.to_string());
+            }
         }
         m
     }
@@ -387,17 +398,46 @@ mod tests {
             box_features: BoxFeatureSet::WhAreaAspect,
             output_unit: RangeUnit::Feet,
             training: Some(r#"{"dataset":"synthetic"}"#.into()),
-            span: Some(SpanPrior { prior_m: 0.35 }),
+            span: Some(SpanPrior {
+                prior_m: 0.35,
+                spread: 0.3,
+            }),
         }
     }
 
     #[test]
     fn a_span_prior_needs_both_keys_and_a_plausible_span() {
         let full = contract().to_metadata();
+        assert_eq!(
+            ModelContract::from_metadata(&full).unwrap().span,
+            contract().span
+        );
         let mut m = full.clone();
+        m.remove(keys::SPAN_PRIOR_SPREAD);
+        assert_eq!(
+            ModelContract::from_metadata(&m).unwrap().span,
+            Some(SpanPrior::new(0.35)),
+            "no spread key: 0"
+        );
+        assert!(
+            !ModelContract {
+                span: Some(SpanPrior::new(0.35)),
+                ..contract()
+            }
+            .to_metadata()
+            .contains_key(keys::SPAN_PRIOR_SPREAD)
+        );
         m.remove(keys::SPAN);
         m.remove(keys::SPAN_PRIOR_M);
         assert_eq!(ModelContract::from_metadata(&m).unwrap().span, None);
+        let mut m = full.clone();
+        m.remove(keys::SPAN);
+        m.remove(keys::SPAN_PRIOR_M);
+        let e = ModelContract::from_metadata(&m).unwrap_err().to_string();
+        assert!(
+            e.contains(keys::SPAN_PRIOR_SPREAD) && e.contains("without"),
+            "{e}"
+        );
         let mut m = full.clone();
         m.remove(keys::SPAN_PRIOR_M);
         assert_eq!(
@@ -418,6 +458,9 @@ mod tests {
             (keys::SPAN_PRIOR_M, "big", "not a number"),
             (keys::SPAN_PRIOR_M, "0", "0.05..=50 m"),
             (keys::SPAN_PRIOR_M, "NaN", "finite"),
+            (keys::SPAN_PRIOR_SPREAD, "wide", "not a number"),
+            (keys::SPAN_PRIOR_SPREAD, "1.5", "0..=1"),
+            (keys::SPAN_PRIOR_SPREAD, "-0.1", "0..=1"),
         ] {
             let mut m = full.clone();
             m.insert(key.into(), value.into());

@@ -32,6 +32,30 @@ pub const PROPORTIONAL: &str = "proportional";
 pub struct SpanPrior {
     /// The span every answer assumes, metres.
     pub prior_m: f64,
+    /// σ of ln span of the targets an answer at the prior may be (the
+    /// rms of ln(S/prior) over the spans the model was trained on), added
+    /// to the variance of every answer that assumes the prior; 0 for a
+    /// model whose σ already holds its ignorance of size (one trained on
+    /// one span for all, which learned size from the pixels where it could).
+    pub spread: f64,
+}
+
+impl SpanPrior {
+    /// A prior whose answers' variance already holds the unknown size.
+    pub const fn new(prior_m: f64) -> Self {
+        Self {
+            prior_m,
+            spread: 0.0,
+        }
+    }
+
+    /// The span an answer at the prior uses: the prior, with its spread.
+    pub fn at_prior(&self) -> SpanUsed {
+        SpanUsed {
+            span_m: self.prior_m,
+            spread: self.spread,
+        }
+    }
 }
 
 /// Checks a span in metres; the error says the bound.
@@ -194,7 +218,7 @@ pub fn rescale(
 mod tests {
     use super::*;
 
-    const PRIOR: SpanPrior = SpanPrior { prior_m: 0.35 };
+    const PRIOR: SpanPrior = SpanPrior::new(0.35);
 
     #[test]
     fn doubling_the_span_doubles_the_range_and_quadruples_the_variance() {

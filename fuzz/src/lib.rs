@@ -30,7 +30,11 @@ pub fn run(req: EstimateRequest) {
     // A model that takes a span, so span_m and class_id are chosen too.
     let spans = Spans::new(
         ClassTable::default(),
-        Some(SpanPrior { prior_m: 0.45 }),
+        Some(SpanPrior {
+            prior_m: 0.45,
+            spread: 0.3,
+        }),
+        None,
         None,
     );
     let cameras = CameraTable::default();

@@ -80,11 +80,7 @@ fn anchored_bytes(span: Option<SpanPrior>) -> Vec<u8> {
 /// declaring no span, written into `dir`.
 fn models(dir: &Path) -> (PathBuf, PathBuf) {
     let anchored = dir.join("anchored.onnx");
-    std::fs::write(
-        &anchored,
-        anchored_bytes(Some(SpanPrior { prior_m: PRIOR_M })),
-    )
-    .unwrap();
+    std::fs::write(&anchored, anchored_bytes(Some(SpanPrior::new(PRIOR_M)))).unwrap();
     let paper = dir.join("paper.onnx");
     std::fs::write(
         &paper,
@@ -300,6 +296,10 @@ fn eval_span_flags_are_checked_and_reported() {
         );
     }
     let out = dir.path().join("eval");
+    let shipped = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../models/synthetic-classes.toml"
+    );
     let o = bin(&[
         "eval",
         "--model",
@@ -309,14 +309,12 @@ fn eval_span_flags_are_checked_and_reported() {
         "--span",
         "class",
         "--class-table",
-        t,
+        shipped,
         "--out",
         out.to_str().unwrap(),
     ]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    // The synthetic metadata has no airframe_class yet, or one the table
-    // may not have: every sample is counted either way.
     assert!(stdout.contains("span: class (class table "), "{stdout}");
     assert!(
         stdout.contains("| Model | Full MAE | Full RMSE |"),
@@ -326,10 +324,10 @@ fn eval_span_flags_are_checked_and_reported() {
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     let span = &v["span"];
     assert_eq!(span["mode"], "class");
-    assert_eq!(
-        span["spanned"].as_u64().unwrap() + span["fell_back"].as_u64().unwrap(),
-        v["samples"].as_u64().unwrap()
-    );
+    // Every synthetic sample has an airframe_class, and the shipped table
+    // has every class synth draws.
+    assert_eq!(span["fell_back"], 0, "{span}");
+    assert_eq!(span["spanned"], v["samples"], "{span}");
 }
 
 #[test]
@@ -417,7 +415,10 @@ fn the_shipped_default_declares_the_span_its_graph_holds() {
     // exported: it already declares exactly what its graph holds, so
     // declaring again changes nothing.
     assert_eq!(d.previous, Some(d.span));
-    assert!(d.bytes == bytes, "declaring the shipped default again changed it");
+    assert!(
+        d.bytes == bytes,
+        "declaring the shipped default again changed it"
+    );
     let decode = |b: &[u8]| dronedar_core::onnx::ModelProto::decode(b).unwrap();
     let m = decode(&bytes);
     let keys: Vec<&str> = m.metadata_props.iter().map(|e| e.key.as_str()).collect();

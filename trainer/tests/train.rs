@@ -456,11 +456,15 @@ fn a_span_prior_run_anchors_each_sample_on_its_span_resumes_and_exports_its_prio
         test: None,
         var_scale: None,
         prior_span_m: Some(0.45),
+        prior_span_spread: Some(0.3),
     };
     let c = dronedar_trainer::export::export_run_with(dir.path(), &request, &onnx).unwrap();
     assert_eq!(
         c.span,
-        Some(dronedar_core::span::SpanPrior { prior_m: 0.45 })
+        Some(dronedar_core::span::SpanPrior {
+            prior_m: 0.45,
+            spread: 0.3
+        })
     );
     let training: serde_json::Value = serde_json::from_str(c.training.as_deref().unwrap()).unwrap();
     assert_eq!(training["span_prior"]["mode"], "sample");

@@ -169,6 +169,7 @@ def test_spans_and_classes_size_the_answer(client, frame_rgb):
     assert info.accepts_span
     assert info.model_prior_span_m == pytest.approx(0.3984)
     assert info.prior_span_m == pytest.approx(0.3984)
+    assert info.prior_span_spread == 0
     assert [(c.class_id, c.name) for c in info.classes] == [(0, "quad"), (4, "fixed-wing")]
     assert info.classes[0].span_spread == pytest.approx(0.2)
 

@@ -43,6 +43,13 @@ pub(crate) struct ExportArgs {
     /// class's span. Default: the one given to train.
     #[arg(long)]
     prior_span_m: Option<f64>,
+    /// For a run trained with --span-prior class or sample: the σ of ln
+    /// span an answer at that prior carries (`dronedar.span_prior_spread`),
+    /// which the server adds to its variance. Default, with --cache: the
+    /// rms of ln(S/prior) over the run's training samples (class spreads
+    /// included); without --cache, 0.
+    #[arg(long)]
+    prior_span_spread: Option<f64>,
 }
 
 #[derive(Args)]
@@ -63,10 +70,18 @@ pub(crate) struct DeclareSpanArgs {
 struct CacheFigures {
     test: TestMetrics,
     var_scale: Option<(f64, usize)>,
+    /// For a span-prior run: the rms of ln(S/prior) over its training
+    /// samples, that capped to the contract's bound, and their count.
+    prior_spread: Option<(f64, f64, usize)>,
 }
 
 /// Full-split test figures of a run's best checkpoint, for the metadata.
-fn cache_figures(run: &Path, cache: &Path, other_cache: bool) -> Result<CacheFigures> {
+fn cache_figures(
+    run: &Path,
+    cache: &Path,
+    other_cache: bool,
+    prior_m: Option<f64>,
+) -> Result<CacheFigures> {
     let config = TrainConfig::load(&run.join("config.toml"))?;
     let cache = CropCache::open(cache)?;
     let policy = if other_cache {
@@ -130,7 +145,22 @@ fn cache_figures(run: &Path, cache: &Path, other_cache: bool) -> Result<CacheFig
     } else {
         None
     };
-    Ok(CacheFigures { test, var_scale })
+    let prior_spread = match prior_m {
+        Some(m) if !config.span_prior.is_none() => {
+            let train = Subset {
+                source: &all,
+                indices: cache.indices(Split::Train),
+            };
+            dronedar_trainer::train::span::prior_spread(&config.span_setting()?, &train, m)?
+                .map(|(rms, capped)| (rms, capped, train.indices.len()))
+        }
+        _ => None,
+    };
+    Ok(CacheFigures {
+        test,
+        var_scale,
+        prior_spread,
+    })
 }
 
 pub(crate) fn run(a: &ExportArgs) -> Result<()> {
@@ -141,11 +171,15 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
+    let prior_m = a
+        .prior_span_m
+        .or(TrainConfig::load(&a.run.join("config.toml"))?.prior_span_m);
     let figures = a
         .cache
         .as_deref()
-        .map(|c| cache_figures(&a.run, c, a.other_cache))
+        .map(|c| cache_figures(&a.run, c, a.other_cache, prior_m))
         .transpose()?;
+    let computed = figures.as_ref().and_then(|f| f.prior_spread);
     let request = ExportRequest {
         name: &a.name,
         version: &a.version,
@@ -153,6 +187,9 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
         test: figures.as_ref().map(|f| f.test),
         var_scale: figures.as_ref().and_then(|f| f.var_scale.map(|(s, _)| s)),
         prior_span_m: a.prior_span_m,
+        prior_span_spread: a
+            .prior_span_spread
+            .or(computed.map(|(_, capped, _)| capped)),
     };
     let c = dronedar_trainer::export::export_run_with(&a.run, &request, &a.out)?;
     // Said once the model is written: a closed stdout ends the process at
@@ -172,6 +209,11 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
             );
         }
     }
+    if let (Some((rms, capped, n)), None) = (computed, a.prior_span_spread) {
+        outln!(
+            "prior spread: rms ln(S/prior) over {n} training samples {rms:.4}, declared {capped:.4}"
+        );
+    }
     outln!(
         "wrote {} ({} {}, {}², {}{})",
         a.out.display(),
@@ -180,8 +222,8 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
         c.input_size,
         c.architecture,
         c.span.map_or_else(String::new, |s| format!(
-            "; span prior {} m, answers proportional to it",
-            s.prior_m
+            "; span prior {} m (spread {}), answers proportional to it",
+            s.prior_m, s.spread
         ))
     );
     Ok(())

@@ -100,7 +100,7 @@ pub fn declare_span(bytes: &[u8]) -> Result<Declared, String> {
     let log_span = read_log_span(&model)?;
     let prior_m = check_span(span_m_of_log(log_span))
         .map_err(|e| format!("its S = exp({LOG_SPAN}) is no span: {e}"))?;
-    let span = SpanPrior { prior_m };
+    let span = SpanPrior::new(prior_m);
     let declared = ModelContract {
         span: Some(span),
         ..contract.clone()

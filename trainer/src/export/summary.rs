@@ -5,7 +5,7 @@ use std::path::Path;
 
 use dronedar_core::contract::ModelContract;
 use dronedar_core::features::BoxFeatureSet;
-use dronedar_core::span::{SpanPrior, check_span};
+use dronedar_core::span::{SpanPrior, check_span, check_spread};
 use dronedar_core::units::RangeUnit;
 use serde::Serialize;
 
@@ -107,6 +107,9 @@ pub struct ExportRequest<'a> {
     /// `export --prior-span-m`: the span (m) a span-prior run's graph
     /// assumes and declares, in place of the one training was given.
     pub prior_span_m: Option<f64>,
+    /// The σ of ln span a span-prior run's answers at that prior carry
+    /// (`dronedar.span_prior_spread`); 0 when absent.
+    pub prior_span_spread: Option<f64>,
 }
 
 /// Exports a finished run's best checkpoint as `out` (ONNX), with the
@@ -127,6 +130,7 @@ pub fn export_run(
         test,
         var_scale,
         prior_span_m: None,
+        prior_span_spread: None,
     };
     export_run_with(run_dir, &request, out)
 }
@@ -141,9 +145,15 @@ fn declared_span(
     config: &TrainConfig,
     set: BoxFeatureSet,
     model: &mut RangeModel,
-    given: Option<f64>,
+    (given, given_spread): (Option<f64>, Option<f64>),
 ) -> Result<Option<SpanPrior>> {
     let run = run_dir.display();
+    if given_spread.is_some() && config.span_prior.is_none() {
+        return Err(Error::Argument(format!(
+            "--prior-span-spread: run {run} was not trained with --span-prior class or sample; \
+             a model that learned its span holds its ignorance of size in its own σ"
+        )));
+    }
     let refuse = |why: String| {
         Err(Error::Argument(format!(
             "--prior-span-m {}: {why}",
@@ -180,7 +190,7 @@ fn declared_span(
             ));
         }
         return match check_span(prior_m) {
-            Ok(prior_m) => Ok(Some(SpanPrior { prior_m })),
+            Ok(prior_m) => Ok(Some(SpanPrior::new(prior_m))),
             Err(e) => {
                 eprintln!(
                     "warning: the model declares no span: its learned S = {prior_m} m is not \
@@ -201,10 +211,12 @@ fn declared_span(
     };
     let prior_m = check_span(prior_m)
         .map_err(|e| Error::Argument(format!("--prior-span-m {prior_m}: {e}")))?;
+    let spread = check_spread(given_spread.unwrap_or(0.0))
+        .map_err(|e| Error::Argument(format!("--prior-span-spread: {e}")))?;
     model
         .head
         .set_log_span(f64::from(log_span_ft(prior_m)), &device());
-    Ok(Some(SpanPrior { prior_m }))
+    Ok(Some(SpanPrior { prior_m, spread }))
 }
 
 /// [`export_run`] with every option of the request.
@@ -220,6 +232,7 @@ pub fn export_run_with(
         test,
         var_scale,
         prior_span_m,
+        prior_span_spread,
     } = *request;
     let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
     let run = RunSummary::load(run_dir)?;
@@ -238,7 +251,13 @@ pub fn export_run_with(
     {
         model.head = model.head.shift_log_var(scale.ln() as f32);
     }
-    let span = declared_span(run_dir, &config, set, &mut model, prior_span_m)?;
+    let span = declared_span(
+        run_dir,
+        &config,
+        set,
+        &mut model,
+        (prior_span_m, prior_span_spread),
+    )?;
     let contract = ModelContract {
         name: name.to_owned(),
         version: version.to_owned(),
@@ -317,6 +336,7 @@ mod tests {
             test: None,
             var_scale: None,
             prior_span_m,
+            prior_span_spread: None,
         }
     }
 
@@ -374,7 +394,7 @@ mod tests {
         assert!(err.contains("--prior-span-m 99: a span must be"), "{err}");
         export_run_with(run.path(), &request(Some(0.45)), &out).unwrap();
         let (ls, span, summary) = exported(&out);
-        assert_eq!(span, Some(SpanPrior { prior_m: 0.45 }));
+        assert_eq!(span, Some(SpanPrior::new(0.45)));
         assert!(
             (f64::from(ls) - (0.45 / 0.3048f64).ln()).abs() < 1e-6,
             "{ls}"
@@ -394,7 +414,7 @@ mod tests {
         let out = run.path().join("m.onnx");
         export_run_with(run.path(), &request(None), &out).unwrap();
         let (_, span, summary) = exported(&out);
-        assert_eq!(span, Some(SpanPrior { prior_m: 0.6 }));
+        assert_eq!(span, Some(SpanPrior::new(0.6)));
         assert!(summary["span_prior"].get("classes").is_none());
     }
 

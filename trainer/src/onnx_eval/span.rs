@@ -4,8 +4,8 @@
 //! and a model that declares a span prior has its range and variance
 //! re-expressed for it by [`dronedar_core::span::rescale`], the function
 //! the server calls. A sample with no such span falls back to each model's
-//! own prior (the answer unchanged, as the server does) and to the
-//! pinhole's default span, and is counted. A model that declares no span
+//! own prior (the answer unchanged but for the prior's spread, as the
+//! server answers) and to the pinhole's default span, and is counted. A model that declares no span
 //! (the paper head) is left as it is.
 
 use std::collections::BTreeMap;
@@ -83,9 +83,12 @@ pub(super) fn used(
 }
 
 /// A model's outputs for `indices` (sample indices, one per output row)
-/// rescaled from its prior to each sample's span; outputs of a sample that
-/// falls back, and of a model without a prior, are left exactly as they
-/// are. `log_var` stays the log of the (rescaled) variance in ft².
+/// rescaled from its prior to each sample's span; a sample that falls back
+/// (and every sample under `--span none`) is answered at the prior, which
+/// adds the prior's spread to its variance as the server does, and is left
+/// exactly as it is when that spread is 0, as is every output of a model
+/// without a prior. `log_var` stays the log of the (rescaled) variance in
+/// ft².
 pub(super) fn rescale_outputs(
     prior: Option<SpanPrior>,
     spans: &[std::result::Result<SpanUsed, Fallback>],
@@ -97,7 +100,8 @@ pub(super) fn rescale_outputs(
         return;
     };
     for (row, i) in indices.into_iter().enumerate() {
-        let Some(u) = used(spans, i) else {
+        let Some(u) = used(spans, i).or_else(|| (prior.spread > 0.0).then(|| prior.at_prior()))
+        else {
             continue;
         };
         let lv = log_var.as_deref_mut().and_then(|l| l.get_mut(row));
@@ -157,7 +161,7 @@ pub(super) fn report(
 mod tests {
     use super::*;
 
-    const PRIOR: SpanPrior = SpanPrior { prior_m: 0.5 };
+    const PRIOR: SpanPrior = SpanPrior::new(0.5);
 
     #[test]
     fn a_doubled_span_doubles_the_range_and_quadruples_the_variance() {
@@ -188,5 +192,36 @@ mod tests {
         let mut range = vec![100.0f32; 3];
         rescale_outputs(None, &spans, 0..3, &mut range, None);
         assert_eq!(range, vec![100.0; 3]);
+    }
+
+    #[test]
+    fn an_answer_at_the_prior_carries_the_prior_spread() {
+        let prior = SpanPrior {
+            prior_m: 0.5,
+            spread: 0.3,
+        };
+        let own = SpanUsed {
+            span_m: 1.0,
+            spread: 0.0,
+        };
+        let spans = vec![Ok(own), Err(Fallback::NoSpan)];
+        let mut range = vec![100.0f32, 100.0];
+        let mut lv = vec![4.0f32, 4.0];
+        rescale_outputs(Some(prior), &spans, 0..2, &mut range, Some(&mut lv));
+        // Its own span: range × 2, variance × 4, no spread.
+        assert!((f64::from(range[0]) - 200.0).abs() < 1e-3, "{range:?}");
+        assert!(
+            (f64::from(lv[0]) - (4.0 + 4f64.ln())).abs() < 1e-5,
+            "{lv:?}"
+        );
+        // At the prior: the range as it was, variance + (r · 0.3)².
+        assert_eq!(range[1], 100.0);
+        let want = (4f64.exp() + 900.0).ln();
+        assert!((f64::from(lv[1]) - want).abs() < 1e-5, "{lv:?} vs {want}");
+        // --span none: every sample at the prior.
+        let mut range = vec![100.0f32];
+        let mut lv = vec![4.0f32];
+        rescale_outputs(Some(prior), &[], 0..1, &mut range, Some(&mut lv));
+        assert!((f64::from(lv[0]) - want).abs() < 1e-5, "{lv:?}");
     }
 }

@@ -19,7 +19,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use dronedar_core::features::BoxFeatureSet;
-use dronedar_core::span::{ClassEntry, ClassTable, check_span};
+use dronedar_core::span::{ClassEntry, ClassTable, MAX_SPAN_SPREAD, check_span};
 use dronedar_core::units::METRES_PER_FOOT;
 use serde::{Deserialize, Serialize};
 
@@ -211,6 +211,43 @@ pub fn sample_spans(
         )));
     }
     Ok(Some(spans))
+}
+
+/// The spread an answer at the prior `prior_m` carries, for a model
+/// trained with `setting`: the rms of `ln(S/prior_m)` over `source`'s
+/// anchor spans, each class span's own spread added (class mode), so the
+/// server's `var + (r·spread)²` for an answer that assumes the prior holds
+/// what the prior does not know about the target's size; capped at
+/// [`MAX_SPAN_SPREAD`] (the rms and the cap are returned); `None` for
+/// [`SpanMode::None`] or no samples.
+pub fn prior_spread(
+    setting: &SpanSetting,
+    source: &dyn SampleSource,
+    prior_m: f64,
+) -> Result<Option<(f64, f64)>> {
+    let Some(spans) = sample_spans(setting.mode, setting.table.as_ref(), source, "training")?
+    else {
+        return Ok(None);
+    };
+    if spans.is_empty() {
+        return Ok(None);
+    }
+    let class_spread = |i: usize| -> f64 {
+        match (setting.mode, &setting.table) {
+            (SpanMode::Class, Some(t)) => source
+                .class(i)
+                .and_then(|name| t.by_name(&name).map(|c| c.span.spread))
+                .unwrap_or(0.0),
+            _ => 0.0,
+        }
+    };
+    let sum: f64 = spans
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s / prior_m).ln().powi(2) + class_spread(i).powi(2))
+        .sum();
+    let rms = (sum / spans.len() as f64).sqrt();
+    Ok(Some((rms, rms.min(MAX_SPAN_SPREAD))))
 }
 
 /// What a span prior needs at training time: the mode and, for
@@ -418,6 +455,34 @@ pub(crate) mod tests {
             mode,
             table: (mode == SpanMode::Class).then(|| class_table(&classes()).unwrap()),
         }
+    }
+
+    #[test]
+    fn the_prior_spread_is_the_rms_log_span_about_the_prior() {
+        let src = Targets::new(
+            vec![Some("small"), Some("large")],
+            vec![Some(0.4), Some(1.6)],
+        );
+        // Own spans 0.4 and 1.6 about 0.8: ln 2 either way.
+        let (rms, capped) = prior_spread(&config(SpanMode::Sample), &src, 0.8)
+            .unwrap()
+            .unwrap();
+        assert!((rms - 2f64.ln()).abs() < 1e-12 && capped == rms, "{rms}");
+        // Class spans 0.3 (spread 0.1) and 0.6 (none) about 0.6.
+        let (rms, _) = prior_spread(&config(SpanMode::Class), &src, 0.6)
+            .unwrap()
+            .unwrap();
+        let want = ((0.5f64.ln().powi(2) + 0.01) / 2.0).sqrt();
+        assert!((rms - want).abs() < 1e-12, "{rms} vs {want}");
+        // Far from every span: the rms, and the cap the contract allows.
+        let (rms, capped) = prior_spread(&config(SpanMode::Sample), &src, 0.05)
+            .unwrap()
+            .unwrap();
+        assert!(rms > MAX_SPAN_SPREAD && capped == MAX_SPAN_SPREAD, "{rms}");
+        assert_eq!(
+            prior_spread(&config(SpanMode::None), &src, 0.8).unwrap(),
+            None
+        );
     }
 
     #[test]

@@ -252,6 +252,7 @@ class ModelInfo:
     accepts_span: bool = False
     model_prior_span_m: Optional[float] = None
     prior_span_m: Optional[float] = None
+    prior_span_spread: Optional[float] = None
     classes: Sequence["ClassSpan"] = ()
 
     @property
@@ -279,6 +280,8 @@ class ModelInfo:
             model_prior_span_m=(m.model_prior_span_m
                                 if m.HasField("model_prior_span_m") else None),
             prior_span_m=m.prior_span_m if m.HasField("prior_span_m") else None,
+            prior_span_spread=(m.prior_span_spread
+                               if m.HasField("prior_span_spread") else None),
             classes=tuple(ClassSpan(c.class_id, c.name, c.span_m, c.span_spread)
                           for c in m.classes),
         )

@@ -237,7 +237,7 @@ class GetModelInfoRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "architecture", "input_size", "box_features", "box_feature_dim", "output_unit", "has_uncertainty", "execution_provider", "max_batch_size", "training_summary", "needs_focal_length", "camera_ids", "accepts_span", "model_prior_span_m", "prior_span_m", "classes")
+    __slots__ = ("name", "version", "architecture", "input_size", "box_features", "box_feature_dim", "output_unit", "has_uncertainty", "execution_provider", "max_batch_size", "training_summary", "needs_focal_length", "camera_ids", "accepts_span", "model_prior_span_m", "prior_span_m", "classes", "prior_span_spread")
     NAME_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     ARCHITECTURE_FIELD_NUMBER: _ClassVar[int]
@@ -255,6 +255,7 @@ class ModelInfo(_message.Message):
     MODEL_PRIOR_SPAN_M_FIELD_NUMBER: _ClassVar[int]
     PRIOR_SPAN_M_FIELD_NUMBER: _ClassVar[int]
     CLASSES_FIELD_NUMBER: _ClassVar[int]
+    PRIOR_SPAN_SPREAD_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     architecture: str
@@ -272,7 +273,8 @@ class ModelInfo(_message.Message):
     model_prior_span_m: float
     prior_span_m: float
     classes: _containers.RepeatedCompositeFieldContainer[ClassSpan]
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., architecture: _Optional[str] = ..., input_size: _Optional[int] = ..., box_features: _Optional[str] = ..., box_feature_dim: _Optional[int] = ..., output_unit: _Optional[str] = ..., has_uncertainty: _Optional[bool] = ..., execution_provider: _Optional[str] = ..., max_batch_size: _Optional[int] = ..., training_summary: _Optional[str] = ..., needs_focal_length: _Optional[bool] = ..., camera_ids: _Optional[_Iterable[str]] = ..., accepts_span: _Optional[bool] = ..., model_prior_span_m: _Optional[float] = ..., prior_span_m: _Optional[float] = ..., classes: _Optional[_Iterable[_Union[ClassSpan, _Mapping]]] = ...) -> None: ...
+    prior_span_spread: float
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., architecture: _Optional[str] = ..., input_size: _Optional[int] = ..., box_features: _Optional[str] = ..., box_feature_dim: _Optional[int] = ..., output_unit: _Optional[str] = ..., has_uncertainty: _Optional[bool] = ..., execution_provider: _Optional[str] = ..., max_batch_size: _Optional[int] = ..., training_summary: _Optional[str] = ..., needs_focal_length: _Optional[bool] = ..., camera_ids: _Optional[_Iterable[str]] = ..., accepts_span: _Optional[bool] = ..., model_prior_span_m: _Optional[float] = ..., prior_span_m: _Optional[float] = ..., classes: _Optional[_Iterable[_Union[ClassSpan, _Mapping]]] = ..., prior_span_spread: _Optional[float] = ...) -> None: ...
 
 class ClassSpan(_message.Message):
     __slots__ = ("class_id", "name", "span_m", "span_spread")
