@@ -29,8 +29,9 @@ fi
 CLASSES=models/synthetic-classes.toml
 # The prior a span-trained model answers with when nothing says the size: a
 # DJI Phantom 4 tip to tip (DJI's published 350 mm diagonal wheelbase plus
-# one 9.45-inch, 240 mm propeller), the commonest class of small drone a
-# counter-UAS system meets; not the training mix's mean (0.89 m, 40 % wings).
+# one 9.45-inch, 240 mm propeller), a common small quadcopter; not the
+# training mix's mean (0.863 m on this set, 38 % of its training samples
+# wings).
 PRIOR_SPAN_M=${PRIOR_SPAN_M:-0.59}
 
 SET="$W/set"
@@ -110,5 +111,5 @@ EOF
       done
     done
   done
-  python3 scripts/span-table.py "$W/eval" --mean-span-m "$MEAN"
+  python3 scripts/span-table.py "$W/eval" --mean-span-m "$MEAN" --set "$SET" --class-table "$CLASSES"
 fi

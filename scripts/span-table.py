@@ -46,6 +46,30 @@ def load(d: Path, model: str):
             "fell_back": s["span"]["fell_back"]}
 
 
+def class_scatter(set_dir: Path, table: Path):
+    """Per split and airframe class: samples with a range and the rms of
+    ln(S / class span) of their true spans, from the metadata CSVs."""
+    import math
+    import tomllib
+
+    classes = {v["name"]: v for v in tomllib.loads(table.read_text())["classes"].values()}
+    print("\n### Airframe classes: samples and rms ln(S / class span)\n")
+    print("| split | class | samples | rms ln(S/class span) | table span_spread |")
+    print("|---|---|---:|---:|---:|")
+    for split, meta in [("train", set_dir / "metadata/train"), ("in-distribution test", set_dir / "metadata/test"),
+                        ("shifted test", set_dir / "shifted/metadata/test"),
+                        ("unseen-class test", set_dir / "unseen-class/metadata/test")]:
+        logs = {}
+        for path in sorted(meta.glob("*.csv")):
+            for row in csv.DictReader(path.open()):
+                d, span, c = row.get("distance_3d_ft", ""), row.get("span_m", ""), row.get("airframe_class", "")
+                if d and span and c in classes and not math.isnan(float(d)):
+                    logs.setdefault(c, []).append(math.log(float(span) / classes[c]["span_m"]))
+        for c, v in sorted(logs.items()):
+            rms = math.sqrt(sum(x * x for x in v) / len(v))
+            print(f"| {split} | {c} | {len(v)} | {rms:.3f} | {classes[c].get('span_spread', 0)} |")
+
+
 def fmt(x):
     return "" if x is None else f"{x:.2f}"
 
@@ -54,8 +78,11 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("eval_dir", type=Path)
     ap.add_argument("--mean-span-m", type=float, required=True)
+    ap.add_argument("--set", type=Path, help="the synthetic set, for the per-class table")
+    ap.add_argument("--class-table", type=Path, help="its class table (TOML)")
     a = ap.parse_args()
-    print(f"# Told the span: `python3 scripts/span-table.py {a.eval_dir} --mean-span-m {a.mean_span_m}`\n")
+    extra = f" --set {a.set} --class-table {a.class_table}" if a.set and a.class_table else ""
+    print(f"# Told the span: `python3 scripts/span-table.py {a.eval_dir} --mean-span-m {a.mean_span_m}{extra}`\n")
     print("From `scripts/span-model.sh` (issue 30); see models/README.md, \"Told the span\".")
     results = {}
     for model_dir in sorted(p for p in a.eval_dir.iterdir() if p.is_dir()):
@@ -118,6 +145,8 @@ def main():
             print(f"- {'PASS' if 0.60 <= c <= 0.75 else 'FAIL'}: ±1σ coverage 60–75 % with class spans "
                   f"({100 * c:.1f} %)")
         print()
+    if a.set and a.class_table:
+        class_scatter(a.set, a.class_table)
 
 
 if __name__ == "__main__":

@@ -3,9 +3,9 @@
 //! `dronedar-core`, as the trainer's evaluation does), units converted in
 //! `dronedar-core`, and timings.
 
-use dronedar_core::contract::range_variance_ft2;
 use std::fmt::Write as _;
 
+use dronedar_core::contract::range_variance_ft2;
 use dronedar_core::span::rescale;
 use dronedar_core::units::{ft_to_m, variance_ft2_to_m2};
 
