@@ -59,6 +59,71 @@ pub const INDUSTRIAL_QUAD: Airframe = Airframe {
     arm_colour: [0.2, 0.2, 0.21],
 };
 
+/// Held-out models added so that the shifted split's airframes spread over
+/// each class as the class table says its airframes do: with the class's
+/// own held-out model near its span, these sit near the 1/6 and 5/6
+/// quantiles of its lognormal (`ln span_m ± 0.967·span_spread` of
+/// models/synthetic-classes.toml), an equal-weight draw of three. With one
+/// held-out model per class, all within 0.2 of their class's ln span, the
+/// shifted split tested a class table's spread on airframes narrower than
+/// it (±1σ held 94 % there with the class spans given).
+///
+/// A small green racer of the `quad` class (0.28 m).
+pub const MICRO_QUAD: Airframe = Airframe {
+    name: "micro-quad",
+    arms: 4,
+    arm_m: 0.095,
+    rotor_radius_m: 0.046,
+    body_m: [0.09, 0.07, 0.045],
+    arm_thickness_m: 0.012,
+    legs: false,
+    coaxial: false,
+    body_colour: [0.2, 0.45, 0.25],
+    arm_colour: [0.12, 0.14, 0.12],
+};
+
+/// A cinema lifter of the `quad` class (0.67 m): orange body, legs.
+pub const CINE_QUAD: Airframe = Airframe {
+    name: "cine-quad",
+    arms: 4,
+    arm_m: 0.235,
+    rotor_radius_m: 0.099,
+    body_m: [0.26, 0.18, 0.12],
+    arm_thickness_m: 0.03,
+    legs: true,
+    coaxial: false,
+    body_colour: [0.85, 0.45, 0.1],
+    arm_colour: [0.15, 0.15, 0.16],
+};
+
+/// A compact red hexacopter of the `hexa-octo` class (0.59 m).
+pub const COMPACT_HEX: Airframe = Airframe {
+    name: "compact-hex",
+    arms: 6,
+    arm_m: 0.225,
+    rotor_radius_m: 0.072,
+    body_m: [0.2, 0.2, 0.1],
+    arm_thickness_m: 0.022,
+    legs: false,
+    coaxial: false,
+    body_colour: [0.6, 0.12, 0.1],
+    arm_colour: [0.45, 0.45, 0.47],
+};
+
+/// A 1 m yellow six-arm lifter of the `hexa-octo` class.
+pub const HEAVY_X6: Airframe = Airframe {
+    name: "heavy-x6",
+    arms: 6,
+    arm_m: 0.37,
+    rotor_radius_m: 0.131,
+    body_m: [0.32, 0.32, 0.15],
+    arm_thickness_m: 0.034,
+    legs: true,
+    coaxial: false,
+    body_colour: [0.9, 0.8, 0.2],
+    arm_colour: [0.12, 0.12, 0.12],
+};
+
 /// The `tricopter` class: Y frames, textured at draw time.
 pub const TRICOPTERS: [Airframe; 2] = [
     Airframe {
@@ -88,7 +153,7 @@ pub const TRICOPTERS: [Airframe; 2] = [
 ];
 
 /// The `fixed-wing` class, 1–2 m as small fixed-wing UAS are.
-pub const FIXED_WINGS: [FixedWing; 4] = [
+pub const FIXED_WINGS: [FixedWing; 6] = [
     FixedWing {
         name: "trainer-wing",
         span_m: 1.0,
@@ -129,10 +194,30 @@ pub const FIXED_WINGS: [FixedWing; 4] = [
         layout: Layout::TTail,
         colour: [0.92, 0.6, 0.2],
     },
+    FixedWing {
+        name: "foam-wing",
+        span_m: 1.055,
+        length: 0.7,
+        body: 0.08,
+        chord: 0.18,
+        wing_z: 0.02,
+        layout: Layout::Conventional,
+        colour: [0.3, 0.5, 0.8],
+    },
+    FixedWing {
+        name: "endurance-wing",
+        span_m: 1.87,
+        length: 0.5,
+        body: 0.07,
+        chord: 0.11,
+        wing_z: 0.035,
+        layout: Layout::Conventional,
+        colour: [0.7, 0.72, 0.75],
+    },
 ];
 
 /// The `flying-wing` class, 0.9–1.5 m.
-pub const FLYING_WINGS: [FlyingWing; 3] = [
+pub const FLYING_WINGS: [FlyingWing; 5] = [
     FlyingWing {
         name: "delta-wing",
         span_m: 0.9,
@@ -162,6 +247,26 @@ pub const FLYING_WINGS: [FlyingWing; 3] = [
         centre: 0.16,
         winglet: 0.1,
         colour: [0.5, 0.5, 0.53],
+    },
+    FlyingWing {
+        name: "mini-delta",
+        span_m: 0.892,
+        root_chord: 0.45,
+        tip_chord: 0.12,
+        sweep_deg: 35.0,
+        centre: 0.15,
+        winglet: 0.06,
+        colour: [0.8, 0.22, 0.2],
+    },
+    FlyingWing {
+        name: "strike-wing",
+        span_m: 1.504,
+        root_chord: 0.35,
+        tip_chord: 0.12,
+        sweep_deg: 35.0,
+        centre: 0.12,
+        winglet: 0.0,
+        colour: [0.35, 0.4, 0.35],
     },
 ];
 
@@ -263,6 +368,8 @@ pub static CLASSES: [Class; 5] = [
             model(Shape::Rotor(AIRFRAMES[2]), false, false),
             model(Shape::Rotor(AIRFRAMES[3]), false, true),
             model(Shape::Rotor(INDUSTRIAL_QUAD), false, false),
+            model(Shape::Rotor(MICRO_QUAD), false, true),
+            model(Shape::Rotor(CINE_QUAD), false, true),
         ],
     },
     Class {
@@ -272,6 +379,8 @@ pub static CLASSES: [Class; 5] = [
             model(Shape::Rotor(AIRFRAMES[4]), false, false),
             model(Shape::Rotor(OCTO), false, true),
             model(Shape::Rotor(COAX_X8), false, false),
+            model(Shape::Rotor(COMPACT_HEX), false, true),
+            model(Shape::Rotor(HEAVY_X6), false, true),
         ],
     },
     Class {
@@ -282,6 +391,8 @@ pub static CLASSES: [Class; 5] = [
             model(Shape::Wing(FIXED_WINGS[1]), true, false),
             model(Shape::Wing(FIXED_WINGS[2]), true, true),
             model(Shape::Wing(FIXED_WINGS[3]), true, false),
+            model(Shape::Wing(FIXED_WINGS[4]), true, true),
+            model(Shape::Wing(FIXED_WINGS[5]), true, true),
         ],
     },
     Class {
@@ -291,6 +402,8 @@ pub static CLASSES: [Class; 5] = [
             model(Shape::Flying(FLYING_WINGS[0]), true, false),
             model(Shape::Flying(FLYING_WINGS[1]), true, true),
             model(Shape::Flying(FLYING_WINGS[2]), true, false),
+            model(Shape::Flying(FLYING_WINGS[3]), true, true),
+            model(Shape::Flying(FLYING_WINGS[4]), true, true),
         ],
     },
     Class {
@@ -468,6 +581,37 @@ mod tests {
         // The original catalogue keeps its classes: four quads, one hex.
         let classic: Vec<&str> = AIRFRAMES.iter().map(classic_class).collect();
         assert_eq!(classic, ["quad", "quad", "quad", "quad", "hexa-octo"]);
+    }
+
+    /// The shifted split tests a class table's spread only if its held-out
+    /// airframes spread about as the class's training airframes do (the
+    /// table's figures): their ln spans centred on the training models'
+    /// and as wide, give or take.
+    #[test]
+    fn held_out_models_spread_over_their_class_as_its_training_models_do() {
+        for c in CLASSES.iter().filter(|c| !c.unseen()) {
+            let ln = |held: bool| -> Vec<f64> {
+                c.models
+                    .iter()
+                    .filter(|m| m.held_out_by_default == held)
+                    .map(|m| m.span_m().ln())
+                    .collect()
+            };
+            let (train, held) = (ln(false), ln(true));
+            let centre = train.iter().sum::<f64>() / train.len() as f64;
+            let rms = |v: &[f64]| {
+                (v.iter().map(|x| (x - centre).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+            };
+            let held_mean = held.iter().sum::<f64>() / held.len() as f64;
+            assert!(held.len() >= 3, "{}", c.name);
+            assert!(
+                (held_mean - centre).abs() < 0.15,
+                "{} {held_mean} {centre}",
+                c.name
+            );
+            let ratio = rms(&held) / rms(&train);
+            assert!((0.6..1.1).contains(&ratio), "{} {ratio}", c.name);
+        }
     }
 
     #[test]

@@ -100,25 +100,25 @@ pub const FAMILIES: [Family; 20] = [
     fam(
         Axis::Airframe,
         "quad",
-        "4-arm X quadcopters: mini-quad 0.256 m, folding-quad 0.38 m, racer-red 0.43 m, white-quad 0.474 m (held out), industrial-quad 0.86 m; plain bodies",
+        "4-arm X quadcopters: micro-quad 0.282 m (held out), mini-quad 0.256 m, folding-quad 0.38 m, racer-red 0.43 m, white-quad 0.474 m (held out), cine-quad 0.668 m (held out, legs), industrial-quad 0.86 m; plain bodies",
         false,
     ),
     fam(
         Axis::Airframe,
         "hexa-octo",
-        "heavy multirotors, plain bodies: heavy-hex 0.60 m, octo 0.64 m (held out), coax-x8 1.0 m (coaxial, four arms with two rotors each)",
+        "heavy multirotors, plain bodies: compact-hex 0.594 m (held out), heavy-hex 0.60 m, octo 0.64 m (held out), coax-x8 1.0 m (coaxial, four arms with two rotors each), heavy-x6 1.002 m (held out)",
         false,
     ),
     fam(
         Axis::Airframe,
         "fixed-wing",
-        "small fixed-wing aircraft (fuselage, wing, tail), striped or camouflage skin: trainer-wing 1.0 m, recon-wing 1.4 m (high wing), pusher-wing 1.6 m (held out, twin-boom pusher), mapping-wing 2.0 m (T-tail)",
+        "small fixed-wing aircraft (fuselage, wing, tail), striped or camouflage skin: trainer-wing 1.0 m, foam-wing 1.055 m (held out), recon-wing 1.4 m (high wing), pusher-wing 1.6 m (held out, twin-boom pusher), endurance-wing 1.87 m (held out), mapping-wing 2.0 m (T-tail)",
         false,
     ),
     fam(
         Axis::Airframe,
         "flying-wing",
-        "swept flying wings with a blended centre body and a pusher propeller, no tailplane or fuselage, striped or camouflage skin: delta-wing 0.9 m, survey-wing 1.15 m (held out, winglets), long-range-wing 1.5 m (winglets)",
+        "swept flying wings with a blended centre body and a pusher propeller, no tailplane or fuselage, striped or camouflage skin: mini-delta 0.892 m (held out, winglets), delta-wing 0.9 m, survey-wing 1.15 m (held out, winglets), long-range-wing 1.5 m (winglets), strike-wing 1.504 m (held out)",
         false,
     ),
     fam(
@@ -663,7 +663,7 @@ mod tests {
             ("airframe=tricopter", "unseen airframe class"),
             ("airframe=tri-y", "model of the unseen class tricopter"),
             (
-                "airframe=heavy-hex,octo,coax-x8",
+                "airframe=heavy-hex,octo,coax-x8,compact-hex,heavy-x6",
                 "leaves no hexa-octo airframe model",
             ),
             ("sensor=fuzzy", "no sensor family \"fuzzy\""),
