@@ -36,11 +36,11 @@ PRIOR_SPAN_M=${PRIOR_SPAN_M:-0.59}
 
 SET="$W/set"
 if has synth; then
-  # 200 flights × 24 frames (140 training flights, 3,360 frames; 30 val, 30
-  # test), 50 shifted flights (held-out models in every trained class,
+  # 260 flights × 24 frames (182 training flights, 4,368 frames; 39 val, 39
+  # test), 60 shifted flights (three held-out models in every trained class,
   # backgrounds, sensors, cameras), 20 flights of the unseen class.
-  T=$T bash scripts/synth-once.sh "$SET" --families --seed 3030 --flights 200 \
-    --frames-per-flight 24 --shifted-flights 50 --unseen-class-flights 20
+  T=$T bash scripts/synth-once.sh "$SET" --families --seed 3030 --flights "${FLIGHTS:-260}" \
+    --frames-per-flight 24 --shifted-flights "${SHIFTED_FLIGHTS:-60}" --unseen-class-flights 20
 fi
 
 # Training flights, the shifted validation split (epochs, σ scale), the
@@ -76,7 +76,14 @@ if has train; then
       --augment --box-jitter 0.05,0.08 --aspect-blind \
       --span-prior sample --prior-span-m "$PRIOR_SPAN_M" ${EXTRA_TRAIN:-}
   fi
-  [ -f "$CAND" ] || $T export --run "$RUN" --out "$CAND" --cache "$CACHE"
+  # The share of the image correction kept is fitted on the cache's
+  # validation split (the shifted one): what the correction learnt of this
+  # renderer is not kept. The fit and the σ scale are in export.log.
+  if [ ! -f "$CAND" ]; then
+    mkdir -p "$(dirname "$CAND")"
+    $T export --run "$RUN" --out "$CAND" --cache "$CACHE" \
+      --correction-scale "${CORRECTION_SCALE:-fit}" | tee "$RUN/export.log"
+  fi
 fi
 
 if has eval; then

@@ -16,6 +16,8 @@
 //! * [`contact_sheet`]: a PNG of frames and crops across the range spectrum.
 //! * [`pinhole`]: the geometric baseline every learned model must beat.
 //! * [`calibration`]: ±1σ/±2σ coverage and NLL of the predicted uncertainty.
+//! * [`correction_scale`]: how much of an anchored model's image correction
+//!   validation off the training distribution says to keep.
 //! * [`model`]: ResNet-18/34/50 DroneDAR (gated or not), EfficientNet-Lite0
 //!   and DroneRanger in burn; pretrained weights in [`model::init`].
 //! * [`train`]: the training loop, losses, run directory and resume,
@@ -35,6 +37,7 @@ pub mod ablate;
 pub mod cache;
 pub mod calibration;
 pub mod contact_sheet;
+pub mod correction_scale;
 mod frame;
 pub use dronedar_dataset as dataset;
 pub use dronedar_dataset::scoring;

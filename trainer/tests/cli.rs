@@ -275,6 +275,25 @@ fn bad_values_are_refused_before_any_data_is_read() {
         .concat(),
         "/nonexistent-never/t.toml",
     );
+    let export = [
+        "export",
+        "--run",
+        "/nonexistent-never/r",
+        "--out",
+        "/nonexistent-never/m.onnx",
+    ];
+    refused(
+        &[&export[..], &["--correction-scale", "1.5"]].concat(),
+        "--correction-scale 1.5: a share of the image correction, from 0",
+    );
+    refused(
+        &[&export[..], &["--correction-scale", "most"]].concat(),
+        "\"most\": a number from 0 to 1, or `fit`",
+    );
+    refused(
+        &[&export[..], &["--correction-scale", "fit"]].concat(),
+        "--correction-scale fit needs --cache",
+    );
     refused(
         &[
             "prepare",
@@ -389,6 +408,21 @@ fn train_evaluate_and_export_from_a_prepared_cache() {
     let training = contract.training.unwrap();
     assert!(training.contains("synthetic"), "{training}");
     assert!(training.contains("\"test\":{\"samples\":3,"), "{training}");
+    // The paper head has no correction to scale.
+    let err = Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
+        .args(["export", "--run", runs.to_str().unwrap(), "--out"])
+        .arg(dir.path().join("scaled.onnx"))
+        .args([
+            "--cache",
+            cache.to_str().unwrap(),
+            "--correction-scale",
+            "fit",
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&err.stderr);
+    assert!(!err.status.success(), "{stderr}");
+    assert!(stderr.contains("is not an anchored model"), "{stderr}");
 
     // Side by side with the pinhole baseline: table, CSV, plot, predictions.
     let cmp = dir.path().join("compare");

@@ -457,6 +457,7 @@ fn a_span_prior_run_anchors_each_sample_on_its_span_resumes_and_exports_its_prio
         var_scale: None,
         prior_span_m: Some(0.45),
         prior_span_spread: Some(0.3),
+        correction_scale: None,
     };
     let c = dronedar_trainer::export::export_run_with(dir.path(), &request, &onnx).unwrap();
     assert_eq!(

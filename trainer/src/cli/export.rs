@@ -10,7 +10,7 @@ use dronedar_trainer::export::{ExportRequest, TestMetrics};
 use dronedar_trainer::train::provenance::{self, OtherCache};
 use dronedar_trainer::train::{CacheSource, Spanned, Subset, TrainConfig, checkpoint};
 use dronedar_trainer::{Error, Result};
-use dronedar_trainer::{calibration, scoring};
+use dronedar_trainer::{calibration, correction_scale, scoring};
 
 #[derive(Args)]
 pub(crate) struct ExportArgs {
@@ -50,6 +50,33 @@ pub(crate) struct ExportArgs {
     /// included); without --cache, 0.
     #[arg(long)]
     prior_span_spread: Option<f64>,
+    /// For an anchored run: the share of its image correction to keep, from
+    /// 0 (the pinhole prior alone) to 1 (the model as trained, the
+    /// default), or `fit`: the share that minimises the MAE of --cache's
+    /// validation split (give the cache a shifted validation split, as
+    /// scripts/span-model.sh does, so that what is kept is what transfers).
+    /// Folded into the graph; recorded in the training summary.
+    #[arg(long, value_parser = parse_correction_scale)]
+    correction_scale: Option<CorrectionScale>,
+}
+
+/// `--correction-scale`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum CorrectionScale {
+    Fit,
+    Given(f64),
+}
+
+fn parse_correction_scale(s: &str) -> std::result::Result<CorrectionScale, String> {
+    if s == "fit" {
+        return Ok(CorrectionScale::Fit);
+    }
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("{s:?}: a number from 0 to 1, or `fit`"))?;
+    correction_scale::check(v)
+        .map(CorrectionScale::Given)
+        .map_err(|e| e.to_string())
 }
 
 #[derive(Args)]
@@ -73,6 +100,8 @@ struct CacheFigures {
     /// For a span-prior run: the rms of ln(S/prior) over its training
     /// samples, that capped to the contract's bound, and their count.
     prior_spread: Option<(f64, f64, usize)>,
+    /// `--correction-scale fit`: what the validation split chose.
+    correction: Option<correction_scale::Fit>,
 }
 
 /// Full-split test figures of a run's best checkpoint, for the metadata.
@@ -81,6 +110,7 @@ fn cache_figures(
     cache: &Path,
     other_cache: bool,
     prior_m: Option<f64>,
+    scale: Option<CorrectionScale>,
 ) -> Result<CacheFigures> {
     let config = TrainConfig::load(&run.join("config.toml"))?;
     let cache = CropCache::open(cache)?;
@@ -110,11 +140,52 @@ fn cache_figures(
     // detection whose class it knows.
     let test = Spanned::new(&config.span_setting()?, &test, "test")?;
     let spec = config.model_spec(cache.feature_dim());
-    let model = checkpoint::load_weights(
-        spec,
-        &run.join("best.safetensors"),
-        &dronedar_trainer::model::device(),
-    )?;
+    let dev = dronedar_trainer::model::device();
+    let mut model = checkpoint::load_weights(spec, &run.join("best.safetensors"), &dev)?;
+    let val = Subset {
+        source: &all,
+        indices: cache.indices(Split::Val),
+    };
+    let val = Spanned::new(&config.span_setting()?, &val, "validation")?;
+    let predict_val = |m: &dronedar_trainer::model::RangeModel| {
+        dronedar_trainer::eval::predict_split("val", m, &val, config.batch_size)
+    };
+    // The correction's share is settled first: the test figures and the σ
+    // scale are those of the model that ships.
+    let mut correction = None;
+    match scale {
+        Some(CorrectionScale::Given(alpha)) => {
+            model.head = model.head.scale_correction(alpha as f32, &dev);
+        }
+        Some(CorrectionScale::Fit) => {
+            if model.head.anchor.is_none() {
+                return Err(Error::Argument(format!(
+                    "--correction-scale fit: run {} is not an anchored model, whose answer has \
+                     no correction to scale",
+                    run.display()
+                )));
+            }
+            let full = predict_val(&model)?;
+            let mut prior = model.clone();
+            prior.head = prior.head.scale_correction(0.0, &dev);
+            let prior = predict_val(&prior)?;
+            let fit = correction_scale::fit(
+                &full.truth_ft,
+                &full.pred_ft,
+                &prior.pred_ft,
+                full.log_var.as_deref(),
+            )?
+            .ok_or_else(|| {
+                Error::Argument(
+                    "--correction-scale fit: the cache has no validation samples to fit it on"
+                        .into(),
+                )
+            })?;
+            model.head = model.head.scale_correction(fit.alpha as f32, &dev);
+            correction = Some(fit);
+        }
+        None => {}
+    }
     let p = dronedar_trainer::eval::predict_split("test", &model, &test, config.batch_size)?;
     let full = p.regimes()?.into_iter().next();
     let test = match full {
@@ -130,20 +201,17 @@ fn cache_figures(
         },
         _ => return Err(Error::Argument("the cache has no test samples".into())),
     };
-    let var_scale = if model.head.log_var.is_some() {
-        let val = Subset {
-            source: &all,
-            indices: cache.indices(Split::Val),
-        };
-        let val = Spanned::new(&config.span_setting()?, &val, "validation")?;
-        let v = dronedar_trainer::eval::predict_split("val", &model, &val, config.batch_size)?;
-        match &v.log_var {
-            Some(lv) => calibration::variance_scale(&v.truth_ft, &v.pred_ft, lv)?
-                .map(|s| (s, v.truth_ft.len())),
-            None => None,
+    let var_scale = match (&correction, model.head.log_var.is_some()) {
+        (Some(fit), _) => fit.var_scale.map(|s| (s, fit.samples)),
+        (None, true) => {
+            let v = predict_val(&model)?;
+            match &v.log_var {
+                Some(lv) => calibration::variance_scale(&v.truth_ft, &v.pred_ft, lv)?
+                    .map(|s| (s, v.truth_ft.len())),
+                None => None,
+            }
         }
-    } else {
-        None
+        (None, false) => None,
     };
     let prior_spread = match prior_m {
         Some(m) if !config.span_prior.is_none() => {
@@ -160,10 +228,17 @@ fn cache_figures(
         test,
         var_scale,
         prior_spread,
+        correction,
     })
 }
 
 pub(crate) fn run(a: &ExportArgs) -> Result<()> {
+    if a.correction_scale == Some(CorrectionScale::Fit) && a.cache.is_none() {
+        return Err(Error::Argument(
+            "--correction-scale fit needs --cache: it is fitted on the cache's validation split"
+                .into(),
+        ));
+    }
     // An unfinished run (one stopped in epoch 1 has no best checkpoint
     // yet) is explained before --cache would look for its best.safetensors.
     dronedar_trainer::train::RunSummary::load(&a.run)?;
@@ -177,8 +252,14 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
     let figures = a
         .cache
         .as_deref()
-        .map(|c| cache_figures(&a.run, c, a.other_cache, prior_m))
+        .map(|c| cache_figures(&a.run, c, a.other_cache, prior_m, a.correction_scale))
         .transpose()?;
+    let fitted = figures.as_ref().and_then(|f| f.correction);
+    let correction_scale = match a.correction_scale {
+        Some(CorrectionScale::Given(alpha)) => Some(alpha),
+        Some(CorrectionScale::Fit) => fitted.map(|f| f.alpha),
+        None => None,
+    };
     let computed = figures.as_ref().and_then(|f| f.prior_spread);
     let request = ExportRequest {
         name: &a.name,
@@ -190,6 +271,7 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
         prior_span_spread: a
             .prior_span_spread
             .or(computed.map(|(_, capped, _)| capped)),
+        correction_scale,
     };
     let c = dronedar_trainer::export::export_run_with(&a.run, &request, &a.out)?;
     // Said once the model is written: a closed stdout ends the process at
@@ -202,6 +284,17 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
             t.mae_ft,
             t.rmse_ft
         );
+        if let Some(c) = &f.correction {
+            outln!(
+                "correction scale fitted on the validation split ({} samples): keeps {:.2} of \
+                 the image correction (MAE {:.2} ft; {:.2} with all of it, {:.2} with none)",
+                c.samples,
+                c.alpha,
+                c.mae_ft,
+                c.mae_full_ft,
+                c.mae_prior_ft
+            );
+        }
         if let Some((s, n)) = f.var_scale {
             outln!(
                 "σ scale refitted on the validation split ({n} samples, 68.3 % within ±1σ): \

@@ -36,6 +36,10 @@ struct Training<'a> {
     val_rmse_ft: Option<f64>,
     /// Already folded into the `log_var` output.
     val_variance_scale: Option<f64>,
+    /// The share of the image correction kept (`export --correction-scale`),
+    /// already folded into the graph's bound; absent: all of it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    correction_scale: Option<f64>,
     config_hash: String,
     git_revision: String,
     config: &'a TrainConfig,
@@ -71,6 +75,7 @@ pub fn training_json(
     run: &RunSummary,
     test: Option<TestMetrics>,
     span: Option<SpanPrior>,
+    correction_scale: Option<f64>,
 ) -> Result<String> {
     let t = Training {
         dataset,
@@ -82,6 +87,7 @@ pub fn training_json(
         val_mae_ft: run.best_val_mae,
         val_rmse_ft: run.best_val_rmse,
         val_variance_scale: run.best_val_var_scale,
+        correction_scale,
         config_hash: config_hash(config)?,
         git_revision: crate::train::config::git_revision(),
         config,
@@ -110,6 +116,9 @@ pub struct ExportRequest<'a> {
     /// The σ of ln span a span-prior run's answers at that prior carry
     /// (`dronedar.span_prior_spread`); 0 when absent.
     pub prior_span_spread: Option<f64>,
+    /// The share of an anchored model's image correction to keep
+    /// ([`crate::correction_scale`]); `None` keeps all of it.
+    pub correction_scale: Option<f64>,
 }
 
 /// Exports a finished run's best checkpoint as `out` (ONNX), with the
@@ -131,6 +140,7 @@ pub fn export_run(
         var_scale,
         prior_span_m: None,
         prior_span_spread: None,
+        correction_scale: None,
     };
     export_run_with(run_dir, &request, out)
 }
@@ -233,6 +243,7 @@ pub fn export_run_with(
         var_scale,
         prior_span_m,
         prior_span_spread,
+        correction_scale,
     } = *request;
     let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
     let run = RunSummary::load(run_dir)?;
@@ -251,6 +262,17 @@ pub fn export_run_with(
     {
         model.head = model.head.shift_log_var(scale.ln() as f32);
     }
+    if let Some(alpha) = correction_scale {
+        if model.head.anchor.is_none() {
+            return Err(Error::Argument(format!(
+                "--correction-scale: run {} is not an anchored model, whose answer has no \
+                 correction to scale",
+                run_dir.display()
+            )));
+        }
+        let alpha = crate::correction_scale::check(alpha)?;
+        model.head = model.head.scale_correction(alpha as f32, &device());
+    }
     let span = declared_span(
         run_dir,
         &config,
@@ -265,7 +287,14 @@ pub fn export_run_with(
         input_size: spec.input_size,
         box_features: set,
         output_unit: RangeUnit::Feet,
-        training: Some(training_json(dataset, &config, &run, test, span)?),
+        training: Some(training_json(
+            dataset,
+            &config,
+            &run,
+            test,
+            span,
+            correction_scale,
+        )?),
         span,
     };
     super::graph::write_onnx(&burn::module::Module::valid(&model), &contract, out)?;
@@ -337,7 +366,62 @@ mod tests {
             var_scale: None,
             prior_span_m,
             prior_span_spread: None,
+            correction_scale: None,
         }
+    }
+
+    /// One scalar initializer of an exported graph.
+    fn initializer(path: &Path, name: &str) -> f32 {
+        let bytes = std::fs::read(path).unwrap();
+        let m = ModelProto::decode(bytes.as_slice()).unwrap();
+        let t = m
+            .graph
+            .unwrap()
+            .initializer
+            .into_iter()
+            .find(|t| t.name == name)
+            .unwrap();
+        f32::from_le_bytes(t.raw_data[..4].try_into().unwrap())
+    }
+
+    #[test]
+    fn a_correction_scale_shrinks_the_graphs_bound_and_is_recorded() {
+        let run = run_dir(&config(SpanMode::None));
+        let whole = run.path().join("whole.onnx");
+        export_run_with(run.path(), &request(None), &whole).unwrap();
+        let half = run.path().join("half.onnx");
+        let scaled = ExportRequest {
+            correction_scale: Some(0.5),
+            ..request(None)
+        };
+        export_run_with(run.path(), &scaled, &half).unwrap();
+        let b = |p: &Path| initializer(p, "head.anchor.bound");
+        assert!(b(&whole) > 0.1);
+        assert!((b(&half) - 0.5 * b(&whole)).abs() < 1e-7);
+        assert_eq!(exported(&half).2["correction_scale"], 0.5);
+        assert!(exported(&whole).2.get("correction_scale").is_none());
+        for bad in [1.5, -0.1, f64::NAN] {
+            let e = export_run_with(
+                run.path(),
+                &ExportRequest {
+                    correction_scale: Some(bad),
+                    ..request(None)
+                },
+                &half,
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains("--correction-scale"), "{e}");
+        }
+        // The paper head has no correction to scale.
+        let paper = run_dir(&TrainConfig {
+            anchored: false,
+            ..config(SpanMode::None)
+        });
+        let e = export_run_with(paper.path(), &scaled, &paper.path().join("p.onnx"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not an anchored model"), "{e}");
     }
 
     /// The graph's `ln S`, the declared span and the training summary.

@@ -260,6 +260,19 @@ impl Head {
         }
     }
 
+    /// Scales an anchored head's correction by `alpha` (its bound `b`
+    /// becomes `α·b`, so the answer is `prior · exp(α·b·tanh z)`); a no-op
+    /// for the paper head. How an export shrinks a correction that
+    /// validation off the training distribution says is partly noise there
+    /// (`crate::correction_scale`) without touching the network.
+    pub fn scale_correction(mut self, alpha: f32, device: &Device) -> Self {
+        if let Some(a) = &mut self.anchor {
+            let bound = a.bound.value().mul_scalar(alpha);
+            a.bound = RunningState::new(bound.to_device(device));
+        }
+        self
+    }
+
     /// Starts an anchored head's correction at `offset` (log units) for
     /// every sample, through `fc2`'s bias: `b·tanh(bias) = offset`, with
     /// `|offset|` held within half the bound so the correction keeps room
@@ -584,6 +597,34 @@ mod tests {
             / prior.into_data().try_to_vec::<f32>().unwrap()[0];
         assert!((f64::from(k) - (-0.2f64).exp()).abs() < 1e-5, "{k}");
         assert_eq!(head.with_correction_offset(3.0, &dev).1, 0.5);
+    }
+
+    #[test]
+    fn a_scaled_correction_moves_the_answer_that_share_of_the_way_off_the_prior() {
+        let dev = device();
+        let head = Head::new(8, 4, false, false, false, &dev)
+            .anchored(1.0, &dev)
+            .with_prior(0.5, 2.0, &dev);
+        let (head, _) = head.with_correction_offset(-0.3, &dev);
+        let bbox = Tensor::from_data(
+            TensorData::new(vec![0.02f32, 0.01, 2e-4, 2.0], [1, 4]),
+            &dev,
+        );
+        let prior = head.anchor.as_ref().unwrap().prior(bbox.clone()).exp();
+        let prior = prior.into_data().try_to_vec::<f32>().unwrap()[0];
+        let ln_k = |h: &Head| {
+            let (r, _) = h.forward(Tensor::ones([1, 8], &dev), bbox.clone());
+            f64::from((r.into_data().try_to_vec::<f32>().unwrap()[0] / prior).ln())
+        };
+        let full = ln_k(&head);
+        assert!(full.abs() > 0.05, "{full}");
+        for alpha in [0.0f32, 0.4, 1.0] {
+            let scaled = ln_k(&head.clone().scale_correction(alpha, &dev));
+            assert!(
+                (scaled - f64::from(alpha) * full).abs() < 1e-5,
+                "{alpha}: {scaled} {full}"
+            );
+        }
     }
 
     #[test]
