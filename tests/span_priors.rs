@@ -498,3 +498,67 @@ fn the_shipped_synthetic_class_table_is_a_valid_server_config() {
         ]
     );
 }
+
+/// The shipped span-trained model (`models/dronedar-span.onnx`, issue 30)
+/// served with the shipped synthetic class table, as models/README.md says
+/// to run it: it declares a 0.59 m prior with a spread, a class's answer is
+/// the prior's rescaled to the class span, and request spans are exact.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_shipped_span_model_serves_the_synthetic_class_table() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let loaded = Config::load_from(Some(&root.join("models/synthetic-classes.toml")), []).unwrap();
+    let model = root.join("models/dronedar-span.onnx");
+    let server = TestServer::start(Config {
+        classes: loaded.classes,
+        ..config(model)
+    })
+    .await;
+    let mut client = server.client().await;
+    let info = client
+        .get_model_info(GetModelInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(info.accepts_span, "{info:?}");
+    assert_eq!(info.model_prior_span_m, Some(0.59));
+    let spread = f64::from(info.prior_span_spread.unwrap());
+    assert!((0.6..0.7).contains(&spread), "{info:?}");
+    assert_eq!(info.classes.len(), 5, "{info:?}");
+    // 20 px at fx = 800: 0.025 rad, about 77 ft for 0.59 m.
+    let d = |id: &str, span_m, class_id| proto::Detection {
+        span_m,
+        class_id,
+        ..detection(id, 100.0, 100.0, 20.0, 10.0)
+    };
+    let r = client
+        .estimate(request(vec![
+            d("nothing", None, None),
+            d("fixed-wing", None, Some(2)),
+            d("prior", Some(0.59), None),
+            d("double", Some(1.18), None),
+        ]))
+        .await
+        .unwrap()
+        .into_inner();
+    let e = &r.estimates;
+    for x in e {
+        assert_eq!(x.status, DetectionStatus::Ok as i32, "{x:?}");
+    }
+    let range = |x: &RangeEstimate| f64::from(x.range_m);
+    let var = |x: &RangeEstimate| f64::from(x.range_variance_m2.unwrap());
+    assert_eq!(e[0].span_source, SpanSource::Model as i32);
+    assert_eq!(e[1].span_source, SpanSource::Class as i32);
+    assert_eq!(e[2].span_source, SpanSource::Request as i32);
+    assert!(rel(range(&e[0]), range(&e[2])) < 1e-6, "{e:?}");
+    assert!(
+        rel(range(&e[1]), range(&e[0]) * 1.404 / 0.59) < 1e-5,
+        "{e:?}"
+    );
+    assert!(rel(range(&e[3]), 2.0 * range(&e[2])) < 1e-6, "{e:?}");
+    assert!(rel(var(&e[3]), 4.0 * var(&e[2])) < 1e-6, "{e:?}");
+    // The prior's spread is in the answer that assumed it, not in one a
+    // request sized.
+    let at_prior = var(&e[2]) + (range(&e[0]) * spread).powi(2);
+    assert!(rel(var(&e[0]), at_prior) < 1e-4, "{e:?}");
+    assert_eq!(e[1].span_spread_used, Some(0.296));
+}

@@ -424,3 +424,29 @@ fn the_shipped_default_declares_the_span_its_graph_holds() {
     let keys: Vec<&str> = m.metadata_props.iter().map(|e| e.key.as_str()).collect();
     assert!(keys.contains(&"dronedar.span") && keys.contains(&"dronedar.span_prior_m"));
 }
+
+#[test]
+fn the_shipped_span_model_declares_its_prior_spread_and_how_it_was_trained() {
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/dronedar-span.onnx");
+    let bytes = std::fs::read(&shipped).unwrap();
+    let (c, sig) = dronedar_core::onnx::inspect(&bytes)
+        .unwrap()
+        .contract()
+        .unwrap();
+    assert_eq!(c.name, "dronedar-effnet-anchored-span-synthetic");
+    assert!(sig.has_log_var);
+    let span = c.span.unwrap();
+    // A DJI Phantom 4 tip to tip (scripts/span-model.sh), and the rms of
+    // ln(S/prior) over the training spans that export measured.
+    assert_eq!(span.prior_m, 0.59);
+    assert!((0.6..0.7).contains(&span.spread), "{span:?}");
+    let t: serde_json::Value = serde_json::from_str(c.training.as_deref().unwrap()).unwrap();
+    assert_eq!(t["span_prior"]["mode"], "sample");
+    assert_eq!(t["correction_scale"], 1.0);
+    assert_eq!(t["train_samples"], 4333);
+    // Its graph assumes the prior it declares, so declaring again changes
+    // nothing; the spread, which is not in the graph, is kept.
+    let d = declare_span(&bytes).unwrap();
+    assert!((d.span.prior_m - 0.59).abs() < 1e-6, "{:?}", d.span);
+    assert_eq!(d.span.spread, span.spread);
+}

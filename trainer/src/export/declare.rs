@@ -100,7 +100,12 @@ pub fn declare_span(bytes: &[u8]) -> Result<Declared, String> {
     let log_span = read_log_span(&model)?;
     let prior_m = check_span(span_m_of_log(log_span))
         .map_err(|e| format!("its S = exp({LOG_SPAN}) is no span: {e}"))?;
-    let span = SpanPrior::new(prior_m);
+    // The spread is not in the graph: export measured it over the training
+    // spans, so a declaration that has one keeps it.
+    let span = SpanPrior {
+        prior_m,
+        spread: contract.span.map_or(0.0, |s| s.spread),
+    };
     let declared = ModelContract {
         span: Some(span),
         ..contract.clone()
@@ -109,6 +114,7 @@ pub fn declare_span(bytes: &[u8]) -> Result<Declared, String> {
     let mut meta = summary.metadata.clone();
     meta.remove(keys::SPAN);
     meta.remove(keys::SPAN_PRIOR_M);
+    meta.remove(keys::SPAN_PRIOR_SPREAD);
     meta.extend(declared.to_metadata());
     model.metadata_props = meta
         .into_iter()
