@@ -218,6 +218,14 @@ fn bad_values_are_refused_before_any_data_is_read() {
         "expected P,MAX",
     );
     refused(
+        &[&train[..], &["--colour-swap", "0.5"]].concat(),
+        "--augment",
+    );
+    refused(
+        &[&train[..], &["--augment", "--colour-swap", "2"]].concat(),
+        "\"2\": a probability in [0, 1]",
+    );
+    refused(
         &[&train[..], &["--span-prior", "size"]].concat(),
         "--span-prior \"size\": expected none, class or sample",
     );

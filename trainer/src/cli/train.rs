@@ -87,6 +87,10 @@ pub(crate) struct TrainArgs {
     /// file's `[augment]` table sets others.
     #[arg(long)]
     augment: bool,
+    /// With --augment: the probability P that a training crop's colour
+    /// channels are permuted, so paint stops naming an airframe.
+    #[arg(long, requires = "augment", value_parser = parse_probability)]
+    colour_swap: Option<f32>,
     /// Range-scale augmentation, P,MAX: each training sample is moved, with
     /// probability P, to up to MAX times its range (its box shrunk, its
     /// crop coarsened to match), within the training split's longest range.
@@ -199,6 +203,9 @@ fn train_config(a: &TrainArgs) -> Result<TrainConfig> {
     if a.augment && c.augment.is_none() {
         c.augment = Some(Photometric::default());
     }
+    if let (Some(p), Some(aug)) = (a.colour_swap, c.augment.as_mut()) {
+        aug.colour_swap_p = p;
+    }
     if a.box_jitter.is_some() {
         c.box_jitter = a.box_jitter;
     }
@@ -274,6 +281,13 @@ fn span_flags(a: &TrainArgs, c: &mut TrainConfig) -> Result<()> {
     Ok(())
 }
 
+fn parse_probability(s: &str) -> std::result::Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
+        _ => Err(format!("{s:?}: a probability in [0, 1]")),
+    }
+}
+
 /// `Some(x)` as `x` to 2 decimals, `None` as `absent`.
 fn or_absent(v: Option<f64>, absent: &str) -> String {
     v.map_or_else(|| absent.to_owned(), |x| format!("{x:.2}"))
@@ -297,6 +311,7 @@ fn given_config_flags(a: &TrainArgs) -> Vec<&'static str> {
         ("--aspect-blind", a.aspect_blind),
         ("--box-jitter", a.box_jitter.is_some()),
         ("--augment", a.augment),
+        ("--colour-swap", a.colour_swap.is_some()),
         ("--range-scale", a.range_scale.is_some()),
         ("--seed", a.seed.is_some()),
         ("--init", a.init.is_some()),

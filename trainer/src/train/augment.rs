@@ -30,6 +30,13 @@ pub struct Photometric {
     /// Probability of a JPEG round trip at a quality in `jpeg_quality`.
     pub jpeg_p: f32,
     pub jpeg_quality: [u8; 2],
+    /// Probability of permuting the crop's colour channels (one of the five
+    /// non-identity orders). Off by default; `train --colour-swap P`. Why:
+    /// a correction that tells a wing from a multirotor by its paint meets
+    /// held-out airframes in colours it never saw (issue 30: held-out
+    /// multirotors were corrected as wings); with their channels swapped
+    /// the training airframes' colours stop naming them, their shapes do not.
+    pub colour_swap_p: f32,
 }
 
 impl Default for Photometric {
@@ -41,6 +48,7 @@ impl Default for Photometric {
             noise_max: 10.0,
             jpeg_p: 0.5,
             jpeg_quality: [15, 90],
+            colour_swap_p: 0.0,
         }
     }
 }
@@ -48,9 +56,15 @@ impl Default for Photometric {
 impl Photometric {
     pub fn validate(&self) -> Result<(), String> {
         let unit = |v: f32| (0.0..=1.0).contains(&v);
-        if !(unit(self.gain) && unit(self.contrast) && unit(self.blur_p) && unit(self.jpeg_p)) {
+        if !(unit(self.gain)
+            && unit(self.contrast)
+            && unit(self.blur_p)
+            && unit(self.jpeg_p)
+            && unit(self.colour_swap_p))
+        {
             return Err(format!(
-                "augment gain, contrast, blur_p and jpeg_p must be in [0, 1]: {self:?}"
+                "augment gain, contrast, blur_p, jpeg_p and colour_swap_p must be in [0, 1]: \
+                 {self:?}"
             ));
         }
         if !(self.noise_max.is_finite() && (0.0..=64.0).contains(&self.noise_max)) {
@@ -73,6 +87,17 @@ impl Photometric {
         let s = size as usize;
         if crop.len() != s * s * 3 {
             return;
+        }
+        // Drawn only when enabled, so runs without it keep their draws.
+        if self.colour_swap_p > 0.0 && rng.random::<f32>() < self.colour_swap_p {
+            const ORDERS: [[usize; 3]; 5] = [[0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
+            let order = ORDERS[rng.random_range(0..ORDERS.len())];
+            for p in crop.chunks_exact_mut(3) {
+                let v = [p[0], p[1], p[2]];
+                for (o, &c) in p.iter_mut().zip(&order) {
+                    *o = v[c];
+                }
+            }
         }
         let mut px: Vec<f32> = crop.iter().map(|&v| f32::from(v)).collect();
         let gain = 1.0 + self.gain * rng.random_range(-1.0f32..=1.0);
@@ -178,6 +203,7 @@ mod tests {
             noise_max: 0.0,
             jpeg_p: 0.0,
             jpeg_quality: [90, 90],
+            colour_swap_p: 0.0,
         };
         let mut c = base.clone();
         off.apply(&mut c, 32, &mut StdRng::seed_from_u64(3));
@@ -191,6 +217,46 @@ mod tests {
             let r = mean(&c) / mean(&base);
             assert!((0.89..=1.11).contains(&r), "{r}");
         }
+    }
+
+    #[test]
+    fn a_colour_swap_permutes_channels_and_keeps_every_pixel_value() {
+        let base = crop(16);
+        let swap = Photometric {
+            gain: 0.0,
+            contrast: 0.0,
+            blur_p: 0.0,
+            noise_max: 0.0,
+            jpeg_p: 0.0,
+            jpeg_quality: [90, 90],
+            colour_swap_p: 1.0,
+        };
+        let sorted = |c: &[u8]| {
+            let mut v: Vec<[u8; 3]> = c
+                .chunks_exact(3)
+                .map(|p| {
+                    let mut q = [p[0], p[1], p[2]];
+                    q.sort_unstable();
+                    q
+                })
+                .collect();
+            v.sort_unstable();
+            v
+        };
+        for seed in 0..6 {
+            let mut c = base.clone();
+            swap.apply(&mut c, 16, &mut StdRng::seed_from_u64(seed));
+            assert_ne!(c, base, "a swap is never the identity");
+            assert_eq!(sorted(&c), sorted(&base));
+        }
+        assert!(
+            Photometric {
+                colour_swap_p: 1.5,
+                ..swap
+            }
+            .validate()
+            .is_err()
+        );
     }
 
     #[test]
