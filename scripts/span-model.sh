@@ -9,9 +9,9 @@
 #   bash scripts/span-model.sh [WORK_DIR]
 #
 # STEPS="synth prepare train eval" (the default) picks stages; each is
-# skipped when its output exists. On 2 cores: the set ≈ 25 min, training
-# ≈ 2 min an epoch (3 epochs), the 18 evaluations ≈ 11 s each. T=path uses a trainer binary
-# built elsewhere. Tables land in WORK_DIR/eval/<model>/<split>-<span>/ and
+# skipped when its output exists. On 2 cores: the set ≈ 27 min (1,592 s),
+# training ≈ 2.2 min an epoch (4 epochs: 529 s), the 18 evaluations ≈ 11 s
+# each. T=path uses a trainer binary built elsewhere. Tables land in WORK_DIR/eval/<model>/<split>-<span>/ and
 # the summary (every figure of the model card's "Told the span") is printed
 # by scripts/span-table.py at the end.
 set -euo pipefail
@@ -72,7 +72,7 @@ if has train; then
     /usr/bin/time -f "$NAME: %e s wall, %M KiB peak RSS" -a -o "$MIX/times.txt" \
       $T train --cache "$CACHE" --run "$RUN" --quiet \
       --arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors \
-      --epochs "${EPOCHS:-3}" --batch-size 16 --seed 2031 --uncertainty --box-norm --anchored --loss log \
+      --epochs "${EPOCHS:-4}" --batch-size 16 --seed 2031 --uncertainty --box-norm --anchored --loss log \
       --augment --box-jitter 0.05,0.08 --aspect-blind \
       --span-prior sample --prior-span-m "$PRIOR_SPAN_M" ${EXTRA_TRAIN:-}
   fi
