@@ -303,6 +303,10 @@ fn bad_values_are_refused_before_any_data_is_read() {
         "--correction-scale fit needs --cache",
     );
     refused(
+        &[&export[..], &["--correction-scale", "0.5"]].concat(),
+        "--correction-scale 0.5 needs --cache: the correction is scaled about its centre",
+    );
+    refused(
         &[
             "prepare",
             "/nonexistent-never",

@@ -131,6 +131,17 @@ struct Parity {
 /// tests running in parallel, so inputs drawn from it changed with test
 /// order (and once gave two ResNet-50 outputs 1.4 ft apart).
 fn parity(spec: ModelSpec, n: usize, seed: u64) -> Parity {
+    parity_adjusted(spec, n, seed, &|m| m)
+}
+
+/// [`parity`] on the model `adjust` makes of the trained-like one (as an
+/// export changes it before writing the graph).
+fn parity_adjusted(
+    spec: ModelSpec,
+    n: usize,
+    seed: u64,
+    adjust: &dyn Fn(RangeModel) -> RangeModel,
+) -> Parity {
     let s = spec.input_size as usize;
     let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
     let mut next = move || {
@@ -148,12 +159,18 @@ fn parity(spec: ModelSpec, n: usize, seed: u64) -> Parity {
         .collect();
     let crop = Tensor::from_data(TensorData::new(crop, [n, 3, s, s]), &device());
     let bbox = Tensor::from_data(TensorData::new(bbox, [n, spec.box_features]), &device());
-    parity_on(spec, seed, crop, bbox)
+    parity_on(spec, seed, crop, bbox, adjust)
 }
 
 /// burn eval forward vs onnxruntime on the exported graph, for given inputs.
-fn parity_on(spec: ModelSpec, seed: u64, crop: Tensor<4>, bbox: Tensor<2>) -> Parity {
-    let model = trained_like(spec, seed, Some((crop.clone(), bbox.clone())));
+fn parity_on(
+    spec: ModelSpec,
+    seed: u64,
+    crop: Tensor<4>,
+    bbox: Tensor<2>,
+    adjust: &dyn Fn(RangeModel) -> RangeModel,
+) -> Parity {
+    let model = adjust(trained_like(spec, seed, Some((crop.clone(), bbox.clone()))));
     let s = spec.input_size as usize;
     let f = spec.box_features;
     let n = crop.dims()[0];
@@ -271,7 +288,7 @@ fn real_synthetic_crops_match_onnxruntime() {
     ] {
         let sp = spec(arch, gate);
         let b = make_batch(&samples, 64, 4, &device()).unwrap();
-        let p = parity_on(sp, seed, b.crop, b.bbox);
+        let p = parity_on(sp, seed, b.crop, b.bbox, &|m| m);
         assert!(p.max_rel <= 1e-4, "{}: {}", sp.architecture(), p.max_rel);
     }
 }
@@ -314,6 +331,28 @@ fn anchored_head_matches_onnxruntime() {
     sp.uncertainty = true;
     sp.box_norm = true;
     let p = parity(sp, 6, 8);
+    assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
+    assert!(
+        p.max_log_var <= 1e-4,
+        "log_var difference {}",
+        p.max_log_var
+    );
+}
+
+#[test]
+fn a_correction_scaled_about_a_centre_matches_onnxruntime() {
+    // The export's share of the correction: a smaller bound and the rest of
+    // the centre as a constant added to ln r (and so to log σ²'s 2·ln r).
+    let mut sp = spec(Arch::Resnet18, true);
+    sp.anchored = true;
+    sp.uncertainty = true;
+    sp.box_norm = true;
+    let dev = device();
+    let p = parity_adjusted(sp, 6, 10, &|mut m| {
+        m.head = m.head.scale_correction(0.4, 0.3, &dev);
+        assert!((m.head.anchor.as_ref().unwrap().shift - 0.18).abs() < 1e-6);
+        m
+    });
     assert!(p.max_rel <= 1e-4, "max relative difference {}", p.max_rel);
     assert!(
         p.max_log_var <= 1e-4,

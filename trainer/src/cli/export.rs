@@ -50,12 +50,14 @@ pub(crate) struct ExportArgs {
     /// included); without --cache, 0.
     #[arg(long)]
     prior_span_spread: Option<f64>,
-    /// For an anchored run: the share of its image correction to keep, from
-    /// 0 (the pinhole prior alone) to 1 (the model as trained, the
-    /// default), or `fit`: the share that minimises the MAE of --cache's
-    /// validation split (give the cache a shifted validation split, as
-    /// scripts/span-model.sh does, so that what is kept is what transfers).
-    /// Folded into the graph; recorded in the training summary.
+    /// For an anchored run, with --cache: the share of its image correction
+    /// to keep about the correction's centre on the cache's training split
+    /// (its mean ln(truth/prior)), from 0 (that split's least-squares
+    /// pinhole) to 1 (the model as trained, the default), or `fit`: the
+    /// share that minimises the MAE of --cache's validation split (give the
+    /// cache a shifted validation split, as scripts/span-model.sh does, so
+    /// that what is kept is what transfers). Folded into the graph;
+    /// recorded in the training summary.
     #[arg(long, value_parser = parse_correction_scale)]
     correction_scale: Option<CorrectionScale>,
 }
@@ -100,6 +102,8 @@ struct CacheFigures {
     /// For a span-prior run: the rms of ln(S/prior) over its training
     /// samples, that capped to the contract's bound, and their count.
     prior_spread: Option<(f64, f64, usize)>,
+    /// `--correction-scale`: the share kept and its centre.
+    share: Option<correction_scale::Share>,
     /// `--correction-scale fit`: what the validation split chose.
     correction: Option<correction_scale::Fit>,
 }
@@ -107,12 +111,12 @@ struct CacheFigures {
 /// Full-split test figures of a run's best checkpoint, for the metadata.
 fn cache_figures(
     run: &Path,
+    config: &TrainConfig,
     cache: &Path,
     other_cache: bool,
     prior_m: Option<f64>,
     scale: Option<CorrectionScale>,
 ) -> Result<CacheFigures> {
-    let config = TrainConfig::load(&run.join("config.toml"))?;
     let cache = CropCache::open(cache)?;
     let policy = if other_cache {
         OtherCache::Allow
@@ -153,38 +157,54 @@ fn cache_figures(
     // The correction's share is settled first: the test figures and the σ
     // scale are those of the model that ships.
     let mut correction = None;
-    match scale {
-        Some(CorrectionScale::Given(alpha)) => {
-            model.head = model.head.scale_correction(alpha as f32, &dev);
-        }
-        Some(CorrectionScale::Fit) => {
-            if model.head.anchor.is_none() {
-                return Err(Error::Argument(format!(
-                    "--correction-scale fit: run {} is not an anchored model, whose answer has \
-                     no correction to scale",
-                    run.display()
-                )));
-            }
-            let full = predict_val(&model)?;
-            let mut prior = model.clone();
-            prior.head = prior.head.scale_correction(0.0, &dev);
-            let prior = predict_val(&prior)?;
-            let fit = correction_scale::fit(
-                &full.truth_ft,
-                &full.pred_ft,
-                &prior.pred_ft,
-                full.log_var.as_deref(),
-            )?
-            .ok_or_else(|| {
+    let mut share = None;
+    if let Some(scale) = scale {
+        dronedar_trainer::export::summary::check_correctable(&model, run)?;
+        let mut raw = model.clone();
+        raw.head = raw.head.scale_correction(0.0, 0.0, &dev);
+        let train = Subset {
+            source: &all,
+            indices: cache.indices(Split::Train),
+        };
+        let train = Spanned::new(&config.span_setting()?, &train, "training")?;
+        let on_train =
+            dronedar_trainer::eval::predict_split("train", &raw, &train, config.batch_size)?;
+        let centre =
+            correction_scale::centre(&on_train.truth_ft, &on_train.pred_ft)?.ok_or_else(|| {
                 Error::Argument(
-                    "--correction-scale fit: the cache has no validation samples to fit it on"
+                    "--correction-scale: the cache has no training samples to centre the \
+                     correction on"
                         .into(),
                 )
             })?;
-            model.head = model.head.scale_correction(fit.alpha as f32, &dev);
-            correction = Some(fit);
-        }
-        None => {}
+        let alpha = match scale {
+            CorrectionScale::Given(alpha) => alpha,
+            CorrectionScale::Fit => {
+                let full = predict_val(&model)?;
+                let prior = predict_val(&raw)?;
+                let fit = correction_scale::fit(
+                    &full.truth_ft,
+                    &full.pred_ft,
+                    &prior.pred_ft,
+                    full.log_var.as_deref(),
+                    centre,
+                )?
+                .ok_or_else(|| {
+                    Error::Argument(
+                        "--correction-scale fit: the cache has no validation samples to fit it \
+                         on"
+                        .into(),
+                    )
+                })?;
+                correction = Some(fit);
+                fit.alpha
+            }
+        };
+        let s = correction_scale::Share::new(alpha, centre)?;
+        model.head = model
+            .head
+            .scale_correction(s.alpha as f32, s.centre as f32, &dev);
+        share = Some(s);
     }
     let p = dronedar_trainer::eval::predict_split("test", &model, &test, config.batch_size)?;
     let full = p.regimes()?.into_iter().next();
@@ -228,16 +248,21 @@ fn cache_figures(
         test,
         var_scale,
         prior_spread,
+        share,
         correction,
     })
 }
 
 pub(crate) fn run(a: &ExportArgs) -> Result<()> {
-    if a.correction_scale == Some(CorrectionScale::Fit) && a.cache.is_none() {
-        return Err(Error::Argument(
-            "--correction-scale fit needs --cache: it is fitted on the cache's validation split"
-                .into(),
-        ));
+    if let (Some(scale), None) = (a.correction_scale, &a.cache) {
+        let (what, fitted) = match scale {
+            CorrectionScale::Fit => ("fit".to_owned(), ", and fitted on its validation split"),
+            CorrectionScale::Given(x) => (x.to_string(), ""),
+        };
+        return Err(Error::Argument(format!(
+            "--correction-scale {what} needs --cache: the correction is scaled about its \
+             centre on the cache's training split{fitted}"
+        )));
     }
     // An unfinished run (one stopped in epoch 1 has no best checkpoint
     // yet) is explained before --cache would look for its best.safetensors.
@@ -246,20 +271,22 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
-    let prior_m = a
-        .prior_span_m
-        .or(TrainConfig::load(&a.run.join("config.toml"))?.prior_span_m);
+    let config = TrainConfig::load(&a.run.join("config.toml"))?;
+    let prior_m = a.prior_span_m.or(config.prior_span_m);
     let figures = a
         .cache
         .as_deref()
-        .map(|c| cache_figures(&a.run, c, a.other_cache, prior_m, a.correction_scale))
+        .map(|c| {
+            cache_figures(
+                &a.run,
+                &config,
+                c,
+                a.other_cache,
+                prior_m,
+                a.correction_scale,
+            )
+        })
         .transpose()?;
-    let fitted = figures.as_ref().and_then(|f| f.correction);
-    let correction_scale = match a.correction_scale {
-        Some(CorrectionScale::Given(alpha)) => Some(alpha),
-        Some(CorrectionScale::Fit) => fitted.map(|f| f.alpha),
-        None => None,
-    };
     let computed = figures.as_ref().and_then(|f| f.prior_spread);
     let request = ExportRequest {
         name: &a.name,
@@ -271,7 +298,7 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
         prior_span_spread: a
             .prior_span_spread
             .or(computed.map(|(_, capped, _)| capped)),
-        correction_scale,
+        correction_scale: figures.as_ref().and_then(|f| f.share),
     };
     let c = dronedar_trainer::export::export_run_with(&a.run, &request, &a.out)?;
     // Said once the model is written: a closed stdout ends the process at
@@ -287,12 +314,20 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
         if let Some(c) = &f.correction {
             outln!(
                 "correction scale fitted on the validation split ({} samples): keeps {:.2} of \
-                 the image correction (MAE {:.2} ft; {:.2} with all of it, {:.2} with none)",
+                 the image correction about its centre ×{:.4} (MAE {:.2} ft; {:.2} with all of \
+                 it, {:.2} with none but the centre)",
                 c.samples,
                 c.alpha,
+                c.centre.exp(),
                 c.mae_ft,
                 c.mae_full_ft,
                 c.mae_prior_ft
+            );
+        } else if let Some(s) = &f.share {
+            outln!(
+                "correction scale {:.2} about its centre ×{:.4} on the training split",
+                s.alpha,
+                s.centre.exp()
             );
         }
         if let Some((s, n)) = f.var_scale {

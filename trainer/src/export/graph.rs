@@ -123,7 +123,8 @@ pub fn export_onnx(model: &RangeModel, contract: &ModelContract) -> Result<Vec<u
 
 /// The anchored head's `ln r` `[N, 1]`: the prior as one Gemm on the logged
 /// raw box (weights `−p`, `−(1−p)`, 0… and bias `ln S`) plus the bounded
-/// correction `b·tanh(fc2(h))`, so the server runs it like any other graph.
+/// correction `b·tanh(fc2(h))` (and the anchor's shift, if any), so the
+/// server runs it like any other graph.
 fn anchored_log_range(
     e: &mut Emitter,
     anchor: &Anchor,
@@ -154,6 +155,14 @@ fn anchored_log_range(
     let t = e.unary("Tanh", &z);
     let b = e.g.weight("head.anchor.bound", &[1], &[bound]);
     let c = e.binary("Mul", &t, &b);
+    // A correction scaled about a centre keeps the rest of the centre as a
+    // constant; apart from `ln S`, whose initializer says the span assumed.
+    let c = if anchor.shift == 0.0 {
+        c
+    } else {
+        let shift = e.g.weight("head.anchor.shift", &[1], &[anchor.shift]);
+        e.binary("Add", &c, &shift)
+    };
     Ok(e.binary("Add", &prior, &c))
 }
 

@@ -9,6 +9,7 @@ use dronedar_core::span::{SpanPrior, check_span, check_spread};
 use dronedar_core::units::RangeUnit;
 use serde::Serialize;
 
+use crate::correction_scale::Share;
 use crate::error::{Error, Result};
 use crate::model::{RangeModel, device};
 use crate::train::RunSummary;
@@ -36,10 +37,13 @@ struct Training<'a> {
     val_rmse_ft: Option<f64>,
     /// Already folded into the `log_var` output.
     val_variance_scale: Option<f64>,
-    /// The share of the image correction kept (`export --correction-scale`),
-    /// already folded into the graph's bound; absent: all of it.
+    /// The share of the image correction kept (`export --correction-scale`)
+    /// and the centre (log units) it was scaled about, already folded into
+    /// the graph; absent: all of it.
     #[serde(skip_serializing_if = "Option::is_none")]
     correction_scale: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    correction_centre: Option<f64>,
     config_hash: String,
     git_revision: String,
     config: &'a TrainConfig,
@@ -75,7 +79,7 @@ pub fn training_json(
     run: &RunSummary,
     test: Option<TestMetrics>,
     span: Option<SpanPrior>,
-    correction_scale: Option<f64>,
+    correction_scale: Option<Share>,
 ) -> Result<String> {
     let t = Training {
         dataset,
@@ -87,7 +91,8 @@ pub fn training_json(
         val_mae_ft: run.best_val_mae,
         val_rmse_ft: run.best_val_rmse,
         val_variance_scale: run.best_val_var_scale,
-        correction_scale,
+        correction_scale: correction_scale.map(|c| c.alpha),
+        correction_centre: correction_scale.map(|c| c.centre),
         config_hash: config_hash(config)?,
         git_revision: crate::train::config::git_revision(),
         config,
@@ -116,9 +121,10 @@ pub struct ExportRequest<'a> {
     /// The σ of ln span a span-prior run's answers at that prior carry
     /// (`dronedar.span_prior_spread`); 0 when absent.
     pub prior_span_spread: Option<f64>,
-    /// The share of an anchored model's image correction to keep
-    /// ([`crate::correction_scale`]); `None` keeps all of it.
-    pub correction_scale: Option<f64>,
+    /// The share of an anchored model's image correction to keep and the
+    /// centre it is scaled about ([`crate::correction_scale`]); `None` keeps
+    /// all of it.
+    pub correction_scale: Option<Share>,
 }
 
 /// Exports a finished run's best checkpoint as `out` (ONNX), with the
@@ -229,6 +235,19 @@ fn declared_span(
     Ok(Some(SpanPrior { prior_m, spread }))
 }
 
+/// Refuses `--correction-scale` for a model with no correction to scale
+/// (the paper head): said before any evaluation, by the CLI too.
+pub fn check_correctable(model: &RangeModel, run_dir: &Path) -> Result<()> {
+    if model.head.anchor.is_none() {
+        return Err(Error::Argument(format!(
+            "--correction-scale: run {} is not an anchored model, whose answer has no \
+             correction to scale",
+            run_dir.display()
+        )));
+    }
+    Ok(())
+}
+
 /// [`export_run`] with every option of the request.
 pub fn export_run_with(
     run_dir: &Path,
@@ -262,16 +281,13 @@ pub fn export_run_with(
     {
         model.head = model.head.shift_log_var(scale.ln() as f32);
     }
-    if let Some(alpha) = correction_scale {
-        if model.head.anchor.is_none() {
-            return Err(Error::Argument(format!(
-                "--correction-scale: run {} is not an anchored model, whose answer has no \
-                 correction to scale",
-                run_dir.display()
-            )));
-        }
-        let alpha = crate::correction_scale::check(alpha)?;
-        model.head = model.head.scale_correction(alpha as f32, &device());
+    if let Some(share) = correction_scale {
+        check_correctable(&model, run_dir)?;
+        let share = Share::new(share.alpha, share.centre)?;
+        model.head =
+            model
+                .head
+                .scale_correction(share.alpha as f32, share.centre as f32, &device());
     }
     let span = declared_span(
         run_dir,
@@ -391,27 +407,33 @@ mod tests {
         export_run_with(run.path(), &request(None), &whole).unwrap();
         let half = run.path().join("half.onnx");
         let scaled = ExportRequest {
-            correction_scale: Some(0.5),
+            correction_scale: Some(Share {
+                alpha: 0.5,
+                centre: 0.25,
+            }),
             ..request(None)
         };
         export_run_with(run.path(), &scaled, &half).unwrap();
         let b = |p: &Path| initializer(p, "head.anchor.bound");
         assert!(b(&whole) > 0.1);
         assert!((b(&half) - 0.5 * b(&whole)).abs() < 1e-7);
+        // Half the centre stays, as a constant beside ln S.
+        assert!((initializer(&half, "head.anchor.shift") - 0.125).abs() < 1e-7);
         assert_eq!(exported(&half).2["correction_scale"], 0.5);
+        assert_eq!(exported(&half).2["correction_centre"], 0.25);
         assert!(exported(&whole).2.get("correction_scale").is_none());
-        for bad in [1.5, -0.1, f64::NAN] {
+        for (alpha, centre) in [(1.5, 0.0), (-0.1, 0.0), (f64::NAN, 0.0), (0.5, f64::NAN)] {
             let e = export_run_with(
                 run.path(),
                 &ExportRequest {
-                    correction_scale: Some(bad),
+                    correction_scale: Some(Share { alpha, centre }),
                     ..request(None)
                 },
                 &half,
             )
             .unwrap_err()
             .to_string();
-            assert!(e.contains("--correction-scale"), "{e}");
+            assert!(e.contains("correction"), "{e}");
         }
         // The paper head has no correction to scale.
         let paper = run_dir(&TrainConfig {
@@ -428,15 +450,7 @@ mod tests {
     fn exported(path: &Path) -> (f32, Option<SpanPrior>, serde_json::Value) {
         let bytes = std::fs::read(path).unwrap();
         let (c, _) = inspect(&bytes).unwrap().contract().unwrap();
-        let m = ModelProto::decode(bytes.as_slice()).unwrap();
-        let t = m
-            .graph
-            .unwrap()
-            .initializer
-            .into_iter()
-            .find(|t| t.name == "head.anchor.log_span")
-            .unwrap();
-        let ls = f32::from_le_bytes(t.raw_data[..4].try_into().unwrap());
+        let ls = initializer(path, "head.anchor.log_span");
         let summary = serde_json::from_str(c.training.as_deref().unwrap()).unwrap();
         (ls, c.span, summary)
     }

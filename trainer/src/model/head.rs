@@ -81,6 +81,10 @@ pub struct Anchor {
     pub mix_logit: Param<Tensor<1>>,
     /// `b`, fixed at construction and saved with the weights.
     pub bound: RunningState<Tensor<1>>,
+    /// A constant added to `ln r`, 0 but in an export whose correction is
+    /// scaled about a centre ([`Head::scale_correction`]). Not saved with
+    /// the weights: a checkpoint is always the model as trained.
+    pub shift: f32,
 }
 
 impl Anchor {
@@ -95,6 +99,7 @@ impl Anchor {
             log_span: Param::from_tensor(scalar(0.0)),
             mix_logit: Param::from_tensor(scalar(0.0)),
             bound: RunningState::new(scalar(bound)),
+            shift: 0.0,
         }
     }
 
@@ -116,7 +121,11 @@ impl Anchor {
             Some(s) => s.detach(),
             None => self.log_span.val().unsqueeze::<2>().expand([n, 1]),
         };
-        s - size
+        if self.shift == 0.0 {
+            s - size
+        } else {
+            (s - size).add_scalar(self.shift)
+        }
     }
 }
 
@@ -260,15 +269,19 @@ impl Head {
         }
     }
 
-    /// Scales an anchored head's correction by `alpha` (its bound `b`
-    /// becomes `α·b`, so the answer is `prior · exp(α·b·tanh z)`); a no-op
-    /// for the paper head. How an export shrinks a correction that
-    /// validation off the training distribution says is partly noise there
-    /// (`crate::correction_scale`) without touching the network.
-    pub fn scale_correction(mut self, alpha: f32, device: &Device) -> Self {
+    /// Scales an anchored head's correction about `centre` (log units):
+    /// `ln r = prior + centre + α·(b·tanh z − centre)`, its bound `b` made
+    /// `α·b` and `(1 − α)·centre` added to the prior; a no-op for the paper
+    /// head. How an export shrinks a correction that validation off the
+    /// training distribution says is partly noise there
+    /// (`crate::correction_scale`) without touching the network. The centre
+    /// is what the correction does on the whole (a span-prior model's box is
+    /// a steady factor larger than its span), which shrinking must keep.
+    pub fn scale_correction(mut self, alpha: f32, centre: f32, device: &Device) -> Self {
         if let Some(a) = &mut self.anchor {
             let bound = a.bound.value().mul_scalar(alpha);
             a.bound = RunningState::new(bound.to_device(device));
+            a.shift += (1.0 - alpha) * centre;
         }
         self
     }
@@ -619,11 +632,17 @@ mod tests {
         let full = ln_k(&head);
         assert!(full.abs() > 0.05, "{full}");
         for alpha in [0.0f32, 0.4, 1.0] {
-            let scaled = ln_k(&head.clone().scale_correction(alpha, &dev));
+            let scaled = ln_k(&head.clone().scale_correction(alpha, 0.0, &dev));
             assert!(
                 (scaled - f64::from(alpha) * full).abs() < 1e-5,
                 "{alpha}: {scaled} {full}"
             );
+            // About a centre: that share of the way from the centre, and
+            // the centre itself with none of the correction kept.
+            let centre = -0.25f32;
+            let about = ln_k(&head.clone().scale_correction(alpha, centre, &dev));
+            let want = f64::from(centre) + f64::from(alpha) * (full - f64::from(centre));
+            assert!((about - want).abs() < 1e-5, "{alpha}: {about} {want}");
         }
     }
 

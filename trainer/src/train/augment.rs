@@ -182,6 +182,19 @@ mod tests {
         (0..s * s * 3).map(|i| ((i * 7) % 200 + 20) as u8).collect()
     }
 
+    /// Every photometric draw off: a crop comes out as it went in.
+    fn all_off() -> Photometric {
+        Photometric {
+            gain: 0.0,
+            contrast: 0.0,
+            blur_p: 0.0,
+            noise_max: 0.0,
+            jpeg_p: 0.0,
+            jpeg_quality: [90, 90],
+            colour_swap_p: 0.0,
+        }
+    }
+
     #[test]
     fn augmentation_changes_pixels_within_its_strengths_and_is_seeded() {
         let base = crop(32);
@@ -196,15 +209,7 @@ mod tests {
         let differs = (0..8).map(run).filter(|c| c != &base).count();
         assert_eq!(differs, 8, "every draw changes the crop");
         // Nothing at all: the identity.
-        let off = Photometric {
-            gain: 0.0,
-            contrast: 0.0,
-            blur_p: 0.0,
-            noise_max: 0.0,
-            jpeg_p: 0.0,
-            jpeg_quality: [90, 90],
-            colour_swap_p: 0.0,
-        };
+        let off = all_off();
         let mut c = base.clone();
         off.apply(&mut c, 32, &mut StdRng::seed_from_u64(3));
         assert_eq!(c, base);
@@ -223,13 +228,8 @@ mod tests {
     fn a_colour_swap_permutes_channels_and_keeps_every_pixel_value() {
         let base = crop(16);
         let swap = Photometric {
-            gain: 0.0,
-            contrast: 0.0,
-            blur_p: 0.0,
-            noise_max: 0.0,
-            jpeg_p: 0.0,
-            jpeg_quality: [90, 90],
             colour_swap_p: 1.0,
+            ..all_off()
         };
         let sorted = |c: &[u8]| {
             let mut v: Vec<[u8; 3]> = c
