@@ -62,7 +62,10 @@ fi
 # The shipped default's recipe (models/README.md), anchored on each
 # sample's true span instead of one span for all. NAME=… EXTRA_TRAIN="…"
 # trains a variant (NAME=effnet-span-sample-blind EXTRA_TRAIN=--size-blind:
-# a correction that sees no box feature at all, only pixels).
+# a correction that sees no box feature at all, only pixels); BLIND= lets
+# the correction see the box's shape too (the default's --aspect-blind kept
+# a model that guesses size from reading flat boxes as quadcopters; one
+# anchored on the true span has no size to guess).
 NAME=${NAME:-effnet-span-sample}
 RUN="$MIX/runs/$NAME"
 CAND="$MIX/onnx/$NAME.onnx"
@@ -73,7 +76,7 @@ if has train; then
       $T train --cache "$CACHE" --run "$RUN" --quiet \
       --arch efficientnet-lite0 --init .cache/efficientnet-lite0/efficientnet-lite0.safetensors \
       --epochs "${EPOCHS:-4}" --batch-size 16 --seed 2031 --uncertainty --box-norm --anchored --loss log \
-      --augment --box-jitter 0.05,0.08 --aspect-blind \
+      --augment --box-jitter 0.05,0.08 ${BLIND---aspect-blind} \
       --span-prior sample --prior-span-m "$PRIOR_SPAN_M" ${EXTRA_TRAIN:-}
   fi
   # The share of the image correction kept is fitted on the cache's
