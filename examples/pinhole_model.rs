@@ -53,6 +53,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         training: Some(training.to_string()),
         // range ∝ span exactly: a known span rescales the answer.
         span: Some(SpanPrior::new(a.span_m)),
+        class_ratios: Default::default(),
     };
     let bytes = dronedar_core::onnx::pinhole_range_model(&contract, k_ft as f32)?;
     std::fs::write(&a.out, &bytes)?;

@@ -68,7 +68,11 @@ fi
 # anchored on the true span has no size to guess).
 NAME=${NAME:-effnet-span-sample}
 RUN="$MIX/runs/$NAME"
-CAND="$MIX/onnx/$NAME.onnx"
+# The export fits one ratio per airframe class on the training split
+# (`export --class-ratios`: each class's own box-to-span geometry, applied
+# when the detector names the class); CLASS_RATIOS= exports without.
+CLASS_RATIOS=${CLASS_RATIOS---class-ratios}
+CAND="$MIX/onnx/$NAME${CLASS_RATIOS:+-ratios}.onnx"
 if has train; then
   [ -f .cache/efficientnet-lite0/efficientnet-lite0.safetensors ] || bash scripts/efficientnet-lite0.sh
   if [ ! -f "$RUN/summary.json" ]; then
@@ -85,7 +89,8 @@ if has train; then
   if [ ! -f "$CAND" ]; then
     mkdir -p "$(dirname "$CAND")"
     $T export --run "$RUN" --out "$CAND" --cache "$CACHE" \
-      --correction-scale "${CORRECTION_SCALE:-fit}" | tee "$RUN/export.log"
+      --correction-scale "${CORRECTION_SCALE:-fit}" $CLASS_RATIOS \
+      | tee "$RUN/export${CLASS_RATIOS:+-ratios}.log"
   fi
 fi
 
@@ -113,8 +118,10 @@ EOF
       for span in none class sample; do
         out="$W/eval/$name/$split-$span"
         [ -f "$out/summary.json" ] && continue
+        # A class table with class and true spans: the sample is sent as a
+        # detection with its class_id (and, for sample, its span_m).
         table=()
-        [ "$span" = class ] && table=(--class-table "$CLASSES")
+        [ "$span" != none ] && table=(--class-table "$CLASSES")
         mkdir -p "$out"
         $T eval "$root" --model "$model" --split test --span "$span" "${table[@]}" \
           --span-m "$MEAN" --quiet --out "$out" >"$out/eval.log" 2>&1 || { cat "$out/eval.log"; exit 1; }

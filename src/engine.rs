@@ -98,7 +98,16 @@ impl Engine {
             checked.contract.span,
             config.model.prior_span_m,
             config.model.prior_span_spread,
+            checked.contract.class_ratios.clone(),
         );
+        let unmatched = spans.classes_without_ratio();
+        if !unmatched.is_empty() {
+            tracing::warn!(
+                classes = ?unmatched,
+                "the model declares class ratios (dronedar.class_ratios) but none for these \
+                 class table names: their answers use its overall geometry"
+            );
+        }
         let info = model_info(
             &checked,
             loaded.provider,

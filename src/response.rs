@@ -117,13 +117,16 @@ fn answered(
         None => Ok((range_ft, variance)),
         Some(mut skip) => {
             if let Some((prior, used)) = ids.span.scale
-                && used.span_m != prior.prior_m
+                && (used.span_m != prior.prior_m || used.ratio != 1.0)
             {
                 let _ = write!(
                     skip.message,
                     "; the model's {} ft at its {} m prior span, rescaled to {} m",
                     inf.range_ft, prior.prior_m, used.span_m
                 );
+                if used.ratio != 1.0 {
+                    let _ = write!(skip.message, " and ×{} for its class", used.ratio);
+                }
             }
             Err(skip)
         }
@@ -147,6 +150,10 @@ fn estimate(ids: DetectionIds, outcome: Outcome, bounds: &RangeBounds) -> proto:
                 range_variance_m2: variance.map(variance_ft2_to_m2),
                 span_m_used: ids.span.scale.map(|(_, used)| used.span_m as f32),
                 span_spread_used: ids.span.scale.map(|(_, used)| used.spread as f32),
+                class_ratio_used: ids
+                    .span
+                    .scale
+                    .and_then(|(_, used)| (used.ratio != 1.0).then_some(used.ratio as f32)),
                 span_source: ids.span.source as i32,
                 span_message: ids.span.message,
                 // Filled by the stream's tracker, which sees responses in order.

@@ -9,12 +9,14 @@
 //! class's. Validation chooses it per detection
 //! ([`Spans::choose`]); the answer rescales the model's range by it
 //! ([`dronedar_core::span::rescale`], exact for a model whose range is
-//! proportional to the span it assumes). A model that declares no span
-//! (the paper head) answers unchanged, with `SPAN_SOURCE_NONE`.
+//! proportional to the span it assumes), and by the model's class ratio
+//! (`dronedar.class_ratios`) when the `class_id` is in the table, whichever
+//! span was used. A model that declares no span (the paper head) answers
+//! unchanged, with `SPAN_SOURCE_NONE`.
 
 use std::collections::BTreeMap;
 
-use dronedar_core::span::{ClassEntry, ClassTable, SpanPrior, SpanUsed, check_span};
+use dronedar_core::span::{ClassEntry, ClassRatios, ClassTable, SpanPrior, SpanUsed, check_span};
 
 use crate::error::ServerError;
 use crate::proto;
@@ -42,6 +44,8 @@ pub struct Spans {
     configured_m: Option<f64>,
     /// `[model] prior_span_spread`, checked by the config.
     configured_spread: Option<f64>,
+    /// The model's ratio per class name (`dronedar.class_ratios`).
+    ratios: ClassRatios,
 }
 
 impl Spans {
@@ -50,12 +54,14 @@ impl Spans {
         model: Option<SpanPrior>,
         configured_m: Option<f64>,
         configured_spread: Option<f64>,
+        ratios: ClassRatios,
     ) -> Self {
         Self {
             classes,
             model,
             configured_m,
             configured_spread,
+            ratios,
         }
     }
 
@@ -95,33 +101,34 @@ impl Spans {
                 ..SpanChoice::default()
             });
         };
-        let prior = SpanUsed {
-            span_m: self.configured_m.unwrap_or(model.prior_m),
-            spread: self.configured_spread.unwrap_or(model.spread),
-        };
-        let (source, used, message) = match (requested, d.class_id) {
-            (Some(span_m), _) => (
+        let prior = SpanUsed::new(
+            self.configured_m.unwrap_or(model.prior_m),
+            self.configured_spread.unwrap_or(model.spread),
+        );
+        let class = d.class_id.and_then(|id| self.classes.get(id));
+        // The class's geometry applies whenever the class is known, with
+        // the request's span as with the class's: it is the shape of the
+        // airframe, not its size.
+        let ratio = class.map_or(1.0, |c| self.ratios.get(&c.name));
+        let (source, used, message) = match (requested, d.class_id, class) {
+            (Some(span_m), _, _) => (
                 proto::SpanSource::Request,
-                SpanUsed {
-                    span_m,
-                    spread: 0.0,
-                },
+                SpanUsed::new(span_m, 0.0),
                 String::new(),
             ),
-            (None, Some(id)) => match self.classes.get(id) {
-                Some(c) => (proto::SpanSource::Class, c.span, String::new()),
-                None => (
-                    proto::SpanSource::Model,
-                    prior,
-                    format!(
-                        "class_id {id} is not in the server's class table ([classes.{id}]): \
-                         the prior span {} m was used",
-                        prior.span_m
-                    ),
+            (None, _, Some(c)) => (proto::SpanSource::Class, c.span, String::new()),
+            (None, Some(id), None) => (
+                proto::SpanSource::Model,
+                prior,
+                format!(
+                    "class_id {id} is not in the server's class table ([classes.{id}]): the \
+                     prior span {} m was used",
+                    prior.span_m
                 ),
-            },
-            (None, None) => (proto::SpanSource::Model, prior, String::new()),
+            ),
+            (None, None, _) => (proto::SpanSource::Model, prior, String::new()),
         };
+        let used = used.with_ratio(ratio);
         Ok(SpanChoice {
             source,
             scale: Some((model, used)),
@@ -143,8 +150,25 @@ impl Spans {
                 name: c.name.clone(),
                 span_m: c.span.span_m as f32,
                 span_spread: c.span.spread as f32,
+                class_ratio: (self.model.is_some() && self.ratios.has(&c.name))
+                    .then(|| self.ratios.get(&c.name) as f32),
             })
             .collect();
+    }
+
+    /// The class table's names the model declares no ratio for, when it
+    /// declares some: said at start-up, since a name spelt otherwise than
+    /// the model's (`fixed_wing` for `fixed-wing`) silently loses its
+    /// class's geometry.
+    pub fn classes_without_ratio(&self) -> Vec<&str> {
+        if self.model.is_none() || self.ratios.is_empty() {
+            return Vec::new();
+        }
+        self.classes
+            .iter()
+            .filter(|c| !self.ratios.has(&c.name))
+            .map(|c| c.name.as_str())
+            .collect()
     }
 
     pub fn classes(&self) -> &ClassTable {
@@ -184,7 +208,7 @@ mod tests {
             ),
         ]))
         .unwrap();
-        Spans::new(table, model, configured, spread)
+        Spans::new(table, model, configured, spread, ClassRatios::default())
     }
 
     fn det(span_m: Option<f32>, class_id: Option<u32>) -> proto::Detection {
@@ -204,13 +228,7 @@ mod tests {
         // Class 0 is a class, not "no class".
         let c = s.choose(&det(None, Some(0))).unwrap();
         assert_eq!(c.source, proto::SpanSource::Class);
-        assert_eq!(
-            c.scale.unwrap().1,
-            SpanUsed {
-                span_m: 0.35,
-                spread: 0.2
-            }
-        );
+        assert_eq!(c.scale.unwrap().1, SpanUsed::new(0.35, 0.2));
         let c = s.choose(&det(None, None)).unwrap();
         assert_eq!(
             (c.source, c.scale.unwrap().1.span_m),
@@ -304,5 +322,33 @@ mod tests {
         configured.describe(&mut info);
         assert_eq!(info.prior_span_spread, Some(0.1));
         assert_eq!(spans_with(None, None, Some(0.1)).prior_spread(), None);
+    }
+
+    #[test]
+    fn a_known_class_brings_the_model_ratio_with_either_span() {
+        let ratios = ClassRatios::from_json(r#"{"fixed-wing": 0.8}"#).unwrap();
+        let s = Spans::new(
+            spans(Some(0.45), None).classes.clone(),
+            Some(SpanPrior::new(0.45)),
+            None,
+            None,
+            ratios,
+        );
+        let used = |span_m, class_id| s.choose(&det(span_m, class_id)).unwrap().scale.unwrap().1;
+        assert_eq!(used(None, Some(3)), SpanUsed::new(1.5, 0.0).with_ratio(0.8));
+        assert_eq!(
+            used(Some(2.0), Some(3)),
+            SpanUsed::new(2.0, 0.0).with_ratio(0.8),
+            "the request's span, the class's shape"
+        );
+        assert_eq!(used(None, Some(0)).ratio, 1.0, "no ratio for quad");
+        assert_eq!(used(None, Some(9)).ratio, 1.0, "an unknown class");
+        assert_eq!(used(Some(2.0), None).ratio, 1.0);
+        assert_eq!(s.classes_without_ratio(), ["quad"]);
+        assert!(spans(Some(0.45), None).classes_without_ratio().is_empty());
+        let mut info = proto::ModelInfo::default();
+        s.describe(&mut info);
+        let r: Vec<Option<f32>> = info.classes.iter().map(|c| c.class_ratio).collect();
+        assert_eq!(r, [None, Some(0.8)]);
     }
 }

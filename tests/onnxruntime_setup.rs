@@ -33,6 +33,7 @@ fn written_model_runs_in_onnxruntime_with_expected_values() {
         output_unit: RangeUnit::Feet,
         training: Some(r#"{"note":"test"}"#.into()),
         span: None,
+        class_ratios: Default::default(),
     };
     // range = 10 + 1·mean_r + 2·mean_g + 3·mean_b + 4·f0 + 5·f1 + 6·f2 + 7·f3
     let weights = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0];
@@ -89,6 +90,7 @@ fn pinhole_model_runs_in_onnxruntime() {
         output_unit: RangeUnit::Feet,
         training: None,
         span: None,
+        class_ratios: Default::default(),
     };
     let bytes = dronedar_core::onnx::pinhole_range_model(&contract, 2.0).unwrap();
     let mut session = Session::builder(environment())

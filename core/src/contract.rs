@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 
 use crate::error::{Error, Result};
 use crate::features::BoxFeatureSet;
-use crate::span::{PROPORTIONAL, SpanPrior, check_span, check_spread};
+use crate::span::{ClassRatios, PROPORTIONAL, SpanPrior, check_span, check_spread};
 use crate::units::RangeUnit;
 
 /// Name of the crop input.
@@ -95,6 +95,9 @@ pub mod keys {
     /// σ of ln span an answer at the prior carries; optional with
     /// [`SPAN`], 0 when absent (see [`crate::span::SpanPrior::spread`]).
     pub const SPAN_PRIOR_SPREAD: &str = "dronedar.span_prior_spread";
+    /// The model's ratio per airframe class, a JSON object of class name →
+    /// ratio ([`crate::span::ClassRatios`]); optional, only with [`SPAN`].
+    pub const CLASS_RATIOS: &str = "dronedar.class_ratios";
 }
 
 /// What a model declares about itself.
@@ -110,6 +113,9 @@ pub struct ModelContract {
     pub training: Option<String>,
     /// Whether a known span rescales the answer, and the span it assumes.
     pub span: Option<SpanPrior>,
+    /// How a known class rescales the answer; empty when the model
+    /// declares no ratios (always, for a model without `span`).
+    pub class_ratios: ClassRatios,
 }
 
 /// Element type of a tensor as far as the contract cares.
@@ -152,7 +158,11 @@ fn invalid(key: &'static str, value: &str, reason: impl Into<String>) -> Error {
 /// `dronedar.span_prior_spread` only with them.
 fn span_prior(meta: &BTreeMap<String, String>) -> Result<Option<SpanPrior>> {
     let Some(mode) = meta.get(keys::SPAN) else {
-        for key in [keys::SPAN_PRIOR_M, keys::SPAN_PRIOR_SPREAD] {
+        for key in [
+            keys::SPAN_PRIOR_M,
+            keys::SPAN_PRIOR_SPREAD,
+            keys::CLASS_RATIOS,
+        ] {
             if let Some(v) = meta.get(key) {
                 return Err(invalid(key, v, format!("given without {}", keys::SPAN)));
             }
@@ -234,6 +244,12 @@ impl ModelContract {
             }
         };
         let span = span_prior(meta)?;
+        let class_ratios = match meta.get(keys::CLASS_RATIOS) {
+            None => ClassRatios::default(),
+            Some(text) => {
+                ClassRatios::from_json(text).map_err(|e| invalid(keys::CLASS_RATIOS, text, e))?
+            }
+        };
         Ok(Self {
             name: non_empty(keys::NAME)?,
             version: non_empty(keys::VERSION)?,
@@ -243,6 +259,7 @@ impl ModelContract {
             output_unit,
             training,
             span,
+            class_ratios,
         })
     }
 
@@ -275,6 +292,9 @@ impl ModelContract {
             put(keys::SPAN_PRIOR_M, s.prior_m.to_string());
             if s.spread > 0.0 {
                 put(keys::SPAN_PRIOR_SPREAD, s.spread.to_string());
+            }
+            if !self.class_ratios.is_empty() {
+                put(keys::CLASS_RATIOS, self.class_ratios.to_json());
             }
         }
         m
@@ -402,7 +422,35 @@ mod tests {
                 prior_m: 0.35,
                 spread: 0.3,
             }),
+            class_ratios: ClassRatios::default(),
         }
+    }
+
+    #[test]
+    fn class_ratios_round_trip_and_need_a_span_and_plausible_values() {
+        let with = ModelContract {
+            class_ratios: ClassRatios::from_json(r#"{"quad": 1.04, "fixed-wing": 0.92}"#).unwrap(),
+            ..contract()
+        };
+        let meta = with.to_metadata();
+        assert_eq!(ModelContract::from_metadata(&meta).unwrap(), with);
+        assert!(!contract().to_metadata().contains_key(keys::CLASS_RATIOS));
+        let mut m = meta.clone();
+        m.insert(keys::CLASS_RATIOS.into(), r#"{"quad": 3.0}"#.into());
+        let e = ModelContract::from_metadata(&m).unwrap_err().to_string();
+        assert!(
+            e.contains(keys::CLASS_RATIOS) && e.contains("0.5..=2"),
+            "{e}"
+        );
+        let mut m = meta;
+        m.remove(keys::SPAN);
+        m.remove(keys::SPAN_PRIOR_M);
+        m.remove(keys::SPAN_PRIOR_SPREAD);
+        let e = ModelContract::from_metadata(&m).unwrap_err().to_string();
+        assert!(
+            e.contains(keys::CLASS_RATIOS) && e.contains("without"),
+            "{e}"
+        );
     }
 
     #[test]

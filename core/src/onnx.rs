@@ -418,6 +418,7 @@ mod tests {
             output_unit: RangeUnit::Feet,
             training: None,
             span: None,
+            class_ratios: Default::default(),
         }
     }
 

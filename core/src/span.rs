@@ -7,9 +7,11 @@
 //! correction `c` that never sees `S`, and the pinhole model is `S / θ`.
 //! So a span known for this target (the caller's, or its detector class's)
 //! enters exactly by [`rescale`]: range × S′/S, variance × (S′/S)², plus the
-//! spread of the span itself when it is only known for the class. The
-//! server and the trainer's evaluation both call it, so an evaluated model
-//! is scored exactly as it is served.
+//! spread of the span itself when it is only known for the class, and × the
+//! model's ratio for the target's class when the class is known
+//! ([`ClassRatios`]: its shape, not its size). The server and the trainer's
+//! evaluation both call it, so an evaluated model is scored exactly as it is
+//! served.
 
 use std::collections::BTreeMap;
 
@@ -51,10 +53,7 @@ impl SpanPrior {
 
     /// The span an answer at the prior uses: the prior, with its spread.
     pub fn at_prior(&self) -> SpanUsed {
-        SpanUsed {
-            span_m: self.prior_m,
-            spread: self.spread,
-        }
+        SpanUsed::new(self.prior_m, self.spread)
     }
 }
 
@@ -154,7 +153,7 @@ impl ClassTable {
                     Class {
                         id,
                         name: e.name.clone(),
-                        span: SpanUsed { span_m, spread },
+                        span: SpanUsed::new(span_m, spread),
                     },
                 )
                 .is_some()
@@ -187,28 +186,122 @@ impl ClassTable {
     }
 }
 
+/// Smallest and largest class ratio a model may declare: a class whose
+/// boxes sit more than a factor 2 from the model's overall geometry is a
+/// broken fit, not a shape.
+pub const MIN_CLASS_RATIO: f64 = 0.5;
+pub const MAX_CLASS_RATIO: f64 = 2.0;
+
+/// A model's ratio per airframe class (metadata `dronedar.class_ratios`, a
+/// JSON object of class name → ratio): how the class's ranges sit from the
+/// model's answer on the whole, at the same span. A box measures what the
+/// target shows the camera, and what it shows per metre of span depends on
+/// its shape: a multirotor is about as wide as its span from any side, a
+/// wing is foreshortened on most views. One geometry fitted to a mix of
+/// both reads every wing too far and every multirotor too near; a detector
+/// that names the class lets the answer use that class's geometry instead.
+/// The trainer fits each ratio as `exp(m_k − m)` on its training split
+/// (`m_k` the class's mean ln(truth ÷ the model's uncorrected answer), `m`
+/// all samples'), so it is geometry and learns nothing of the images.
+/// Ratios are by name, the names of the class table (`[classes.<id>]
+/// name`), so a detector's class ids map to them through the server's
+/// config, and the answer stays proportional to the span.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ClassRatios {
+    ratios: BTreeMap<String, f64>,
+}
+
+impl ClassRatios {
+    /// Checks every ratio; the error names the class.
+    pub fn new(ratios: BTreeMap<String, f64>) -> Result<Self, String> {
+        for (name, &r) in &ratios {
+            if name.trim().is_empty() {
+                return Err("a class name must not be empty".into());
+            }
+            if !(r.is_finite() && (MIN_CLASS_RATIO..=MAX_CLASS_RATIO).contains(&r)) {
+                return Err(format!(
+                    "class {name:?}: a ratio must be finite and within \
+                     {MIN_CLASS_RATIO}..={MAX_CLASS_RATIO} (got {r})"
+                ));
+            }
+        }
+        Ok(Self { ratios })
+    }
+
+    /// Parses the metadata's JSON object.
+    pub fn from_json(text: &str) -> Result<Self, String> {
+        let ratios: BTreeMap<String, f64> = serde_json::from_str(text)
+            .map_err(|e| format!("not a JSON object of class name to ratio: {e}"))?;
+        Self::new(ratios)
+    }
+
+    /// The JSON object the metadata holds.
+    pub fn to_json(&self) -> String {
+        // A map of strings to finite numbers always serialises.
+        serde_json::to_string(&self.ratios).unwrap_or_default()
+    }
+
+    /// The ratio for the class named `name`; 1 for a class it has none for.
+    pub fn get(&self, name: &str) -> f64 {
+        self.ratios.get(name).copied().unwrap_or(1.0)
+    }
+
+    /// Whether it has a ratio for the class named `name`.
+    pub fn has(&self, name: &str) -> bool {
+        self.ratios.contains_key(name)
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = (&str, f64)> {
+        self.ratios.iter().map(|(n, &r)| (n.as_str(), r))
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ratios.is_empty()
+    }
+}
+
 /// The span one answer used.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SpanUsed {
     pub span_m: f64,
     /// σ of ln span: 0 when the span is this target's own.
     pub spread: f64,
+    /// The model's ratio for the target's class ([`ClassRatios`]): 1 when
+    /// the class is not known or the model declares no ratio for it.
+    pub ratio: f64,
+}
+
+impl SpanUsed {
+    /// A span with its spread, for a target of no known class.
+    pub const fn new(span_m: f64, spread: f64) -> Self {
+        Self {
+            span_m,
+            spread,
+            ratio: 1.0,
+        }
+    }
+
+    /// The same span for a target of a class whose ratio is `ratio`.
+    pub const fn with_ratio(self, ratio: f64) -> Self {
+        Self { ratio, ..self }
+    }
 }
 
 /// A model's answer (range and its variance, any one unit) re-expressed
 /// for the span `used` instead of the prior it assumed.
 ///
-/// `var′ = var·k² + r′²·spread²` with `k = S′/S`: the log-range variance
-/// the model gives plus the log-span variance, which are independent
-/// because the correction does not see the span. A missing variance stays
-/// missing: the span's spread alone would understate it.
+/// `var′ = var·k² + r′²·spread²` with `k = ρ·S′/S` (`ρ` the class's
+/// ratio, 1 for a target of no known class): the log-range variance the
+/// model gives plus the log-span variance, which are independent because
+/// the correction does not see the span. A missing variance stays missing:
+/// the span's spread alone would understate it.
 pub fn rescale(
     range: f32,
     variance: Option<f32>,
     prior: SpanPrior,
     used: SpanUsed,
 ) -> (f32, Option<f32>) {
-    let k = used.span_m / prior.prior_m;
+    let k = used.ratio * used.span_m / prior.prior_m;
     let r = f64::from(range) * k;
     let var = variance.map(|v| (f64::from(v) * k * k + r * r * used.spread * used.spread) as f32);
     (r as f32, var)
@@ -223,24 +316,8 @@ mod tests {
     #[test]
     fn doubling_the_span_doubles_the_range_and_quadruples_the_variance() {
         for (r, v) in [(123.4_f32, 55.5_f32), (15.0, 0.01), (650.0, 9.0e4)] {
-            let one = rescale(
-                r,
-                Some(v),
-                PRIOR,
-                SpanUsed {
-                    span_m: 0.4,
-                    spread: 0.0,
-                },
-            );
-            let two = rescale(
-                r,
-                Some(v),
-                PRIOR,
-                SpanUsed {
-                    span_m: 0.8,
-                    spread: 0.0,
-                },
-            );
+            let one = rescale(r, Some(v), PRIOR, SpanUsed::new(0.4, 0.0));
+            let two = rescale(r, Some(v), PRIOR, SpanUsed::new(0.8, 0.0));
             assert!((two.0 / one.0 - 2.0).abs() < 1e-6, "{one:?} {two:?}");
             let (v1, v2) = (one.1.unwrap(), two.1.unwrap());
             assert!((v2 / v1 - 4.0).abs() < 4e-6, "{v1} {v2}");
@@ -248,43 +325,65 @@ mod tests {
     }
 
     #[test]
-    fn the_prior_itself_changes_nothing() {
-        let (r, v) = rescale(
-            200.0,
-            Some(100.0),
+    fn a_class_ratio_scales_the_answer_and_keeps_it_proportional_to_the_span() {
+        let plain = rescale(100.0, Some(25.0), PRIOR, SpanUsed::new(0.7, 0.1));
+        let fw = rescale(
+            100.0,
+            Some(25.0),
             PRIOR,
-            SpanUsed {
-                span_m: 0.35,
-                spread: 0.0,
-            },
+            SpanUsed::new(0.7, 0.1).with_ratio(0.9),
         );
+        assert!((fw.0 / plain.0 - 0.9).abs() < 1e-6, "{plain:?} {fw:?}");
+        assert!((fw.1.unwrap() / plain.1.unwrap() - 0.81).abs() < 1e-5);
+        let doubled = rescale(
+            100.0,
+            Some(25.0),
+            PRIOR,
+            SpanUsed::new(1.4, 0.0).with_ratio(0.9),
+        );
+        let once = rescale(
+            100.0,
+            Some(25.0),
+            PRIOR,
+            SpanUsed::new(0.7, 0.0).with_ratio(0.9),
+        );
+        assert!((doubled.0 / once.0 - 2.0).abs() < 1e-6);
+        assert!((doubled.1.unwrap() / once.1.unwrap() - 4.0).abs() < 4e-6);
+    }
+
+    #[test]
+    fn class_ratios_are_bounded_and_round_trip_through_json() {
+        let r = ClassRatios::from_json(r#"{"quad": 1.05, "fixed-wing": 0.9}"#).unwrap();
+        assert_eq!(r.get("quad"), 1.05);
+        assert_eq!(r.get("fixed-wing"), 0.9);
+        assert_eq!(r.get("hexa-octo"), 1.0);
+        assert!(r.has("quad") && !r.has("hexa-octo"));
+        assert_eq!(ClassRatios::from_json(&r.to_json()).unwrap(), r);
+        for (bad, says) in [
+            (
+                r#"{"quad": 0.4}"#,
+                "class \"quad\": a ratio must be finite and within 0.5..=2",
+            ),
+            (r#"{"quad": 2.5}"#, "within 0.5..=2 (got 2.5)"),
+            (r#"{" ": 1.0}"#, "a class name must not be empty"),
+            (r#"{"quad": "x"}"#, "not a JSON object"),
+            ("[1.0]", "not a JSON object"),
+        ] {
+            let e = ClassRatios::from_json(bad).unwrap_err();
+            assert!(e.contains(says), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_prior_itself_changes_nothing() {
+        let (r, v) = rescale(200.0, Some(100.0), PRIOR, SpanUsed::new(0.35, 0.0));
         assert_eq!((r, v), (200.0, Some(100.0)));
-        assert_eq!(
-            rescale(
-                200.0,
-                None,
-                PRIOR,
-                SpanUsed {
-                    span_m: 0.7,
-                    spread: 0.3
-                }
-            )
-            .1,
-            None
-        );
+        assert_eq!(rescale(200.0, None, PRIOR, SpanUsed::new(0.7, 0.3)).1, None);
     }
 
     #[test]
     fn a_class_spread_adds_its_log_variance() {
-        let (r, v) = rescale(
-            100.0,
-            Some(0.0),
-            PRIOR,
-            SpanUsed {
-                span_m: 0.35,
-                spread: 0.2,
-            },
-        );
+        let (r, v) = rescale(100.0, Some(0.0), PRIOR, SpanUsed::new(0.35, 0.2));
         assert_eq!(r, 100.0);
         // σ(ln r) = 0.2 → σ(r) ≈ 0.2·r.
         assert!((v.unwrap().sqrt() - 20.0).abs() < 1e-3, "{v:?}");
@@ -305,13 +404,7 @@ mod tests {
             ("7".to_owned(), entry("fixed-wing", 1.2, None)),
         ]);
         let t = ClassTable::new(&good).unwrap();
-        assert_eq!(
-            t.get(0).unwrap().span,
-            SpanUsed {
-                span_m: 0.35,
-                spread: 0.2
-            }
-        );
+        assert_eq!(t.get(0).unwrap().span, SpanUsed::new(0.35, 0.2));
         assert_eq!(t.by_name("fixed-wing").unwrap().id, 7);
         assert_eq!(t.get(7).unwrap().span.spread, 0.0);
         assert!(t.get(1).is_none());

@@ -6,7 +6,7 @@
 use dronedar_core::features::BoxFeatureSet;
 use dronedar_core::sample::InputSpec;
 use dronedar_server::proto::EstimateRequest;
-use dronedar_core::span::{ClassTable, SpanPrior};
+use dronedar_core::span::{ClassRatios, ClassTable, SpanPrior};
 use dronedar_server::{CameraTable, Limits, Slot, Spans, prepare_offline};
 
 pub const SPEC: InputSpec = InputSpec {
@@ -36,6 +36,7 @@ pub fn run(req: EstimateRequest) {
         }),
         None,
         None,
+        ClassRatios::default(),
     );
     let cameras = CameraTable::default();
     let Ok(prepared) = prepare_offline(req, &limits, &cameras, &spans, &SPEC, &cancel) else {

@@ -12,6 +12,8 @@ pub(super) struct Track {
     pub(super) t: f64,
     /// The target span its measurements were answered with.
     pub(super) span_m: Option<f32>,
+    /// The class ratio they were answered with (`class_ratio_used`).
+    pub(super) class_ratio: Option<f32>,
 }
 
 impl Track {
@@ -26,6 +28,7 @@ impl Track {
             p11: 900.0,
             t,
             span_m: None,
+            class_ratio: None,
         }
     }
 

@@ -155,9 +155,13 @@ impl Tracker {
                 _ => (self.cfg.relative_sigma * z).powi(2).max(1e-6),
             };
             let key = (resp.camera_id.clone(), e.track_id.clone());
-            let Some((track, update, message)) =
-                self.step(key, (z, var), e.span_m_used, t, plausible_m)
-            else {
+            let Some((track, update, message)) = self.step(
+                key,
+                (z, var),
+                (e.span_m_used, e.class_ratio_used),
+                t,
+                plausible_m,
+            ) else {
                 e.track_update = proto::TrackUpdate::NotFiltered as i32;
                 e.track_message = "the server's track memory is full \
                                    (tracking.max_total_track_bytes)"
@@ -177,14 +181,15 @@ impl Tracker {
     }
 
     /// One measurement `z` (variance `var`, the span's share taken out) of
-    /// the track `key` at `t`, answered with target span `span_m`: the
+    /// the track `key` at `t`, answered with target span `span_m` and class
+    /// ratio `class_ratio`: the
     /// track's new state, what happened and why; `None` when a new track
     /// does not fit the server's budget.
     fn step(
         &mut self,
         key: (String, String),
         (z, var): (f64, f64),
-        span_m: Option<f32>,
+        (span_m, class_ratio): (Option<f32>, Option<f32>),
         t: f64,
         plausible_m: (f64, f64),
     ) -> Option<(Track, proto::TrackUpdate, String)> {
@@ -193,6 +198,7 @@ impl Tracker {
         let jump = self.cfg.max_time_jump_s;
         let fresh = Track {
             span_m,
+            class_ratio,
             ..Track::new(z, white, t)
         };
         if let Some(tr) = self.tracks.get_mut(&key) {
@@ -210,6 +216,14 @@ impl Tracker {
                     "restarted: the target span changed from {} to {} m",
                     span_name(tr.span_m),
                     span_name(span_m)
+                ))
+            } else if tr.class_ratio != class_ratio {
+                // The same span read with another class's geometry (a
+                // class that flickered in or out of the table): the same.
+                Err(format!(
+                    "restarted: the class ratio changed from {} to {}",
+                    tr.class_ratio.unwrap_or(1.0),
+                    class_ratio.unwrap_or(1.0)
                 ))
             } else {
                 tr.measured(t, z, white, q, plausible_m)
@@ -693,6 +707,32 @@ mod tests {
         assert_eq!(e.filtered_range_m, Some(354.0), "from the measurement");
         assert!(
             e.track_message.contains("from 0.4 to 1.4 m"),
+            "{}",
+            e.track_message
+        );
+    }
+
+    #[test]
+    fn a_changed_class_ratio_restarts_the_track() {
+        let mut tracker = Tracker::new(TrackingConfig::default());
+        let frame = |t: f64, r: f32, ratio: Option<f32>| {
+            let mut resp = response(t, vec![("a", r, Some(25.0))]);
+            resp.estimates[0].span_m_used = Some(1.0);
+            resp.estimates[0].class_ratio_used = ratio;
+            resp
+        };
+        tracker.apply(&mut frame(0.0, 100.0, Some(0.8)), SPAN);
+        let mut same = frame(0.1, 101.0, Some(0.8));
+        tracker.apply(&mut same, SPAN);
+        assert_eq!(update(&same.estimates[0]), proto::TrackUpdate::Updated);
+        // The same span_m, its class no longer named: ×1.25 on every range.
+        let mut other = frame(0.2, 126.0, None);
+        tracker.apply(&mut other, SPAN);
+        let e = &other.estimates[0];
+        assert_eq!(update(e), proto::TrackUpdate::Restarted);
+        assert!(
+            e.track_message
+                .contains("class ratio changed from 0.8 to 1"),
             "{}",
             e.track_message
         );

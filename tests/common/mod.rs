@@ -32,6 +32,7 @@ pub fn contract() -> ModelContract {
         output_unit: RangeUnit::Feet,
         training: Some(r#"{"dataset":"none","note":"test model"}"#.into()),
         span: None,
+        class_ratios: Default::default(),
     }
 }
 

@@ -18,6 +18,8 @@
 //! * [`calibration`]: ±1σ/±2σ coverage and NLL of the predicted uncertainty.
 //! * [`correction_scale`]: how much of an anchored model's image correction
 //!   validation off the training distribution says to keep.
+//! * [`class_ratio`]: one geometry per airframe class, fitted on the
+//!   training split, for the server to apply when the class is known.
 //! * [`model`]: ResNet-18/34/50 DroneDAR (gated or not), EfficientNet-Lite0
 //!   and DroneRanger in burn; pretrained weights in [`model::init`].
 //! * [`train`]: the training loop, losses, run directory and resume,
@@ -36,6 +38,7 @@
 pub mod ablate;
 pub mod cache;
 pub mod calibration;
+pub mod class_ratio;
 pub mod contact_sheet;
 pub mod correction_scale;
 mod frame;

@@ -306,6 +306,12 @@ fn bad_values_are_refused_before_any_data_is_read() {
         &[&export[..], &["--correction-scale", "0.5"]].concat(),
         "--correction-scale 0.5 needs --cache: the correction is scaled about its centre",
     );
+    // Class ratios are fitted against the uncorrected answer, which only
+    // --correction-scale computes.
+    refused(
+        &[&export[..], &["--class-ratios"]].concat(),
+        "--correction-scale",
+    );
     refused(
         &[
             "prepare",

@@ -189,6 +189,7 @@ fn parity_on(
         output_unit: RangeUnit::Feet,
         training: None,
         span: None,
+        class_ratios: Default::default(),
     };
     let bytes = export_onnx(&model, &contract).unwrap();
     let summary = dronedar_core::onnx::inspect(&bytes).unwrap();
@@ -499,6 +500,7 @@ fn onnx_checker_accepts_the_exports() {
             output_unit: RangeUnit::Feet,
             training: Some("{\"dataset\":\"test\"}".into()),
             span: None,
+            class_ratios: Default::default(),
         };
         let path = dir.path().join(format!("{}.onnx", sp.architecture()));
         dronedar_trainer::export::write_onnx(&model, &contract, &path).unwrap();

@@ -449,6 +449,7 @@ fn a_span_prior_run_anchors_each_sample_on_its_span_resumes_and_exports_its_prio
     // Exported with the declared prior: the graph answers for a target of
     // that span, so S′/prior rescales it to what training computed.
     let onnx = dir.path().join("m.onnx");
+    let ratios = dronedar_core::span::ClassRatios::from_json(r#"{"quad": 1.05}"#).unwrap();
     let request = dronedar_trainer::export::ExportRequest {
         name: "s",
         version: "1",
@@ -458,8 +459,17 @@ fn a_span_prior_run_anchors_each_sample_on_its_span_resumes_and_exports_its_prio
         prior_span_m: Some(0.45),
         prior_span_spread: Some(0.3),
         correction_scale: None,
+        class_ratios: Some(&ratios),
     };
     let c = dronedar_trainer::export::export_run_with(dir.path(), &request, &onnx).unwrap();
+    // The ratios are declared, as the server reads them from the file.
+    let read = dronedar_core::contract::ModelContract::from_metadata(
+        &dronedar_core::onnx::inspect(&std::fs::read(&onnx).unwrap())
+            .unwrap()
+            .metadata,
+    )
+    .unwrap();
+    assert_eq!((&c.class_ratios, &read.class_ratios), (&ratios, &ratios));
     assert_eq!(
         c.span,
         Some(dronedar_core::span::SpanPrior {

@@ -172,4 +172,7 @@ def test_spans_and_classes_size_the_answer(client, frame_rgb):
     assert info.prior_span_spread == 0
     assert [(c.class_id, c.name) for c in info.classes] == [(0, "quad"), (4, "fixed-wing")]
     assert info.classes[0].span_spread == pytest.approx(0.2)
+    # The pinhole declares no class ratios: no class's geometry is applied.
+    assert all(c.class_ratio is None for c in info.classes)
+    assert all(x.class_ratio_used is None for x in r[:4])
 

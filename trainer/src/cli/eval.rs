@@ -60,9 +60,14 @@ pub(crate) struct EvalArgs {
     /// prior and are counted.
     #[arg(long, default_value = "none")]
     span: String,
-    /// The class table for --span class: a TOML file whose [classes.<id>]
-    /// entries have name, span_m and optionally span_spread (the server's
-    /// config will do; its other sections are ignored).
+    /// The class table for --span class (needed) or sample (optional): a
+    /// TOML file whose [classes.<id>] entries have name, span_m and
+    /// optionally span_spread (the server's config will do; its other
+    /// sections are ignored). A sample whose airframe_class it names is
+    /// answered as a detection with that class_id: a model's class ratio
+    /// (dronedar.class_ratios) for it applies, with its class's span
+    /// (class) or its own (sample, as a request with span_m and class_id;
+    /// a sample without span_m gets its class's span, as the server does).
     #[arg(long)]
     class_table: Option<PathBuf>,
     /// Box jitter levels, comma-separated: each box edge moves by a uniform
@@ -90,12 +95,13 @@ pub(crate) struct EvalArgs {
 fn span_args(a: &EvalArgs) -> Result<(SpanMode, Option<(PathBuf, ClassTable)>)> {
     let mode = SpanMode::from_name(&a.span, "--span")?;
     let table = match (&a.class_table, mode) {
-        (Some(path), SpanMode::Class) => {
+        (Some(path), SpanMode::Class | SpanMode::Sample) => {
             Some((path.clone(), load_class_table(path, "--class-table")?.1))
         }
-        (Some(path), _) => {
+        (Some(path), SpanMode::None) => {
             return Err(Error::Argument(format!(
-                "--class-table {}: read only with --span class",
+                "--class-table {}: read only with --span class or sample (with --span none \
+                 nothing is known of a sample, its class included)",
                 path.display()
             )));
         }

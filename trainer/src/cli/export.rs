@@ -4,13 +4,16 @@
 use std::path::{Path, PathBuf};
 
 use clap::Args;
+use dronedar_core::span::ClassRatios;
 use dronedar_trainer::cache::CropCache;
 use dronedar_trainer::dataset::Split;
 use dronedar_trainer::export::{ExportRequest, TestMetrics};
 use dronedar_trainer::train::provenance::{self, OtherCache};
-use dronedar_trainer::train::{CacheSource, Spanned, Subset, TrainConfig, checkpoint};
+use dronedar_trainer::train::{
+    CacheSource, SampleSource, Spanned, Subset, TrainConfig, checkpoint,
+};
 use dronedar_trainer::{Error, Result};
-use dronedar_trainer::{calibration, correction_scale, scoring};
+use dronedar_trainer::{calibration, class_ratio, correction_scale, scoring};
 
 #[derive(Args)]
 pub(crate) struct ExportArgs {
@@ -60,6 +63,17 @@ pub(crate) struct ExportArgs {
     /// recorded in the training summary.
     #[arg(long, value_parser = parse_correction_scale)]
     correction_scale: Option<CorrectionScale>,
+    /// With --correction-scale, for a run trained with --span-prior: fit
+    /// one ratio per airframe class on the cache's training split (each
+    /// class's mean ln(truth/prior) over the overall one) and declare them
+    /// (`dronedar.class_ratios`); the server applies a class's ratio when a
+    /// detection's class_id names it in its class table. The share of the
+    /// correction is then fitted, and the test figures taken, with each
+    /// sample's class known. The ratios are fitted against the answer
+    /// without its correction, so what the correction learnt of a class's
+    /// shape would count twice at a share given by hand: use `fit`.
+    #[arg(long, requires = "correction_scale")]
+    class_ratios: bool,
 }
 
 /// `--correction-scale`.
@@ -106,6 +120,13 @@ struct CacheFigures {
     share: Option<correction_scale::Share>,
     /// `--correction-scale fit`: what the validation split chose.
     correction: Option<correction_scale::Fit>,
+    /// `--class-ratios`: the ratios and each class's fit.
+    class_ratios: Option<(ClassRatios, Vec<class_ratio::ClassFit>)>,
+}
+
+/// Each sample's class, in the source's order.
+fn classes_of(source: &dyn SampleSource) -> Vec<Option<String>> {
+    (0..source.len()).map(|i| source.class(i)).collect()
 }
 
 /// Full-split test figures of a run's best checkpoint, for the metadata.
@@ -116,6 +137,7 @@ fn cache_figures(
     other_cache: bool,
     prior_m: Option<f64>,
     scale: Option<CorrectionScale>,
+    with_class_ratios: bool,
 ) -> Result<CacheFigures> {
     let cache = CropCache::open(cache)?;
     let policy = if other_cache {
@@ -151,8 +173,16 @@ fn cache_figures(
         indices: cache.indices(Split::Val),
     };
     let val = Spanned::new(&config.span_setting()?, &val, "validation")?;
-    let predict_val = |m: &dronedar_trainer::model::RangeModel| {
-        dronedar_trainer::eval::predict_split("val", m, &val, config.batch_size)
+    let val_classes = classes_of(&val);
+    let mut ratios: Option<(ClassRatios, Vec<class_ratio::ClassFit>)> = None;
+    // Validation answers as the server gives them: with each sample's
+    // class ratio once there are ratios.
+    let predict_val = |m: &dronedar_trainer::model::RangeModel, ratios: Option<&ClassRatios>| {
+        let mut p = dronedar_trainer::eval::predict_split("val", m, &val, config.batch_size)?;
+        if let Some(r) = ratios {
+            class_ratio::apply(r, &val_classes, &mut p.pred_ft, p.log_var.as_deref_mut());
+        }
+        Ok::<_, Error>(p)
     };
     // The correction's share is settled first: the test figures and the σ
     // scale are those of the model that ships.
@@ -160,6 +190,13 @@ fn cache_figures(
     let mut share = None;
     if let Some(scale) = scale {
         dronedar_trainer::export::summary::check_correctable(&model, run)?;
+        if with_class_ratios && config.span_prior.is_none() {
+            return Err(Error::Argument(format!(
+                "--class-ratios: run {} was trained with one span for all (no --span-prior), so \
+                 its answer is not proportional to a class's span",
+                run.display()
+            )));
+        }
         let mut raw = model.clone();
         raw.head = raw.head.scale_correction(0.0, 0.0, &dev);
         let train = Subset {
@@ -177,11 +214,27 @@ fn cache_figures(
                         .into(),
                 )
             })?;
+        if with_class_ratios {
+            let fitted = class_ratio::fit(
+                &on_train.truth_ft,
+                &on_train.pred_ft,
+                &classes_of(&train),
+                centre,
+            )?;
+            if fitted.0.is_empty() {
+                return Err(Error::Argument(format!(
+                    "--class-ratios: no class has {} training samples with an airframe_class",
+                    class_ratio::MIN_CLASS_SAMPLES
+                )));
+            }
+            ratios = Some(fitted);
+        }
+        let class_ratios = ratios.as_ref().map(|(r, _)| r);
         let alpha = match scale {
             CorrectionScale::Given(alpha) => alpha,
             CorrectionScale::Fit => {
-                let full = predict_val(&model)?;
-                let prior = predict_val(&raw)?;
+                let full = predict_val(&model, class_ratios)?;
+                let prior = predict_val(&raw, class_ratios)?;
                 let fit = correction_scale::fit(
                     &full.truth_ft,
                     &full.pred_ft,
@@ -206,7 +259,15 @@ fn cache_figures(
             .scale_correction(s.alpha as f32, s.centre as f32, &dev);
         share = Some(s);
     }
-    let p = dronedar_trainer::eval::predict_split("test", &model, &test, config.batch_size)?;
+    let mut p = dronedar_trainer::eval::predict_split("test", &model, &test, config.batch_size)?;
+    if let Some((r, _)) = &ratios {
+        class_ratio::apply(
+            r,
+            &classes_of(&test),
+            &mut p.pred_ft,
+            p.log_var.as_deref_mut(),
+        );
+    }
     let full = p.regimes()?.into_iter().next();
     let test = match full {
         Some(scoring::RegimeMetrics {
@@ -224,7 +285,7 @@ fn cache_figures(
     let var_scale = match (&correction, model.head.log_var.is_some()) {
         (Some(fit), _) => fit.var_scale.map(|s| (s, fit.samples)),
         (None, true) => {
-            let v = predict_val(&model)?;
+            let v = predict_val(&model, ratios.as_ref().map(|(r, _)| r))?;
             match &v.log_var {
                 Some(lv) => calibration::variance_scale(&v.truth_ft, &v.pred_ft, lv)?
                     .map(|s| (s, v.truth_ft.len())),
@@ -250,6 +311,7 @@ fn cache_figures(
         prior_spread,
         share,
         correction,
+        class_ratios: ratios,
     })
 }
 
@@ -284,6 +346,7 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
                 a.other_cache,
                 prior_m,
                 a.correction_scale,
+                a.class_ratios,
             )
         })
         .transpose()?;
@@ -299,6 +362,9 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
             .prior_span_spread
             .or(computed.map(|(_, capped, _)| capped)),
         correction_scale: figures.as_ref().and_then(|f| f.share),
+        class_ratios: figures
+            .as_ref()
+            .and_then(|f| f.class_ratios.as_ref().map(|(r, _)| r)),
     };
     let c = dronedar_trainer::export::export_run_with(&a.run, &request, &a.out)?;
     // Said once the model is written: a closed stdout ends the process at
@@ -328,6 +394,20 @@ pub(crate) fn run(a: &ExportArgs) -> Result<()> {
                 "correction scale {:.2} about its centre ×{:.4} on the training split",
                 s.alpha,
                 s.centre.exp()
+            );
+        }
+        if let Some((_, fits)) = &f.class_ratios {
+            let each: Vec<String> = fits
+                .iter()
+                .map(|c| match c.ratio {
+                    Some(r) => format!("{} ×{r:.4} ({})", c.name, c.samples),
+                    None => format!("{} none ({}, too few)", c.name, c.samples),
+                })
+                .collect();
+            outln!(
+                "class ratios fitted on the training split (validation and test answered with \
+                 each sample's class known): {}",
+                each.join(", ")
             );
         }
         if let Some((s, n)) = f.var_scale {

@@ -115,6 +115,8 @@ pub fn declare_span(bytes: &[u8]) -> Result<Declared, String> {
     meta.remove(keys::SPAN);
     meta.remove(keys::SPAN_PRIOR_M);
     meta.remove(keys::SPAN_PRIOR_SPREAD);
+    // Class ratios do not depend on the prior: kept as declared.
+    meta.remove(keys::CLASS_RATIOS);
     meta.extend(declared.to_metadata());
     model.metadata_props = meta
         .into_iter()
@@ -124,6 +126,9 @@ pub fn declare_span(bytes: &[u8]) -> Result<Declared, String> {
     let (check, _) = inspect(&out)
         .and_then(|s| s.contract())
         .map_err(|e| format!("the rewritten model fails its own check: {e}"))?;
+    if check.class_ratios != contract.class_ratios {
+        return Err("the rewritten model lost its class ratios".into());
+    }
     if check.span != Some(span) {
         return Err(format!(
             "the rewritten model declares {:?}, not {span:?}",
@@ -160,6 +165,7 @@ mod tests {
             output_unit: RangeUnit::Feet,
             training: Some("{}".into()),
             span,
+            class_ratios: Default::default(),
         }
     }
 

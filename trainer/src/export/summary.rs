@@ -5,7 +5,7 @@ use std::path::Path;
 
 use dronedar_core::contract::ModelContract;
 use dronedar_core::features::BoxFeatureSet;
-use dronedar_core::span::{SpanPrior, check_span, check_spread};
+use dronedar_core::span::{ClassRatios, SpanPrior, check_span, check_spread};
 use dronedar_core::units::RangeUnit;
 use serde::Serialize;
 
@@ -125,6 +125,10 @@ pub struct ExportRequest<'a> {
     /// centre it is scaled about ([`crate::correction_scale`]); `None` keeps
     /// all of it.
     pub correction_scale: Option<Share>,
+    /// The ratio per airframe class fitted on the training split
+    /// ([`crate::class_ratio`]), declared for the server
+    /// to apply when a detection's class is known; a span-prior run only.
+    pub class_ratios: Option<&'a ClassRatios>,
 }
 
 /// Exports a finished run's best checkpoint as `out` (ONNX), with the
@@ -147,6 +151,7 @@ pub fn export_run(
         prior_span_m: None,
         prior_span_spread: None,
         correction_scale: None,
+        class_ratios: None,
     };
     export_run_with(run_dir, &request, out)
 }
@@ -263,6 +268,7 @@ pub fn export_run_with(
         prior_span_m,
         prior_span_spread,
         correction_scale,
+        class_ratios,
     } = *request;
     let config = TrainConfig::load(&run_dir.join(CONFIG_FILE))?;
     let run = RunSummary::load(run_dir)?;
@@ -296,6 +302,13 @@ pub fn export_run_with(
         &mut model,
         (prior_span_m, prior_span_spread),
     )?;
+    if class_ratios.is_some_and(|r| !r.is_empty()) && span.is_none() {
+        return Err(Error::Argument(format!(
+            "class ratios: run {} declares no span prior, and a class ratio rescales an \
+             answer proportional to its span",
+            run_dir.display()
+        )));
+    }
     let contract = ModelContract {
         name: name.to_owned(),
         version: version.to_owned(),
@@ -312,6 +325,7 @@ pub fn export_run_with(
             correction_scale,
         )?),
         span,
+        class_ratios: class_ratios.cloned().unwrap_or_default(),
     };
     super::graph::write_onnx(&burn::module::Module::valid(&model), &contract, out)?;
     Ok(contract)
@@ -383,6 +397,7 @@ mod tests {
             prior_span_m,
             prior_span_spread: None,
             correction_scale: None,
+            class_ratios: None,
         }
     }
 

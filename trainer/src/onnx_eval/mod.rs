@@ -219,6 +219,7 @@ pub fn evaluate(
     }
     let (focal, span_m) = prerequisites(models, ds, samples, opts)?;
     let spans = span::sample_spans(samples, opts.span, opts.class_table.as_ref())?;
+    let classes = span::known_classes(samples, opts.class_table.as_ref());
     let jitter = BoxJitter::new(samples.len(), opts.seed);
     let refs: Vec<&LabelledBox> = samples.iter().collect();
     let frames = frames_of(&refs);
@@ -274,7 +275,9 @@ pub fn evaluate(
                     predict::model(m, &batch, &boxes, samples, &focal, opts.batch_size)?;
                 span::rescale_outputs(
                     m.contract.span,
+                    &m.contract.class_ratios,
                     &spans,
+                    &classes,
                     batch.jobs.iter().map(|&(_, i)| i),
                     &mut range,
                     log_var.as_deref_mut(),

@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use dronedar_core::contract::range_variance_ft2;
-use dronedar_core::span::{ClassTable, SpanPrior, SpanUsed, check_span, rescale};
+use dronedar_core::span::{ClassRatios, ClassTable, SpanPrior, SpanUsed, check_span, rescale};
 
 use super::output::SpanReport;
 use crate::dataset::LabelledBox;
@@ -42,12 +42,7 @@ pub(super) fn sample_spans(
             .map(|s| match s.span_m {
                 None => Ok(Err(Fallback::NoSpan)),
                 Some(m) => check_span(m)
-                    .map(|span_m| {
-                        Ok(SpanUsed {
-                            span_m,
-                            spread: 0.0,
-                        })
-                    })
+                    .map(|span_m| Ok(SpanUsed::new(span_m, 0.0)))
                     .map_err(|e| {
                         Error::Data(format!(
                             "--span sample: {}: its span_m is unusable: {e}",
@@ -74,6 +69,27 @@ pub(super) fn sample_spans(
     }
 }
 
+/// Each sample's class where the class table names it (the class a
+/// detector would send a class_id for); empty without a table, so no
+/// sample has a class and no model's class ratio applies.
+pub(super) fn known_classes(
+    samples: &[LabelledBox],
+    class_table: Option<&(PathBuf, ClassTable)>,
+) -> Vec<Option<String>> {
+    let Some((_, table)) = class_table else {
+        return Vec::new();
+    };
+    samples
+        .iter()
+        .map(|s| {
+            s.class
+                .as_ref()
+                .filter(|name| table.by_name(name).is_some())
+                .cloned()
+        })
+        .collect()
+}
+
 /// The sample's span, where it has one of its own under the mode.
 pub(super) fn used(
     spans: &[std::result::Result<SpanUsed, Fallback>],
@@ -83,15 +99,19 @@ pub(super) fn used(
 }
 
 /// A model's outputs for `indices` (sample indices, one per output row)
-/// rescaled from its prior to each sample's span; a sample that falls back
-/// (and every sample under `--span none`) is answered at the prior, which
-/// adds the prior's spread to its variance as the server does, and is left
-/// exactly as it is when that spread is 0, as is every output of a model
-/// without a prior. `log_var` stays the log of the (rescaled) variance in
-/// ft².
+/// rescaled from its prior to each sample's span, and by the model's ratio
+/// for the sample's class where `classes` knows it, as the server answers
+/// a detection whose class_id its table names; a sample that falls back
+/// (and every sample under `--span none`) is answered at the prior with no
+/// ratio (the server's source MODEL), which adds the prior's spread to its
+/// variance as the server does, and is left exactly as it is when that
+/// spread is 0, as is every output of a model without a prior. `log_var` stays the log of the
+/// (rescaled) variance in ft².
 pub(super) fn rescale_outputs(
     prior: Option<SpanPrior>,
+    ratios: &ClassRatios,
     spans: &[std::result::Result<SpanUsed, Fallback>],
+    classes: &[Option<String>],
     indices: impl IntoIterator<Item = usize>,
     range: &mut [f32],
     mut log_var: Option<&mut [f32]>,
@@ -100,10 +120,15 @@ pub(super) fn rescale_outputs(
         return;
     };
     for (row, i) in indices.into_iter().enumerate() {
-        let Some(u) = used(spans, i).or_else(|| (prior.spread > 0.0).then(|| prior.at_prior()))
-        else {
+        let ratio = classes
+            .get(i)
+            .and_then(Option::as_deref)
+            .map_or(1.0, |c| ratios.get(c));
+        let own = used(spans, i);
+        if own.is_none() && prior.spread == 0.0 {
             continue;
-        };
+        }
+        let u = own.unwrap_or_else(|| prior.at_prior()).with_ratio(ratio);
         let lv = log_var.as_deref_mut().and_then(|l| l.get_mut(row));
         let var = lv.as_deref().and_then(|&l| range_variance_ft2(l));
         let Some(r) = range.get_mut(row) else {
@@ -165,18 +190,20 @@ mod tests {
 
     #[test]
     fn a_doubled_span_doubles_the_range_and_quadruples_the_variance() {
-        let one = SpanUsed {
-            span_m: 0.4,
-            spread: 0.0,
-        };
-        let two = SpanUsed {
-            span_m: 0.8,
-            spread: 0.0,
-        };
+        let one = SpanUsed::new(0.4, 0.0);
+        let two = SpanUsed::new(0.8, 0.0);
         let spans = vec![Ok(one), Ok(two), Err(Fallback::NoClass)];
         let mut range = vec![100.0f32, 100.0, 100.0];
         let mut lv = vec![4.0f32, 4.0, 4.0];
-        rescale_outputs(Some(PRIOR), &spans, 0..3, &mut range, Some(&mut lv));
+        rescale_outputs(
+            Some(PRIOR),
+            &ClassRatios::default(),
+            &spans,
+            &[],
+            0..3,
+            &mut range,
+            Some(&mut lv),
+        );
         assert!(
             (f64::from(range[1] / range[0]) - 2.0).abs() < 1e-6,
             "{range:?}"
@@ -190,7 +217,15 @@ mod tests {
         assert_eq!((range[2], lv[2]), (100.0, 4.0));
         // A model without a prior is left alone.
         let mut range = vec![100.0f32; 3];
-        rescale_outputs(None, &spans, 0..3, &mut range, None);
+        rescale_outputs(
+            None,
+            &ClassRatios::default(),
+            &spans,
+            &[],
+            0..3,
+            &mut range,
+            None,
+        );
         assert_eq!(range, vec![100.0; 3]);
     }
 
@@ -200,14 +235,19 @@ mod tests {
             prior_m: 0.5,
             spread: 0.3,
         };
-        let own = SpanUsed {
-            span_m: 1.0,
-            spread: 0.0,
-        };
+        let own = SpanUsed::new(1.0, 0.0);
         let spans = vec![Ok(own), Err(Fallback::NoSpan)];
         let mut range = vec![100.0f32, 100.0];
         let mut lv = vec![4.0f32, 4.0];
-        rescale_outputs(Some(prior), &spans, 0..2, &mut range, Some(&mut lv));
+        rescale_outputs(
+            Some(prior),
+            &ClassRatios::default(),
+            &spans,
+            &[],
+            0..2,
+            &mut range,
+            Some(&mut lv),
+        );
         // Its own span: range × 2, variance × 4, no spread.
         assert!((f64::from(range[0]) - 200.0).abs() < 1e-3, "{range:?}");
         assert!(
@@ -221,7 +261,47 @@ mod tests {
         // --span none: every sample at the prior.
         let mut range = vec![100.0f32];
         let mut lv = vec![4.0f32];
-        rescale_outputs(Some(prior), &[], 0..1, &mut range, Some(&mut lv));
+        rescale_outputs(
+            Some(prior),
+            &ClassRatios::default(),
+            &[],
+            &[],
+            0..1,
+            &mut range,
+            Some(&mut lv),
+        );
         assert!((f64::from(lv[0]) - want).abs() < 1e-5, "{lv:?}");
+    }
+
+    #[test]
+    fn a_known_class_applies_the_model_ratio_with_its_own_span_only() {
+        let ratios = ClassRatios::from_json(r#"{"fixed-wing": 0.8, "quad": 1.1}"#).unwrap();
+        let spans = vec![
+            Ok(SpanUsed::new(1.0, 0.0)),
+            Err(Fallback::NoSpan),
+            Ok(SpanUsed::new(1.0, 0.0)),
+        ];
+        let classes = vec![Some("fixed-wing".to_owned()), Some("quad".to_owned()), None];
+        let mut range = vec![100.0f32; 3];
+        let mut lv = vec![4.0f32; 3];
+        rescale_outputs(
+            Some(PRIOR),
+            &ratios,
+            &spans,
+            &classes,
+            0..3,
+            &mut range,
+            Some(&mut lv),
+        );
+        // Its own span (×2) and its class's ratio; at the prior (a class the
+        // server would not know, source MODEL), as the model said; no
+        // class, the span alone.
+        for (got, want) in range.iter().zip([160.0f64, 100.0, 200.0]) {
+            assert!((f64::from(*got) - want).abs() < 1e-3, "{range:?}");
+        }
+        let want_lv = [4.0 + (1.6f64 * 1.6).ln(), 4.0, 4.0 + 4f64.ln()];
+        for (got, want) in lv.iter().zip(want_lv) {
+            assert!((f64::from(*got) - want).abs() < 1e-5, "{lv:?}");
+        }
     }
 }

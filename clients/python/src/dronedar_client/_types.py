@@ -119,6 +119,9 @@ class RangeResult:
     ``span_spread_used`` the class entry's σ of ln span (0 unless
     ``CLASS``): ``(range_m · span_spread_used)²`` of ``sigma_m²`` is the
     target's unknown size, the same error on every frame of a track.
+    ``class_ratio_used`` is the model's ratio for the detection's class
+    (its airframe's geometry) that multiplied the answer, None when none
+    applied.
     """
 
     detection_id: str
@@ -137,6 +140,7 @@ class RangeResult:
     span_source: str = "UNSPECIFIED"
     span_message: str = ""
     span_spread_used: Optional[float] = None
+    class_ratio_used: Optional[float] = None
 
     @property
     def ok(self) -> bool:
@@ -168,6 +172,7 @@ class RangeResult:
             span_source=_name(pb.SpanSource, m.span_source, "SPAN_SOURCE_"),
             span_message=m.span_message,
             span_spread_used=opt("span_spread_used"),
+            class_ratio_used=opt("class_ratio_used"),
         )
 
 
@@ -282,16 +287,19 @@ class ModelInfo:
             prior_span_m=m.prior_span_m if m.HasField("prior_span_m") else None,
             prior_span_spread=(m.prior_span_spread
                                if m.HasField("prior_span_spread") else None),
-            classes=tuple(ClassSpan(c.class_id, c.name, c.span_m, c.span_spread)
+            classes=tuple(ClassSpan(c.class_id, c.name, c.span_m, c.span_spread,
+                                    c.class_ratio if c.HasField("class_ratio") else None)
                           for c in m.classes),
         )
 
 
 @dataclass(frozen=True)
 class ClassSpan:
-    """One entry of the server's class table (``[classes.<id>]``)."""
+    """One entry of the server's class table (``[classes.<id>]``), with
+    the model's ratio for a class of its name (None when it has none)."""
 
     class_id: int
     name: str
     span_m: float
     span_spread: float
+    class_ratio: Optional[float] = None

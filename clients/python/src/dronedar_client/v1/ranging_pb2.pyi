@@ -155,7 +155,7 @@ class EstimateRequest(_message.Message):
     def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., capture_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., encoded: _Optional[_Union[EncodedImage, _Mapping]] = ..., raw: _Optional[_Union[RawImage, _Mapping]] = ..., frame_width: _Optional[int] = ..., frame_height: _Optional[int] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., intrinsics: _Optional[_Union[CameraIntrinsics, _Mapping]] = ...) -> None: ...
 
 class RangeEstimate(_message.Message):
-    __slots__ = ("detection_id", "track_id", "status", "status_message", "range_m", "range_ft", "range_variance_m2", "filtered_range_m", "filtered_range_variance_m2", "filtered_range_rate_mps", "track_update", "track_message", "span_m_used", "span_source", "span_message", "span_spread_used")
+    __slots__ = ("detection_id", "track_id", "status", "status_message", "range_m", "range_ft", "range_variance_m2", "filtered_range_m", "filtered_range_variance_m2", "filtered_range_rate_mps", "track_update", "track_message", "span_m_used", "span_source", "span_message", "span_spread_used", "class_ratio_used")
     DETECTION_ID_FIELD_NUMBER: _ClassVar[int]
     TRACK_ID_FIELD_NUMBER: _ClassVar[int]
     STATUS_FIELD_NUMBER: _ClassVar[int]
@@ -172,6 +172,7 @@ class RangeEstimate(_message.Message):
     SPAN_SOURCE_FIELD_NUMBER: _ClassVar[int]
     SPAN_MESSAGE_FIELD_NUMBER: _ClassVar[int]
     SPAN_SPREAD_USED_FIELD_NUMBER: _ClassVar[int]
+    CLASS_RATIO_USED_FIELD_NUMBER: _ClassVar[int]
     detection_id: str
     track_id: str
     status: DetectionStatus
@@ -188,7 +189,8 @@ class RangeEstimate(_message.Message):
     span_source: SpanSource
     span_message: str
     span_spread_used: float
-    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., status: _Optional[_Union[DetectionStatus, str]] = ..., status_message: _Optional[str] = ..., range_m: _Optional[float] = ..., range_ft: _Optional[float] = ..., range_variance_m2: _Optional[float] = ..., filtered_range_m: _Optional[float] = ..., filtered_range_variance_m2: _Optional[float] = ..., filtered_range_rate_mps: _Optional[float] = ..., track_update: _Optional[_Union[TrackUpdate, str]] = ..., track_message: _Optional[str] = ..., span_m_used: _Optional[float] = ..., span_source: _Optional[_Union[SpanSource, str]] = ..., span_message: _Optional[str] = ..., span_spread_used: _Optional[float] = ...) -> None: ...
+    class_ratio_used: float
+    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., status: _Optional[_Union[DetectionStatus, str]] = ..., status_message: _Optional[str] = ..., range_m: _Optional[float] = ..., range_ft: _Optional[float] = ..., range_variance_m2: _Optional[float] = ..., filtered_range_m: _Optional[float] = ..., filtered_range_variance_m2: _Optional[float] = ..., filtered_range_rate_mps: _Optional[float] = ..., track_update: _Optional[_Union[TrackUpdate, str]] = ..., track_message: _Optional[str] = ..., span_m_used: _Optional[float] = ..., span_source: _Optional[_Union[SpanSource, str]] = ..., span_message: _Optional[str] = ..., span_spread_used: _Optional[float] = ..., class_ratio_used: _Optional[float] = ...) -> None: ...
 
 class Timings(_message.Message):
     __slots__ = ("decode_us", "preprocess_us", "queue_us", "inference_us", "total_us")
@@ -277,13 +279,15 @@ class ModelInfo(_message.Message):
     def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., architecture: _Optional[str] = ..., input_size: _Optional[int] = ..., box_features: _Optional[str] = ..., box_feature_dim: _Optional[int] = ..., output_unit: _Optional[str] = ..., has_uncertainty: _Optional[bool] = ..., execution_provider: _Optional[str] = ..., max_batch_size: _Optional[int] = ..., training_summary: _Optional[str] = ..., needs_focal_length: _Optional[bool] = ..., camera_ids: _Optional[_Iterable[str]] = ..., accepts_span: _Optional[bool] = ..., model_prior_span_m: _Optional[float] = ..., prior_span_m: _Optional[float] = ..., classes: _Optional[_Iterable[_Union[ClassSpan, _Mapping]]] = ..., prior_span_spread: _Optional[float] = ...) -> None: ...
 
 class ClassSpan(_message.Message):
-    __slots__ = ("class_id", "name", "span_m", "span_spread")
+    __slots__ = ("class_id", "name", "span_m", "span_spread", "class_ratio")
     CLASS_ID_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     SPAN_M_FIELD_NUMBER: _ClassVar[int]
     SPAN_SPREAD_FIELD_NUMBER: _ClassVar[int]
+    CLASS_RATIO_FIELD_NUMBER: _ClassVar[int]
     class_id: int
     name: str
     span_m: float
     span_spread: float
-    def __init__(self, class_id: _Optional[int] = ..., name: _Optional[str] = ..., span_m: _Optional[float] = ..., span_spread: _Optional[float] = ...) -> None: ...
+    class_ratio: float
+    def __init__(self, class_id: _Optional[int] = ..., name: _Optional[str] = ..., span_m: _Optional[float] = ..., span_spread: _Optional[float] = ..., class_ratio: _Optional[float] = ...) -> None: ...
