@@ -12,7 +12,7 @@ mod common;
 use common::{TestServer, config, detection, png_frame, temp_dir};
 use dronedar_core::contract::ModelContract;
 use dronedar_core::features::BoxFeatureSet;
-use dronedar_core::span::SpanPrior;
+use dronedar_core::span::{ClassRatios, SpanPrior};
 use dronedar_server::Config;
 use dronedar_server::proto::{
     self, CameraIntrinsics, DetectionStatus, EstimateRequest, GetModelInfoRequest, RangeEstimate,
@@ -27,9 +27,15 @@ const LOG_VAR: f32 = 2.0;
 /// `range_ft = 1e5 · α` (α = box width / fx) with a constant `log_var`, on
 /// `angular_size` features, declaring that its answer assumes a 0.5 m span.
 fn span_model(span: Option<SpanPrior>) -> std::path::PathBuf {
+    span_model_with(span, ClassRatios::default())
+}
+
+/// [`span_model`] declaring class ratios too.
+fn span_model_with(span: Option<SpanPrior>, class_ratios: ClassRatios) -> std::path::PathBuf {
     let contract = ModelContract {
         box_features: BoxFeatureSet::AngularSize,
         span,
+        class_ratios,
         ..common::contract()
     };
     let bytes = dronedar_core::onnx::tiny_range_model(
@@ -231,6 +237,76 @@ async fn doubling_the_span_doubles_the_range_and_quadruples_the_variance() {
         );
         assert_scaled(a, f64::from(s), 0.0);
     }
+}
+
+#[tokio::test]
+async fn a_known_class_multiplies_the_answer_by_the_model_ratio_for_it() {
+    // The model's geometry for fixed wings sits ×0.8 from its overall one;
+    // it declares none for quads and one for a class the table lacks.
+    let ratios = ClassRatios::from_json(r#"{"fixed-wing": 0.8, "tricopter": 1.2}"#).unwrap();
+    let model = span_model_with(Some(SpanPrior::new(PRIOR_M)), ratios);
+    let mut cfg = config_with_classes(model, "");
+    cfg.limits.fallback_max_range_ft = 1e7;
+    let server = TestServer::start(cfg).await;
+    let mut client = server.client().await;
+    let r = client
+        .estimate(request(vec![
+            det("class-5", None, Some(5)),
+            det("request-and-class-5", Some(1.0), Some(5)),
+            det("request-and-double", Some(2.0), Some(5)),
+            det("class-0", None, Some(0)),
+            det("request", Some(1.0), None),
+            det("unknown", None, Some(7)),
+        ]))
+        .await
+        .unwrap()
+        .into_inner();
+    let e = &r.estimates;
+    // (span, spread, ratio) each answer must have used.
+    for (got, (span_m, spread, ratio)) in e.iter().zip([
+        (1.5, 0.0, 0.8),
+        (1.0, 0.0, 0.8),
+        (2.0, 0.0, 0.8),
+        (0.25, 0.2, 1.0),
+        (1.0, 0.0, 1.0),
+        (PRIOR_M, 0.0, 1.0),
+    ]) {
+        assert_eq!(got.status, DetectionStatus::Ok as i32, "{got:?}");
+        let k = ratio * span_m / PRIOR_M;
+        let r = BASE_FT * k;
+        assert!(rel(f64::from(got.range_ft), r) < 1e-6, "{got:?} want {r}");
+        let var_ft2 = f64::from(LOG_VAR).exp() * k * k + r * r * spread * spread;
+        let got_ft2 = f64::from(got.range_variance_m2.unwrap()) / 0.3048 / 0.3048;
+        assert!(rel(got_ft2, var_ft2) < 1e-5, "{got:?} want {var_ft2} ft²");
+        assert_eq!(
+            got.class_ratio_used,
+            (ratio != 1.0).then_some(ratio as f32),
+            "{got:?}"
+        );
+        assert!(rel(f64::from(got.span_m_used.unwrap()), span_m) < 1e-6);
+    }
+    // Still proportional to the span: doubling it doubles the answer and
+    // quadruples its variance, to 1e-6.
+    assert!(rel(f64::from(e[2].range_m), 2.0 * f64::from(e[1].range_m)) < 1e-6);
+    assert!(
+        rel(
+            f64::from(e[2].range_variance_m2.unwrap()),
+            4.0 * f64::from(e[1].range_variance_m2.unwrap())
+        ) < 1e-6
+    );
+    assert_eq!(e[0].span_source, SpanSource::Class as i32);
+    assert_eq!(e[1].span_source, SpanSource::Request as i32);
+    let info = client
+        .get_model_info(GetModelInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    let listed: Vec<(&str, Option<f32>)> = info
+        .classes
+        .iter()
+        .map(|c| (c.name.as_str(), c.class_ratio))
+        .collect();
+    assert_eq!(listed, [("quad", None), ("fixed-wing", Some(0.8))]);
 }
 
 #[tokio::test]
@@ -550,8 +626,17 @@ async fn the_shipped_span_model_serves_the_synthetic_class_table() {
     assert_eq!(e[1].span_source, SpanSource::Class as i32);
     assert_eq!(e[2].span_source, SpanSource::Request as i32);
     assert!(rel(range(&e[0]), range(&e[2])) < 1e-6, "{e:?}");
+    // The class's span and the model's ratio for fixed wings.
+    let ratio = info
+        .classes
+        .iter()
+        .find(|c| c.class_id == 2)
+        .and_then(|c| c.class_ratio)
+        .expect("a fixed-wing ratio");
+    assert!((0.8..1.0).contains(&ratio), "{info:?}");
+    assert_eq!(e[1].class_ratio_used, Some(ratio));
     assert!(
-        rel(range(&e[1]), range(&e[0]) * 1.404 / 0.59) < 1e-5,
+        rel(range(&e[1]), range(&e[0]) * 1.404 / 0.59 * f64::from(ratio)) < 1e-5,
         "{e:?}"
     );
     assert!(rel(range(&e[3]), 2.0 * range(&e[2])) < 1e-6, "{e:?}");

@@ -17,7 +17,7 @@ use burn::module::Module;
 use dronedar_core::contract::ModelContract;
 use dronedar_core::features::BoxFeatureSet;
 use dronedar_core::onnx::tiny_range_model;
-use dronedar_core::span::SpanPrior;
+use dronedar_core::span::{ClassRatios, SpanPrior};
 use dronedar_core::units::RangeUnit;
 use dronedar_trainer::dataset::{Dataset, ReadOptions, Split, read_dataset};
 use dronedar_trainer::export::{declare_span, export_onnx};
@@ -49,6 +49,7 @@ fn contract(architecture: &str, span: Option<SpanPrior>) -> ModelContract {
         output_unit: RangeUnit::Feet,
         training: None,
         span,
+        class_ratios: Default::default(),
     }
 }
 
@@ -56,6 +57,11 @@ fn contract(architecture: &str, span: Option<SpanPrior>) -> ModelContract {
 /// with `ln S = ln(PRIOR_M in ft)`; declaring `span` (`None`: as files
 /// were exported before models declared spans).
 fn anchored_bytes(span: Option<SpanPrior>) -> Vec<u8> {
+    anchored_bytes_with(span, ClassRatios::default())
+}
+
+/// [`anchored_bytes`] declaring class ratios too.
+fn anchored_bytes_with(span: Option<SpanPrior>, class_ratios: ClassRatios) -> Vec<u8> {
     let dev = device();
     let spec = ModelSpec {
         arch: Arch::Ranger,
@@ -73,7 +79,11 @@ fn anchored_bytes(span: Option<SpanPrior>) -> Vec<u8> {
         .head
         .with_prior(0.8, (PRIOR_M / 0.3048).ln(), &dev)
         .with_log_var_bias(-3.0, &dev);
-    export_onnx(&model.valid(), &contract("droneranger-anchored", span)).unwrap()
+    let contract = ModelContract {
+        class_ratios,
+        ..contract("droneranger-anchored", span)
+    };
+    export_onnx(&model.valid(), &contract).unwrap()
 }
 
 /// The anchored model declaring `PRIOR_M` and a constant paper-head model
@@ -264,6 +274,64 @@ fn a_class_span_brings_its_spread_and_an_unknown_class_falls_back_counted() {
     );
 }
 
+#[test]
+fn a_class_the_table_names_applies_the_model_ratio_to_its_true_span_too() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut ds = dataset(dir.path(), 14);
+    let model = dir.path().join("ratios.onnx");
+    let ratios = ClassRatios::from_json(r#"{"wing": 0.8, "tri": 1.3}"#).unwrap();
+    std::fs::write(
+        &model,
+        anchored_bytes_with(Some(SpanPrior::new(PRIOR_M)), ratios),
+    )
+    .unwrap();
+    let table = dir.path().join("classes.toml");
+    std::fs::write(
+        &table,
+        "[classes.0]\nname = \"quad\"\nspan_m = 0.35\n\n[classes.4]\nname = \"wing\"\n\
+         span_m = 1.0\n",
+    )
+    .unwrap();
+    let samples = test_samples(&mut ds);
+    let n = samples.len();
+    // "tri" has a ratio but is not in the table: no detector names it.
+    let names = [Some("quad"), Some("wing"), Some("tri"), None];
+    for (i, s) in samples.iter_mut().enumerate() {
+        s.class = names[i % 4].map(str::to_owned);
+    }
+    let paths = [model.as_path()];
+    let plain = eval(&ds, &paths, &with_span(SpanMode::Sample));
+    let told = eval(
+        &ds,
+        &paths,
+        &EvalOptions {
+            span: SpanMode::Sample,
+            class_table: Some((
+                table.clone(),
+                load_class_table(&table, "--class-table").unwrap().1,
+            )),
+            ..EvalOptions::default()
+        },
+    );
+    let (p0, p) = (&plain.levels[0].predictions, &told.levels[0].predictions);
+    let (lv0, lv) = (
+        p0[1].log_var.clone().unwrap(),
+        p[1].log_var.clone().unwrap(),
+    );
+    for i in 0..n {
+        let (r0, r) = (p0[1].pred_ft[i], p[1].pred_ft[i]);
+        if i % 4 == 1 {
+            assert!(rel(r, r0 * 0.8) < 1e-6, "sample {i}: {r} vs {r0}");
+            let want = f64::from(lv0[i]) + 2.0 * 0.8f64.ln();
+            assert!((f64::from(lv[i]) - want).abs() < 1e-5, "sample {i}");
+        } else {
+            assert_eq!((r, lv[i]), (r0, lv0[i]), "sample {i}");
+        }
+        // The pinhole is the pinhole: told the same span, no ratio.
+        assert_eq!(p[0].pred_ft[i], p0[0].pred_ft[i]);
+    }
+}
+
 fn bin(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dronedar-train"))
         .args(args)
@@ -442,11 +510,28 @@ fn the_shipped_span_model_declares_its_prior_spread_and_how_it_was_trained() {
     assert!((0.6..0.7).contains(&span.spread), "{span:?}");
     let t: serde_json::Value = serde_json::from_str(c.training.as_deref().unwrap()).unwrap();
     assert_eq!(t["span_prior"]["mode"], "sample");
-    assert_eq!(t["correction_scale"], 1.0);
+    // Fitted on the shifted validation split with each sample's class known
+    // (models/README.md, "Class ratios").
+    assert_eq!(t["correction_scale"], 0.55);
     assert_eq!(t["train_samples"], 4333);
+    // One ratio per trained class, wings below the overall geometry and
+    // multirotors above it; none for the unseen tricopter.
+    let r: Vec<(&str, f64)> = c.class_ratios.iter().collect();
+    assert_eq!(
+        r.iter().map(|(n, _)| *n).collect::<Vec<_>>(),
+        ["fixed-wing", "flying-wing", "hexa-octo", "quad"]
+    );
+    assert!(
+        r[0].1 < 1.0 && r[1].1 < 1.0 && r[2].1 > 1.0 && r[3].1 > 1.0,
+        "{r:?}"
+    );
     // Its graph assumes the prior it declares, so declaring again changes
     // nothing; the spread, which is not in the graph, is kept.
     let d = declare_span(&bytes).unwrap();
     assert!((d.span.prior_m - 0.59).abs() < 1e-6, "{:?}", d.span);
     assert_eq!(d.span.spread, span.spread);
+    assert_eq!(
+        d.contract.class_ratios, c.class_ratios,
+        "the ratios are kept"
+    );
 }
