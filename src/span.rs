@@ -110,23 +110,26 @@ impl Spans {
         // the request's span as with the class's: it is the shape of the
         // airframe, not its size.
         let ratio = class.map_or(1.0, |c| self.ratios.get(&c.name));
-        let (source, used, message) = match (requested, d.class_id, class) {
-            (Some(span_m), _, _) => (
+        let (source, used, message) = match (requested, class) {
+            (Some(span_m), _) => (
                 proto::SpanSource::Request,
                 SpanUsed::new(span_m, 0.0),
                 String::new(),
             ),
-            (None, _, Some(c)) => (proto::SpanSource::Class, c.span, String::new()),
-            (None, Some(id), None) => (
+            (None, Some(c)) => (proto::SpanSource::Class, c.span, String::new()),
+            (None, None) => (
                 proto::SpanSource::Model,
                 prior,
-                format!(
-                    "class_id {id} is not in the server's class table ([classes.{id}]): the \
-                     prior span {} m was used",
-                    prior.span_m
-                ),
+                d.class_id
+                    .map(|id| {
+                        format!(
+                            "class_id {id} is not in the server's class table ([classes.{id}]): \
+                             the prior span {} m was used",
+                            prior.span_m
+                        )
+                    })
+                    .unwrap_or_default(),
             ),
-            (None, None, _) => (proto::SpanSource::Model, prior, String::new()),
         };
         let used = used.with_ratio(ratio);
         Ok(SpanChoice {
@@ -150,8 +153,10 @@ impl Spans {
                 name: c.name.clone(),
                 span_m: c.span.span_m as f32,
                 span_spread: c.span.spread as f32,
-                class_ratio: (self.model.is_some() && self.ratios.has(&c.name))
-                    .then(|| self.ratios.get(&c.name) as f32),
+                class_ratio: self
+                    .model
+                    .and_then(|_| self.ratios.declared(&c.name))
+                    .map(|r| r as f32),
             })
             .collect();
     }
@@ -166,7 +171,7 @@ impl Spans {
         }
         self.classes
             .iter()
-            .filter(|c| !self.ratios.has(&c.name))
+            .filter(|c| self.ratios.declared(&c.name).is_none())
             .map(|c| c.name.as_str())
             .collect()
     }

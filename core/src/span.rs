@@ -241,14 +241,15 @@ impl ClassRatios {
         serde_json::to_string(&self.ratios).unwrap_or_default()
     }
 
-    /// The ratio for the class named `name`; 1 for a class it has none for.
-    pub fn get(&self, name: &str) -> f64 {
-        self.ratios.get(name).copied().unwrap_or(1.0)
+    /// The ratio declared for the class named `name`, if any.
+    pub fn declared(&self, name: &str) -> Option<f64> {
+        self.ratios.get(name).copied()
     }
 
-    /// Whether it has a ratio for the class named `name`.
-    pub fn has(&self, name: &str) -> bool {
-        self.ratios.contains_key(name)
+    /// The ratio an answer for the class named `name` takes: 1 for a class
+    /// it declares none for.
+    pub fn get(&self, name: &str) -> f64 {
+        self.declared(name).unwrap_or(1.0)
     }
 
     pub fn iter(&self) -> impl Iterator<Item = (&str, f64)> {
@@ -357,7 +358,7 @@ mod tests {
         assert_eq!(r.get("quad"), 1.05);
         assert_eq!(r.get("fixed-wing"), 0.9);
         assert_eq!(r.get("hexa-octo"), 1.0);
-        assert!(r.has("quad") && !r.has("hexa-octo"));
+        assert!(r.declared("quad").is_some() && r.declared("hexa-octo").is_none());
         assert_eq!(ClassRatios::from_json(&r.to_json()).unwrap(), r);
         for (bad, says) in [
             (

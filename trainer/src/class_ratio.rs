@@ -17,7 +17,9 @@
 
 use std::collections::BTreeMap;
 
-use dronedar_core::span::{ClassRatios, MAX_CLASS_RATIO, MIN_CLASS_RATIO};
+use dronedar_core::span::{
+    ClassRatios, MAX_CLASS_RATIO, MIN_CLASS_RATIO, SpanPrior, SpanUsed, rescale,
+};
 
 use crate::error::{Error, Result};
 
@@ -94,25 +96,29 @@ pub fn fit(
 
 /// Multiplies each prediction of a sample whose class has a ratio by it
 /// (the variance by its square), as the server answers a detection whose
-/// class it knows.
+/// class it knows: the server's arithmetic ([`rescale`]) at a span equal
+/// to the prior, so that only the ratio scales.
 pub fn apply(
     ratios: &ClassRatios,
     classes: &[Option<String>],
     pred_ft: &mut [f32],
-    log_var: Option<&mut [f32]>,
+    mut log_var: Option<&mut [f32]>,
 ) {
-    let ratio = |i: usize| {
-        classes
+    let unit = SpanPrior::new(1.0);
+    for (i, p) in pred_ft.iter_mut().enumerate() {
+        let Some(ratio) = classes
             .get(i)
             .and_then(Option::as_deref)
-            .map_or(1.0, |c| ratios.get(c))
-    };
-    for (i, p) in pred_ft.iter_mut().enumerate() {
-        *p = (f64::from(*p) * ratio(i)) as f32;
-    }
-    if let Some(lv) = log_var {
-        for (i, l) in lv.iter_mut().enumerate() {
-            *l = (f64::from(*l) + 2.0 * ratio(i).ln()) as f32;
+            .and_then(|c| ratios.declared(c))
+        else {
+            continue;
+        };
+        let lv = log_var.as_deref_mut().and_then(|l| l.get_mut(i));
+        let var = lv.as_deref().map(|l| l.exp());
+        let (r, v) = rescale(*p, var, unit, SpanUsed::new(1.0, 0.0).with_ratio(ratio));
+        *p = r;
+        if let (Some(lv), Some(v)) = (lv, v) {
+            *lv = v.ln();
         }
     }
 }
@@ -148,7 +154,7 @@ mod tests {
         let (r, fits) = fit(&truth, &prior, &names(&class), centre).unwrap();
         assert!((r.get("quad") - (1.1f64.ln() - centre).exp()).abs() < 1e-6);
         assert!((r.get("wing") - (0.8f64.ln() - centre).exp()).abs() < 1e-6);
-        assert!(!r.has("tri"), "5 samples are too few");
+        assert!(r.declared("tri").is_none(), "5 samples are too few");
         assert_eq!(
             fits.iter()
                 .map(|f| (f.name.as_str(), f.ratio.is_some(), f.samples))

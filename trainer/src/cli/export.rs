@@ -173,14 +173,18 @@ fn cache_figures(
         indices: cache.indices(Split::Val),
     };
     let val = Spanned::new(&config.span_setting()?, &val, "validation")?;
-    let val_classes = classes_of(&val);
     let mut ratios: Option<(ClassRatios, Vec<class_ratio::ClassFit>)> = None;
     // Validation answers as the server gives them: with each sample's
     // class ratio once there are ratios.
     let predict_val = |m: &dronedar_trainer::model::RangeModel, ratios: Option<&ClassRatios>| {
         let mut p = dronedar_trainer::eval::predict_split("val", m, &val, config.batch_size)?;
         if let Some(r) = ratios {
-            class_ratio::apply(r, &val_classes, &mut p.pred_ft, p.log_var.as_deref_mut());
+            class_ratio::apply(
+                r,
+                &classes_of(&val),
+                &mut p.pred_ft,
+                p.log_var.as_deref_mut(),
+            );
         }
         Ok::<_, Error>(p)
     };
