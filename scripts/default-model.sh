@@ -13,7 +13,8 @@
 # each DroneRanger run ≈ 4 min, ResNet-18 ≈ 7 min and EfficientNet-Lite0
 # ≈ 6 min per epoch (3 epochs each).
 # STEPS="synth prepare ranger r18 effnet eval" (the default) picks stages;
-# STEPS=ship then exports the chosen candidate as models/dronedar-default.onnx;
+# STEPS=ship then exports the chosen candidate as models/dronedar-anchored-2.1.0.onnx
+# (the default until issue 30's span-trained model, scripts/span-model.sh);
 # STEPS="wide-synth wide-prepare wide-train wide-eval" retrains the
 # EfficientNet candidates with a three times wider shifted validation split;
 # STEPS=oracle writes the span-oracle pinhole tables; STEPS=bound trains and
@@ -326,11 +327,11 @@ if has ship; then
   # 2.0.0 was the run effnet-anch-log-aug (STEPS=effnet), exported the
   # same way; 2.1.0 is the aspect-blind run of STEPS=blind, the lowest
   # shifted-validation MAE of every candidate (docs/default-model/README.md).
-  $T export --run "$MIX/runs/effnet-anch-log-aug-aspblind" --out models/dronedar-default.onnx \
+  $T export --run "$MIX/runs/effnet-anch-log-aug-aspblind" --out models/dronedar-anchored-2.1.0.onnx \
     --name dronedar-effnet-anchored-synthetic --version 2.1.0 \
     --dataset "synthetic style families: dronedar-train synth --families --seed 2031 --flights 300 --frames-per-flight 30 --shifted-flights 70; validation = the shifted (held-out families) val split" \
     --cache "$CACHE"
   SPAN=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["span_m"])' "$OUT/in-distribution/summary.json")
-  $T eval --model models/dronedar-default.onnx "$FAM/shifted" --split val --span-m "$SPAN" --seed 2031 \
+  $T eval --model models/dronedar-anchored-2.1.0.onnx "$FAM/shifted" --split val --span-m "$SPAN" --seed 2031 \
     --quiet --out "$OUT/shifted-val"
 fi

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Issue 30's measurements: the shipped default and a candidate trained with
+# Issue 30's measurements and the shipped default: the 2.1.0 default
+# (models/dronedar-anchored-2.1.0.onnx) and a candidate trained with
 # a known span (`train --span-prior sample`), each scored by `dronedar-train
 # eval` with no span, the class table's spans and each drone's true span
 # (`--span none|class|sample`, as the server answers a detection without a
@@ -9,7 +10,8 @@
 #   bash scripts/span-model.sh [WORK_DIR]
 #
 # STEPS="synth prepare train eval" (the default) picks stages; each is
-# skipped when its output exists. On 2 cores: the set ≈ 27 min (1,592 s),
+# skipped when its output exists; STEPS=ship writes models/dronedar-default.onnx
+# (below). On 2 cores: the set ≈ 27 min (1,592 s),
 # training ≈ 2.2 min an epoch (4 epochs: 529 s), the 18 evaluations ≈ 11 s
 # each. T=path uses a trainer binary built elsewhere. Tables land in WORK_DIR/eval/<model>/<split>-<span>/ and
 # the summary (every figure of the model card's "Told the span") is printed
@@ -94,6 +96,19 @@ if has train; then
   fi
 fi
 
+# STEPS=ship VERSION=x.y.z: the run validation chose, exported as the
+# shipped default (models/README.md: NAME=effnet-span-sample-aspect-swap
+# BLIND= EXTRA_TRAIN="--colour-swap 0.5"), the same export as the
+# candidate's with the shipped name and version.
+if has ship; then
+  VERSION=${VERSION:?STEPS=ship needs VERSION=x.y.z}
+  $T export --run "$RUN" --out models/dronedar-default.onnx --cache "$CACHE" \
+    --correction-scale "${CORRECTION_SCALE:-fit}" $CLASS_RATIOS \
+    --name dronedar-effnet-anchored-span-synthetic --version "$VERSION" \
+    --dataset "synthetic style families, wings in training: dronedar-train synth --families --seed 3030 --flights ${FLIGHTS:-260} --frames-per-flight 24 --shifted-flights ${SHIFTED_FLIGHTS:-60} --unseen-class-flights 20; validation = the shifted (held-out airframe models and families) val split" \
+    | tee "docs/span-priors/shipped-$VERSION-export.log"
+fi
+
 if has eval; then
   # The pinhole's "mean span" is the training split's, on every root (the
   # shifted and unseen-class roots have no train split of their own).
@@ -110,7 +125,7 @@ EOF
 )
   echo "training split's mean span: $MEAN m"
   # EVAL_MODELS="a.onnx b.onnx" scores other files.
-  for model in ${EVAL_MODELS:-models/dronedar-default.onnx $CAND}; do
+  for model in ${EVAL_MODELS:-models/dronedar-anchored-2.1.0.onnx $CAND}; do
     name=$(basename "$model" .onnx)
     for root in "$SET" "$SET/shifted" "$SET/unseen-class"; do
       split=$(basename "$root")

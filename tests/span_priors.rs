@@ -575,15 +575,15 @@ fn the_shipped_synthetic_class_table_is_a_valid_server_config() {
     );
 }
 
-/// The shipped span-trained model (`models/dronedar-span.onnx`, issue 30)
-/// served with the shipped synthetic class table, as models/README.md says
+/// The shipped default, span-trained (`models/dronedar-default.onnx`,
+/// issue 30), served with the shipped synthetic class table, as models/README.md says
 /// to run it: it declares a 0.59 m prior with a spread, a class's answer is
 /// the prior's rescaled to the class span, and request spans are exact.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_shipped_span_model_serves_the_synthetic_class_table() {
+async fn the_shipped_default_serves_the_synthetic_class_table() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let loaded = Config::load_from(Some(&root.join("models/synthetic-classes.toml")), []).unwrap();
-    let model = root.join("models/dronedar-span.onnx");
+    let model = root.join("models/dronedar-default.onnx");
     let server = TestServer::start(Config {
         classes: loaded.classes,
         ..config(model)

@@ -470,9 +470,10 @@ fn declaring_the_span_changes_no_output() {
 }
 
 #[test]
-fn the_shipped_default_declares_the_span_its_graph_holds() {
+fn the_earlier_default_declares_the_span_its_graph_holds() {
     use prost::Message;
-    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/dronedar-default.onnx");
+    let shipped =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/dronedar-anchored-2.1.0.onnx");
     let bytes = std::fs::read(&shipped).unwrap();
     let d = declare_span(&bytes).unwrap();
     // Its S started at the training set's pinhole fit, 1.50 ft per radian
@@ -485,7 +486,7 @@ fn the_shipped_default_declares_the_span_its_graph_holds() {
     assert_eq!(d.previous, Some(d.span));
     assert!(
         d.bytes == bytes,
-        "declaring the shipped default again changed it"
+        "declaring the 2.1.0 default again changed it"
     );
     let decode = |b: &[u8]| dronedar_core::onnx::ModelProto::decode(b).unwrap();
     let m = decode(&bytes);
@@ -494,8 +495,8 @@ fn the_shipped_default_declares_the_span_its_graph_holds() {
 }
 
 #[test]
-fn the_shipped_span_model_declares_its_prior_spread_and_how_it_was_trained() {
-    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/dronedar-span.onnx");
+fn the_shipped_default_declares_its_prior_spread_and_how_it_was_trained() {
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/dronedar-default.onnx");
     let bytes = std::fs::read(&shipped).unwrap();
     let (c, sig) = dronedar_core::onnx::inspect(&bytes)
         .unwrap()
@@ -512,8 +513,13 @@ fn the_shipped_span_model_declares_its_prior_spread_and_how_it_was_trained() {
     assert_eq!(t["span_prior"]["mode"], "sample");
     // Fitted on the shifted validation split with each sample's class known
     // (models/README.md, "Class ratios").
-    assert_eq!(t["correction_scale"], 0.55);
+    assert_eq!(t["correction_scale"], 0.9);
     assert_eq!(t["train_samples"], 4333);
+    // The recipe the second shifted validation chose (models/README.md):
+    // a correction that sees the box's shape, trained on colour-swapped
+    // crops.
+    assert_eq!(t["config"]["aspect_blind"], false);
+    assert_eq!(t["config"]["augment"]["colour_swap_p"], 0.5);
     // One ratio per trained class, wings below the overall geometry and
     // multirotors above it; none for the unseen tricopter.
     let r: Vec<(&str, f64)> = c.class_ratios.iter().collect();

@@ -506,7 +506,11 @@ fn onnx_checker_accepts_the_exports() {
         dronedar_trainer::export::write_onnx(&model, &contract, &path).unwrap();
         paths.push(path);
     }
-    for shipped in ["dronedar-default.onnx", "dronedar-paper-r18-220.onnx"] {
+    for shipped in [
+        "dronedar-default.onnx",
+        "dronedar-anchored-2.1.0.onnx",
+        "dronedar-paper-r18-220.onnx",
+    ] {
         paths.push(
             std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
                 .join("../models")
