@@ -5,7 +5,8 @@
 //! Each section's type and its own checks live with the module that uses
 //! it (`[model]` in `model`, `[batching]` in `batcher`, `[limits]` in
 //! `limits`, `[tracking]` in `tracking`, `[telemetry]` in `telemetry`,
-//! `[cameras]` in `cameras`, `[classes]` in `span`); this module holds the sections only the
+//! `[cameras]` in `cameras`, `[classes]` in `span`, `[calibration]` in
+//! `calibration`); this module holds the sections only the
 //! assembly reads (`[server]`, `[log]`, `[tls]`), loads the whole, and runs
 //! the checks that span sections. [`Config::validate`] runs at start-up and
 //! names the bad key.
@@ -20,6 +21,7 @@ use ::config as layered;
 use serde::Deserialize;
 
 use crate::batcher::BatchingConfig;
+use crate::calibration::CalibrationConfig;
 use crate::cameras::{CameraConfig, CameraTable};
 use crate::error::ServerError;
 use crate::limits::Limits;
@@ -47,6 +49,9 @@ pub struct Config {
     /// What a detector's `class_id` says about the target's span
     /// (`[classes.<id>]`); see [`crate::span`].
     pub classes: ClassesConfig,
+    /// Field calibration from truth reports (`[calibration]`); see
+    /// [`crate::calibration`].
+    pub calibration: CalibrationConfig,
 }
 
 /// The tables [`Config::validate`] checked, built once at start-up.
@@ -322,6 +327,7 @@ impl Config {
         tracing_subscriber::EnvFilter::try_new(&self.log.filter)
             .map_err(|e| bad("log.filter", e.to_string()))?;
         self.telemetry.check()?;
+        self.calibration.check()?;
         Ok(Tables {
             cameras: CameraTable::new(&self.cameras, l)?,
             classes: class_table(&self.classes)?,

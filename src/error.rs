@@ -33,6 +33,10 @@ pub enum ServerError {
     #[error("{0}")]
     Unavailable(String),
 
+    /// The caller may not do this (a truth report without a token).
+    #[error("{0}")]
+    PermissionDenied(String),
+
     /// The caller's deadline passed before the model ran.
     #[error("deadline exceeded before inference")]
     DeadlineExceeded,
@@ -69,6 +73,7 @@ impl ServerError {
             ServerError::ResourceExhausted(_) => Code::ResourceExhausted,
             ServerError::OutOfRange(_) => Code::OutOfRange,
             ServerError::Unavailable(_) => Code::Unavailable,
+            ServerError::PermissionDenied(_) => Code::PermissionDenied,
             ServerError::DeadlineExceeded => Code::DeadlineExceeded,
             ServerError::Cancelled => Code::Cancelled,
             ServerError::Config { .. }

@@ -30,6 +30,9 @@
 //! 5. [`backend`] and [`worker`]: the model behind one trait, on threads
 //!    that each assemble their batch's tensors and run it.
 //! 6. [`response`]: results back in request order, with timings.
+//!    Then [`calibration`]: each OK answer kept for a while for truth
+//!    reports (`ReportTruth`) to join with, and multiplied by its camera's
+//!    field-calibration factor once enough reports have arrived.
 //! 7. [`tracking`]: on streams, per-track Kalman filtering of the ranges.
 //!
 //! The leaves every stage may import: [`request`] (the request-scoped
@@ -53,6 +56,7 @@
 mod backend;
 mod batcher;
 mod body_guard;
+mod calibration;
 mod cameras;
 mod codec;
 mod config;
@@ -82,6 +86,7 @@ mod worker;
 
 pub use backend::{Backend, BatchOutput};
 pub use batcher::BatchingConfig;
+pub use calibration::{CalibrationConfig, Tokens};
 pub use cameras::{CameraConfig, CameraTable};
 pub use config::{Config, LogConfig, LogFormat, ServerConfig, Tables, TlsConfig};
 pub use error::ServerError;

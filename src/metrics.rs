@@ -39,6 +39,13 @@ pub const CONNECTIONS_REFUSED: &str = "dronedar_connections_refused_total";
 /// Requests prepared (validated, decoded, cropped) by `on`: `runtime`
 /// (inline, `server.inline_prepare_bytes`) or `pool` (the blocking pool).
 pub const PREPARED: &str = "dronedar_requests_prepared_total";
+/// Truth reports (ReportTruth) by `status` (the TruthStatus name).
+pub const TRUTH_REPORTS: &str = "dronedar_truth_reports_total";
+/// A camera's field-calibration factor (1 until it is applied), by
+/// `camera_id`; `calibration.max_cameras` bounds its series.
+pub const CALIBRATION_FACTOR: &str = "dronedar_calibration_factor";
+/// Bytes of recent answers kept for truth reports to join with.
+pub const CALIBRATION_WINDOW_BYTES: &str = "dronedar_calibration_window_bytes";
 /// 1 while the model is loaded and warm.
 pub const READY: &str = "dronedar_model_ready";
 

@@ -19,6 +19,7 @@ use tokio::sync::watch;
 use tokio::time::Instant;
 
 use crate::backend::Inference;
+use crate::calibration::Calibration;
 use crate::cameras::CameraTable;
 use crate::decode_budget::DecodeBudget;
 use crate::engine::Engine;
@@ -49,6 +50,8 @@ pub struct Pipeline {
     pub draining: watch::Receiver<bool>,
     /// `server.inline_prepare_bytes`.
     pub inline_prepare_bytes: usize,
+    /// Recent answers and each camera's factor (`[calibration]`).
+    pub calibration: Calibration,
 }
 
 impl Pipeline {
@@ -131,7 +134,7 @@ impl Pipeline {
             });
         }
         drop(admission);
-        Ok(response::build(
+        let mut resp = response::build(
             prepared.meta,
             &engine.identity,
             &engine.bounds,
@@ -140,9 +143,14 @@ impl Pipeline {
             StageTimes {
                 decode_us: prepared.decode_us,
                 preprocess_us: prepared.preprocess_us,
-                total_us: started.elapsed().as_micros() as u64,
+                total_us: 0,
             },
-        ))
+        );
+        self.calibration.answered(&mut resp, engine.bounds.metres());
+        if let Some(t) = resp.timings.as_mut() {
+            t.total_us = started.elapsed().as_micros() as u64;
+        }
+        Ok(resp)
     }
 
     /// Validate, admit, decode, preprocess and enqueue: everything before

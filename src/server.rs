@@ -175,7 +175,14 @@ pub async fn run(
         ),
         draining: draining_rx.clone(),
         inline_prepare_bytes: config.server.inline_prepare_bytes,
+        calibration: crate::calibration::Calibration::new(&config.calibration),
     });
+    if config.calibration.enabled && pipeline.calibration.loopback_only() {
+        tracing::info!(
+            "truth reports (ReportTruth) are taken from loopback callers only: \
+             calibration.report_tokens is empty"
+        );
+    }
     let streams = StreamSettings {
         depth: config.server.stream_pipeline_depth,
         tracking: config.tracking.clone(),

@@ -165,11 +165,57 @@ impl Ranging for RangingService {
         _request: Request<proto::GetModelInfoRequest>,
     ) -> Result<Response<proto::ModelInfo>, Status> {
         let started = std::time::Instant::now();
-        let result = self.pipeline.engine().map(|e| e.info.clone());
+        let result = self.pipeline.engine().map(|e| proto::ModelInfo {
+            calibrations: self.pipeline.calibration.describe(),
+            ..e.info.clone()
+        });
         let code = result
             .as_ref()
             .map_or_else(ServerError::code, |_| tonic::Code::Ok);
         record("GetModelInfo", code, started);
+        result.map(Response::new).map_err(Status::from)
+    }
+
+    async fn report_truth(
+        &self,
+        request: Request<proto::TruthReport>,
+    ) -> Result<Response<proto::TruthAck>, Status> {
+        let started = std::time::Instant::now();
+        let peer = request.remote_addr();
+        let (metadata, _, report) = request.into_parts();
+        let calibration = &self.pipeline.calibration;
+        let result = calibration
+            .check_caller(&metadata, peer)
+            .and_then(|()| calibration.report(&report, self.pipeline.limits.max_id_bytes));
+        let code = result
+            .as_ref()
+            .map_or_else(ServerError::code, |_| tonic::Code::Ok);
+        record("ReportTruth", code, started);
+        result.map(Response::new).map_err(Status::from)
+    }
+
+    async fn reset_calibration(
+        &self,
+        request: Request<proto::ResetCalibrationRequest>,
+    ) -> Result<Response<proto::CameraCalibration>, Status> {
+        let started = std::time::Instant::now();
+        let peer = request.remote_addr();
+        let (metadata, _, req) = request.into_parts();
+        let calibration = &self.pipeline.calibration;
+        let max = self.pipeline.limits.max_id_bytes;
+        let result = calibration.check_caller(&metadata, peer).and_then(|()| {
+            if req.camera_id.len() > max {
+                return Err(ServerError::InvalidArgument(format!(
+                    "camera_id is {} bytes, over limits.max_id_bytes ({max})",
+                    req.camera_id.len()
+                )));
+            }
+            Ok(calibration.reset(&req.camera_id))
+        });
+        let code = result
+            .as_ref()
+            .map_or_else(ServerError::code, |_| tonic::Code::Ok);
+        record("ResetCalibration", code, started);
         result.map(Response::new).map_err(Status::from)
     }
 }

@@ -44,6 +44,16 @@ class TrackUpdate(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     TRACK_UPDATE_UPDATED: _ClassVar[TrackUpdate]
     TRACK_UPDATE_RESTARTED: _ClassVar[TrackUpdate]
     TRACK_UPDATE_NOT_FILTERED: _ClassVar[TrackUpdate]
+
+class TruthStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    TRUTH_STATUS_UNSPECIFIED: _ClassVar[TruthStatus]
+    TRUTH_STATUS_ACCEPTED: _ClassVar[TruthStatus]
+    TRUTH_STATUS_NO_MATCH: _ClassVar[TruthStatus]
+    TRUTH_STATUS_INVALID: _ClassVar[TruthStatus]
+    TRUTH_STATUS_DUPLICATE: _ClassVar[TruthStatus]
+    TRUTH_STATUS_CAMERA_LIMIT: _ClassVar[TruthStatus]
+    TRUTH_STATUS_DISABLED: _ClassVar[TruthStatus]
 PIXEL_FORMAT_UNSPECIFIED: PixelFormat
 PIXEL_FORMAT_RGB8: PixelFormat
 PIXEL_FORMAT_BGR8: PixelFormat
@@ -67,6 +77,13 @@ TRACK_UPDATE_STARTED: TrackUpdate
 TRACK_UPDATE_UPDATED: TrackUpdate
 TRACK_UPDATE_RESTARTED: TrackUpdate
 TRACK_UPDATE_NOT_FILTERED: TrackUpdate
+TRUTH_STATUS_UNSPECIFIED: TruthStatus
+TRUTH_STATUS_ACCEPTED: TruthStatus
+TRUTH_STATUS_NO_MATCH: TruthStatus
+TRUTH_STATUS_INVALID: TruthStatus
+TRUTH_STATUS_DUPLICATE: TruthStatus
+TRUTH_STATUS_CAMERA_LIMIT: TruthStatus
+TRUTH_STATUS_DISABLED: TruthStatus
 
 class EncodedImage(_message.Message):
     __slots__ = ("data",)
@@ -155,7 +172,7 @@ class EstimateRequest(_message.Message):
     def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., capture_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., encoded: _Optional[_Union[EncodedImage, _Mapping]] = ..., raw: _Optional[_Union[RawImage, _Mapping]] = ..., frame_width: _Optional[int] = ..., frame_height: _Optional[int] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., intrinsics: _Optional[_Union[CameraIntrinsics, _Mapping]] = ...) -> None: ...
 
 class RangeEstimate(_message.Message):
-    __slots__ = ("detection_id", "track_id", "status", "status_message", "range_m", "range_ft", "range_variance_m2", "filtered_range_m", "filtered_range_variance_m2", "filtered_range_rate_mps", "track_update", "track_message", "span_m_used", "span_source", "span_message", "span_spread_used", "class_ratio_used")
+    __slots__ = ("detection_id", "track_id", "status", "status_message", "range_m", "range_ft", "range_variance_m2", "filtered_range_m", "filtered_range_variance_m2", "filtered_range_rate_mps", "track_update", "track_message", "span_m_used", "span_source", "span_message", "span_spread_used", "class_ratio_used", "calibration_factor")
     DETECTION_ID_FIELD_NUMBER: _ClassVar[int]
     TRACK_ID_FIELD_NUMBER: _ClassVar[int]
     STATUS_FIELD_NUMBER: _ClassVar[int]
@@ -173,6 +190,7 @@ class RangeEstimate(_message.Message):
     SPAN_MESSAGE_FIELD_NUMBER: _ClassVar[int]
     SPAN_SPREAD_USED_FIELD_NUMBER: _ClassVar[int]
     CLASS_RATIO_USED_FIELD_NUMBER: _ClassVar[int]
+    CALIBRATION_FACTOR_FIELD_NUMBER: _ClassVar[int]
     detection_id: str
     track_id: str
     status: DetectionStatus
@@ -190,7 +208,8 @@ class RangeEstimate(_message.Message):
     span_message: str
     span_spread_used: float
     class_ratio_used: float
-    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., status: _Optional[_Union[DetectionStatus, str]] = ..., status_message: _Optional[str] = ..., range_m: _Optional[float] = ..., range_ft: _Optional[float] = ..., range_variance_m2: _Optional[float] = ..., filtered_range_m: _Optional[float] = ..., filtered_range_variance_m2: _Optional[float] = ..., filtered_range_rate_mps: _Optional[float] = ..., track_update: _Optional[_Union[TrackUpdate, str]] = ..., track_message: _Optional[str] = ..., span_m_used: _Optional[float] = ..., span_source: _Optional[_Union[SpanSource, str]] = ..., span_message: _Optional[str] = ..., span_spread_used: _Optional[float] = ..., class_ratio_used: _Optional[float] = ...) -> None: ...
+    calibration_factor: float
+    def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., status: _Optional[_Union[DetectionStatus, str]] = ..., status_message: _Optional[str] = ..., range_m: _Optional[float] = ..., range_ft: _Optional[float] = ..., range_variance_m2: _Optional[float] = ..., filtered_range_m: _Optional[float] = ..., filtered_range_variance_m2: _Optional[float] = ..., filtered_range_rate_mps: _Optional[float] = ..., track_update: _Optional[_Union[TrackUpdate, str]] = ..., track_message: _Optional[str] = ..., span_m_used: _Optional[float] = ..., span_source: _Optional[_Union[SpanSource, str]] = ..., span_message: _Optional[str] = ..., span_spread_used: _Optional[float] = ..., class_ratio_used: _Optional[float] = ..., calibration_factor: _Optional[float] = ...) -> None: ...
 
 class Timings(_message.Message):
     __slots__ = ("decode_us", "preprocess_us", "queue_us", "inference_us", "total_us")
@@ -239,7 +258,7 @@ class GetModelInfoRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "architecture", "input_size", "box_features", "box_feature_dim", "output_unit", "has_uncertainty", "execution_provider", "max_batch_size", "training_summary", "needs_focal_length", "camera_ids", "accepts_span", "model_prior_span_m", "prior_span_m", "classes", "prior_span_spread")
+    __slots__ = ("name", "version", "architecture", "input_size", "box_features", "box_feature_dim", "output_unit", "has_uncertainty", "execution_provider", "max_batch_size", "training_summary", "needs_focal_length", "camera_ids", "accepts_span", "model_prior_span_m", "prior_span_m", "classes", "prior_span_spread", "calibrations")
     NAME_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     ARCHITECTURE_FIELD_NUMBER: _ClassVar[int]
@@ -258,6 +277,7 @@ class ModelInfo(_message.Message):
     PRIOR_SPAN_M_FIELD_NUMBER: _ClassVar[int]
     CLASSES_FIELD_NUMBER: _ClassVar[int]
     PRIOR_SPAN_SPREAD_FIELD_NUMBER: _ClassVar[int]
+    CALIBRATIONS_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     architecture: str
@@ -276,7 +296,56 @@ class ModelInfo(_message.Message):
     prior_span_m: float
     classes: _containers.RepeatedCompositeFieldContainer[ClassSpan]
     prior_span_spread: float
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., architecture: _Optional[str] = ..., input_size: _Optional[int] = ..., box_features: _Optional[str] = ..., box_feature_dim: _Optional[int] = ..., output_unit: _Optional[str] = ..., has_uncertainty: _Optional[bool] = ..., execution_provider: _Optional[str] = ..., max_batch_size: _Optional[int] = ..., training_summary: _Optional[str] = ..., needs_focal_length: _Optional[bool] = ..., camera_ids: _Optional[_Iterable[str]] = ..., accepts_span: _Optional[bool] = ..., model_prior_span_m: _Optional[float] = ..., prior_span_m: _Optional[float] = ..., classes: _Optional[_Iterable[_Union[ClassSpan, _Mapping]]] = ..., prior_span_spread: _Optional[float] = ...) -> None: ...
+    calibrations: _containers.RepeatedCompositeFieldContainer[CameraCalibration]
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., architecture: _Optional[str] = ..., input_size: _Optional[int] = ..., box_features: _Optional[str] = ..., box_feature_dim: _Optional[int] = ..., output_unit: _Optional[str] = ..., has_uncertainty: _Optional[bool] = ..., execution_provider: _Optional[str] = ..., max_batch_size: _Optional[int] = ..., training_summary: _Optional[str] = ..., needs_focal_length: _Optional[bool] = ..., camera_ids: _Optional[_Iterable[str]] = ..., accepts_span: _Optional[bool] = ..., model_prior_span_m: _Optional[float] = ..., prior_span_m: _Optional[float] = ..., classes: _Optional[_Iterable[_Union[ClassSpan, _Mapping]]] = ..., prior_span_spread: _Optional[float] = ..., calibrations: _Optional[_Iterable[_Union[CameraCalibration, _Mapping]]] = ...) -> None: ...
+
+class TruthReport(_message.Message):
+    __slots__ = ("camera_id", "frame_id", "detection_id", "range_m", "range_sigma_m", "source")
+    CAMERA_ID_FIELD_NUMBER: _ClassVar[int]
+    FRAME_ID_FIELD_NUMBER: _ClassVar[int]
+    DETECTION_ID_FIELD_NUMBER: _ClassVar[int]
+    RANGE_M_FIELD_NUMBER: _ClassVar[int]
+    RANGE_SIGMA_M_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_FIELD_NUMBER: _ClassVar[int]
+    camera_id: str
+    frame_id: int
+    detection_id: str
+    range_m: float
+    range_sigma_m: float
+    source: str
+    def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., detection_id: _Optional[str] = ..., range_m: _Optional[float] = ..., range_sigma_m: _Optional[float] = ..., source: _Optional[str] = ...) -> None: ...
+
+class TruthAck(_message.Message):
+    __slots__ = ("status", "message", "log_ratio", "calibration")
+    STATUS_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    LOG_RATIO_FIELD_NUMBER: _ClassVar[int]
+    CALIBRATION_FIELD_NUMBER: _ClassVar[int]
+    status: TruthStatus
+    message: str
+    log_ratio: float
+    calibration: CameraCalibration
+    def __init__(self, status: _Optional[_Union[TruthStatus, str]] = ..., message: _Optional[str] = ..., log_ratio: _Optional[float] = ..., calibration: _Optional[_Union[CameraCalibration, _Mapping]] = ...) -> None: ...
+
+class ResetCalibrationRequest(_message.Message):
+    __slots__ = ("camera_id",)
+    CAMERA_ID_FIELD_NUMBER: _ClassVar[int]
+    camera_id: str
+    def __init__(self, camera_id: _Optional[str] = ...) -> None: ...
+
+class CameraCalibration(_message.Message):
+    __slots__ = ("camera_id", "reports", "factor", "log_sigma", "applied")
+    CAMERA_ID_FIELD_NUMBER: _ClassVar[int]
+    REPORTS_FIELD_NUMBER: _ClassVar[int]
+    FACTOR_FIELD_NUMBER: _ClassVar[int]
+    LOG_SIGMA_FIELD_NUMBER: _ClassVar[int]
+    APPLIED_FIELD_NUMBER: _ClassVar[int]
+    camera_id: str
+    reports: int
+    factor: float
+    log_sigma: float
+    applied: bool
+    def __init__(self, camera_id: _Optional[str] = ..., reports: _Optional[int] = ..., factor: _Optional[float] = ..., log_sigma: _Optional[float] = ..., applied: _Optional[bool] = ...) -> None: ...
 
 class ClassSpan(_message.Message):
     __slots__ = ("class_id", "name", "span_m", "span_spread", "class_ratio")

@@ -50,6 +50,16 @@ class RangingStub:
                 request_serializer=dronedar_dot_v1_dot_ranging__pb2.GetModelInfoRequest.SerializeToString,
                 response_deserializer=dronedar_dot_v1_dot_ranging__pb2.ModelInfo.FromString,
                 _registered_method=True)
+        self.ReportTruth = channel.unary_unary(
+                '/dronedar.v1.Ranging/ReportTruth',
+                request_serializer=dronedar_dot_v1_dot_ranging__pb2.TruthReport.SerializeToString,
+                response_deserializer=dronedar_dot_v1_dot_ranging__pb2.TruthAck.FromString,
+                _registered_method=True)
+        self.ResetCalibration = channel.unary_unary(
+                '/dronedar.v1.Ranging/ResetCalibration',
+                request_serializer=dronedar_dot_v1_dot_ranging__pb2.ResetCalibrationRequest.SerializeToString,
+                response_deserializer=dronedar_dot_v1_dot_ranging__pb2.CameraCalibration.FromString,
+                _registered_method=True)
 
 
 class RangingServicer:
@@ -90,6 +100,33 @@ class RangingServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ReportTruth(self, request, context):
+        """Tells the server the true range of a detection it answered recently
+        (radar, Remote ID, a GPS log), so that later answers for that camera
+        are calibrated: once `calibration.min_reports` reports have arrived,
+        every answer for the camera is multiplied by a robust, σ-weighted
+        running estimate of truth ÷ answer (RangeEstimate.calibration_factor).
+        A report that matches no answer in the server's window, or is not
+        usable, is answered with its TruthStatus and changes nothing.
+        PERMISSION_DENIED unless the caller may report: a bearer token of
+        `calibration.report_tokens` in the `authorization` metadata
+        ("Bearer <token>"), or, with no tokens configured, a loopback peer.
+        UNAVAILABLE while the model is loading, INVALID_ARGUMENT for ids over
+        `max_id_bytes`.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ResetCalibration(self, request, context):
+        """Forgets one camera's calibration (its reports and factor); its later
+        answers are uncalibrated until min_reports new reports arrive. The
+        same permission as ReportTruth.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_RangingServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -107,6 +144,16 @@ def add_RangingServicer_to_server(servicer, server):
                     servicer.GetModelInfo,
                     request_deserializer=dronedar_dot_v1_dot_ranging__pb2.GetModelInfoRequest.FromString,
                     response_serializer=dronedar_dot_v1_dot_ranging__pb2.ModelInfo.SerializeToString,
+            ),
+            'ReportTruth': grpc.unary_unary_rpc_method_handler(
+                    servicer.ReportTruth,
+                    request_deserializer=dronedar_dot_v1_dot_ranging__pb2.TruthReport.FromString,
+                    response_serializer=dronedar_dot_v1_dot_ranging__pb2.TruthAck.SerializeToString,
+            ),
+            'ResetCalibration': grpc.unary_unary_rpc_method_handler(
+                    servicer.ResetCalibration,
+                    request_deserializer=dronedar_dot_v1_dot_ranging__pb2.ResetCalibrationRequest.FromString,
+                    response_serializer=dronedar_dot_v1_dot_ranging__pb2.CameraCalibration.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -191,6 +238,60 @@ class Ranging:
             '/dronedar.v1.Ranging/GetModelInfo',
             dronedar_dot_v1_dot_ranging__pb2.GetModelInfoRequest.SerializeToString,
             dronedar_dot_v1_dot_ranging__pb2.ModelInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ReportTruth(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/dronedar.v1.Ranging/ReportTruth',
+            dronedar_dot_v1_dot_ranging__pb2.TruthReport.SerializeToString,
+            dronedar_dot_v1_dot_ranging__pb2.TruthAck.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ResetCalibration(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/dronedar.v1.Ranging/ResetCalibration',
+            dronedar_dot_v1_dot_ranging__pb2.ResetCalibrationRequest.SerializeToString,
+            dronedar_dot_v1_dot_ranging__pb2.CameraCalibration.FromString,
             options,
             channel_credentials,
             insecure,

@@ -1,0 +1,251 @@
+//! The window of recently answered detections that truth reports join
+//! with: per camera, keyed by the request's frame_id and the detection's
+//! detection_id, bounded in age and in bytes (per camera and in all), the
+//! oldest answers going first.
+
+use std::collections::{HashMap, VecDeque};
+
+/// One OK answer as the model gave it, before any calibration: a report
+/// is compared with what the model said, not with what an earlier factor
+/// made of it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Answer {
+    pub range_m: f64,
+    pub variance_m2: Option<f64>,
+    pub at_s: f64,
+    pub reported: bool,
+}
+
+/// What one entry costs, beyond its detection_id: the map's and the
+/// queue's slots, the answer, the key's frame_id (an estimate of the
+/// allocator's share, not a measurement; it only has to grow with what
+/// is kept).
+const ENTRY_BYTES: usize = 128;
+/// What a camera with entries costs beyond them and its id.
+const CAMERA_BYTES: usize = 256;
+
+type Key = (u64, String);
+
+#[derive(Debug, Default)]
+struct CameraWindow {
+    entries: HashMap<Key, Answer>,
+    order: VecDeque<(Key, f64)>,
+    bytes: usize,
+}
+
+impl CameraWindow {
+    fn pop_oldest(&mut self) -> usize {
+        let Some((key, _)) = self.order.pop_front() else {
+            return 0;
+        };
+        self.entries.remove(&key);
+        let freed = entry_bytes(&key.1);
+        self.bytes -= freed;
+        freed
+    }
+
+    fn expire(&mut self, now_s: f64, window_s: f64) -> usize {
+        let mut freed = 0;
+        while self
+            .order
+            .front()
+            .is_some_and(|(_, at)| now_s - at > window_s)
+        {
+            freed += self.pop_oldest();
+        }
+        freed
+    }
+}
+
+fn entry_bytes(detection_id: &str) -> usize {
+    ENTRY_BYTES + 2 * detection_id.len()
+}
+
+/// The bounds of the window (`[calibration] window_*`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindowBounds {
+    pub window_s: f64,
+    pub bytes: usize,
+    pub bytes_per_camera: usize,
+}
+
+#[derive(Debug)]
+pub struct Window {
+    cameras: HashMap<String, CameraWindow>,
+    bytes: usize,
+    bounds: WindowBounds,
+}
+
+/// Why a report found no answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Miss {
+    /// Never answered, not OK, or gone from the window.
+    NoMatch,
+    /// Already reported.
+    Duplicate,
+}
+
+impl Window {
+    pub fn new(bounds: WindowBounds) -> Self {
+        Self {
+            cameras: HashMap::new(),
+            bytes: 0,
+            bounds,
+        }
+    }
+
+    /// Bytes held now, as the bounds count them.
+    pub fn bytes(&self) -> usize {
+        self.bytes
+    }
+
+    /// Keeps one answer. An answer of the same ids replaces the earlier
+    /// one in place (a frame answered twice), keeping its age.
+    pub fn insert(&mut self, camera: &str, frame_id: u64, detection_id: &str, answer: Answer) {
+        let b = self.bounds;
+        let cost = entry_bytes(detection_id);
+        if cost + CAMERA_BYTES + camera.len() > b.bytes_per_camera.min(b.bytes) {
+            return;
+        }
+        if !self.cameras.contains_key(camera) {
+            self.cameras
+                .insert(camera.to_owned(), CameraWindow::default());
+            self.bytes += CAMERA_BYTES + camera.len();
+        }
+        let Some(w) = self.cameras.get_mut(camera) else {
+            return;
+        };
+        self.bytes -= w.expire(answer.at_s, b.window_s);
+        let key = (frame_id, detection_id.to_owned());
+        if let Some(a) = w.entries.get_mut(&key) {
+            *a = Answer {
+                at_s: a.at_s,
+                ..answer
+            };
+            return;
+        }
+        w.order.push_back((key.clone(), answer.at_s));
+        w.entries.insert(key, answer);
+        w.bytes += cost;
+        self.bytes += cost;
+        while w.bytes > b.bytes_per_camera - CAMERA_BYTES - camera.len() {
+            self.bytes -= w.pop_oldest();
+        }
+        while self.bytes > b.bytes {
+            // The camera whose oldest answer is the oldest of all.
+            let Some(oldest) = self
+                .cameras
+                .iter()
+                .filter_map(|(id, w)| w.order.front().map(|(_, at)| (id, *at)))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(id, _)| id.clone())
+            else {
+                break;
+            };
+            if let Some(w) = self.cameras.get_mut(&oldest) {
+                self.bytes -= w.pop_oldest();
+            }
+            self.drop_if_empty(&oldest);
+        }
+    }
+
+    fn drop_if_empty(&mut self, camera: &str) {
+        if self
+            .cameras
+            .get(camera)
+            .is_some_and(|w| w.entries.is_empty())
+        {
+            self.cameras.remove(camera);
+            self.bytes -= CAMERA_BYTES + camera.len();
+        }
+    }
+
+    /// The answer a report names, marked reported; an answer older than
+    /// the window is gone.
+    pub fn take(
+        &mut self,
+        camera: &str,
+        frame_id: u64,
+        detection_id: &str,
+        now_s: f64,
+    ) -> Result<Answer, Miss> {
+        let window_s = self.bounds.window_s;
+        let Some(w) = self.cameras.get_mut(camera) else {
+            return Err(Miss::NoMatch);
+        };
+        self.bytes -= w.expire(now_s, window_s);
+        let found = match w.entries.get_mut(&(frame_id, detection_id.to_owned())) {
+            None => Err(Miss::NoMatch),
+            Some(a) if a.reported => Err(Miss::Duplicate),
+            Some(a) => {
+                a.reported = true;
+                Ok(*a)
+            }
+        };
+        self.drop_if_empty(camera);
+        found
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn answer(at_s: f64) -> Answer {
+        Answer {
+            range_m: 100.0,
+            variance_m2: Some(25.0),
+            at_s,
+            reported: false,
+        }
+    }
+
+    const B: WindowBounds = WindowBounds {
+        window_s: 60.0,
+        bytes: 1 << 20,
+        bytes_per_camera: 1 << 20,
+    };
+
+    #[test]
+    fn a_report_finds_its_answer_once_and_not_after_the_window() {
+        let mut w = Window::new(B);
+        w.insert("cam", 7, "d1", answer(0.0));
+        w.insert("cam", 8, "d1", answer(10.0));
+        assert_eq!(w.take("cam", 7, "d1", 5.0).unwrap().range_m, 100.0);
+        assert_eq!(w.take("cam", 7, "d1", 5.0), Err(Miss::Duplicate));
+        assert_eq!(w.take("cam", 7, "d2", 5.0), Err(Miss::NoMatch));
+        assert_eq!(w.take("other", 7, "d1", 5.0), Err(Miss::NoMatch));
+        assert_eq!(w.take("cam", 8, "d1", 71.0), Err(Miss::NoMatch), "expired");
+        assert_eq!(w.bytes(), 0, "an empty window holds nothing");
+    }
+
+    #[test]
+    fn bytes_stay_within_both_bounds_and_the_oldest_go_first() {
+        let bounds = WindowBounds {
+            window_s: 1e9,
+            bytes: 20_000,
+            bytes_per_camera: 8_000,
+        };
+        let mut w = Window::new(bounds);
+        for i in 0..1000u64 {
+            for cam in ["a", "b", "c", "d"] {
+                w.insert(cam, i, "det", answer(i as f64));
+                assert!(w.bytes() <= bounds.bytes, "{}", w.bytes());
+            }
+        }
+        for cam in ["a", "b", "c", "d"] {
+            let c = &w.cameras[cam];
+            assert!(c.bytes + CAMERA_BYTES < bounds.bytes_per_camera);
+        }
+        // The newest answers are kept, the oldest gone.
+        assert!(w.take("d", 999, "det", 999.0).is_ok());
+        assert_eq!(w.take("a", 0, "det", 999.0), Err(Miss::NoMatch));
+        // An id too long for any window is not kept at all.
+        let mut small = Window::new(WindowBounds {
+            bytes_per_camera: 300,
+            ..bounds
+        });
+        small.insert("a", 1, &"x".repeat(400), answer(0.0));
+        assert_eq!(small.bytes(), 0);
+    }
+}

@@ -1,0 +1,412 @@
+//! Field calibration through the real server: truth reports
+//! (`ReportTruth`) for answered detections calibrate the later answers of
+//! their camera only; bad reports (unknown, expired, duplicate, not
+//! finite, over-long ids, not allowed) change nothing and say why; a flood
+//! of reports stays within the window's bytes while other clients are
+//! answered; `ResetCalibration` forgets a camera; `GetModelInfo` and the
+//! metrics show each camera's factor.
+
+mod common;
+
+use common::{TestServer, config, detection, raw_frame};
+use dronedar_server::proto::{
+    self, DetectionStatus, EstimateRequest, GetModelInfoRequest, PixelFormat, RawImage,
+    ResetCalibrationRequest, TruthReport, TruthStatus,
+};
+
+/// The shipped pinhole (`models/pinhole-hfov50.onnx`: 50° HFOV, answers
+/// ∝ the span it assumes), told a wrong prior span: every drone of this
+/// test spans about 0.40 m, the server assumes 0.60, so its answers are
+/// about 1.5 × too far, as a deployment whose prior is wrong would see.
+const ASSUMED_SPAN_M: f64 = 0.60;
+const MEAN_SPAN_M: f64 = 0.40;
+const FRAME_W: f32 = 1920.0;
+
+fn pinhole() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/pinhole-hfov50.onnx")
+}
+
+/// A cheap deterministic sequence in [0, 1): the test's fixtures are code.
+fn unit(i: u64) -> f64 {
+    let x = i
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    (x >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// One target: its true range (m) and the box a detector would draw for
+/// it: width fx·S/R for its own span S (±15 % about the mean) and a
+/// 3 % edge jitter.
+fn target(i: u64) -> (f64, f32) {
+    let fx = f64::from(FRAME_W) / 2.0 / 25f64.to_radians().tan();
+    let range = 40.0 + 360.0 * unit(3 * i);
+    let span = MEAN_SPAN_M * (1.0 + 0.3 * (unit(3 * i + 1) - 0.5));
+    let jitter = 1.0 + 0.06 * (unit(3 * i + 2) - 0.5);
+    (range, (fx * span / range * jitter) as f32)
+}
+
+fn crop() -> proto::Image {
+    proto::Image {
+        kind: Some(proto::image::Kind::Raw(RawImage {
+            width: 4,
+            height: 4,
+            format: PixelFormat::Rgb8 as i32,
+            row_stride: 0,
+            data: raw_frame(4, 4),
+        })),
+    }
+}
+
+fn request(camera: &str, frame_id: u64, width_px: f32, span_m: Option<f32>) -> EstimateRequest {
+    EstimateRequest {
+        camera_id: camera.into(),
+        frame_id,
+        frame_width: FRAME_W as u32,
+        frame_height: 1080,
+        detections: vec![proto::Detection {
+            crop: Some(crop()),
+            span_m,
+            ..detection("d", 900.0, 500.0, width_px, width_px / 2.0)
+        }],
+        ..Default::default()
+    }
+}
+
+fn report(camera: &str, frame_id: u64, range_m: f64) -> TruthReport {
+    TruthReport {
+        camera_id: camera.into(),
+        frame_id,
+        detection_id: "d".into(),
+        range_m,
+        range_sigma_m: 2.0,
+        source: "gps".into(),
+    }
+}
+
+fn served(config: dronedar_server::Config) -> dronedar_server::Config {
+    let mut c = config;
+    c.model.prior_span_m = Some(ASSUMED_SPAN_M);
+    c
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn truths_for_the_first_flights_calibrate_the_rest_of_that_camera() {
+    let mut cfg = served(config(pinhole()));
+    cfg.calibration.min_reports = 5;
+    let server = TestServer::start(cfg).await;
+    let mut client = server.client().await;
+    // First half: 40 answers of camera "mast", each reported.
+    for i in 0..40u64 {
+        let (truth, w) = target(i);
+        let r = client
+            .estimate(request("mast", i, w, None))
+            .await
+            .unwrap()
+            .into_inner();
+        let e = &r.estimates[0];
+        assert_eq!(e.status, DetectionStatus::Ok as i32, "{e:?}");
+        assert_eq!(e.calibration_factor.is_some(), i >= 5, "{i}: {e:?}");
+        let ack = client
+            .report_truth(report("mast", i, truth))
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(ack.status, TruthStatus::Accepted as i32, "{ack:?}");
+    }
+    let info = client
+        .get_model_info(GetModelInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    let mast = info
+        .calibrations
+        .iter()
+        .find(|c| c.camera_id == "mast")
+        .expect("mast has a calibration");
+    println!(
+        "camera mast: factor {:.4} (σ of ln {:.4}) after {} reports; the prior's bias is {:.4}",
+        mast.factor,
+        mast.log_sigma,
+        mast.reports,
+        MEAN_SPAN_M / ASSUMED_SPAN_M
+    );
+    assert!(mast.applied && mast.reports == 40);
+    assert!(
+        (mast.factor - MEAN_SPAN_M / ASSUMED_SPAN_M).abs() < 0.03,
+        "{mast:?}"
+    );
+
+    // Second half, 60 new targets: calibrated (mast), the same answers
+    // uncalibrated (a camera with no reports) and the pinhole told the true
+    // mean span.
+    let (mut cal, mut raw, mut told) = (0.0, 0.0, 0.0);
+    let n = 60;
+    for i in 100..100 + n {
+        let (truth, w) = target(i);
+        let answer = |camera: &'static str, span: Option<f32>| {
+            let mut client = client.clone();
+            async move {
+                let r = client
+                    .estimate(request(camera, i, w, span))
+                    .await
+                    .unwrap()
+                    .into_inner();
+                (
+                    f64::from(r.estimates[0].range_m),
+                    r.estimates[0].calibration_factor,
+                )
+            }
+        };
+        let (c, factor) = answer("mast", None).await;
+        assert!(factor.is_some());
+        let (u, none) = answer("gate", None).await;
+        assert_eq!(none, None);
+        let (t, _) = answer("told", Some(MEAN_SPAN_M as f32)).await;
+        cal += (c - truth).abs();
+        raw += (u - truth).abs();
+        told += (t - truth).abs();
+    }
+    let (cal, raw, told) = (cal / n as f64, raw / n as f64, told / n as f64);
+    println!(
+        "second half MAE: calibrated {cal:.2} m, uncalibrated {raw:.2} m ({:.3} ×), \
+         pinhole told the true mean span {told:.2} m ({:.3} ×)",
+        cal / raw,
+        cal / told
+    );
+    assert!(cal <= 0.75 * raw, "{cal} vs {raw}");
+    // The calibrated pinhole is the pinhole at the span the reports
+    // measured, so it lands on the one told the true mean, within the
+    // factor's own error.
+    assert!(cal <= told, "{cal} vs {told}");
+
+    let text = server.metrics().await;
+    assert!(
+        text.lines()
+            .any(|l| l.starts_with("dronedar_calibration_factor{camera_id=\"mast\"}")),
+        "{text}"
+    );
+    assert!(
+        common::metric_sum(
+            &text,
+            "dronedar_truth_reports_total{status=\"TRUTH_STATUS_ACCEPTED\"}"
+        ) >= 40.0
+    );
+
+    // Reset: mast answers uncalibrated again.
+    let reset = client
+        .reset_calibration(ResetCalibrationRequest {
+            camera_id: "mast".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(!reset.applied && reset.reports == 0);
+    let (_, w) = target(500);
+    let r = client
+        .estimate(request("mast", 500, w, None))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.estimates[0].calibration_factor, None);
+    server.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_reports_say_why_and_change_nothing() {
+    let mut cfg = served(config(pinhole()));
+    cfg.calibration.min_reports = 1;
+    cfg.calibration.window_s = 0.5;
+    let server = TestServer::start(cfg).await;
+    let mut client = server.client().await;
+    let (_, w) = target(1);
+    client.estimate(request("mast", 1, w, None)).await.unwrap();
+    let status = |ack: proto::TruthAck| TruthStatus::try_from(ack.status).unwrap();
+    let reporter = client.clone();
+    let send = |r: TruthReport| {
+        let mut client = reporter.clone();
+        async move { client.report_truth(r).await }
+    };
+    // Unknown detection, wrong frame, unknown camera.
+    for r in [
+        TruthReport {
+            detection_id: "nope".into(),
+            ..report("mast", 1, 50.0)
+        },
+        report("mast", 2, 50.0),
+        report("elsewhere", 1, 50.0),
+    ] {
+        let ack = send(r).await.unwrap().into_inner();
+        assert_eq!(status(ack.clone()), TruthStatus::NoMatch, "{ack:?}");
+        assert!(ack.message.contains("window"), "{ack:?}");
+    }
+    for (range_m, sigma) in [
+        (f64::NAN, 1.0),
+        (f64::INFINITY, 1.0),
+        (-3.0, 1.0),
+        (50.0, 0.0),
+    ] {
+        let ack = send(TruthReport {
+            range_sigma_m: sigma,
+            ..report("mast", 1, range_m)
+        })
+        .await
+        .unwrap()
+        .into_inner();
+        assert_eq!(status(ack.clone()), TruthStatus::Invalid, "{ack:?}");
+    }
+    let e = send(TruthReport {
+        source: "x".repeat(300),
+        ..report("mast", 1, 50.0)
+    })
+    .await
+    .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+    // None of that made state.
+    let info = client
+        .get_model_info(GetModelInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(info.calibrations.is_empty(), "{info:?}");
+    // The real one counts once.
+    let ack = send(report("mast", 1, 50.0)).await.unwrap().into_inner();
+    assert_eq!(status(ack.clone()), TruthStatus::Accepted, "{ack:?}");
+    let ack = send(report("mast", 1, 50.0)).await.unwrap().into_inner();
+    assert_eq!(status(ack.clone()), TruthStatus::Duplicate, "{ack:?}");
+    assert_eq!(ack.calibration.unwrap().reports, 1);
+    // Expired: answered, then reported after calibration.window_s.
+    client.estimate(request("mast", 3, w, None)).await.unwrap();
+    tokio::time::sleep(std::time::Duration::from_millis(800)).await;
+    let ack = send(report("mast", 3, 50.0)).await.unwrap().into_inner();
+    assert_eq!(status(ack.clone()), TruthStatus::NoMatch, "{ack:?}");
+    assert_eq!(ack.calibration.unwrap().reports, 1);
+    server.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_tokens_only_a_listed_bearer_token_may_report_or_reset() {
+    let mut cfg = served(config(pinhole()));
+    cfg.calibration.report_tokens = dronedar_server::Tokens(vec!["field-radar-token-0001".into()]);
+    let server = TestServer::start(cfg).await;
+    let mut client = server.client().await;
+    let (_, w) = target(1);
+    client.estimate(request("mast", 1, w, None)).await.unwrap();
+    let with = |token: Option<&str>, r: TruthReport| {
+        let mut req = tonic::Request::new(r);
+        if let Some(t) = token {
+            req.metadata_mut()
+                .insert("authorization", format!("Bearer {t}").parse().unwrap());
+        }
+        req
+    };
+    // A loopback caller without a token is no longer enough.
+    for token in [
+        None,
+        Some("field-radar-token-0002"),
+        Some("field-radar-token-000"),
+    ] {
+        let e = client
+            .report_truth(with(token, report("mast", 1, 50.0)))
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::PermissionDenied, "{token:?}: {e:?}");
+        assert!(!e.message().contains("field-radar-token"), "{e:?}");
+    }
+    let e = client
+        .reset_calibration(ResetCalibrationRequest {
+            camera_id: "mast".into(),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::PermissionDenied);
+    let ack = client
+        .report_truth(with(
+            Some("field-radar-token-0001"),
+            report("mast", 1, 50.0),
+        ))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(ack.status, TruthStatus::Accepted as i32, "{ack:?}");
+    server.stop().await.unwrap();
+}
+
+/// A flood of answers and reports from one client: the window stays within
+/// its bytes, and another client is answered throughout.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flood_of_reports_is_bounded_and_others_are_answered() {
+    let mut cfg = served(config(pinhole()));
+    cfg.calibration.window_bytes = 64 << 10;
+    cfg.calibration.window_bytes_per_camera = 16 << 10;
+    cfg.calibration.max_cameras = 8;
+    let server = TestServer::start(cfg).await;
+    let client = server.client().await;
+    let flood = {
+        let mut client = client.clone();
+        tokio::spawn(async move {
+            let (truth, w) = target(7);
+            let mut statuses = std::collections::BTreeMap::new();
+            for i in 0..1500u64 {
+                let camera = format!("flood-{}", (i / 3) % 12);
+                client.estimate(request(&camera, i, w, None)).await.unwrap();
+                let ack = client
+                    .report_truth(TruthReport {
+                        detection_id: if i % 3 == 0 {
+                            "d".into()
+                        } else {
+                            format!("x{i}")
+                        },
+                        ..report(&camera, i, truth)
+                    })
+                    .await
+                    .unwrap()
+                    .into_inner();
+                *statuses.entry(ack.status).or_insert(0) += 1;
+            }
+            statuses
+        })
+    };
+    let mut other = client.clone();
+    let (_, w) = target(3);
+    let mut answered = 0;
+    while !flood.is_finished() {
+        let r = other
+            .estimate(request("other", answered, w, None))
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(r.estimates[0].status, DetectionStatus::Ok as i32);
+        answered += 1;
+        let bytes =
+            common::metric_sum(&server.metrics().await, "dronedar_calibration_window_bytes");
+        assert!(bytes <= f64::from(64u32 << 10), "{bytes}");
+    }
+    let statuses = flood.await.unwrap();
+    println!("flood: acks by status {statuses:?}; the other client answered {answered} times");
+    assert!(answered > 0);
+    assert!(
+        statuses
+            .get(&(TruthStatus::Accepted as i32))
+            .is_some_and(|&n| n > 0)
+    );
+    assert!(
+        statuses
+            .get(&(TruthStatus::NoMatch as i32))
+            .is_some_and(|&n| n > 0)
+    );
+    assert_eq!(statuses.values().sum::<i32>(), 1500);
+    // 12 cameras reported on, 8 may hold state.
+    assert!(
+        statuses
+            .get(&(TruthStatus::CameraLimit as i32))
+            .is_some_and(|&n| n > 0)
+    );
+    let info = client
+        .clone()
+        .get_model_info(GetModelInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(info.calibrations.len(), 8);
+    server.stop().await.unwrap();
+}
