@@ -320,9 +320,11 @@ if has eval; then
   cp "$MIX/times.txt" "$OUT/train-times.txt"
 fi
 
-# The shipped default: the candidate with the lowest shifted-validation MAE
-# (docs/default-model/README.md), with its name, version and dataset in the
-# metadata, and the shifted validation split scored on its own.
+# The 2.1.0 default (models/dronedar-anchored-2.1.0.onnx): the candidate with
+# the lowest shifted-validation MAE (docs/default-model/README.md), with its
+# name, version and dataset in the metadata, and the shifted validation split
+# scored on its own. The shipped file is `dronedar-train declare-span` of this
+# export (models/README.md), which this step does not run.
 if has ship; then
   # 2.0.0 was the run effnet-anch-log-aug (STEPS=effnet), exported the
   # same way; 2.1.0 is the aspect-blind run of STEPS=blind, the lowest

@@ -26,7 +26,12 @@ def load(folder):
             key = (row["model"], row["regime"])
             if key in rows:
                 sys.exit(f"{path}: {key} appears twice")
-            rows[key] = (int(row["count"]), float(row["mae_ft"]), float(row["rmse_ft"]))
+            n = int(row["count"])
+            # eval writes an empty figure for a regime with no samples.
+            if n == 0 or not row["mae_ft"]:
+                rows[key] = (0, 0.0, 0.0)
+            else:
+                rows[key] = (n, float(row["mae_ft"]), float(row["rmse_ft"]))
     if not rows:
         sys.exit(f"{path}: no results")
     return rows
@@ -35,6 +40,8 @@ def load(folder):
 def main(folders):
     if not folders:
         sys.exit(__doc__)
+    if len(set(map(str, folders))) != len(folders):
+        sys.exit("a folder given twice would count its samples twice")
     tables = [load(f) for f in folders]
     keys = list(tables[0])
     for f, t in zip(folders[1:], tables[1:]):

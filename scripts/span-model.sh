@@ -32,7 +32,7 @@ CLASSES=models/synthetic-classes.toml
 # The prior a span-trained model answers with when nothing says the size: a
 # DJI Phantom 4 tip to tip (DJI's published 350 mm diagonal wheelbase plus
 # one 9.45-inch, 240 mm propeller), a common small quadcopter; not the
-# training mix's mean (0.863 m on this set, 38 % of its training samples
+# training mix's mean (0.857 m on this set, 36 % of its training samples
 # wings).
 PRIOR_SPAN_M=${PRIOR_SPAN_M:-0.59}
 
@@ -61,13 +61,14 @@ if has prepare && [ ! -f "$CACHE" ]; then
   $T prepare "$MIX" --out "$MIX/prep" --size 64 --box-features angular_size
 fi
 
-# The shipped default's recipe (models/README.md), anchored on each
+# The 2.1.0 default's recipe (models/README.md), anchored on each
 # sample's true span instead of one span for all. NAME=… EXTRA_TRAIN="…"
 # trains a variant (NAME=effnet-span-sample-blind EXTRA_TRAIN=--size-blind:
 # a correction that sees no box feature at all, only pixels); BLIND= lets
-# the correction see the box's shape too (the default's --aspect-blind kept
+# the correction see the box's shape too (2.1.0's --aspect-blind kept
 # a model that guesses size from reading flat boxes as quadcopters; one
 # anchored on the true span has no size to guess).
+NAME_GIVEN=${NAME:-}
 NAME=${NAME:-effnet-span-sample}
 RUN="$MIX/runs/$NAME"
 # The export fits one ratio per airframe class on the training split
@@ -96,12 +97,17 @@ if has train; then
   fi
 fi
 
-# STEPS=ship VERSION=x.y.z: the run validation chose, exported as the
+# STEPS=ship NAME=… VERSION=x.y.z: the run validation chose, exported as the
 # shipped default (models/README.md: NAME=effnet-span-sample-aspect-swap
 # BLIND= EXTRA_TRAIN="--colour-swap 0.5"), the same export as the
 # candidate's with the shipped name and version.
 if has ship; then
   VERSION=${VERSION:?STEPS=ship needs VERSION=x.y.z}
+  # The default NAME is not a choice: shipping it by accident would ship
+  # another recipe.
+  [ -n "$NAME_GIVEN" ] || { echo "STEPS=ship: name the chosen run (NAME=…)" >&2; exit 2; }
+  # Earlier evaluations of models/dronedar-default.onnx were of another file.
+  rm -rf "$W/eval/dronedar-default"
   $T export --run "$RUN" --out models/dronedar-default.onnx --cache "$CACHE" \
     --correction-scale "${CORRECTION_SCALE:-fit}" $CLASS_RATIOS \
     --name dronedar-effnet-anchored-span-synthetic --version "$VERSION" \

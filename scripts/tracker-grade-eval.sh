@@ -108,13 +108,14 @@ SPAN_A=$(python3 -c 'import csv,glob,sys
 v=[float(r["span_m"]) for f in glob.glob(sys.argv[1]+"/metadata/train/*.csv")
    for r in csv.DictReader(open(f)) if r["distance_3d_ft"]!="nan"]
 print(f"{sum(v)/len(v):.4f}")' "$W/dd_camA")
-# The two shipped models beside the four: the previous default (paper head,
-# the classic generator) and the anchored default (the families set).
+# The two earlier defaults beside the four: the paper head (the classic
+# generator) and the anchored 2.1.0 (the families set), as docs/tracker-grade.md
+# measured them.
 MODELS=()
 for m in A-wh_area_aspect A-angular_size A-wh_area_aspect-boxnorm A-angular_size-boxnorm; do
     MODELS+=(--model "$W/models/$m.onnx")
 done
-MODELS+=(--model models/dronedar-paper-r18-220.onnx --model models/dronedar-default.onnx)
+MODELS+=(--model models/dronedar-paper-r18-220.onnx --model models/dronedar-anchored-2.1.0.onnx)
 $T eval "${MODELS[@]}" "$W/dd_camA" --split test --span-m "$SPAN_A" --quiet \
     --out docs/shifted/tracker-grade-camA
 $T eval "${MODELS[@]}" "$W/shifted/families/shifted" --split test --span-m "$SPAN_A" --quiet \

@@ -17,6 +17,7 @@
 
 use std::collections::BTreeMap;
 
+use dronedar_core::contract::range_variance_ft2;
 use dronedar_core::span::{
     ClassRatios, MAX_CLASS_RATIO, MIN_CLASS_RATIO, SpanPrior, SpanUsed, rescale,
 };
@@ -114,7 +115,8 @@ pub fn apply(
             continue;
         };
         let lv = log_var.as_deref_mut().and_then(|l| l.get_mut(i));
-        let var = lv.as_deref().map(|l| l.exp());
+        // The contract's reading of log_var (clamped), as the server's.
+        let var = lv.as_deref().and_then(|&l| range_variance_ft2(l));
         let (r, v) = rescale(*p, var, unit, SpanUsed::new(1.0, 0.0).with_ratio(ratio));
         *p = r;
         if let (Some(lv), Some(v)) = (lv, v) {

@@ -98,7 +98,7 @@ fn parse_correction_scale(s: &str) -> std::result::Result<CorrectionScale, Strin
 #[derive(Args)]
 pub(crate) struct DeclareSpanArgs {
     /// An anchored model exported by this project (angular_size box
-    /// features), e.g. models/dronedar-default.onnx.
+    /// features), e.g. models/dronedar-anchored-2.1.0.onnx.
     #[arg(long)]
     model: PathBuf,
     /// Where to write the copy that declares its span (not --model itself).

@@ -1,5 +1,5 @@
 //! `declare-span`: an anchored model exported before models declared their
-//! span (the shipped default among them), given the declaration its graph
+//! span (the 2.1.0 default among them), given the declaration its graph
 //! already implies. Its answer is `exp(ln S − size + correction)` with `S`
 //! the initializer `head.anchor.log_span` in ft per radian, so it assumes a
 //! target of `exp(log_span)` ft and is proportional to it: that is the span

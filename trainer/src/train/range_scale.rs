@@ -5,7 +5,7 @@
 //! under 4 px, 0.55 m from 40 px), so in distribution the pinhole
 //! overshoots them (1.2–2.4 × the true range below 8 px) and a model learns
 //! to shorten every tiny box. On airframe families
-//! it never saw that is wrong: on the shifted test split the shipped default
+//! it never saw that is wrong: on the shifted test split the 2.0.0 default
 //! answers 0.75–0.82 × the true range for boxes under 8 px, where the
 //! pinhole is right (`scripts/error-by-box-size.py`). Showing each airframe
 //! at ranges it was not rendered at loosens the tie, so that what moves the

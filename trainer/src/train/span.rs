@@ -594,7 +594,7 @@ pub(crate) mod tests {
     #[test]
     fn spans_and_log_spans_convert_through_feet() {
         assert!((span_m_of_log(log_span_ft(0.458)) - 0.458).abs() < 1e-6);
-        // The shipped default's S = 1.50 ft per radian is 0.457 m.
+        // The 2.1.0 default's S = 1.50 ft per radian is 0.457 m.
         assert!((span_m_of_log(1.5f32.ln()) - 0.4572).abs() < 1e-4);
     }
 }
