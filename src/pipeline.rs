@@ -51,7 +51,7 @@ pub struct Pipeline {
     /// `server.inline_prepare_bytes`.
     pub inline_prepare_bytes: usize,
     /// Recent answers and each camera's factor (`[calibration]`).
-    pub calibration: Calibration,
+    pub calibration: Arc<Calibration>,
 }
 
 impl Pipeline {

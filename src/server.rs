@@ -163,6 +163,10 @@ pub async fn run(
         .build_v1alpha()
         .map_err(|e| ServerError::Internal(format!("reflection: {e}")))?;
 
+    let calibration = Arc::new(crate::calibration::Calibration::new(
+        &config.calibration,
+        config.limits.max_id_bytes,
+    )?);
     let (draining_tx, draining_rx) = watch::channel(false);
     let pipeline = Arc::new(Pipeline {
         engine: OnceLock::new(),
@@ -175,8 +179,25 @@ pub async fn run(
         ),
         draining: draining_rx.clone(),
         inline_prepare_bytes: config.server.inline_prepare_bytes,
-        calibration: crate::calibration::Calibration::new(&config.calibration),
+        calibration: calibration.clone(),
     });
+    if calibration.state_file().is_some() {
+        // Only the calibration, not the pipeline: holding the pipeline
+        // would keep the batcher's queue open past the drain.
+        let calibration = calibration.clone();
+        let mut d = draining_rx.clone();
+        let every = std::time::Duration::from_secs_f64(config.calibration.state_write_interval_s);
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(every);
+            loop {
+                tokio::select! {
+                    _ = tick.tick() => save_calibration(&calibration).await,
+                    // `changed`, not `wait_for`: its Ref is not Send.
+                    r = d.changed() => if r.is_err() || *d.borrow() { break },
+                }
+            }
+        });
+    }
     if config.calibration.enabled && pipeline.calibration.loopback_only() {
         tracing::info!(
             "truth reports (ReportTruth) are taken from loopback callers only: \
@@ -319,6 +340,9 @@ pub async fn run(
         () = &mut bounded => false,
     };
 
+    // Every report the handlers took is in the state before it is written
+    // a last time.
+    save_calibration(&calibration).await;
     let in_flight_crops = pipeline.engine.get().map_or(0, |e| e.queue.in_flight());
     // Every handler is done: dropping the last queue handle ends the batcher,
     // which ends the workers.
@@ -359,5 +383,20 @@ pub async fn run(
             tracing::info!("drained; bye");
             Ok(())
         }
+    }
+}
+
+/// Writes the calibration state file if it changed, off the runtime (file
+/// I/O and fsync); a failure is logged and retried at the next tick.
+async fn save_calibration(calibration: &Arc<crate::calibration::Calibration>) {
+    let c = calibration.clone();
+    match tokio::task::spawn_blocking(move || c.save_if_changed()).await {
+        Ok(Ok(_)) => {}
+        Ok(Err(e)) => tracing::warn!(
+            error = %e,
+            path = ?calibration.state_file(),
+            "could not write the calibration state file"
+        ),
+        Err(e) => tracing::warn!(error = %e, "calibration state writer failed"),
     }
 }

@@ -410,3 +410,67 @@ async fn a_flood_of_reports_is_bounded_and_others_are_answered() {
     assert_eq!(info.calibrations.len(), 8);
     server.stop().await.unwrap();
 }
+
+/// A restart keeps what the reports taught (`calibration.state_file`,
+/// written at shutdown as at every tick), and a corrupt state file stops
+/// the server at start-up with a message that names the key and the file.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_calibration_survives_a_restart_and_a_corrupt_state_is_refused() {
+    let dir = common::temp_dir("calibration-state");
+    let state = dir.join("calibration.json");
+    let mut cfg = served(config(pinhole()));
+    cfg.calibration.min_reports = 3;
+    cfg.calibration.state_file = Some(state.clone());
+    let server = TestServer::start(cfg.clone()).await;
+    let mut client = server.client().await;
+    for i in 0..3u64 {
+        let (truth, w) = target(i);
+        client.estimate(request("mast", i, w, None)).await.unwrap();
+        client.report_truth(report("mast", i, truth)).await.unwrap();
+    }
+    let before = client
+        .get_model_info(GetModelInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+        .calibrations;
+    server.stop().await.unwrap();
+
+    let server = TestServer::start(cfg.clone()).await;
+    let mut client = server.client().await;
+    let after = client
+        .get_model_info(GetModelInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner()
+        .calibrations;
+    assert_eq!(after.len(), 1);
+    assert_eq!((after[0].reports, after[0].applied), (3, true));
+    assert!(
+        (after[0].factor - before[0].factor).abs() < 1e-9,
+        "{before:?} {after:?}"
+    );
+    let (_, w) = target(9);
+    let r = client
+        .estimate(request("mast", 9, w, None))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(
+        r.estimates[0].calibration_factor,
+        Some(before[0].factor as f32)
+    );
+    server.stop().await.unwrap();
+
+    let text = std::fs::read_to_string(&state).unwrap();
+    std::fs::write(&state, &text[..text.len() / 2]).unwrap();
+    let listeners = dronedar_server::Listeners::bind(&cfg).await.unwrap();
+    let e = dronedar_server::run(cfg, listeners, std::future::pending())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("calibration.state_file") && e.contains("calibration.json"),
+        "{e}"
+    );
+}

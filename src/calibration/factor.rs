@@ -25,6 +25,19 @@ pub struct FactorSettings {
 /// relative σ. Without a floor one report with σ → 0 would own the mean.
 const MIN_LOG_VAR: f64 = 1e-6;
 
+/// A factor as the state file keeps it: the sums, and the age of the
+/// last report instead of the process clock it was taken on.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Saved {
+    pub sw: f64,
+    pub swx: f64,
+    pub swxx: f64,
+    pub sww: f64,
+    pub reports: u64,
+    pub seconds_since_last: f64,
+}
+
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Factor {
     sw: f64,
@@ -62,6 +75,41 @@ impl Factor {
         self.swxx += w * x * x;
         self.sww += w * w;
         self.reports += 1;
+    }
+
+    /// What the state file keeps, at `now_s`.
+    pub fn saved(&self, now_s: f64) -> Saved {
+        Saved {
+            sw: self.sw,
+            swx: self.swx,
+            swxx: self.swxx,
+            sww: self.sww,
+            reports: self.reports,
+            seconds_since_last: self.last_s.map_or(0.0, |l| (now_s - l).max(0.0)),
+        }
+    }
+
+    /// A saved factor, `elapsed_s` after it was saved, on a clock now at
+    /// `now_s`; refused unless every sum is one a factor could have.
+    pub fn restored(s: Saved, elapsed_s: f64, now_s: f64) -> Result<Self, String> {
+        let sums = [s.sw, s.swx, s.swxx, s.sww, s.seconds_since_last];
+        if sums.iter().any(|v| !v.is_finite())
+            || s.sw < 0.0
+            || s.swxx < 0.0
+            || s.sww < 0.0
+            || s.seconds_since_last < 0.0
+            || (s.reports > 0) != (s.sw > 0.0)
+        {
+            return Err(format!("sums no factor could have: {s:?}"));
+        }
+        Ok(Self {
+            sw: s.sw,
+            swx: s.swx,
+            swxx: s.swxx,
+            sww: s.sww,
+            reports: s.reports,
+            last_s: (s.reports > 0).then(|| now_s - s.seconds_since_last - elapsed_s.max(0.0)),
+        })
     }
 
     pub fn reports(&self) -> u64 {
@@ -157,6 +205,45 @@ mod tests {
             "{}",
             robust.log_factor(&S)
         );
+    }
+
+    #[test]
+    fn a_saved_factor_restores_to_the_same_estimate_and_ages_on() {
+        let s = FactorSettings {
+            horizon_s: 100.0,
+            ..S
+        };
+        let mut f = Factor::default();
+        for i in 0..4 {
+            f.add(0.3, 0.01, f64::from(i), &s);
+        }
+        let saved = f.saved(10.0);
+        assert_eq!(saved.seconds_since_last, 7.0);
+        // Restored on a new process clock (now 2 s), 5 s after saving.
+        let mut g = Factor::restored(saved, 5.0, 2.0).unwrap();
+        assert_eq!(g.log_factor(&s), f.log_factor(&s));
+        assert_eq!(g.reports(), 4);
+        // The next report decays the old ones by 12 s of age on both.
+        f.add(0.0, 0.01, 3.0 + 12.0, &s);
+        g.add(0.0, 0.01, 2.0 + 0.0, &s);
+        assert!((g.log_factor(&s) - f.log_factor(&s)).abs() < 1e-9);
+        for bad in [
+            Saved {
+                sw: f64::NAN,
+                ..saved
+            },
+            Saved { sww: -1.0, ..saved },
+            Saved {
+                reports: 0,
+                ..saved
+            },
+            Saved {
+                seconds_since_last: f64::INFINITY,
+                ..saved
+            },
+        ] {
+            assert!(Factor::restored(bad, 0.0, 0.0).is_err(), "{bad:?}");
+        }
     }
 
     #[test]

@@ -9,12 +9,15 @@
 
 mod access;
 mod factor;
+mod store;
 mod window;
 
 use std::collections::BTreeMap;
 use std::fmt;
 use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use serde::Deserialize;
@@ -61,6 +64,12 @@ pub struct CalibrationConfig {
     pub max_cameras: usize,
     /// Bearer tokens that may report; empty: loopback callers only.
     pub report_tokens: Tokens,
+    /// Where each camera's factor is kept across restarts; none: in memory
+    /// only. Read at start-up (a file that cannot be read whole is refused
+    /// by name), rewritten atomically when it changed.
+    pub state_file: Option<PathBuf>,
+    /// How often a changed state is written, seconds (and once at shutdown).
+    pub state_write_interval_s: f64,
 }
 
 impl Default for CalibrationConfig {
@@ -76,6 +85,8 @@ impl Default for CalibrationConfig {
             window_bytes_per_camera: 4 << 20,
             max_cameras: 256,
             report_tokens: Tokens::default(),
+            state_file: None,
+            state_write_interval_s: 1.0,
         }
     }
 }
@@ -116,6 +127,11 @@ impl CalibrationConfig {
         if !(1..=100_000).contains(&self.max_cameras) {
             return bad("max_cameras", "must be within 1..=100000");
         }
+        if !(self.state_write_interval_s.is_finite()
+            && (0.01..=3600.0).contains(&self.state_write_interval_s))
+        {
+            return bad("state_write_interval_s", "must be within 0.01..=3600");
+        }
         if let Some(i) = self.report_tokens.0.iter().position(|t| {
             t.len() < MIN_TOKEN_BYTES || t.chars().any(|c| c.is_whitespace() || c.is_control())
         }) {
@@ -143,11 +159,26 @@ pub struct Calibration {
     access: Access,
     epoch: Instant,
     state: Mutex<State>,
+    state_file: Option<PathBuf>,
+    /// A report or reset since the state file was last written.
+    dirty: AtomicBool,
 }
 
 impl Calibration {
-    pub fn new(c: &CalibrationConfig) -> Self {
-        Self {
+    /// The calibration of `c`, with the cameras of its state file when
+    /// there is one; a file that cannot be read whole is an error that
+    /// names it.
+    pub fn new(c: &CalibrationConfig, max_id_bytes: usize) -> Result<Self, ServerError> {
+        let epoch = Instant::now();
+        let cameras = match &c.state_file {
+            Some(path) => store::read(path, c.max_cameras, max_id_bytes, 0.0)
+                .map_err(|e| ServerError::config("calibration.state_file", e))?,
+            None => BTreeMap::new(),
+        };
+        for id in cameras.keys() {
+            tracing::info!(camera_id = %id, "calibration state restored");
+        }
+        Ok(Self {
             enabled: c.enabled,
             settings: FactorSettings {
                 min_reports: c.min_reports,
@@ -157,16 +188,38 @@ impl Calibration {
             },
             max_cameras: c.max_cameras,
             access: Access::new(&c.report_tokens.0),
-            epoch: Instant::now(),
+            epoch,
             state: Mutex::new(State {
                 window: Window::new(WindowBounds {
                     window_s: c.window_s,
                     bytes: c.window_bytes,
                     bytes_per_camera: c.window_bytes_per_camera,
                 }),
-                cameras: BTreeMap::new(),
+                cameras,
             }),
+            state_file: c.state_file.clone(),
+            dirty: AtomicBool::new(false),
+        })
+    }
+
+    /// Where the state is kept, if anywhere.
+    pub fn state_file(&self) -> Option<&Path> {
+        self.state_file.as_deref()
+    }
+
+    /// Writes the state file if anything changed since the last write;
+    /// blocking (file I/O and fsync). On failure the state stays marked
+    /// changed, for the next try.
+    pub fn save_if_changed(&self) -> std::io::Result<bool> {
+        let Some(path) = &self.state_file else {
+            return Ok(false);
+        };
+        if !self.dirty.swap(false, Ordering::AcqRel) {
+            return Ok(false);
         }
+        let bytes = store::encode(&self.lock().cameras, self.now_s());
+        store::write(path, &bytes).inspect_err(|_| self.dirty.store(true, Ordering::Release))?;
+        Ok(true)
     }
 
     /// Whether only loopback callers may report.
@@ -368,6 +421,7 @@ impl Calibration {
                 .map_or(0.0, |v| v / answer.range_m.powi(2));
         let f = st.cameras.entry(r.camera_id.clone()).or_default();
         f.add(x, var_x, now, &self.settings);
+        self.dirty.store(true, Ordering::Release);
         proto::TruthAck {
             status: proto::TruthStatus::Accepted as i32,
             message: String::new(),
@@ -379,6 +433,7 @@ impl Calibration {
     /// Forgets a camera's reports; its answers are uncalibrated again.
     pub fn reset(&self, camera_id: &str) -> proto::CameraCalibration {
         self.lock().cameras.remove(camera_id);
+        self.dirty.store(true, Ordering::Release);
         metrics::gauge!(crate::metrics::CALIBRATION_FACTOR, "camera_id" => camera_id.to_owned())
             .set(1.0);
         tracing::info!(camera_id, "calibration reset");
@@ -472,9 +527,42 @@ mod tests {
         }
     }
 
+    impl Calibration {
+        fn with(c: CalibrationConfig) -> Self {
+            Self::new(&c, 256).unwrap()
+        }
+    }
+
+    #[test]
+    fn the_state_file_survives_a_restart_and_a_corrupt_one_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = CalibrationConfig {
+            min_reports: 1,
+            state_file: Some(dir.path().join("state.json")),
+            ..Default::default()
+        };
+        let cal = Calibration::new(&c, 256).unwrap();
+        assert!(!cal.save_if_changed().unwrap(), "nothing changed yet");
+        let mut r = response("a", 1, &[("d", 100.0)]);
+        cal.answered(&mut r, (1.0, 1e4));
+        cal.report(&truth("a", 1, "d", 130.0), 256).unwrap();
+        assert!(cal.save_if_changed().unwrap());
+        assert!(!cal.save_if_changed().unwrap());
+        let again = Calibration::new(&c, 256).unwrap();
+        let d = again.describe();
+        assert_eq!(d.len(), 1);
+        assert!((d[0].factor - 1.3).abs() < 1e-6 && d[0].applied, "{d:?}");
+        std::fs::write(c.state_file.as_ref().unwrap(), "{\"version\": 1, \"cam").unwrap();
+        let e = Calibration::new(&c, 256).unwrap_err().to_string();
+        assert!(
+            e.contains("calibration.state_file") && e.contains("state.json"),
+            "{e}"
+        );
+    }
+
     #[test]
     fn reports_calibrate_later_answers_of_their_camera_only() {
-        let cal = Calibration::new(&CalibrationConfig {
+        let cal = Calibration::with(CalibrationConfig {
             min_reports: 3,
             ..Default::default()
         });
@@ -510,7 +598,7 @@ mod tests {
 
     #[test]
     fn bad_reports_change_nothing() {
-        let cal = Calibration::new(&CalibrationConfig {
+        let cal = Calibration::with(CalibrationConfig {
             max_cameras: 1,
             ..Default::default()
         });
@@ -536,7 +624,7 @@ mod tests {
             .report(&truth(&"c".repeat(300), 1, "d", 1.0), 256)
             .unwrap_err();
         assert_eq!(e.code(), tonic::Code::InvalidArgument);
-        let off = Calibration::new(&CalibrationConfig {
+        let off = Calibration::with(CalibrationConfig {
             enabled: false,
             ..Default::default()
         });
