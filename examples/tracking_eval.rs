@@ -108,6 +108,7 @@ fn request(camera: &str, s: &LabelledBox, fps: f64) -> Result<EstimateRequest, B
             cx: f64::from(s.frame.width) / 2.0,
             cy: f64::from(s.frame.height) / 2.0,
         }),
+        truths: Vec::new(),
     })
 }
 

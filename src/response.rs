@@ -219,6 +219,7 @@ pub fn build(
             total_us: times.total_us,
         }),
         error: None,
+        truth_acks: Vec::new(),
     }
 }
 

@@ -54,6 +54,33 @@ fn record(method: &'static str, code: tonic::Code, started: std::time::Instant) 
         .record(started.elapsed().as_secs_f64());
 }
 
+/// Takes the truth reports a request carries (`EstimateRequest.truths`)
+/// before its detections are answered. `refused` is asked only when there
+/// are some: whether the caller may report. More reports than
+/// `max_detections` fail the request as too many detections do.
+fn take_truths(
+    pipeline: &Pipeline,
+    req: &mut proto::EstimateRequest,
+    refused: impl FnOnce() -> Option<ServerError>,
+) -> Result<Vec<proto::TruthAck>, ServerError> {
+    if req.truths.is_empty() {
+        return Ok(Vec::new());
+    }
+    let limits = &pipeline.limits;
+    if req.truths.len() > limits.max_detections {
+        return Err(ServerError::ResourceExhausted(format!(
+            "{} truth reports in one request, above the limit of {} (limits.max_detections)",
+            req.truths.len(),
+            limits.max_detections
+        )));
+    }
+    let truths = std::mem::take(&mut req.truths);
+    let refused = refused();
+    Ok(pipeline
+        .calibration
+        .report_all(&truths, refused.as_ref(), limits.max_id_bytes))
+}
+
 type ResponseStream = Pin<Box<dyn Stream<Item = Result<proto::EstimateResponse, Status>> + Send>>;
 
 #[tonic::async_trait]
@@ -64,8 +91,18 @@ impl Ranging for RangingService {
     ) -> Result<Response<proto::EstimateResponse>, Status> {
         let started = std::time::Instant::now();
         let deadline = deadline::of(&request);
-        let (metadata, _, req) = request.into_parts();
+        let peer = request.remote_addr();
+        let (metadata, _, mut req) = request.into_parts();
         let pipeline = &self.pipeline;
+        let acks = match take_truths(pipeline, &mut req, || {
+            pipeline.calibration.check_caller(&metadata, peer).err()
+        }) {
+            Ok(acks) => acks,
+            Err(e) => {
+                record("Estimate", e.code(), started);
+                return Err(e.into());
+            }
+        };
         let meta = RequestMeta::echoed(&req, &pipeline.limits);
         let span =
             tracing::info_span!("estimate", camera_id = %meta.camera_id, frame_id = meta.frame_id);
@@ -85,7 +122,12 @@ impl Ranging for RangingService {
             .as_ref()
             .map_or_else(ServerError::code, |_| tonic::Code::Ok);
         record("Estimate", code, started);
-        result.map(Response::new).map_err(Status::from)
+        result
+            .map(|mut r| {
+                r.truth_acks = acks;
+                Response::new(r)
+            })
+            .map_err(Status::from)
     }
 
     type EstimateStreamStream = ResponseStream;
@@ -101,17 +143,31 @@ impl Ranging for RangingService {
             let _ = draining.wait_for(|d| *d).await;
         };
         // The caller's trace, from the stream's metadata, for every request.
+        let peer = request.remote_addr();
         let (metadata, _, requests) = request.into_parts();
         let caller = Caller::from_metadata(&metadata);
+        // Whether the stream's caller may report truth, decided once.
+        let refused: Arc<Option<ServerError>> =
+            Arc::new(pipeline.calibration.check_caller(&metadata, peer).err());
         let out = requests
             .take_until(stop)
             .map(move |item| {
                 let pipeline = pipeline.clone();
                 let caller = caller.clone();
+                let refused = refused.clone();
                 async move {
                     let started = std::time::Instant::now();
-                    let req = item?;
+                    let mut req = item?;
                     let meta = RequestMeta::echoed(&req, &pipeline.limits);
+                    let acks = match take_truths(&pipeline, &mut req, || {
+                        (*refused).as_ref().map(|e| ServerError::PermissionDenied(e.to_string()))
+                    }) {
+                        Ok(acks) => acks,
+                        Err(e) => {
+                            record("EstimateStream", e.code(), started);
+                            return Ok(response::failed(meta, &pipeline.identity(), &e));
+                        }
+                    };
                     let span = tracing::info_span!("estimate_stream", camera_id = %meta.camera_id, frame_id = meta.frame_id);
                     caller.adopt(&span);
                     let result = pipeline
@@ -121,8 +177,10 @@ impl Ranging for RangingService {
                     let code = result.as_ref().map_or_else(ServerError::code, |_| tonic::Code::Ok);
                     record("EstimateStream", code, started);
                     // A bad request fails only its own response; the stream goes on.
-                    Ok(result
-                        .unwrap_or_else(|e| response::failed(meta, &pipeline.identity(), &e)))
+                    let mut resp = result
+                        .unwrap_or_else(|e| response::failed(meta, &pipeline.identity(), &e));
+                    resp.truth_acks = acks;
+                    Ok(resp)
                 }
             })
             .buffered(self.streams.depth);

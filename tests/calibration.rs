@@ -474,3 +474,67 @@ async fn the_calibration_survives_a_restart_and_a_corrupt_state_is_refused() {
         "{e}"
     );
 }
+
+/// On EstimateStream a tracker reports truth in its next request
+/// (`EstimateRequest.truths`), acknowledged in order in that request's
+/// answer; a stream whose caller may not report gets REFUSED acks and its
+/// detections answered all the same.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stream_carries_its_reports_and_a_refused_caller_is_still_answered() {
+    let mut cfg = served(config(pinhole()));
+    cfg.calibration.min_reports = 3;
+    let server = TestServer::start(cfg).await;
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let mut answers = server
+        .client()
+        .await
+        .estimate_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut truth_of_previous: Option<(u64, f64)> = None;
+    let mut factors = Vec::new();
+    for i in 0..6u64 {
+        let (truth, w) = target(i);
+        let mut req = request("mast", i, w, None);
+        if let Some((frame, t)) = truth_of_previous {
+            req.truths.push(report("mast", frame, t));
+        }
+        tx.send(req).await.unwrap();
+        let r = answers.message().await.unwrap().unwrap();
+        assert_eq!(r.truth_acks.len(), usize::from(i > 0), "{r:?}");
+        for a in &r.truth_acks {
+            assert_eq!(a.status, TruthStatus::Accepted as i32, "{a:?}");
+        }
+        factors.push(r.estimates[0].calibration_factor);
+        truth_of_previous = Some((i, truth));
+    }
+    drop(tx);
+    // Reports of frames 0–2 arrive with frames 1–3 and are taken before
+    // their request is answered: from frame 3 on, three reports stand and
+    // the answers are calibrated.
+    assert_eq!(factors[..3], [None, None, None], "{factors:?}");
+    assert!(factors[3..].iter().all(Option::is_some), "{factors:?}");
+    server.stop().await.unwrap();
+
+    let mut cfg = served(config(pinhole()));
+    cfg.calibration.report_tokens = dronedar_server::Tokens(vec!["field-radar-token-0001".into()]);
+    let server = TestServer::start(cfg).await;
+    let (truth, w) = target(0);
+    let mut second = request("mast", 1, w, None);
+    second.truths.push(report("mast", 0, truth));
+    let got = server
+        .stream(vec![request("mast", 0, w, None), second])
+        .await;
+    let acks = &got[1].truth_acks;
+    assert_eq!(acks.len(), 1);
+    assert_eq!(acks[0].status, TruthStatus::Refused as i32, "{acks:?}");
+    assert!(acks[0].message.contains("report_tokens"), "{acks:?}");
+    assert_eq!(got[1].estimates[0].status, DetectionStatus::Ok as i32);
+    // Too many reports in one request fail it as too many detections do.
+    let mut flood = request("mast", 2, w, None);
+    flood.truths = vec![report("mast", 0, truth); 17];
+    let e = server.client().await.estimate(flood).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e:?}");
+    server.stop().await.unwrap();
+}

@@ -349,6 +349,32 @@ impl Calibration {
         Ok(ack)
     }
 
+    /// The reports an EstimateRequest carries, each acknowledged in order:
+    /// refused, all of them, when the caller may not report (`refused`
+    /// says why), and one by one for an id over `max_id_bytes`.
+    pub fn report_all(
+        &self,
+        reports: &[proto::TruthReport],
+        refused: Option<&ServerError>,
+        max_id_bytes: usize,
+    ) -> Vec<proto::TruthAck> {
+        let refuse = |message: String| proto::TruthAck {
+            status: proto::TruthStatus::Refused as i32,
+            message,
+            log_ratio: None,
+            calibration: None,
+        };
+        reports
+            .iter()
+            .map(|r| match refused {
+                Some(e) => refuse(e.to_string()),
+                None => self
+                    .report(r, max_id_bytes)
+                    .unwrap_or_else(|e| refuse(e.to_string())),
+            })
+            .collect()
+    }
+
     fn take(&self, r: &proto::TruthReport) -> proto::TruthAck {
         let refused = |status: proto::TruthStatus, message: String, c| proto::TruthAck {
             status: status as i32,

@@ -54,6 +54,7 @@ class TruthStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     TRUTH_STATUS_DUPLICATE: _ClassVar[TruthStatus]
     TRUTH_STATUS_CAMERA_LIMIT: _ClassVar[TruthStatus]
     TRUTH_STATUS_DISABLED: _ClassVar[TruthStatus]
+    TRUTH_STATUS_REFUSED: _ClassVar[TruthStatus]
 PIXEL_FORMAT_UNSPECIFIED: PixelFormat
 PIXEL_FORMAT_RGB8: PixelFormat
 PIXEL_FORMAT_BGR8: PixelFormat
@@ -84,6 +85,7 @@ TRUTH_STATUS_INVALID: TruthStatus
 TRUTH_STATUS_DUPLICATE: TruthStatus
 TRUTH_STATUS_CAMERA_LIMIT: TruthStatus
 TRUTH_STATUS_DISABLED: TruthStatus
+TRUTH_STATUS_REFUSED: TruthStatus
 
 class EncodedImage(_message.Message):
     __slots__ = ("data",)
@@ -150,7 +152,7 @@ class Detection(_message.Message):
     def __init__(self, detection_id: _Optional[str] = ..., track_id: _Optional[str] = ..., x_min: _Optional[float] = ..., y_min: _Optional[float] = ..., width: _Optional[float] = ..., height: _Optional[float] = ..., class_id: _Optional[int] = ..., confidence: _Optional[float] = ..., crop: _Optional[_Union[Image, _Mapping]] = ..., span_m: _Optional[float] = ...) -> None: ...
 
 class EstimateRequest(_message.Message):
-    __slots__ = ("camera_id", "frame_id", "capture_time", "encoded", "raw", "frame_width", "frame_height", "detections", "intrinsics")
+    __slots__ = ("camera_id", "frame_id", "capture_time", "encoded", "raw", "frame_width", "frame_height", "detections", "intrinsics", "truths")
     CAMERA_ID_FIELD_NUMBER: _ClassVar[int]
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     CAPTURE_TIME_FIELD_NUMBER: _ClassVar[int]
@@ -160,6 +162,7 @@ class EstimateRequest(_message.Message):
     FRAME_HEIGHT_FIELD_NUMBER: _ClassVar[int]
     DETECTIONS_FIELD_NUMBER: _ClassVar[int]
     INTRINSICS_FIELD_NUMBER: _ClassVar[int]
+    TRUTHS_FIELD_NUMBER: _ClassVar[int]
     camera_id: str
     frame_id: int
     capture_time: _timestamp_pb2.Timestamp
@@ -169,7 +172,8 @@ class EstimateRequest(_message.Message):
     frame_height: int
     detections: _containers.RepeatedCompositeFieldContainer[Detection]
     intrinsics: CameraIntrinsics
-    def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., capture_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., encoded: _Optional[_Union[EncodedImage, _Mapping]] = ..., raw: _Optional[_Union[RawImage, _Mapping]] = ..., frame_width: _Optional[int] = ..., frame_height: _Optional[int] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., intrinsics: _Optional[_Union[CameraIntrinsics, _Mapping]] = ...) -> None: ...
+    truths: _containers.RepeatedCompositeFieldContainer[TruthReport]
+    def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., capture_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., encoded: _Optional[_Union[EncodedImage, _Mapping]] = ..., raw: _Optional[_Union[RawImage, _Mapping]] = ..., frame_width: _Optional[int] = ..., frame_height: _Optional[int] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., intrinsics: _Optional[_Union[CameraIntrinsics, _Mapping]] = ..., truths: _Optional[_Iterable[_Union[TruthReport, _Mapping]]] = ...) -> None: ...
 
 class RangeEstimate(_message.Message):
     __slots__ = ("detection_id", "track_id", "status", "status_message", "range_m", "range_ft", "range_variance_m2", "filtered_range_m", "filtered_range_variance_m2", "filtered_range_rate_mps", "track_update", "track_message", "span_m_used", "span_source", "span_message", "span_spread_used", "class_ratio_used", "calibration_factor")
@@ -234,7 +238,7 @@ class RequestError(_message.Message):
     def __init__(self, code: _Optional[int] = ..., message: _Optional[str] = ...) -> None: ...
 
 class EstimateResponse(_message.Message):
-    __slots__ = ("camera_id", "frame_id", "capture_time", "estimates", "model_name", "model_version", "timings", "error")
+    __slots__ = ("camera_id", "frame_id", "capture_time", "estimates", "model_name", "model_version", "timings", "error", "truth_acks")
     CAMERA_ID_FIELD_NUMBER: _ClassVar[int]
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     CAPTURE_TIME_FIELD_NUMBER: _ClassVar[int]
@@ -243,6 +247,7 @@ class EstimateResponse(_message.Message):
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
     TIMINGS_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
+    TRUTH_ACKS_FIELD_NUMBER: _ClassVar[int]
     camera_id: str
     frame_id: int
     capture_time: _timestamp_pb2.Timestamp
@@ -251,7 +256,8 @@ class EstimateResponse(_message.Message):
     model_version: str
     timings: Timings
     error: RequestError
-    def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., capture_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., estimates: _Optional[_Iterable[_Union[RangeEstimate, _Mapping]]] = ..., model_name: _Optional[str] = ..., model_version: _Optional[str] = ..., timings: _Optional[_Union[Timings, _Mapping]] = ..., error: _Optional[_Union[RequestError, _Mapping]] = ...) -> None: ...
+    truth_acks: _containers.RepeatedCompositeFieldContainer[TruthAck]
+    def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., capture_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., estimates: _Optional[_Iterable[_Union[RangeEstimate, _Mapping]]] = ..., model_name: _Optional[str] = ..., model_version: _Optional[str] = ..., timings: _Optional[_Union[Timings, _Mapping]] = ..., error: _Optional[_Union[RequestError, _Mapping]] = ..., truth_acks: _Optional[_Iterable[_Union[TruthAck, _Mapping]]] = ...) -> None: ...
 
 class GetModelInfoRequest(_message.Message):
     __slots__ = ()
