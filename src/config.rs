@@ -282,6 +282,10 @@ impl Config {
                 .prefix_separator("_")
                 .separator("__")
                 .try_parsing(true)
+                // The one list a deployment sets from its secrets:
+                // `DRONEDAR_CALIBRATION__REPORT_TOKENS=tok1,tok2`.
+                .list_separator(",")
+                .with_list_parse_key("calibration.report_tokens")
                 .source(Some(env)),
         );
         let cfg: Config = b
@@ -393,6 +397,33 @@ mod tests {
         )];
         let e = Config::load_from(None, bad).unwrap_err().to_string();
         assert!(e.contains("max_batch_size"), "{e}");
+    }
+
+    #[test]
+    fn report_tokens_come_from_the_environment_as_a_list() {
+        let env = [
+            (
+                "DRONEDAR_CALIBRATION__REPORT_TOKENS",
+                "radar-token-0000001,remote-id-token-002",
+            ),
+            // Other keys keep their commas.
+            ("DRONEDAR_LOG__FILTER", "info,dronedar_server=debug"),
+        ]
+        .map(|(k, v)| (k.to_owned(), v.to_owned()));
+        let c = Config::load_from(None, env).unwrap();
+        assert_eq!(c.log.filter, "info,dronedar_server=debug");
+        assert_eq!(
+            c.calibration.report_tokens.0,
+            ["radar-token-0000001", "remote-id-token-002"]
+        );
+        c.validate().unwrap();
+        let env =
+            [("DRONEDAR_CALIBRATION__MIN_REPORTS", "0")].map(|(k, v)| (k.to_owned(), v.to_owned()));
+        let e = Config::load_from(None, env)
+            .and_then(|c| c.validate())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("calibration.min_reports"), "{e}");
     }
 
     /// `toml` as a file, with the directory that removes it when dropped.

@@ -17,6 +17,7 @@ The generated stubs are ``dronedar_client.v1.ranging_pb2`` and
 from ._channel import TLS
 from ._request import build_request
 from ._types import (
+    CameraCalibration,
     ClassSpan,
     DetectionStatus,
     DronedarError,
@@ -26,6 +27,7 @@ from ._types import (
     ModelInfo,
     RangeResult,
     Timings,
+    TruthAck,
 )
 from .aio import AsyncClient, AsyncEstimateStream
 from .client import Client, EstimateStream
@@ -34,6 +36,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AsyncClient",
+    "CameraCalibration",
     "AsyncEstimateStream",
     "ClassSpan",
     "Client",
@@ -47,5 +50,6 @@ __all__ = [
     "RangeResult",
     "TLS",
     "Timings",
+    "TruthAck",
     "build_request",
 ]

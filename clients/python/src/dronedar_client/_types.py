@@ -121,7 +121,9 @@ class RangeResult:
     target's unknown size, the same error on every frame of a track.
     ``class_ratio_used`` is the model's ratio for the detection's class
     (its airframe's geometry) that multiplied the answer, None when none
-    applied.
+    applied. ``calibration_factor`` is the camera's field-calibration
+    factor (truth reports, ``Client.report_truth``) that multiplied it,
+    None while the camera has too few reports.
     """
 
     detection_id: str
@@ -141,6 +143,7 @@ class RangeResult:
     span_message: str = ""
     span_spread_used: Optional[float] = None
     class_ratio_used: Optional[float] = None
+    calibration_factor: Optional[float] = None
 
     @property
     def ok(self) -> bool:
@@ -173,6 +176,7 @@ class RangeResult:
             span_message=m.span_message,
             span_spread_used=opt("span_spread_used"),
             class_ratio_used=opt("class_ratio_used"),
+            calibration_factor=opt("calibration_factor"),
         )
 
 
@@ -193,7 +197,8 @@ class EstimateResult:
 
     Iterating, ``len`` and indexing go over ``estimates``. ``error`` is set
     only on streams, when this request failed as a whole (then
-    ``estimates`` is empty).
+    ``estimates`` is empty). ``truth_acks``: one per truth report the
+    request carried, in order.
     """
 
     camera_id: str
@@ -204,6 +209,7 @@ class EstimateResult:
     model_version: str
     timings: Optional[Timings]
     error: Optional[DronedarError] = field(default=None, compare=False)
+    truth_acks: Tuple["TruthAck", ...] = ()
 
     def __iter__(self) -> Iterator[RangeResult]:
         return iter(self.estimates)
@@ -234,6 +240,7 @@ class EstimateResult:
                             t.total_us) if t is not None else None,
             error=(DronedarError.from_code_number(m.error.code, m.error.message)
                    if m.HasField("error") else None),
+            truth_acks=tuple(TruthAck.from_proto(a) for a in m.truth_acks),
         )
 
 
@@ -259,6 +266,7 @@ class ModelInfo:
     prior_span_m: Optional[float] = None
     prior_span_spread: Optional[float] = None
     classes: Sequence["ClassSpan"] = ()
+    calibrations: Sequence["CameraCalibration"] = ()
 
     @property
     def training_summary_json(self) -> Any:
@@ -290,6 +298,7 @@ class ModelInfo:
             classes=tuple(ClassSpan(c.class_id, c.name, c.span_m, c.span_spread,
                                     c.class_ratio if c.HasField("class_ratio") else None)
                           for c in m.classes),
+            calibrations=tuple(CameraCalibration.from_proto(c) for c in m.calibrations),
         )
 
 
@@ -303,3 +312,47 @@ class ClassSpan:
     span_m: float
     span_spread: float
     class_ratio: Optional[float] = None
+
+
+@dataclass(frozen=True)
+class CameraCalibration:
+    """One camera's field calibration (``CameraCalibration``): answers are
+    multiplied by ``factor`` once ``applied`` (enough reports)."""
+
+    camera_id: str
+    reports: int
+    factor: float
+    log_sigma: float
+    applied: bool
+
+    @classmethod
+    def from_proto(cls, m: pb.CameraCalibration) -> "CameraCalibration":
+        return cls(m.camera_id, m.reports, m.factor, m.log_sigma, m.applied)
+
+
+@dataclass(frozen=True)
+class TruthAck:
+    """What became of one truth report (``TruthAck``). ``status`` is the
+    ``TruthStatus`` name without its prefix (``ACCEPTED``, ``NO_MATCH``,
+    ``INVALID``, ``DUPLICATE``, ``CAMERA_LIMIT``, ``DISABLED``,
+    ``REFUSED``), ``message`` why, ``log_ratio`` ln(truth ÷ answer) of an
+    accepted report, ``calibration`` the camera's state after it."""
+
+    status: str
+    message: str
+    log_ratio: Optional[float]
+    calibration: Optional[CameraCalibration]
+
+    @property
+    def accepted(self) -> bool:
+        return self.status == "ACCEPTED"
+
+    @classmethod
+    def from_proto(cls, m: pb.TruthAck) -> "TruthAck":
+        return cls(
+            status=_name(pb.TruthStatus, m.status, "TRUTH_STATUS_"),
+            message=m.message,
+            log_ratio=m.log_ratio if m.HasField("log_ratio") else None,
+            calibration=(CameraCalibration.from_proto(m.calibration)
+                         if m.HasField("calibration") else None),
+        )

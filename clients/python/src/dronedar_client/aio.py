@@ -13,7 +13,9 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from . import _channel
 from ._request import build_request
-from ._types import DronedarError, EstimateResult, HealthStatus, ModelInfo
+from ._types import (CameraCalibration, DronedarError, EstimateResult, HealthStatus, ModelInfo,
+                     TruthAck)
+from .client import _auth
 from .v1 import ranging_pb2 as pb
 from .v1 import ranging_pb2_grpc as pb_grpc
 
@@ -66,6 +68,31 @@ class AsyncClient:
         except grpc.RpcError as e:
             raise DronedarError.from_rpc_error(e) from None
         return ModelInfo.from_proto(resp)
+
+    async def report_truth(self, camera_id: str, frame_id: int, detection_id: str,
+                           range_m: float, range_sigma_m: float, *, source: str = "",
+                           token: Optional[str] = None,
+                           timeout: Optional[float] = None) -> TruthAck:
+        """As ``Client.report_truth``."""
+        req = pb.TruthReport(camera_id=camera_id, frame_id=frame_id, detection_id=detection_id,
+                             range_m=range_m, range_sigma_m=range_sigma_m, source=source)
+        try:
+            resp = await self._stub.ReportTruth(req, timeout=self._timeout(timeout),
+                                                metadata=_auth(token))
+        except grpc.RpcError as e:
+            raise DronedarError.from_rpc_error(e) from None
+        return TruthAck.from_proto(resp)
+
+    async def reset_calibration(self, camera_id: str, *, token: Optional[str] = None,
+                                timeout: Optional[float] = None) -> CameraCalibration:
+        """As ``Client.reset_calibration``."""
+        try:
+            resp = await self._stub.ResetCalibration(
+                pb.ResetCalibrationRequest(camera_id=camera_id),
+                timeout=self._timeout(timeout), metadata=_auth(token))
+        except grpc.RpcError as e:
+            raise DronedarError.from_rpc_error(e) from None
+        return CameraCalibration.from_proto(resp)
 
     async def health(self, service: str = "", *,
                      timeout: Optional[float] = None) -> HealthStatus:

@@ -13,11 +13,16 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from . import _channel
 from ._request import build_request
-from ._types import DronedarError, EstimateResult, HealthStatus, ModelInfo
+from ._types import (CameraCalibration, DronedarError, EstimateResult, HealthStatus, ModelInfo,
+                     TruthAck)
 from .v1 import ranging_pb2 as pb
 from .v1 import ranging_pb2_grpc as pb_grpc
 
 _SENTINEL = object()
+
+
+def _auth(token: Optional[str]) -> Optional[tuple]:
+    return (("authorization", f"Bearer {token}"),) if token else None
 
 
 class Client:
@@ -95,6 +100,36 @@ class Client:
         except grpc.RpcError as e:
             raise DronedarError.from_rpc_error(e) from None
         return ModelInfo.from_proto(resp)
+
+    def report_truth(self, camera_id: str, frame_id: int, detection_id: str, range_m: float,
+                     range_sigma_m: float, *, source: str = "", token: Optional[str] = None,
+                     timeout: Optional[float] = None) -> TruthAck:
+        """Tells the server the true range of a detection it answered
+        (``camera_id``, ``frame_id``, ``detection_id`` of that request), so
+        that the camera's later answers are calibrated. ``token``: a bearer
+        token of the server's ``calibration.report_tokens`` (without any,
+        the server takes reports from loopback callers only). A report that
+        cannot be used is not an exception but the ack's ``status``; sending
+        one again is safe (``DUPLICATE``)."""
+        req = pb.TruthReport(camera_id=camera_id, frame_id=frame_id, detection_id=detection_id,
+                             range_m=range_m, range_sigma_m=range_sigma_m, source=source)
+        try:
+            resp = self._stub.ReportTruth(req, timeout=self._timeout(timeout),
+                                          metadata=_auth(token))
+        except grpc.RpcError as e:
+            raise DronedarError.from_rpc_error(e) from None
+        return TruthAck.from_proto(resp)
+
+    def reset_calibration(self, camera_id: str, *, token: Optional[str] = None,
+                          timeout: Optional[float] = None) -> CameraCalibration:
+        """Forgets one camera's calibration (same permission as report_truth)."""
+        try:
+            resp = self._stub.ResetCalibration(pb.ResetCalibrationRequest(camera_id=camera_id),
+                                               timeout=self._timeout(timeout),
+                                               metadata=_auth(token))
+        except grpc.RpcError as e:
+            raise DronedarError.from_rpc_error(e) from None
+        return CameraCalibration.from_proto(resp)
 
     def health(self, service: str = "", *, timeout: Optional[float] = None) -> HealthStatus:
         """``grpc.health.v1`` status of ``service`` ("" or "dronedar.v1.Ranging")."""
