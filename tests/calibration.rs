@@ -80,6 +80,7 @@ fn report(camera: &str, frame_id: u64, range_m: f64) -> TruthReport {
         range_m,
         range_sigma_m: 2.0,
         source: "gps".into(),
+        ..Default::default()
     }
 }
 
@@ -536,5 +537,69 @@ async fn a_stream_carries_its_reports_and_a_refused_caller_is_still_answered() {
     flood.truths = vec![report("mast", 0, truth); 17];
     let e = server.client().await.estimate(flood).await.unwrap_err();
     assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e:?}");
+    server.stop().await.unwrap();
+}
+
+/// A radar track knows when, not which frame: a report may name its answer
+/// by track_id and the request's capture_time instead.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_report_may_name_its_answer_by_track_and_capture_time() {
+    let server = TestServer::start(served(config(pinhole()))).await;
+    let mut client = server.client().await;
+    let at = |s: i64, n: i32| prost_types::Timestamp {
+        seconds: s,
+        nanos: n,
+    };
+    let (truth, w) = target(1);
+    for (frame, t) in [
+        (1u64, at(1_700_000_000, 250_000_000)),
+        (2, at(1_700_000_000, 450_000_000)),
+    ] {
+        let mut req = request("mast", frame, w, None);
+        req.capture_time = Some(t);
+        client.estimate(req).await.unwrap();
+    }
+    let by_track = |t| TruthReport {
+        detection_id: String::new(),
+        track_id: "track-d".into(),
+        capture_time: Some(t),
+        ..report("mast", 0, truth)
+    };
+    let status = |a: proto::TruthAck| TruthStatus::try_from(a.status).unwrap();
+    let ack = client
+        .report_truth(by_track(at(1_700_000_000, 450_000_000)))
+        .await
+        .unwrap();
+    assert_eq!(status(ack.into_inner()), TruthStatus::Accepted);
+    // The same answer by its frame: already reported.
+    let ack = client.report_truth(report("mast", 2, truth)).await.unwrap();
+    assert_eq!(status(ack.into_inner()), TruthStatus::Duplicate);
+    // A capture time no answer had, another track, or no name at all.
+    let ack = client
+        .report_truth(by_track(at(1_700_000_000, 350_000_000)))
+        .await
+        .unwrap();
+    assert_eq!(status(ack.into_inner()), TruthStatus::NoMatch);
+    let ack = client
+        .report_truth(TruthReport {
+            track_id: "track-x".into(),
+            ..by_track(at(1_700_000_000, 250_000_000))
+        })
+        .await
+        .unwrap();
+    assert_eq!(status(ack.into_inner()), TruthStatus::NoMatch);
+    let ack = client
+        .report_truth(TruthReport {
+            capture_time: None,
+            ..by_track(at(1_700_000_000, 250_000_000))
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(status(ack.clone()), TruthStatus::Invalid, "{ack:?}");
+    assert!(
+        ack.message.contains("track_id with capture_time"),
+        "{ack:?}"
+    );
     server.stop().await.unwrap();
 }

@@ -27,7 +27,7 @@ use crate::error::ServerError;
 use crate::proto;
 use access::Access;
 use factor::{Factor, FactorSettings};
-use window::{Answer, Miss, Window, WindowBounds};
+use window::{Answer, By, Miss, Window, WindowBounds};
 
 /// Bearer tokens, kept out of every `Debug` print of the config.
 #[derive(Clone, Default, Deserialize, PartialEq)]
@@ -272,8 +272,17 @@ impl Calibration {
                         at_s: now,
                         reported: false,
                     };
-                    st.window
-                        .insert(&resp.camera_id, resp.frame_id, &e.detection_id, answer);
+                    let track = match (&resp.capture_time, e.track_id.is_empty()) {
+                        (Some(t), false) => Some((e.track_id.clone(), t.seconds, t.nanos)),
+                        _ => None,
+                    };
+                    st.window.insert(
+                        &resp.camera_id,
+                        resp.frame_id,
+                        &e.detection_id,
+                        track,
+                        answer,
+                    );
                 }
             }
             metrics::gauge!(crate::metrics::CALIBRATION_WINDOW_BYTES).set(st.window.bytes() as f64);
@@ -319,6 +328,7 @@ impl Calibration {
         for (field, v) in [
             ("camera_id", &r.camera_id),
             ("detection_id", &r.detection_id),
+            ("track_id", &r.track_id),
             ("source", &r.source),
         ] {
             if v.len() > max_id_bytes {
@@ -398,6 +408,19 @@ impl Calibration {
                 );
             }
         }
+        let by = if !r.detection_id.is_empty() {
+            By::Detection(r.frame_id, r.detection_id.clone())
+        } else if let (false, Some(t)) = (r.track_id.is_empty(), &r.capture_time) {
+            By::Track((r.track_id.clone(), t.seconds, t.nanos))
+        } else {
+            return refused(
+                proto::TruthStatus::Invalid,
+                "a report names its answer by detection_id (with frame_id), or by track_id \
+                 with capture_time"
+                    .into(),
+                None,
+            );
+        };
         let now = self.now_s();
         let mut st = self.lock();
         let current = |st: &State| {
@@ -415,19 +438,19 @@ impl Calibration {
                 None,
             );
         }
-        let answer = match st
-            .window
-            .take(&r.camera_id, r.frame_id, &r.detection_id, now)
-        {
+        let answer = match st.window.take(&r.camera_id, &by, now) {
             Ok(a) => a,
             Err(Miss::NoMatch) => {
                 return refused(
                     proto::TruthStatus::NoMatch,
                     format!(
-                        "no OK answer for camera {:?}, frame {}, detection {:?} in the window \
-                         (never answered, or older than calibration.window_s, or evicted by its \
-                         byte bounds)",
-                        r.camera_id, r.frame_id, r.detection_id
+                        "no OK answer for camera {:?}, {} in the window (never answered, or \
+                         older than calibration.window_s, or evicted by its byte bounds)",
+                        r.camera_id,
+                        match &by {
+                            By::Detection(f, d) => format!("frame {f}, detection {d:?}"),
+                            By::Track((t, s, n)) => format!("track {t:?} at {s}.{n:09} s"),
+                        }
                     ),
                     current(&st),
                 );
@@ -550,6 +573,7 @@ mod tests {
             range_m,
             range_sigma_m: 1.0,
             source: "gps".into(),
+            ..Default::default()
         }
     }
 

@@ -1,7 +1,8 @@
 //! The window of recently answered detections that truth reports join
 //! with: per camera, keyed by the request's frame_id and the detection's
-//! detection_id, bounded in age and in bytes (per camera and in all), the
-//! oldest answers going first.
+//! detection_id, and found also by track_id and capture time (a radar
+//! track knows when, not which frame), bounded in age and in bytes (per
+//! camera and in all), the oldest answers going first.
 
 use std::collections::{HashMap, VecDeque};
 
@@ -26,9 +27,14 @@ const CAMERA_BYTES: usize = 256;
 
 type Key = (u64, String);
 
+/// A tracked answer's other name: its track_id and its request's
+/// capture_time (seconds, nanos).
+pub type TrackKey = (String, i64, i32);
+
 #[derive(Debug, Default)]
 struct CameraWindow {
-    entries: HashMap<Key, Answer>,
+    entries: HashMap<Key, (Answer, Option<TrackKey>)>,
+    tracks: HashMap<TrackKey, Key>,
     order: VecDeque<(Key, f64)>,
     bytes: usize,
 }
@@ -38,8 +44,13 @@ impl CameraWindow {
         let Some((key, _)) = self.order.pop_front() else {
             return 0;
         };
-        self.entries.remove(&key);
-        let freed = entry_bytes(&key.1);
+        let track = self.entries.remove(&key).and_then(|(_, t)| t);
+        if let Some(t) = &track
+            && self.tracks.get(t) == Some(&key)
+        {
+            self.tracks.remove(t);
+        }
+        let freed = entry_bytes(&key.1, track.as_ref());
         self.bytes -= freed;
         freed
     }
@@ -57,8 +68,8 @@ impl CameraWindow {
     }
 }
 
-fn entry_bytes(detection_id: &str) -> usize {
-    ENTRY_BYTES + 2 * detection_id.len()
+fn entry_bytes(detection_id: &str, track: Option<&TrackKey>) -> usize {
+    ENTRY_BYTES + 2 * detection_id.len() + track.map_or(0, |t| 64 + 2 * t.0.len())
 }
 
 /// The bounds of the window (`[calibration] window_*`).
@@ -74,6 +85,15 @@ pub struct Window {
     cameras: HashMap<String, CameraWindow>,
     bytes: usize,
     bounds: WindowBounds,
+}
+
+/// How a report names its answer.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum By {
+    /// The request's frame_id and the detection's detection_id.
+    Detection(u64, String),
+    /// The detection's track_id and the request's capture_time.
+    Track(TrackKey),
 }
 
 /// Why a report found no answer.
@@ -99,11 +119,19 @@ impl Window {
         self.bytes
     }
 
-    /// Keeps one answer. An answer of the same ids replaces the earlier
-    /// one in place (a frame answered twice), keeping its age.
-    pub fn insert(&mut self, camera: &str, frame_id: u64, detection_id: &str, answer: Answer) {
+    /// Keeps one answer, found by `track` too when it is tracked. An
+    /// answer of the same ids replaces the earlier one in place (a frame
+    /// answered twice), keeping its age.
+    pub fn insert(
+        &mut self,
+        camera: &str,
+        frame_id: u64,
+        detection_id: &str,
+        track: Option<TrackKey>,
+        answer: Answer,
+    ) {
         let b = self.bounds;
-        let cost = entry_bytes(detection_id);
+        let cost = entry_bytes(detection_id, track.as_ref());
         if cost + CAMERA_BYTES + camera.len() > b.bytes_per_camera.min(b.bytes) {
             return;
         }
@@ -117,7 +145,7 @@ impl Window {
         };
         self.bytes -= w.expire(answer.at_s, b.window_s);
         let key = (frame_id, detection_id.to_owned());
-        if let Some(a) = w.entries.get_mut(&key) {
+        if let Some((a, _)) = w.entries.get_mut(&key) {
             *a = Answer {
                 at_s: a.at_s,
                 ..answer
@@ -125,7 +153,10 @@ impl Window {
             return;
         }
         w.order.push_back((key.clone(), answer.at_s));
-        w.entries.insert(key, answer);
+        if let Some(t) = &track {
+            w.tracks.insert(t.clone(), key.clone());
+        }
+        w.entries.insert(key, (answer, track));
         w.bytes += cost;
         self.bytes += cost;
         while w.bytes > b.bytes_per_camera - CAMERA_BYTES - camera.len() {
@@ -162,22 +193,20 @@ impl Window {
 
     /// The answer a report names, marked reported; an answer older than
     /// the window is gone.
-    pub fn take(
-        &mut self,
-        camera: &str,
-        frame_id: u64,
-        detection_id: &str,
-        now_s: f64,
-    ) -> Result<Answer, Miss> {
+    pub fn take(&mut self, camera: &str, by: &By, now_s: f64) -> Result<Answer, Miss> {
         let window_s = self.bounds.window_s;
         let Some(w) = self.cameras.get_mut(camera) else {
             return Err(Miss::NoMatch);
         };
         self.bytes -= w.expire(now_s, window_s);
-        let found = match w.entries.get_mut(&(frame_id, detection_id.to_owned())) {
+        let key = match by {
+            By::Detection(frame_id, detection_id) => Some((*frame_id, detection_id.clone())),
+            By::Track(t) => w.tracks.get(t).cloned(),
+        };
+        let found = match key.and_then(|k| w.entries.get_mut(&k)) {
             None => Err(Miss::NoMatch),
-            Some(a) if a.reported => Err(Miss::Duplicate),
-            Some(a) => {
+            Some((a, _)) if a.reported => Err(Miss::Duplicate),
+            Some((a, _)) => {
                 a.reported = true;
                 Ok(*a)
             }
@@ -200,6 +229,10 @@ mod tests {
         }
     }
 
+    fn by(frame_id: u64, detection_id: &str) -> By {
+        By::Detection(frame_id, detection_id.to_owned())
+    }
+
     const B: WindowBounds = WindowBounds {
         window_s: 60.0,
         bytes: 1 << 20,
@@ -209,14 +242,33 @@ mod tests {
     #[test]
     fn a_report_finds_its_answer_once_and_not_after_the_window() {
         let mut w = Window::new(B);
-        w.insert("cam", 7, "d1", answer(0.0));
-        w.insert("cam", 8, "d1", answer(10.0));
-        assert_eq!(w.take("cam", 7, "d1", 5.0).unwrap().range_m, 100.0);
-        assert_eq!(w.take("cam", 7, "d1", 5.0), Err(Miss::Duplicate));
-        assert_eq!(w.take("cam", 7, "d2", 5.0), Err(Miss::NoMatch));
-        assert_eq!(w.take("other", 7, "d1", 5.0), Err(Miss::NoMatch));
-        assert_eq!(w.take("cam", 8, "d1", 71.0), Err(Miss::NoMatch), "expired");
+        let t = |s: i64| Some(("trk".to_owned(), s, 0));
+        w.insert("cam", 7, "d1", t(100), answer(0.0));
+        w.insert("cam", 8, "d1", t(101), answer(10.0));
+        assert_eq!(w.take("cam", &by(7, "d1"), 5.0).unwrap().range_m, 100.0);
+        assert_eq!(w.take("cam", &by(7, "d1"), 5.0), Err(Miss::Duplicate));
+        assert_eq!(
+            w.take("cam", &By::Track(t(100).unwrap()), 5.0),
+            Err(Miss::Duplicate)
+        );
+        assert_eq!(w.take("cam", &by(7, "d2"), 5.0), Err(Miss::NoMatch));
+        assert_eq!(w.take("other", &by(7, "d1"), 5.0), Err(Miss::NoMatch));
+        assert_eq!(
+            w.take("cam", &By::Track(t(102).unwrap()), 5.0),
+            Err(Miss::NoMatch)
+        );
+        assert!(
+            w.take("cam", &By::Track(t(101).unwrap()), 6.0).is_ok(),
+            "by track"
+        );
+        w.insert("cam", 9, "d1", None, answer(10.0));
+        assert_eq!(
+            w.take("cam", &by(9, "d1"), 71.0),
+            Err(Miss::NoMatch),
+            "expired"
+        );
         assert_eq!(w.bytes(), 0, "an empty window holds nothing");
+        assert!(w.cameras.is_empty());
     }
 
     #[test]
@@ -229,7 +281,13 @@ mod tests {
         let mut w = Window::new(bounds);
         for i in 0..1000u64 {
             for cam in ["a", "b", "c", "d"] {
-                w.insert(cam, i, "det", answer(i as f64));
+                w.insert(
+                    cam,
+                    i,
+                    "det",
+                    Some((format!("t{}", i % 7), i as i64, 0)),
+                    answer(i as f64),
+                );
                 assert!(w.bytes() <= bounds.bytes, "{}", w.bytes());
             }
         }
@@ -238,14 +296,20 @@ mod tests {
             assert!(c.bytes + CAMERA_BYTES < bounds.bytes_per_camera);
         }
         // The newest answers are kept, the oldest gone.
-        assert!(w.take("d", 999, "det", 999.0).is_ok());
-        assert_eq!(w.take("a", 0, "det", 999.0), Err(Miss::NoMatch));
+        assert!(w.take("d", &by(999, "det"), 999.0).is_ok());
+        assert_eq!(w.take("a", &by(0, "det"), 999.0), Err(Miss::NoMatch));
+        // The track index goes with its entries.
+        for cam in ["a", "b", "c", "d"] {
+            let c = &w.cameras[cam];
+            assert!(c.tracks.values().all(|k| c.entries.contains_key(k)));
+            assert!(c.tracks.len() <= c.entries.len());
+        }
         // An id too long for any window is not kept at all.
         let mut small = Window::new(WindowBounds {
             bytes_per_camera: 300,
             ..bounds
         });
-        small.insert("a", 1, &"x".repeat(400), answer(0.0));
+        small.insert("a", 1, &"x".repeat(400), None, answer(0.0));
         assert_eq!(small.bytes(), 0);
     }
 }

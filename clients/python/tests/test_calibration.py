@@ -55,3 +55,14 @@ def test_the_async_client_reports_too(pinhole_server, frame_rgb):
             assert ack.accepted and ack.calibration.reports == 1
             assert (await c.reset_calibration("calib-d")).reports == 0
     asyncio.run(run())
+
+
+def test_a_report_names_its_answer_by_track_and_capture_time(client, frame_rgb):
+    t = 1_700_000_123.5
+    r = client.estimate(frame_rgb, BOX, camera_id="calib-e", frame_id=7, capture_time=t,
+                        track_ids=["radar-12"])[0]
+    assert r.ok
+    ack = client.report_truth("calib-e", 0, "", 42.0, 1.0, track_id="radar-12",
+                              capture_time=t, source="radar")
+    assert ack.accepted, ack
+    assert client.report_truth("calib-e", 7, "0", 42.0, 1.0).status == "DUPLICATE"

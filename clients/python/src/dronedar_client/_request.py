@@ -93,6 +93,31 @@ def _per_box(name: str, values: Optional[Sequence[Any]], n: int) -> Sequence[Any
     return values
 
 
+def _set_time(msg: Any, capture_time: Union[datetime, float, None]) -> None:
+    """Sets ``msg.capture_time`` from a datetime (naive: UTC) or Unix seconds."""
+    if capture_time is None:
+        return
+    if isinstance(capture_time, datetime):
+        if capture_time.tzinfo is None:  # naive: taken as UTC
+            capture_time = capture_time.replace(tzinfo=timezone.utc)
+    else:  # seconds since the Unix epoch, to the microsecond (a float's precision)
+        capture_time = datetime.fromtimestamp(float(capture_time), tz=timezone.utc)
+    msg.capture_time.FromDatetime(capture_time)
+
+
+def build_truth_report(camera_id: str, frame_id: int, detection_id: str, range_m: float,
+                       range_sigma_m: float, source: str = "", track_id: str = "",
+                       capture_time: Union[datetime, float, None] = None) -> pb.TruthReport:
+    """The TruthReport of ``Client.report_truth``: the answer named by
+    ``frame_id`` + ``detection_id``, or (``detection_id=""``) by
+    ``track_id`` + the request's ``capture_time``, exactly as sent."""
+    msg = pb.TruthReport(camera_id=camera_id, frame_id=int(frame_id), detection_id=detection_id,
+                         range_m=float(range_m), range_sigma_m=float(range_sigma_m),
+                         source=source, track_id=track_id)
+    _set_time(msg, capture_time)
+    return msg
+
+
 def build_request(
     frame: Optional[ImageLike],
     boxes: Any,
@@ -115,13 +140,7 @@ def build_request(
     box_arr = boxes_to_array(boxes, box_format)
     n = box_arr.shape[0]
     req = pb.EstimateRequest(camera_id=camera_id, frame_id=int(frame_id or 0))
-    if capture_time is not None:
-        if isinstance(capture_time, datetime):
-            if capture_time.tzinfo is None:  # naive: taken as UTC
-                capture_time = capture_time.replace(tzinfo=timezone.utc)
-        else:  # seconds since the Unix epoch, to the microsecond (a float's precision)
-            capture_time = datetime.fromtimestamp(float(capture_time), tz=timezone.utc)
-        req.capture_time.FromDatetime(capture_time)
+    _set_time(req, capture_time)
     if frame is not None:
         kind, msg, size = image_message(frame, channels)
         getattr(req, kind).CopyFrom(msg)

@@ -12,7 +12,7 @@ import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from . import _channel
-from ._request import build_request
+from ._request import build_request, build_truth_report
 from ._types import (CameraCalibration, DronedarError, EstimateResult, HealthStatus, ModelInfo,
                      TruthAck)
 from .client import _auth
@@ -71,11 +71,12 @@ class AsyncClient:
 
     async def report_truth(self, camera_id: str, frame_id: int, detection_id: str,
                            range_m: float, range_sigma_m: float, *, source: str = "",
+                           track_id: str = "", capture_time: Any = None,
                            token: Optional[str] = None,
                            timeout: Optional[float] = None) -> TruthAck:
         """As ``Client.report_truth``."""
-        req = pb.TruthReport(camera_id=camera_id, frame_id=frame_id, detection_id=detection_id,
-                             range_m=range_m, range_sigma_m=range_sigma_m, source=source)
+        req = build_truth_report(camera_id, frame_id, detection_id, range_m, range_sigma_m,
+                                 source=source, track_id=track_id, capture_time=capture_time)
         try:
             resp = await self._stub.ReportTruth(req, timeout=self._timeout(timeout),
                                                 metadata=_auth(token))

@@ -12,7 +12,7 @@ import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from . import _channel
-from ._request import build_request
+from ._request import build_request, build_truth_report
 from ._types import (CameraCalibration, DronedarError, EstimateResult, HealthStatus, ModelInfo,
                      TruthAck)
 from .v1 import ranging_pb2 as pb
@@ -102,7 +102,8 @@ class Client:
         return ModelInfo.from_proto(resp)
 
     def report_truth(self, camera_id: str, frame_id: int, detection_id: str, range_m: float,
-                     range_sigma_m: float, *, source: str = "", token: Optional[str] = None,
+                     range_sigma_m: float, *, source: str = "", track_id: str = "",
+                     capture_time: Any = None, token: Optional[str] = None,
                      timeout: Optional[float] = None) -> TruthAck:
         """Tells the server the true range of a detection it answered
         (``camera_id``, ``frame_id``, ``detection_id`` of that request), so
@@ -110,9 +111,11 @@ class Client:
         token of the server's ``calibration.report_tokens`` (without any,
         the server takes reports from loopback callers only). A report that
         cannot be used is not an exception but the ack's ``status``; sending
-        one again is safe (``DUPLICATE``)."""
-        req = pb.TruthReport(camera_id=camera_id, frame_id=frame_id, detection_id=detection_id,
-                             range_m=range_m, range_sigma_m=range_sigma_m, source=source)
+        one again is safe (``DUPLICATE``). With ``detection_id=""`` the
+        answer is named by ``track_id`` and the request's ``capture_time``
+        (a radar track knows when, not which frame)."""
+        req = build_truth_report(camera_id, frame_id, detection_id, range_m, range_sigma_m,
+                                 source=source, track_id=track_id, capture_time=capture_time)
         try:
             resp = self._stub.ReportTruth(req, timeout=self._timeout(timeout),
                                           metadata=_auth(token))

@@ -306,20 +306,24 @@ class ModelInfo(_message.Message):
     def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., architecture: _Optional[str] = ..., input_size: _Optional[int] = ..., box_features: _Optional[str] = ..., box_feature_dim: _Optional[int] = ..., output_unit: _Optional[str] = ..., has_uncertainty: _Optional[bool] = ..., execution_provider: _Optional[str] = ..., max_batch_size: _Optional[int] = ..., training_summary: _Optional[str] = ..., needs_focal_length: _Optional[bool] = ..., camera_ids: _Optional[_Iterable[str]] = ..., accepts_span: _Optional[bool] = ..., model_prior_span_m: _Optional[float] = ..., prior_span_m: _Optional[float] = ..., classes: _Optional[_Iterable[_Union[ClassSpan, _Mapping]]] = ..., prior_span_spread: _Optional[float] = ..., calibrations: _Optional[_Iterable[_Union[CameraCalibration, _Mapping]]] = ...) -> None: ...
 
 class TruthReport(_message.Message):
-    __slots__ = ("camera_id", "frame_id", "detection_id", "range_m", "range_sigma_m", "source")
+    __slots__ = ("camera_id", "frame_id", "detection_id", "range_m", "range_sigma_m", "source", "track_id", "capture_time")
     CAMERA_ID_FIELD_NUMBER: _ClassVar[int]
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     DETECTION_ID_FIELD_NUMBER: _ClassVar[int]
     RANGE_M_FIELD_NUMBER: _ClassVar[int]
     RANGE_SIGMA_M_FIELD_NUMBER: _ClassVar[int]
     SOURCE_FIELD_NUMBER: _ClassVar[int]
+    TRACK_ID_FIELD_NUMBER: _ClassVar[int]
+    CAPTURE_TIME_FIELD_NUMBER: _ClassVar[int]
     camera_id: str
     frame_id: int
     detection_id: str
     range_m: float
     range_sigma_m: float
     source: str
-    def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., detection_id: _Optional[str] = ..., range_m: _Optional[float] = ..., range_sigma_m: _Optional[float] = ..., source: _Optional[str] = ...) -> None: ...
+    track_id: str
+    capture_time: _timestamp_pb2.Timestamp
+    def __init__(self, camera_id: _Optional[str] = ..., frame_id: _Optional[int] = ..., detection_id: _Optional[str] = ..., range_m: _Optional[float] = ..., range_sigma_m: _Optional[float] = ..., source: _Optional[str] = ..., track_id: _Optional[str] = ..., capture_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ...) -> None: ...
 
 class TruthAck(_message.Message):
     __slots__ = ("status", "message", "log_ratio", "calibration")
