@@ -33,3 +33,38 @@ def test_detector_pipeline_on_a_folder(pinhole_server, tmp_path, mode):
     assert ranges == sorted(ranges, reverse=True) and ranges[0] > ranges[-1]
     if mode:
         assert all("filtered" in line for line in lines[1:])
+
+
+REPLAY = Path(__file__).resolve().parents[1] / "examples" / "replay_truth.py"
+
+
+def test_replay_truth_reports_a_log_of_radar_and_remote_id_ranges(pinhole_server, tmp_path):
+    from dronedar_client import Client
+
+    sys.path.insert(0, str(REPLAY.parent))
+    from replay_truth import slant_range_m
+
+    # 1 km due north at the equator, 100 m up: 1004.99 m (flat-earth check).
+    assert abs(slant_range_m((0.0, 0.0, 0.0), 1000.0 / 110574.3, 0.0, 100.0) - 1004.99) < 0.5
+    frame = np.random.default_rng(9).integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    t0 = 1_700_000_000.0
+    with Client(pinhole_server.address, timeout=30) as c:
+        for i in range(6):  # the recorded run: radar track "r1"
+            c.estimate(frame, [[50.0, 60.0, 20.0 + i, 10.0]], camera_id="replay-a",
+                       frame_id=i, capture_time=t0 + i, track_ids=["r1"])
+    camera = (47.0, 8.0, 400.0)
+    rows = ["camera_id,frame_id,detection_id,track_id,capture_time,range_m,lat,lon,alt_m,source"]
+    rows += [f"replay-a,,,r1,{t0 + i},{120 - i},,,,radar" for i in range(5)]
+    rows.append("replay-a,5,0,,,,47.001,8.0,450.0,remote-id")  # 111 m north, 50 m up: 121.9 m
+    rows.append("replay-a,99,0,,,80,,,,radar")  # no such answer
+    rows.append("replay-a,1,0,,,,,,,radar")  # no truth at all
+    log = tmp_path / "truths.csv"
+    log.write_text("\n".join(rows) + "\n")
+    out = subprocess.run([sys.executable, str(REPLAY), "--server", pinhole_server.address,
+                          "--camera-position", ",".join(map(str, camera)), str(log)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1, out  # one bad row
+    assert "truths.csv:9: neither range_m nor lat/lon/alt_m" in out.stderr
+    assert "acks: ACCEPTED 6, NO_MATCH 1" in out.stdout, out.stdout
+    assert "camera replay-a: 6 reports" in out.stdout and "applied" in out.stdout
+    assert "replay-a 121.9 m: ACCEPTED" in out.stdout, out.stdout
