@@ -210,7 +210,10 @@ impl Ranging for RangingService {
                             name: resp.model_name,
                             version: resp.model_version,
                         };
-                        response::failed(meta, &model, &e)
+                        // The reports were taken: their acks still go back.
+                        let mut failed = response::failed(meta, &model, &e);
+                        failed.truth_acks = resp.truth_acks;
+                        failed
                     }
                 }
             })

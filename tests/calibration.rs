@@ -1,94 +1,19 @@
 //! Field calibration through the real server: truth reports
 //! (`ReportTruth`) for answered detections calibrate the later answers of
 //! their camera only; bad reports (unknown, expired, duplicate, not
-//! finite, over-long ids, not allowed) change nothing and say why; a flood
-//! of reports stays within the window's bytes while other clients are
-//! answered; `ResetCalibration` forgets a camera; `GetModelInfo` and the
+//! finite, over-long ids, not allowed) change nothing and say why (a
+//! flood of them: `calibration_flood.rs`); `ResetCalibration` forgets a
+//! camera; `GetModelInfo` and the
 //! metrics show each camera's factor.
 
+mod calibration_fixture;
 mod common;
 
-use common::{TestServer, config, detection, raw_frame};
+use calibration_fixture::{ASSUMED_SPAN_M, MEAN_SPAN_M, pinhole, report, request, served, target};
+use common::{TestServer, config};
 use dronedar_server::proto::{
-    self, DetectionStatus, EstimateRequest, GetModelInfoRequest, PixelFormat, RawImage,
-    ResetCalibrationRequest, TruthReport, TruthStatus,
+    self, DetectionStatus, GetModelInfoRequest, ResetCalibrationRequest, TruthReport, TruthStatus,
 };
-
-/// The shipped pinhole (`models/pinhole-hfov50.onnx`: 50° HFOV, answers
-/// ∝ the span it assumes), told a wrong prior span: every drone of this
-/// test spans about 0.40 m, the server assumes 0.60, so its answers are
-/// about 1.5 × too far, as a deployment whose prior is wrong would see.
-const ASSUMED_SPAN_M: f64 = 0.60;
-const MEAN_SPAN_M: f64 = 0.40;
-const FRAME_W: f32 = 1920.0;
-
-fn pinhole() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/pinhole-hfov50.onnx")
-}
-
-/// A cheap deterministic sequence in [0, 1): the test's fixtures are code.
-fn unit(i: u64) -> f64 {
-    let x = i
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    (x >> 11) as f64 / (1u64 << 53) as f64
-}
-
-/// One target: its true range (m) and the box a detector would draw for
-/// it: width fx·S/R for its own span S (±15 % about the mean) and a
-/// 3 % edge jitter.
-fn target(i: u64) -> (f64, f32) {
-    let fx = f64::from(FRAME_W) / 2.0 / 25f64.to_radians().tan();
-    let range = 40.0 + 360.0 * unit(3 * i);
-    let span = MEAN_SPAN_M * (1.0 + 0.3 * (unit(3 * i + 1) - 0.5));
-    let jitter = 1.0 + 0.06 * (unit(3 * i + 2) - 0.5);
-    (range, (fx * span / range * jitter) as f32)
-}
-
-fn crop() -> proto::Image {
-    proto::Image {
-        kind: Some(proto::image::Kind::Raw(RawImage {
-            width: 4,
-            height: 4,
-            format: PixelFormat::Rgb8 as i32,
-            row_stride: 0,
-            data: raw_frame(4, 4),
-        })),
-    }
-}
-
-fn request(camera: &str, frame_id: u64, width_px: f32, span_m: Option<f32>) -> EstimateRequest {
-    EstimateRequest {
-        camera_id: camera.into(),
-        frame_id,
-        frame_width: FRAME_W as u32,
-        frame_height: 1080,
-        detections: vec![proto::Detection {
-            crop: Some(crop()),
-            span_m,
-            ..detection("d", 900.0, 500.0, width_px, width_px / 2.0)
-        }],
-        ..Default::default()
-    }
-}
-
-fn report(camera: &str, frame_id: u64, range_m: f64) -> TruthReport {
-    TruthReport {
-        camera_id: camera.into(),
-        frame_id,
-        detection_id: "d".into(),
-        range_m,
-        range_sigma_m: 2.0,
-        source: "gps".into(),
-        ..Default::default()
-    }
-}
-
-fn served(config: dronedar_server::Config) -> dronedar_server::Config {
-    let mut c = config;
-    c.model.prior_span_m = Some(ASSUMED_SPAN_M);
-    c
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn truths_for_the_first_flights_calibrate_the_rest_of_that_camera() {
@@ -329,86 +254,6 @@ async fn with_tokens_only_a_listed_bearer_token_may_report_or_reset() {
         .unwrap()
         .into_inner();
     assert_eq!(ack.status, TruthStatus::Accepted as i32, "{ack:?}");
-    server.stop().await.unwrap();
-}
-
-/// A flood of answers and reports from one client: the window stays within
-/// its bytes, and another client is answered throughout.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_flood_of_reports_is_bounded_and_others_are_answered() {
-    let mut cfg = served(config(pinhole()));
-    cfg.calibration.window_bytes = 64 << 10;
-    cfg.calibration.window_bytes_per_camera = 16 << 10;
-    cfg.calibration.max_cameras = 8;
-    let server = TestServer::start(cfg).await;
-    let client = server.client().await;
-    let flood = {
-        let mut client = client.clone();
-        tokio::spawn(async move {
-            let (truth, w) = target(7);
-            let mut statuses = std::collections::BTreeMap::new();
-            for i in 0..1500u64 {
-                let camera = format!("flood-{}", (i / 3) % 12);
-                client.estimate(request(&camera, i, w, None)).await.unwrap();
-                let ack = client
-                    .report_truth(TruthReport {
-                        detection_id: if i % 3 == 0 {
-                            "d".into()
-                        } else {
-                            format!("x{i}")
-                        },
-                        ..report(&camera, i, truth)
-                    })
-                    .await
-                    .unwrap()
-                    .into_inner();
-                *statuses.entry(ack.status).or_insert(0) += 1;
-            }
-            statuses
-        })
-    };
-    let mut other = client.clone();
-    let (_, w) = target(3);
-    let mut answered = 0;
-    while !flood.is_finished() {
-        let r = other
-            .estimate(request("other", answered, w, None))
-            .await
-            .unwrap()
-            .into_inner();
-        assert_eq!(r.estimates[0].status, DetectionStatus::Ok as i32);
-        answered += 1;
-        let bytes =
-            common::metric_sum(&server.metrics().await, "dronedar_calibration_window_bytes");
-        assert!(bytes <= f64::from(64u32 << 10), "{bytes}");
-    }
-    let statuses = flood.await.unwrap();
-    println!("flood: acks by status {statuses:?}; the other client answered {answered} times");
-    assert!(answered > 0);
-    assert!(
-        statuses
-            .get(&(TruthStatus::Accepted as i32))
-            .is_some_and(|&n| n > 0)
-    );
-    assert!(
-        statuses
-            .get(&(TruthStatus::NoMatch as i32))
-            .is_some_and(|&n| n > 0)
-    );
-    assert_eq!(statuses.values().sum::<i32>(), 1500);
-    // 12 cameras reported on, 8 may hold state.
-    assert!(
-        statuses
-            .get(&(TruthStatus::CameraLimit as i32))
-            .is_some_and(|&n| n > 0)
-    );
-    let info = client
-        .clone()
-        .get_model_info(GetModelInfoRequest {})
-        .await
-        .unwrap()
-        .into_inner();
-    assert_eq!(info.calibrations.len(), 8);
     server.stop().await.unwrap();
 }
 

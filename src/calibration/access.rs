@@ -4,20 +4,33 @@
 
 use std::net::SocketAddr;
 
+use sha2::{Digest, Sha256};
 use subtle::ConstantTimeEq;
 use tonic::metadata::MetadataMap;
 
 use crate::error::ServerError;
 
-#[derive(Debug, Clone, Default)]
+/// Tokens are compared as SHA-256 digests: `ct_eq` on slices of unequal
+/// length returns at once, which would tell a guess's length.
+fn digest(token: &[u8]) -> [u8; 32] {
+    Sha256::digest(token).into()
+}
+
+#[derive(Clone, Default)]
 pub struct Access {
-    tokens: Vec<Vec<u8>>,
+    tokens: Vec<[u8; 32]>,
+}
+
+impl std::fmt::Debug for Access {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Access({} token(s))", self.tokens.len())
+    }
 }
 
 impl Access {
     pub fn new(tokens: &[String]) -> Self {
         Self {
-            tokens: tokens.iter().map(|t| t.as_bytes().to_vec()).collect(),
+            tokens: tokens.iter().map(|t| digest(t.as_bytes())).collect(),
         }
     }
 
@@ -46,11 +59,16 @@ impl Access {
                 ))
             };
         }
+        // The scheme is case-insensitive (RFC 7235), the token is not.
         let given = metadata
             .get("authorization")
             .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "))
-            .map(str::as_bytes);
+            .and_then(|v| {
+                v.get(..7)
+                    .filter(|s| s.eq_ignore_ascii_case("bearer "))
+                    .map(|_| &v[7..])
+            })
+            .map(|t| digest(t.as_bytes()));
         let Some(given) = given else {
             return Err(ServerError::PermissionDenied(
                 "truth reports need an `authorization: Bearer <token>` of \
@@ -60,7 +78,7 @@ impl Access {
         };
         let mut ok = subtle::Choice::from(0);
         for t in &self.tokens {
-            ok |= t.as_slice().ct_eq(given);
+            ok |= t.ct_eq(&given);
         }
         if bool::from(ok) {
             Ok(())
@@ -103,6 +121,7 @@ mod tests {
         let a = Access::new(&["s3cret".into(), "other-token".into()]);
         let far = Some("10.0.0.7:5".parse().unwrap());
         assert!(a.check(&with_auth("Bearer other-token"), far).is_ok());
+        assert!(a.check(&with_auth("bearer s3cret"), far).is_ok());
         for bad in ["Bearer s3cre", "Bearer s3cret2", "s3cret", "Basic s3cret"] {
             let e = a.check(&with_auth(bad), far).unwrap_err();
             assert_eq!(e.code(), tonic::Code::PermissionDenied, "{bad}");

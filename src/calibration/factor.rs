@@ -52,6 +52,10 @@ impl Factor {
     /// Takes one report: `x` = ln(truth ÷ answer), `var_x` its variance,
     /// at `now_s` seconds of the server's clock.
     pub fn add(&mut self, x: f64, var_x: f64, now_s: f64, s: &FactorSettings) {
+        // The caller refuses these; a non-finite one would poison the sums.
+        if !(x.is_finite() && var_x.is_finite()) {
+            return;
+        }
         let var_x = var_x.max(MIN_LOG_VAR);
         if let Some(last) = self.last_s {
             let age = (now_s - last).max(0.0);
@@ -74,7 +78,7 @@ impl Factor {
         self.swx += w * x;
         self.swxx += w * x * x;
         self.sww += w * w;
-        self.reports += 1;
+        self.reports = self.reports.saturating_add(1);
     }
 
     /// What the state file keeps, at `now_s`.
@@ -93,12 +97,17 @@ impl Factor {
     /// `now_s`; refused unless every sum is one a factor could have.
     pub fn restored(s: Saved, elapsed_s: f64, now_s: f64) -> Result<Self, String> {
         let sums = [s.sw, s.swx, s.swxx, s.sww, s.seconds_since_last];
+        // Weights are at least 1/var for var ≤ a report's largest (σ below
+        // the truth and a bounded answer variance), so a live sum is never
+        // tiny; a decade of age is far past any horizon.
         if sums.iter().any(|v| !v.is_finite())
-            || s.sw < 0.0
             || s.swxx < 0.0
             || s.sww < 0.0
-            || s.seconds_since_last < 0.0
-            || (s.reports > 0) != (s.sw > 0.0)
+            || !(0.0..=3.2e8).contains(&s.seconds_since_last)
+            || s.reports > 1_000_000_000_000
+            || (s.reports > 0) != (s.sw >= 1e-12)
+            || (s.reports == 0 && s.sw != 0.0)
+            || s.sww > s.sw * s.sw * (1.0 + 1e-9)
         {
             return Err(format!("sums no factor could have: {s:?}"));
         }

@@ -150,6 +150,32 @@ struct State {
     cameras: BTreeMap<String, Factor>,
 }
 
+/// ln(truth ÷ answer) of a report and its variance, or why the report
+/// cannot be taken. A truth beyond max_factor² of the answer is a wrong
+/// join, not a bias the factor (bounded by max_factor) could take; one
+/// whose σ is as large as itself tells nothing; a non-finite one would
+/// poison the sums.
+fn judge(r: &proto::TruthReport, a: &Answer, max_factor: f64) -> Result<(f64, f64), String> {
+    let x = (r.range_m / a.range_m).ln();
+    let var_x = (r.range_sigma_m / r.range_m).powi(2)
+        + a.variance_m2.map_or(0.0, |v| v / a.range_m.powi(2));
+    if !(x.is_finite() && x.abs() <= 2.0 * max_factor.ln()) {
+        return Err(format!(
+            "range_m {} is {:.3e} × the answer {} m, beyond max_factor² (a wrong join?)",
+            r.range_m,
+            r.range_m / a.range_m,
+            a.range_m
+        ));
+    }
+    if !(var_x.is_finite() && r.range_sigma_m < r.range_m) {
+        return Err(format!(
+            "range_sigma_m {} must be below range_m {}",
+            r.range_sigma_m, r.range_m
+        ));
+    }
+    Ok((x, var_x))
+}
+
 /// The calibration every request shares.
 #[derive(Debug)]
 pub struct Calibration {
@@ -162,6 +188,8 @@ pub struct Calibration {
     state_file: Option<PathBuf>,
     /// A report or reset since the state file was last written.
     dirty: AtomicBool,
+    /// Held while the state file is written.
+    writing: Mutex<()>,
 }
 
 impl Calibration {
@@ -194,11 +222,13 @@ impl Calibration {
                     window_s: c.window_s,
                     bytes: c.window_bytes,
                     bytes_per_camera: c.window_bytes_per_camera,
+                    cameras: c.max_cameras,
                 }),
                 cameras,
             }),
             state_file: c.state_file.clone(),
             dirty: AtomicBool::new(false),
+            writing: Mutex::new(()),
         })
     }
 
@@ -217,7 +247,21 @@ impl Calibration {
         if !self.dirty.swap(false, Ordering::AcqRel) {
             return Ok(false);
         }
-        let bytes = store::encode(&self.lock().cameras, self.now_s());
+        // One writer at a time, so an older state never renames over a
+        // newer one (the periodic writer and the last save at shutdown).
+        let _writing = self
+            .writing
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        // Copied under the lock, serialised outside it.
+        let now = self.now_s();
+        let saved: Vec<_> = self
+            .lock()
+            .cameras
+            .iter()
+            .map(|(id, f)| (id.clone(), f.saved(now)))
+            .collect();
+        let bytes = store::encode(saved);
         store::write(path, &bytes).inspect_err(|_| self.dirty.store(true, Ordering::Release))?;
         Ok(true)
     }
@@ -438,8 +482,15 @@ impl Calibration {
                 None,
             );
         }
-        let answer = match st.window.take(&r.camera_id, &by, now) {
-            Ok(a) => a,
+        let max_factor = self.settings.max_factor;
+        let joined = st
+            .window
+            .take(&r.camera_id, &by, now, |a| judge(r, a, max_factor));
+        let (x, var_x) = match joined {
+            Ok(Ok(v)) => v,
+            Ok(Err(message)) => {
+                return refused(proto::TruthStatus::Invalid, message, current(&st));
+            }
             Err(Miss::NoMatch) => {
                 return refused(
                     proto::TruthStatus::NoMatch,
@@ -462,12 +513,16 @@ impl Calibration {
                     current(&st),
                 );
             }
+            Err(Miss::Ambiguous) => {
+                return refused(
+                    proto::TruthStatus::Invalid,
+                    "several answers share this track_id and capture_time: name the answer by \
+                     frame_id and detection_id"
+                        .into(),
+                    current(&st),
+                );
+            }
         };
-        let x = (r.range_m / answer.range_m).ln();
-        let var_x = (r.range_sigma_m / r.range_m).powi(2)
-            + answer
-                .variance_m2
-                .map_or(0.0, |v| v / answer.range_m.powi(2));
         let f = st.cameras.entry(r.camera_id.clone()).or_default();
         f.add(x, var_x, now, &self.settings);
         self.dirty.store(true, Ordering::Release);
@@ -481,10 +536,12 @@ impl Calibration {
 
     /// Forgets a camera's reports; its answers are uncalibrated again.
     pub fn reset(&self, camera_id: &str) -> proto::CameraCalibration {
-        self.lock().cameras.remove(camera_id);
-        self.dirty.store(true, Ordering::Release);
-        metrics::gauge!(crate::metrics::CALIBRATION_FACTOR, "camera_id" => camera_id.to_owned())
-            .set(1.0);
+        // Only a camera with state has a series (max_cameras bounds them).
+        if self.lock().cameras.remove(camera_id).is_some() {
+            self.dirty.store(true, Ordering::Release);
+            metrics::gauge!(crate::metrics::CALIBRATION_FACTOR, "camera_id" => camera_id.to_owned())
+                .set(1.0);
+        }
         tracing::info!(camera_id, "calibration reset");
         self.describe_one(camera_id, &Factor::default())
     }
@@ -665,6 +722,19 @@ mod tests {
             }),
             S::Invalid as i32
         );
+        // Not finite after the division, far beyond max_factor², or a σ
+        // as large as the truth: refused, and the answer still open.
+        for bad in [
+            truth("a", 1, "d", 5e-324),
+            truth("a", 1, "d", f64::MAX),
+            truth("a", 1, "d", 1000.0),
+            proto::TruthReport {
+                range_sigma_m: 1e300,
+                ..truth("a", 1, "d", 90.0)
+            },
+        ] {
+            assert_eq!(status(bad.clone()), S::Invalid as i32, "{bad:?}");
+        }
         assert_eq!(status(truth("a", 1, "d", 90.0)), S::Accepted as i32);
         assert_eq!(status(truth("a", 1, "d", 90.0)), S::Duplicate as i32);
         let mut b = response("b", 1, &[("d", 100.0)]);

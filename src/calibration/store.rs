@@ -32,14 +32,16 @@ fn unix_now() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
-/// The state as the file holds it.
-pub fn encode(cameras: &BTreeMap<String, Factor>, now_s: f64) -> Vec<u8> {
+/// The state as the file holds it. A camera whose sums are not finite
+/// (which a report cannot make: `take` refuses one that would) is left
+/// out: JSON would write `null`, and the file could not be read back.
+pub fn encode(cameras: Vec<(String, Saved)>) -> Vec<u8> {
     let file = File {
         version: VERSION,
         written_at_unix_s: unix_now(),
         cameras: cameras
-            .iter()
-            .map(|(id, f)| (id.clone(), f.saved(now_s)))
+            .into_iter()
+            .filter(|(_, s)| Factor::restored(*s, 0.0, 0.0).is_ok())
             .collect(),
     };
     // Strings and finite numbers always serialise.
@@ -69,6 +71,18 @@ pub fn read(
     max_id_bytes: usize,
     now_s: f64,
 ) -> Result<BTreeMap<String, Factor>, String> {
+    // A file far larger than max_cameras entries could need is not read.
+    let most = 4096 + max_cameras * (max_id_bytes + 512);
+    match std::fs::metadata(path) {
+        Ok(m) if m.len() > most as u64 => {
+            return Err(format!(
+                "{}: {} bytes, more than {max_cameras} cameras' state could be",
+                path.display(),
+                m.len()
+            ));
+        }
+        _ => {}
+    }
     let bytes = match std::fs::read(path) {
         Ok(b) => b,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(BTreeMap::new()),
@@ -126,6 +140,12 @@ mod tests {
         huber_k: 2.5,
     };
 
+    fn saved(cams: &BTreeMap<String, Factor>) -> Vec<(String, Saved)> {
+        cams.iter()
+            .map(|(id, f)| (id.clone(), f.saved(1.0)))
+            .collect()
+    }
+
     #[test]
     fn the_state_round_trips_and_a_bad_file_is_refused_whole() {
         let dir = tempfile::tempdir().unwrap();
@@ -138,7 +158,7 @@ mod tests {
         let mut f = Factor::default();
         f.add(0.2, 0.01, 0.0, &S);
         cams.insert("mast".to_owned(), f.clone());
-        write(&path, &encode(&cams, 1.0)).unwrap();
+        write(&path, &encode(saved(&cams))).unwrap();
         let back = read(&path, 8, 256, 0.0).unwrap();
         assert_eq!(back["mast"].log_factor(&S), f.log_factor(&S));
         assert!(
@@ -169,7 +189,7 @@ mod tests {
             assert!(e.contains(says) && e.contains("calibration.json"), "{e}");
         }
         // Only the file itself is left in its directory: no temporary.
-        write(&path, &encode(&cams, 1.0)).unwrap();
+        write(&path, &encode(saved(&cams))).unwrap();
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
     }
 }

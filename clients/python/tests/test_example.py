@@ -54,9 +54,10 @@ def test_replay_truth_reports_a_log_of_radar_and_remote_id_ranges(pinhole_server
                        frame_id=i, capture_time=t0 + i, track_ids=["r1"])
     camera = (47.0, 8.0, 400.0)
     rows = ["camera_id,frame_id,detection_id,track_id,capture_time,range_m,lat,lon,alt_m,source"]
-    rows += [f"replay-a,,,r1,{t0 + i},{120 - i},,,,radar" for i in range(5)]
-    rows.append("replay-a,5,0,,,,47.001,8.0,450.0,remote-id")  # 111 m north, 50 m up: 121.9 m
-    rows.append("replay-a,99,0,,,80,,,,radar")  # no such answer
+    # The pinhole answers these boxes at 5.5–6.8 m: truths about 1.2 × that.
+    rows += [f"replay-a,,,r1,{t0 + i},{8.0 - 0.3 * i:.1f},,,,radar" for i in range(5)]
+    rows.append("replay-a,5,0,,,,47.00005,8.0,404.0,remote-id")  # 5.6 m north, 4 m up
+    rows.append("replay-a,99,0,,,8,,,,radar")  # no such answer
     rows.append("replay-a,1,0,,,,,,,radar")  # no truth at all
     log = tmp_path / "truths.csv"
     log.write_text("\n".join(rows) + "\n")
@@ -67,4 +68,6 @@ def test_replay_truth_reports_a_log_of_radar_and_remote_id_ranges(pinhole_server
     assert "truths.csv:9: neither range_m nor lat/lon/alt_m" in out.stderr
     assert "acks: ACCEPTED 6, NO_MATCH 1" in out.stdout, out.stdout
     assert "camera replay-a: 6 reports" in out.stdout and "applied" in out.stdout
-    assert "replay-a 121.9 m: ACCEPTED" in out.stdout, out.stdout
+    remote_id = slant_range_m(camera, 47.00005, 8.0, 404.0)
+    assert 6.8 < remote_id < 6.9
+    assert f"replay-a {remote_id:.1f} m: ACCEPTED" in out.stdout, out.stdout

@@ -111,8 +111,7 @@ class RangingServicer:
         PERMISSION_DENIED unless the caller may report: a bearer token of
         `calibration.report_tokens` in the `authorization` metadata
         ("Bearer <token>"), or, with no tokens configured, a loopback peer.
-        UNAVAILABLE while the model is loading, INVALID_ARGUMENT for ids over
-        `max_id_bytes`.
+        INVALID_ARGUMENT for ids over `max_id_bytes`.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
