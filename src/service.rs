@@ -81,6 +81,19 @@ fn take_truths(
         .report_all(&truths, refused.as_ref(), limits.max_id_bytes))
 }
 
+/// A unary call's end: its metrics, and its result as tonic wants it.
+fn answer<T>(
+    method: &'static str,
+    started: std::time::Instant,
+    result: Result<T, ServerError>,
+) -> Result<Response<T>, Status> {
+    let code = result
+        .as_ref()
+        .map_or_else(ServerError::code, |_| tonic::Code::Ok);
+    record(method, code, started);
+    result.map(Response::new).map_err(Status::from)
+}
+
 type ResponseStream = Pin<Box<dyn Stream<Item = Result<proto::EstimateResponse, Status>> + Send>>;
 
 #[tonic::async_trait]
@@ -230,11 +243,7 @@ impl Ranging for RangingService {
             calibrations: self.pipeline.calibration.describe(),
             ..e.info.clone()
         });
-        let code = result
-            .as_ref()
-            .map_or_else(ServerError::code, |_| tonic::Code::Ok);
-        record("GetModelInfo", code, started);
-        result.map(Response::new).map_err(Status::from)
+        answer("GetModelInfo", started, result)
     }
 
     async fn report_truth(
@@ -248,11 +257,7 @@ impl Ranging for RangingService {
         let result = calibration
             .check_caller(&metadata, peer)
             .and_then(|()| calibration.report(&report, self.pipeline.limits.max_id_bytes));
-        let code = result
-            .as_ref()
-            .map_or_else(ServerError::code, |_| tonic::Code::Ok);
-        record("ReportTruth", code, started);
-        result.map(Response::new).map_err(Status::from)
+        answer("ReportTruth", started, result)
     }
 
     async fn reset_calibration(
@@ -264,19 +269,13 @@ impl Ranging for RangingService {
         let (metadata, _, req) = request.into_parts();
         let calibration = &self.pipeline.calibration;
         let max = self.pipeline.limits.max_id_bytes;
-        let result = calibration.check_caller(&metadata, peer).and_then(|()| {
-            if req.camera_id.len() > max {
-                return Err(ServerError::InvalidArgument(format!(
-                    "camera_id is {} bytes, over limits.max_id_bytes ({max})",
-                    req.camera_id.len()
-                )));
-            }
-            Ok(calibration.reset(&req.camera_id))
-        });
-        let code = result
-            .as_ref()
-            .map_or_else(ServerError::code, |_| tonic::Code::Ok);
-        record("ResetCalibration", code, started);
-        result.map(Response::new).map_err(Status::from)
+        let result =
+            calibration.check_caller(&metadata, peer).and_then(
+                |()| match crate::validate::id_over("camera_id", &req.camera_id, max) {
+                    Some(why) => Err(ServerError::InvalidArgument(why)),
+                    None => Ok(calibration.reset(&req.camera_id)),
+                },
+            );
+        answer("ResetCalibration", started, result)
     }
 }

@@ -72,11 +72,16 @@ const TIMESTAMP_SECONDS: std::ops::RangeInclusive<i64> = -62_135_596_800..=253_4
 
 /// Why `id` is too long for `field`, or None.
 fn id_too_long(field: &str, id: &str, limits: &Limits) -> Option<String> {
-    (id.len() > limits.max_id_bytes).then(|| {
+    id_over(field, id, limits.max_id_bytes)
+}
+
+/// Why an id is too long, if it is: the one message for every id a client
+/// sends (requests, detections, truth reports).
+pub(crate) fn id_over(field: &str, id: &str, max_id_bytes: usize) -> Option<String> {
+    (id.len() > max_id_bytes).then(|| {
         format!(
-            "{field} is {} bytes, above the limit of {} (limits.max_id_bytes)",
-            id.len(),
-            limits.max_id_bytes
+            "{field} is {} bytes, above the limit of {max_id_bytes} (limits.max_id_bytes)",
+            id.len()
         )
     })
 }

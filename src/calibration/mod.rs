@@ -375,11 +375,8 @@ impl Calibration {
             ("track_id", &r.track_id),
             ("source", &r.source),
         ] {
-            if v.len() > max_id_bytes {
-                return Err(ServerError::InvalidArgument(format!(
-                    "{field} is {} bytes, over limits.max_id_bytes ({max_id_bytes})",
-                    v.len()
-                )));
+            if let Some(why) = crate::validate::id_over(field, v, max_id_bytes) {
+                return Err(ServerError::InvalidArgument(why));
             }
         }
         let ack = self.take(r);
