@@ -35,4 +35,4 @@ check-onnx:
 
 # The benchmark report (release build; several minutes): docs/BENCHMARKS.md.
 bench: setup
-	cargo run --release --example benchmark -- --out docs/BENCHMARKS.md
+	cargo run --release --example benchmark -- --out docs/BENCHMARKS.md --operations docs/OPERATIONS.md

@@ -41,8 +41,6 @@ pub(crate) fn header(md: &mut String, a: &Args) -> Result<(), BoxError> {
     } else {
         rev
     };
-    let checked = model::check(&a.model)?;
-    let c = &checked.contract;
     writeln!(md, "# DroneDAR benchmarks\n")?;
     writeln!(
         md,
@@ -52,13 +50,38 @@ pub(crate) fn header(md: &mut String, a: &Args) -> Result<(), BoxError> {
     writeln!(
         md,
         "Machine: {cpu}, {cores} cores visible, {mem_gib:.0} GiB RAM; onnxruntime from `{}`, \
-         CPU execution provider. Model: `{}` ({} {} {}, {}² crops).\n",
+         CPU execution provider.\n",
         std::env::var("ORT_DYLIB_PATH").unwrap_or_default(),
+    )?;
+    let names = a
+        .models
+        .iter()
+        .map(|m| format!("`{}`", m.display()))
+        .collect::<Vec<_>>()
+        .join(", then ");
+    writeln!(
+        md,
+        "Models, each through every section below that depends on the model: {names}. Faults, hostile \
+         clients and inline preparation measure the server's own limits and run once, on the first. \
+         Every request carries camera intrinsics (a 3840×2160 frame, 65° HFOV): a model whose box \
+         features need a focal length uses them, the others ignore them.\n"
+    )?;
+    Ok(())
+}
+
+/// The heading of one model's part of the report.
+pub(crate) fn model_heading(md: &mut String, a: &Args, n: usize) -> Result<(), BoxError> {
+    let checked = model::check(&a.model)?;
+    let c = &checked.contract;
+    writeln!(
+        md,
+        "# Model {n}: `{}`\n\n{} {} ({}, {}² crops, box features `{}`).\n",
         a.model.display(),
         c.name,
         c.version,
         c.architecture,
-        c.input_size
+        c.input_size,
+        c.box_features.name()
     )?;
     Ok(())
 }

@@ -7,7 +7,7 @@
 //! run on this machine and printed as Markdown (and written to `--out`).
 //!
 //! ```sh
-//! make bench        # = cargo run --release --example benchmark -- --out docs/BENCHMARKS.md
+//! make bench   # = cargo run --release --example benchmark -- --out docs/BENCHMARKS.md --operations docs/OPERATIONS.md
 //! ```
 //!
 //! The server runs in this process on 127.0.0.1:0, driven by this process's
@@ -39,6 +39,7 @@ mod host;
 mod load;
 mod raw;
 mod requests;
+mod sizing;
 mod stats;
 
 mod ceiling;
@@ -54,18 +55,29 @@ mod spinning;
 mod stages;
 
 use requests::crop_request;
+use sizing::Sizing;
 
-#[derive(Parser)]
+#[derive(Parser, Clone)]
 struct Args {
-    /// The model served. Default: the paper-head ResNet-18 at 220², which
-    /// docs/BENCHMARKS.md was measured with and whose frame-normalised box
-    /// features the Python peer computes (the anchored default needs a
-    /// focal length the benchmark's requests do not carry).
-    #[arg(long, default_value = "models/dronedar-paper-r18-220.onnx")]
+    /// The models measured, each through every per-model section, in this
+    /// order: the shipped default (what `make run` serves) first, then the
+    /// paper-head ResNet-18 at 220² that the report was first measured on.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "models/dronedar-default.onnx,models/dronedar-paper-r18-220.onnx"
+    )]
+    models: Vec<PathBuf>,
+    /// The model the current section serves (one of `models`).
+    #[arg(skip)]
     model: PathBuf,
     /// Also write the report here.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Replace the sizing block (between its markers) of this file with
+    /// the run's sizing summary: docs/OPERATIONS.md.
+    #[arg(long)]
+    operations: Option<PathBuf>,
     /// Seconds per measured cell.
     #[arg(long, default_value_t = 3.0)]
     seconds: f64,
@@ -99,60 +111,102 @@ impl Args {
     }
 }
 
-#[tokio::main]
-async fn main() -> Result<(), BoxError> {
-    let a = Args::parse();
-    let mut md = String::new();
-    header::header(&mut md, &a)?;
+/// The sections whose figures depend on the model served.
+async fn per_model(md: &mut String, a: &Args) -> Result<Sizing, BoxError> {
+    let name = a.model.display();
+    let mut sizing = Sizing {
+        model: name.to_string(),
+        input_size: model::check(&a.model)?.contract.input_size,
+        ..Default::default()
+    };
     if a.runs("ceiling") {
-        eprintln!("benchmark: model ceiling");
-        let ceiling = ceiling::model_ceiling(&mut md, &a)?;
+        eprintln!("benchmark: {name}: model ceiling");
+        let ceiling = ceiling::model_ceiling(md, a)?;
+        sizing.ceiling_b1 = ceiling.iter().find(|c| c.batch == 1).map(|c| c.crops_per_s);
+        sizing.ceiling_best = ceiling
+            .iter()
+            .max_by(|x, y| x.crops_per_s.total_cmp(&y.crops_per_s))
+            .map(|c| (c.batch, c.crops_per_s));
         if a.runs("server") {
-            eprintln!("benchmark: server end to end");
-            end_to_end::end_to_end(&mut md, &a, &ceiling).await?;
+            eprintln!("benchmark: {name}: server end to end");
+            sizing.grid = end_to_end::end_to_end(md, a, &ceiling).await?;
         }
     }
     if a.runs("stages") {
-        eprintln!("benchmark: one crop, stage by stage");
-        stages::single_crop_stages(&mut md, &a).await?;
+        eprintln!("benchmark: {name}: one crop, stage by stage");
+        sizing.one_client = Some(stages::single_crop_stages(md, a).await?);
     }
     if a.runs("saturation") {
-        eprintln!("benchmark: saturation, side by side");
-        saturation::saturation(&mut md, &a).await?;
+        eprintln!("benchmark: {name}: saturation, side by side");
+        sizing.saturation = saturation::saturation(md, a).await?;
     }
     if a.runs("spinning") {
-        eprintln!("benchmark: onnxruntime spinning");
-        spinning::spinning(&mut md, &a).await?;
+        eprintln!("benchmark: {name}: onnxruntime spinning");
+        spinning::spinning(md, a).await?;
     }
     if a.runs("4k") {
-        eprintln!("benchmark: 4K frames");
-        frames_4k::frames_4k(&mut md, &a).await?;
+        eprintln!("benchmark: {name}: 4K frames");
+        frames_4k::frames_4k(md, a).await?;
     }
     if a.runs("overload") {
-        eprintln!("benchmark: overload");
-        overload::overload(&mut md, &a).await?;
-    }
-    if a.runs("faults") {
-        eprintln!("benchmark: faults under load");
-        faults::faults(&mut md, &a).await?;
-    }
-    if a.runs("hostile") {
-        eprintln!("benchmark: hostile clients");
-        let size = model::check(&a.model)?.contract.input_size;
-        hostile_load::hostile(&mut md, &a.model, &crop_request(size), a.seconds * 2.0).await?;
-    }
-    if a.runs("inline") {
-        eprintln!("benchmark: inline preparation");
-        inline::inline(&mut md, &a.model, a.seconds).await?;
+        eprintln!("benchmark: {name}: overload");
+        overload::overload(md, a).await?;
     }
     if a.no_peer {
         writeln!(md, "## Python peer\n\nSkipped (`--no-peer`).\n")?;
     } else if a.runs("peer") {
-        eprintln!("benchmark: Python peer");
-        peer::peer(&mut md, &a).await?;
+        eprintln!("benchmark: {name}: Python peer");
+        peer::peer(md, a).await?;
+    }
+    Ok(sizing)
+}
+
+/// The sections about the server's limits, measured on one model.
+async fn once(md: &mut String, a: &Args) -> Result<(), BoxError> {
+    if a.runs("faults") {
+        eprintln!("benchmark: faults under load");
+        faults::faults(md, a).await?;
+    }
+    if a.runs("hostile") {
+        eprintln!("benchmark: hostile clients");
+        let size = model::check(&a.model)?.contract.input_size;
+        hostile_load::hostile(md, &a.model, &crop_request(size), a.seconds * 2.0).await?;
+    }
+    if a.runs("inline") {
+        eprintln!("benchmark: inline preparation");
+        inline::inline(md, &a.model, a.seconds).await?;
+    }
+    Ok(())
+}
+
+#[tokio::main]
+async fn main() -> Result<(), BoxError> {
+    let args = Args::parse();
+    let mut md = String::new();
+    header::header(&mut md, &args)?;
+    let mut sizings = Vec::new();
+    for (i, path) in args.models.iter().enumerate() {
+        let a = Args {
+            model: path.clone(),
+            ..args.clone()
+        };
+        header::model_heading(&mut md, &a, i + 1)?;
+        sizings.push(per_model(&mut md, &a).await?);
+        // Faults, hostile clients and inline preparation measure the
+        // server's own limits, not the model: once, on the first model.
+        if i == 0 {
+            once(&mut md, &a).await?;
+        }
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let summary = sizing::summary(&sizings, cores)?;
+    writeln!(md, "# Sizing summary\n\n{summary}")?;
+    if let Some(ops) = &args.operations {
+        sizing::splice(ops, &summary)?;
+        eprintln!("wrote the sizing block of {}", ops.display());
     }
     println!("{md}");
-    if let Some(out) = &a.out {
+    if let Some(out) = &args.out {
         std::fs::write(out, &md)?;
         eprintln!("wrote {}", out.display());
     }

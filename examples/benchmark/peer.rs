@@ -13,7 +13,7 @@ use dronedar_server::proto::{self, Detection, EstimateRequest, RawImage, estimat
 use crate::Args;
 use crate::inproc::{BoxError, Running, connect};
 use crate::load::{Load, Stages, closed_loop};
-use crate::requests::{PLACEMENTS, crop_request, frame_request, jpegs_4k};
+use crate::requests::{PLACEMENTS, crop_request, frame_request, intrinsics_4k, jpegs_4k};
 use crate::stats::{ms, pct};
 
 /// The Python peer as a child process; killed on drop.
@@ -138,6 +138,7 @@ pub(crate) async fn peer(md: &mut String, a: &Args) -> Result<(), BoxError> {
                 ..Default::default()
             })
             .collect(),
+        intrinsics: Some(intrinsics_4k()),
         ..Default::default()
     };
     let ours = server

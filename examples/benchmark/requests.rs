@@ -3,10 +3,24 @@
 //! go, and one encoded frame with its boxes.
 
 use dronedar_server::proto::{
-    self, Detection, EncodedImage, EstimateRequest, RawImage, estimate_request,
+    self, CameraIntrinsics, Detection, EncodedImage, EstimateRequest, RawImage, estimate_request,
 };
 
 use crate::inproc::BoxError;
+
+/// The 4K camera every request claims: a 3840×2160 frame behind a 65° HFOV
+/// lens (fx = 1920 / tan 32.5°). Sent always: the shipped default's box
+/// features need a focal length, the paper-head model ignores it, so both
+/// models serve the same bytes.
+pub(crate) fn intrinsics_4k() -> CameraIntrinsics {
+    let fx = 1920.0 / 32.5_f64.to_radians().tan();
+    CameraIntrinsics {
+        fx,
+        fy: fx,
+        cx: 1920.0,
+        cy: 1080.0,
+    }
+}
 
 /// One detection with its own pre-cut crop (raw RGB at the model's size,
 /// so no decoding: what a detector pipeline that cuts crops sends).
@@ -33,6 +47,7 @@ pub(crate) fn crop_request(size: u32) -> EstimateRequest {
             }),
             ..Default::default()
         }],
+        intrinsics: Some(intrinsics_4k()),
         ..Default::default()
     }
 }
@@ -125,6 +140,7 @@ pub(crate) fn frame_request(
                 ..Default::default()
             })
             .collect(),
+        intrinsics: Some(intrinsics_4k()),
         ..Default::default()
     }
 }

@@ -31,7 +31,11 @@ async fn batch_metrics(server: &Running) -> Result<[f64; 3], BoxError> {
 /// compared with the mean of the raw runs just before and after it, so a
 /// neighbour's load that comes and goes (this host's cores are shared)
 /// lands on both sides of the ratio instead of on one.
-pub(crate) async fn saturation(md: &mut String, a: &Args) -> Result<(), BoxError> {
+/// Writes the rounds; returns (max batch, median ratio, lowest ratio).
+pub(crate) async fn saturation(
+    md: &mut String,
+    a: &Args,
+) -> Result<Vec<(usize, f64, f64)>, BoxError> {
     let (checked, mut loaded) = raw_session(a)?;
     let backend = loaded
         .backends
@@ -119,5 +123,5 @@ pub(crate) async fn saturation(md: &mut String, a: &Args) -> Result<(), BoxError
         )?;
     }
     writeln!(md)?;
-    Ok(())
+    Ok(medians)
 }

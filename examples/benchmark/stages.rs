@@ -17,7 +17,8 @@ use crate::stats::{ms, pct};
 /// Where one lone crop's time goes, stage by stage, for the default
 /// config and the old one (a 2 ms queue delay), taking turns with the raw
 /// session at batch 1 so all three see the same machine.
-pub(crate) async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), BoxError> {
+/// Writes the table; returns the default config's crops/s ÷ raw.
+pub(crate) async fn single_crop_stages(md: &mut String, a: &Args) -> Result<f64, BoxError> {
     const ROUNDS: usize = 3;
     const OLD_DELAY_US: u64 = 2000;
     let (checked, mut loaded) = raw_session(a)?;
@@ -39,6 +40,7 @@ pub(crate) async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), 
     let mut raw_lat = Vec::new();
     let mut raw_rates = Vec::new();
     let mut sums = [Stages::default(), Stages::default(), Stages::default()];
+    let mut default_ratio = 0.0;
     for _ in 0..ROUNDS {
         let (rate, lat) =
             tokio::task::block_in_place(|| raw_run(backend.as_mut(), 1, s, f, a.seconds))?;
@@ -82,18 +84,23 @@ pub(crate) async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), 
         md,
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
     )?;
-    for (name, st) in [
+    for (is_default, (name, st)) in [
         format!("default (`max_queue_delay_us` = {default_delay})"),
         "`inline_prepare_bytes` = 0 (the crop through the blocking pool, as before)".to_owned(),
         format!("`max_queue_delay_us` = {OLD_DELAY_US} (the old default)"),
     ]
     .iter()
     .zip(&mut sums)
+    .enumerate()
+    .map(|(i, x)| (i == 0, x))
     {
         st.rtts.sort();
         let n = st.calls.max(1) as f64;
         let rate = st.calls as f64 / st.wall_s.max(1e-9);
         let (rtt, total) = (st.rtt_ms / n, st.total_ms / n);
+        if is_default {
+            default_ratio = rate / raw_rate;
+        }
         let (dec, pre, q, inf) = (
             st.decode_ms / n,
             st.preprocess_ms / n,
@@ -112,5 +119,5 @@ pub(crate) async fn single_crop_stages(md: &mut String, a: &Args) -> Result<(), 
         )?;
     }
     writeln!(md)?;
-    Ok(())
+    Ok(default_ratio)
 }

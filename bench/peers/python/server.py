@@ -5,8 +5,11 @@ preprocessing semantics as dronedar-core: crop at the box with Pillow's
 rounding (round half to even, clamped, at least one pixel), stretch to the
 model's square input with Pillow's antialiased bilinear filter, scale to
 [0, 1], ImageNet mean/std, NCHW; box features [w, h, w*h, w/(h+1e-6)] with
-w, h normalised by the frame size. Each request's crops run as one batch
-(no cross-request batching: the usual thing to write).
+w, h normalised by the frame size (or, for a model whose box features are
+angular_size, by the focal lengths of the request's intrinsics). Each
+request's crops run as one batch (no cross-request batching: the usual thing
+to write). Every output is computed (a model's log_var too, as DroneDAR
+computes it), but only the range is answered.
 
     python server.py --model models/dronedar-paper-r18-220.onnx --port 50061 --gen .cache/peer-gen
 
@@ -69,7 +72,12 @@ class Ranging:
         self.session = ort.InferenceSession(model_path, providers=["CPUExecutionProvider"])
         meta = self.session.get_modelmeta().custom_metadata_map
         self.size = int(meta["dronedar.input_size"])
+        # wh_area_aspect divides the box by the frame, angular_size by the
+        # focal length (the request's intrinsics), as dronedar-core does.
+        self.angular = meta.get("dronedar.box_features") == "angular_size"
         self.name = meta.get("dronedar.name", "")
+        names = [o.name for o in self.session.get_outputs()]
+        self.range_output = names.index("range_ft")
         self.version = meta.get("dronedar.version", "")
         self.servicer = type("Servicer", (pb_grpc.RangingServicer,), {"Estimate": self.estimate})
 
@@ -90,6 +98,13 @@ class Ranging:
             fw, fh = request.frame_width, request.frame_height
         if fw == 0 or fh == 0:
             context.abort(grpc.StatusCode.INVALID_ARGUMENT, "frame size unknown")
+        if self.angular:
+            k = request.intrinsics
+            if not (math.isfinite(k.fx) and math.isfinite(k.fy) and k.fx > 0 and k.fy > 0):
+                context.abort(grpc.StatusCode.INVALID_ARGUMENT, "intrinsics: fx and fy must be > 0")
+            sx, sy = k.fx, k.fy
+        else:
+            sx, sy = fw, fh
         n = len(request.detections)
         crops = np.empty((n, 3, self.size, self.size), dtype=np.float32)
         feats = np.empty((n, 4), dtype=np.float32)
@@ -118,13 +133,14 @@ class Ranging:
                 continue
             a = np.asarray(region.resize((self.size, self.size), Image.BILINEAR), dtype=np.float32)
             crops[i] = ((a / 255.0 - MEAN) / STD).transpose(2, 0, 1)
-            wn, hn = w / fw, h / fh
+            wn, hn = w / sx, h / sy
             feats[i] = (wn, hn, wn * hn, wn / (hn + 1e-6))
         ok = [i for i in range(n) if status[i] == pb.DETECTION_STATUS_OK]
         t2 = time.perf_counter()
         ranges = {}
         if ok:
-            out = self.session.run(["range_ft"], {"crop": crops[ok], "bbox": feats[ok]})[0]
+            outs = self.session.run(None, {"crop": crops[ok], "bbox": feats[ok]})
+            out = outs[self.range_output]
             ranges = dict(zip(ok, out.reshape(-1).tolist()))
         t3 = time.perf_counter()
         estimates = []
