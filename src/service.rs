@@ -58,7 +58,7 @@ fn record(method: &'static str, code: tonic::Code, started: std::time::Instant) 
 /// before its detections are answered. `refused` is asked only when there
 /// are some: whether the caller may report. More reports than
 /// `max_detections` fail the request as too many detections do.
-fn take_truths(
+async fn take_truths(
     pipeline: &Pipeline,
     req: &mut proto::EstimateRequest,
     refused: impl FnOnce() -> Option<ServerError>,
@@ -76,9 +76,17 @@ fn take_truths(
     }
     let truths = std::mem::take(&mut req.truths);
     let refused = refused();
-    Ok(pipeline
+    let acks = pipeline
         .calibration
-        .report_all(&truths, refused.as_ref(), limits.max_id_bytes))
+        .report_all(&truths, refused.as_ref(), limits.max_id_bytes);
+    if acks.iter().any(accepted) {
+        pipeline.calibration.durable().await?;
+    }
+    Ok(acks)
+}
+
+fn accepted(ack: &proto::TruthAck) -> bool {
+    ack.status == proto::TruthStatus::Accepted as i32
 }
 
 /// A unary call's end: its metrics, and its result as tonic wants it.
@@ -109,7 +117,9 @@ impl Ranging for RangingService {
         let pipeline = &self.pipeline;
         let acks = match take_truths(pipeline, &mut req, || {
             pipeline.calibration.check_caller(&metadata, peer).err()
-        }) {
+        })
+        .await
+        {
             Ok(acks) => acks,
             Err(e) => {
                 record("Estimate", e.code(), started);
@@ -174,7 +184,9 @@ impl Ranging for RangingService {
                     let meta = RequestMeta::echoed(&req, &pipeline.limits);
                     let acks = match take_truths(&pipeline, &mut req, || {
                         (*refused).as_ref().map(|e| ServerError::PermissionDenied(e.to_string()))
-                    }) {
+                    })
+                    .await
+                    {
                         Ok(acks) => acks,
                         Err(e) => {
                             record("EstimateStream", e.code(), started);
@@ -254,9 +266,12 @@ impl Ranging for RangingService {
         let peer = request.remote_addr();
         let (metadata, _, report) = request.into_parts();
         let calibration = &self.pipeline.calibration;
-        let result = calibration
+        let mut result = calibration
             .check_caller(&metadata, peer)
             .and_then(|()| calibration.report(&report, self.pipeline.limits.max_id_bytes));
+        if matches!(&result, Ok(ack) if accepted(ack)) {
+            result = calibration.durable().await.and(result);
+        }
         answer("ReportTruth", started, result)
     }
 
@@ -276,6 +291,10 @@ impl Ranging for RangingService {
                     None => Ok(calibration.reset(&req.camera_id)),
                 },
             );
+        let result = match result {
+            Ok(c) => calibration.durable().await.map(|()| c),
+            Err(e) => Err(e),
+        };
         answer("ResetCalibration", started, result)
     }
 }

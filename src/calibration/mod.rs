@@ -16,8 +16,8 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use serde::Deserialize;
@@ -66,9 +66,10 @@ pub struct CalibrationConfig {
     pub report_tokens: Tokens,
     /// Where each camera's factor is kept across restarts; none: in memory
     /// only. Read at start-up (a file that cannot be read whole is refused
-    /// by name), rewritten atomically when it changed.
+    /// by name), rewritten atomically before a change is acknowledged.
     pub state_file: Option<PathBuf>,
-    /// How often a changed state is written, seconds (and once at shutdown).
+    /// How often a change whose write failed is tried again, seconds (and
+    /// once at shutdown).
     pub state_write_interval_s: f64,
 }
 
@@ -186,8 +187,11 @@ pub struct Calibration {
     epoch: Instant,
     state: Mutex<State>,
     state_file: Option<PathBuf>,
-    /// A report or reset since the state file was last written.
-    dirty: AtomicBool,
+    /// Changes (accepted reports, resets) made so far, counted under the
+    /// state's lock, and how many of them the state file holds: an
+    /// acknowledgement waits until the second reaches the first.
+    changes: AtomicU64,
+    persisted: AtomicU64,
     /// Held while the state file is written.
     writing: Mutex<()>,
 }
@@ -227,7 +231,8 @@ impl Calibration {
                 cameras,
             }),
             state_file: c.state_file.clone(),
-            dirty: AtomicBool::new(false),
+            changes: AtomicU64::new(0),
+            persisted: AtomicU64::new(0),
             writing: Mutex::new(()),
         })
     }
@@ -238,31 +243,65 @@ impl Calibration {
     }
 
     /// Writes the state file if anything changed since the last write;
-    /// blocking (file I/O and fsync). On failure the state stays marked
-    /// changed, for the next try.
+    /// blocking (file I/O and fsync). On failure the changes stay
+    /// unwritten, for the next try.
     pub fn save_if_changed(&self) -> std::io::Result<bool> {
+        self.persist_upto(self.changes.load(Ordering::Acquire))
+    }
+
+    /// Returns once every change made before the call is in the state
+    /// file (at once when there is none, or nothing is unwritten), so a
+    /// report or reset is acknowledged only when a crash can no longer
+    /// lose it. Concurrent callers share writes: a caller that waited for
+    /// the writer finds its change already written by the one before.
+    pub async fn durable(self: &Arc<Self>) -> Result<(), ServerError> {
+        let target = self.changes.load(Ordering::Acquire);
+        if self.state_file.is_none() || self.persisted.load(Ordering::Acquire) >= target {
+            return Ok(());
+        }
+        let me = self.clone();
+        let written = tokio::task::spawn_blocking(move || me.persist_upto(target))
+            .await
+            .map_err(|e| ServerError::Internal(format!("calibration state writer: {e}")))?;
+        written.map(|_| ()).map_err(|e| {
+            tracing::error!(error = %e, path = ?self.state_file, "could not write the calibration state file");
+            ServerError::Unavailable(format!(
+                "the report was taken but could not be written to the calibration state file ({e}); \
+                 it is kept in memory and written with the next change"
+            ))
+        })
+    }
+
+    /// Writes the state, with at least the first `target` changes, unless
+    /// the file already holds them; blocking.
+    fn persist_upto(&self, target: u64) -> std::io::Result<bool> {
         let Some(path) = &self.state_file else {
             return Ok(false);
         };
-        if !self.dirty.swap(false, Ordering::AcqRel) {
-            return Ok(false);
-        }
         // One writer at a time, so an older state never renames over a
-        // newer one (the periodic writer and the last save at shutdown).
+        // newer one (acknowledgements, the periodic writer and the last
+        // save at shutdown).
         let _writing = self
             .writing
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
-        // Copied under the lock, serialised outside it.
+        if self.persisted.load(Ordering::Acquire) >= target {
+            return Ok(false);
+        }
+        // Copied under the state's lock with the count of the changes the
+        // copy holds, serialised outside it.
         let now = self.now_s();
-        let saved: Vec<_> = self
-            .lock()
-            .cameras
-            .iter()
-            .map(|(id, f)| (id.clone(), f.saved(now)))
-            .collect();
-        let bytes = store::encode(saved);
-        store::write(path, &bytes).inspect_err(|_| self.dirty.store(true, Ordering::Release))?;
+        let (saved, holds) = {
+            let st = self.lock();
+            let saved: Vec<_> = st
+                .cameras
+                .iter()
+                .map(|(id, f)| (id.clone(), f.saved(now)))
+                .collect();
+            (saved, self.changes.load(Ordering::Acquire))
+        };
+        store::write(path, &store::encode(saved))?;
+        self.persisted.store(holds, Ordering::Release);
         Ok(true)
     }
 
@@ -522,7 +561,7 @@ impl Calibration {
         };
         let f = st.cameras.entry(r.camera_id.clone()).or_default();
         f.add(x, var_x, now, &self.settings);
-        self.dirty.store(true, Ordering::Release);
+        self.changes.fetch_add(1, Ordering::AcqRel);
         proto::TruthAck {
             status: proto::TruthStatus::Accepted as i32,
             message: String::new(),
@@ -534,8 +573,15 @@ impl Calibration {
     /// Forgets a camera's reports; its answers are uncalibrated again.
     pub fn reset(&self, camera_id: &str) -> proto::CameraCalibration {
         // Only a camera with state has a series (max_cameras bounds them).
-        if self.lock().cameras.remove(camera_id).is_some() {
-            self.dirty.store(true, Ordering::Release);
+        let removed = {
+            let mut st = self.lock();
+            let removed = st.cameras.remove(camera_id).is_some();
+            if removed {
+                self.changes.fetch_add(1, Ordering::AcqRel);
+            }
+            removed
+        };
+        if removed {
             metrics::gauge!(crate::metrics::CALIBRATION_FACTOR, "camera_id" => camera_id.to_owned())
                 .set(1.0);
         }
@@ -635,6 +681,49 @@ mod tests {
         fn with(c: CalibrationConfig) -> Self {
             Self::new(&c, 256).unwrap()
         }
+    }
+
+    #[tokio::test]
+    async fn an_acknowledged_change_is_in_the_file_before_durable_returns() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = CalibrationConfig {
+            min_reports: 1,
+            state_file: Some(dir.path().join("state.json")),
+            // The periodic writer never runs in this test anyway; the
+            // point is that durable() alone writes.
+            state_write_interval_s: 3600.0,
+            ..Default::default()
+        };
+        let cal = Arc::new(Calibration::new(&c, 256).unwrap());
+        cal.durable().await.unwrap();
+        assert!(
+            !dir.path().join("state.json").exists(),
+            "nothing to write yet"
+        );
+        let mut r = response("a", 1, &[("d", 100.0), ("e", 100.0)]);
+        cal.answered(&mut r, (1.0, 1e4));
+        cal.report(&truth("a", 1, "d", 130.0), 256).unwrap();
+        cal.durable().await.unwrap();
+        // What a process started now (after a crash) would restore.
+        let restored = Calibration::new(&c, 256).unwrap().describe();
+        assert_eq!(restored.len(), 1);
+        assert_eq!(restored[0].reports, 1);
+        assert!(!cal.save_if_changed().unwrap(), "already written");
+        cal.report(&truth("a", 1, "e", 130.0), 256).unwrap();
+        cal.reset("a");
+        cal.durable().await.unwrap();
+        assert!(Calibration::new(&c, 256).unwrap().describe().is_empty());
+        // An unwritable file is an error for the caller, and the change is
+        // written by the next try that can.
+        std::fs::remove_dir_all(dir.path()).unwrap();
+        let mut r = response("b", 2, &[("d", 100.0)]);
+        cal.answered(&mut r, (1.0, 1e4));
+        cal.report(&truth("b", 2, "d", 130.0), 256).unwrap();
+        let e = cal.durable().await.unwrap_err();
+        assert!(matches!(e, ServerError::Unavailable(_)), "{e}");
+        std::fs::create_dir_all(dir.path()).unwrap();
+        cal.durable().await.unwrap();
+        assert_eq!(Calibration::new(&c, 256).unwrap().describe().len(), 1);
     }
 
     #[test]

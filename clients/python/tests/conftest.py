@@ -56,29 +56,26 @@ def _free_port() -> int:
 class Server:
     """One dronedar-server process on 127.0.0.1 and a free port."""
 
-    def __init__(self, model: Path, workdir: Path):
-        binary = Path(os.environ.get("DD_CLIENT_SERVER_BIN",
-                                     REPO_ROOT / "target/debug/dronedar-server"))
+    def __init__(self, model: Path, workdir: Path, extra_config: str = ""):
+        self.binary = Path(os.environ.get("DD_CLIENT_SERVER_BIN",
+                                          REPO_ROOT / "target/debug/dronedar-server"))
         ort = Path(os.environ.get("ORT_DYLIB_PATH", ORT_DEFAULT))
-        for what, path in (("server binary (DD_CLIENT_SERVER_BIN)", binary),
+        for what, path in (("server binary (DD_CLIENT_SERVER_BIN)", self.binary),
                            ("onnxruntime (ORT_DYLIB_PATH)", ort), ("model", model)):
             if not path.is_file():
                 pytest.fail(f"{what} not found: {path}; run scripts/python-client-tests.sh",
                             pytrace=False)
-        config = workdir / "server.toml"
-        config.write_text(CAMERA_TABLE, encoding="utf-8")
-        env = {k: v for k, v in os.environ.items() if not k.startswith("DRONEDAR_")}
-        env["ORT_DYLIB_PATH"] = str(ort)
+        self.model = model
+        self.config = workdir / "server.toml"
+        self.config.write_text(CAMERA_TABLE + extra_config, encoding="utf-8")
+        self.env = {k: v for k, v in os.environ.items() if not k.startswith("DRONEDAR_")}
+        self.env["ORT_DYLIB_PATH"] = str(ort)
         self.log_path = workdir / "server.log"
         last_error = ""
         for _attempt in range(3):  # the free port may be taken before the server binds it
             self.port = _free_port()
             self.address = f"127.0.0.1:{self.port}"
-            with open(self.log_path, "wb") as log:
-                self.proc = subprocess.Popen(
-                    [str(binary), "--config", str(config), "--model", str(model),
-                     "--listen", self.address, "--metrics-listen", ""],
-                    env=env, cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT)
+            self._spawn()
             try:
                 self._wait_serving(timeout=60.0)
                 return
@@ -86,6 +83,23 @@ class Server:
                 last_error = str(e)
                 self.stop()
         pytest.fail(f"dronedar-server did not start: {last_error}", pytrace=False)
+
+    def _spawn(self) -> None:
+        with open(self.log_path, "ab") as log:
+            self.proc = subprocess.Popen(
+                [str(self.binary), "--config", str(self.config), "--model", str(self.model),
+                 "--listen", self.address, "--metrics-listen", ""],
+                env=self.env, cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT)
+
+    def kill(self) -> None:
+        """SIGKILL, as the OOM killer or a node failure ends a process."""
+        self.proc.kill()
+        self.proc.wait()
+
+    def start_again(self) -> None:
+        """The same binary, config and port again (what Kubernetes does)."""
+        self._spawn()
+        self._wait_serving(timeout=60.0)
 
     def _wait_serving(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout

@@ -131,13 +131,15 @@ def test_deadline_exceeded(client, frame_rgb):
     assert info.value.code == grpc.StatusCode.DEADLINE_EXCEEDED
 
 
-def test_unreachable_server_is_unavailable():
+def test_unreachable_server_is_unavailable_without_retry():
+    """(With the default Retry the call waits for the server instead:
+    test_retry.py.)"""
     import socket
 
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    with Client(f"127.0.0.1:{port}", timeout=5) as c:
+    with Client(f"127.0.0.1:{port}", timeout=5, retry=None) as c:
         with pytest.raises(DronedarError) as info:
             c.model_info()
     assert info.value.code == grpc.StatusCode.UNAVAILABLE

@@ -14,7 +14,7 @@ The generated stubs are ``dronedar_client.v1.ranging_pb2`` and
 ``dronedar_client.v1.ranging_pb2_grpc``.
 """
 
-from ._channel import TLS
+from ._channel import TLS, Retry
 from ._request import build_request
 from ._types import (
     CameraCalibration,
@@ -48,6 +48,7 @@ __all__ = [
     "Intrinsics",
     "ModelInfo",
     "RangeResult",
+    "Retry",
     "TLS",
     "Timings",
     "TruthAck",

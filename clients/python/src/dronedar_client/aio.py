@@ -34,13 +34,15 @@ class AsyncClient:
 
     def __init__(self, address: str, *, tls: _channel.TLSLike = None,
                  timeout: Optional[float] = None,
-                 options: Sequence[tuple] = _channel.DEFAULT_OPTIONS):
+                 options: Sequence[tuple] = _channel.DEFAULT_OPTIONS,
+                 retry: Optional[_channel.Retry] = _channel.Retry()):
         creds = _channel.credentials(tls)
+        opts = _channel.channel_options(options, retry)
         self.address = address
         self.timeout = timeout
-        self._channel = (grpc.aio.secure_channel(address, creds, options=list(options))
+        self._channel = (grpc.aio.secure_channel(address, creds, options=opts)
                          if creds is not None
-                         else grpc.aio.insecure_channel(address, options=list(options)))
+                         else grpc.aio.insecure_channel(address, options=opts))
         self._stub = pb_grpc.RangingStub(self._channel)
         self._health = health_pb2_grpc.HealthStub(self._channel)
 

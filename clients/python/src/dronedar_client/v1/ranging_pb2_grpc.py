@@ -111,7 +111,11 @@ class RangingServicer:
         PERMISSION_DENIED unless the caller may report: a bearer token of
         `calibration.report_tokens` in the `authorization` metadata
         ("Bearer <token>"), or, with no tokens configured, a loopback peer.
-        INVALID_ARGUMENT for ids over `max_id_bytes`.
+        INVALID_ARGUMENT for ids over `max_id_bytes`. With
+        `calibration.state_file`, an ACCEPTED report (here, or carried by an
+        EstimateRequest) and a reset are answered only once the file holds them,
+        so a crash after the answer loses nothing; UNAVAILABLE when it cannot be
+        written (the change stays in memory, written with the next one).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
