@@ -20,6 +20,9 @@ data:
     [batching]
     max_batch_size = 16
     max_queue_delay_us = 0
+    # ≈ 1.3 s of the shipped model's saturated 391 crops/s on 2 cores
+    # (make bench): a crop admitted behind more would wait past any
+    # tracker's deadline, so it is shed (RESOURCE_EXHAUSTED) at once instead.
     max_in_flight_crops = 512
 
     [log]

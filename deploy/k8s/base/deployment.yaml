@@ -49,10 +49,17 @@ spec:
           env:
             - name: DRONEDAR_CONFIG
               value: /etc/dronedar/server.toml
+          # cpu 2: what `make bench` measured on (and intra_threads = 2 in
+          # the ConfigMap); the sizing block of docs/OPERATIONS.md gives the
+          # crops/s it buys. memory: the shipped model's process peaked at
+          # 351 MiB under 10x overload with its load clients inside it (make
+          # bench, "Overload"); the limit adds the decoded-frame budget
+          # (limits.max_decoded_bytes_in_flight, 768 MiB) and messages in
+          # flight. The paper ResNet-18 peaked at 904 MiB: give it 1Gi/3Gi.
           resources:
             requests:
               cpu: "2"
-              memory: 1Gi
+              memory: 512Mi
             limits:
               cpu: "2"
               memory: 2Gi
