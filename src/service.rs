@@ -79,14 +79,18 @@ async fn take_truths(
     let acks = pipeline
         .calibration
         .report_all(&truths, refused.as_ref(), limits.max_id_bytes);
-    if acks.iter().any(accepted) {
+    if acks.iter().any(taken) {
         pipeline.calibration.durable().await?;
     }
     Ok(acks)
 }
 
-fn accepted(ack: &proto::TruthAck) -> bool {
+/// An ack that says the report counts: ACCEPTED, or DUPLICATE (a resend of
+/// one taken before, whose write may have failed or whose ack was lost).
+/// Either is sent only once the state file holds it.
+fn taken(ack: &proto::TruthAck) -> bool {
     ack.status == proto::TruthStatus::Accepted as i32
+        || ack.status == proto::TruthStatus::Duplicate as i32
 }
 
 /// A unary call's end: its metrics, and its result as tonic wants it.
@@ -269,7 +273,7 @@ impl Ranging for RangingService {
         let mut result = calibration
             .check_caller(&metadata, peer)
             .and_then(|()| calibration.report(&report, self.pipeline.limits.max_id_bytes));
-        if matches!(&result, Ok(ack) if accepted(ack)) {
+        if matches!(&result, Ok(ack) if taken(ack)) {
             result = calibration.durable().await.and(result);
         }
         answer("ReportTruth", started, result)

@@ -266,8 +266,8 @@ impl Calibration {
         written.map(|_| ()).map_err(|e| {
             tracing::error!(error = %e, path = ?self.state_file, "could not write the calibration state file");
             ServerError::Unavailable(format!(
-                "the report was taken but could not be written to the calibration state file ({e}); \
-                 it is kept in memory and written with the next change"
+                "the change was made but could not be written to the calibration state file ({e}); \
+                 it is kept in memory and written by the next write that succeeds"
             ))
         })
     }

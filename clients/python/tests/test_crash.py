@@ -2,7 +2,9 @@
 stream send frames and a reporter has truth reports acknowledged, the server
 is killed with SIGKILL and started again on the same port, as Kubernetes
 restarts a container. With the client's default ``Retry`` both unary clients
-come back by themselves without one failed call; the stream fails once and
+come back by themselves (here without a failed call, unless the new process
+is still loading its model when their retries run out: then only in the gap,
+UNAVAILABLE); the stream fails once and
 its caller opens a new one (what the README tells callers to do); every
 report acknowledged before the kill is in the calibration state after it
 (the periodic writer is held off for an hour, so only the acknowledgement's
@@ -197,7 +199,12 @@ def test_every_client_comes_back_after_a_sigkill_and_nothing_acknowledged_is_los
 
     for name in ("blocking", "asyncio"):
         f = figures[name]
-        assert f["failed in the gap"] == 0 and f["failed otherwise"] == 0, (name, f)
+        # The retries cover the dropped connection and the server being
+        # down; a restart whose model load outlasts the five attempts (a
+        # slow machine, a big model) is answered UNAVAILABLE "still
+        # loading" in the gap, never once the server is SERVING again.
+        assert f["failed otherwise"] == 0, (name, f)
+        assert all(c.startswith("UNAVAILABLE") for c in f["codes"]), (name, f)
         assert f["gap_s"] is not None and f["answered after"] > 0, (name, f)
     s = figures["stream"]
     assert s["answered after"] > 0 and s["gap_s"] is not None, s

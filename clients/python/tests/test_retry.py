@@ -27,6 +27,10 @@ def test_the_default_retries_unary_calls_on_unavailable_and_leaves_streams_alone
     assert policy["waitForReady"] is True
     assert policy["retryPolicy"]["retryableStatusCodes"] == ["UNAVAILABLE"]
     assert policy["retryPolicy"]["maxAttempts"] == 5
+    assert policy["retryPolicy"]["initialBackoff"] == "0.05s"
+    odd = dict(channel_options((), Retry(initial_backoff_s=0.1 * 3, max_backoff_s=1e-3)))
+    odd_policy = json.loads(odd["grpc.service_config"])["methodConfig"][0]["retryPolicy"]
+    assert odd_policy["initialBackoff"] == "0.3s" and odd_policy["maxBackoff"] == "0.001s"
 
 
 def test_the_callers_own_options_win_and_none_turns_it_off():
@@ -40,7 +44,8 @@ def test_the_callers_own_options_win_and_none_turns_it_off():
 
 
 @pytest.mark.parametrize("bad", [dict(max_attempts=0), dict(max_attempts=6),
-                                 dict(initial_backoff_s=0), dict(reconnect_max_s=-1.0),
+                                 dict(initial_backoff_s=0), dict(initial_backoff_s=1e-5),
+                                 dict(reconnect_max_s=-1.0),
                                  dict(multiplier=0.5), dict(buffer_bytes=-1)])
 def test_bad_settings_are_refused_by_name(bad):
     with pytest.raises(ValueError) as e:

@@ -94,8 +94,8 @@ class Retry:
             raise ValueError(f"Retry.max_attempts must be 1..5, got {self.max_attempts}")
         for name in ("initial_backoff_s", "max_backoff_s", "reconnect_min_s", "reconnect_max_s"):
             v = getattr(self, name)
-            if not v > 0:
-                raise ValueError(f"Retry.{name} must be > 0, got {v}")
+            if not 1e-3 <= v <= 3600:
+                raise ValueError(f"Retry.{name} must be within 0.001..3600 s, got {v}")
         if self.buffer_bytes < 0:
             raise ValueError(f"Retry.buffer_bytes must be >= 0, got {self.buffer_bytes}")
         if self.multiplier < 1:
@@ -111,8 +111,8 @@ class Retry:
         if self.max_attempts > 1:
             policy["retryPolicy"] = {
                 "maxAttempts": self.max_attempts,
-                "initialBackoff": f"{self.initial_backoff_s}s",
-                "maxBackoff": f"{self.max_backoff_s}s",
+                "initialBackoff": _duration(self.initial_backoff_s),
+                "maxBackoff": _duration(self.max_backoff_s),
                 "backoffMultiplier": self.multiplier,
                 "retryableStatusCodes": ["UNAVAILABLE"],
             }
@@ -125,6 +125,12 @@ class Retry:
             ("grpc.max_reconnect_backoff_ms", ms(self.reconnect_max_s)),
             ("grpc.per_rpc_retry_buffer_size", self.buffer_bytes),
         ]
+
+
+def _duration(seconds: float) -> str:
+    # A service config's durations are decimal seconds with at most nine
+    # fractional digits and no exponent ("1e-05s" makes it invalid whole).
+    return f"{seconds:.9f}".rstrip("0").rstrip(".") + "s"
 
 
 def channel_options(options: Sequence[tuple], retry: Optional[Retry]) -> list:
