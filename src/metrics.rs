@@ -95,6 +95,26 @@ pub fn handle() -> Result<PrometheusHandle, ServerError> {
     }
 }
 
+/// How often histogram samples are folded into their buckets.
+const UPKEEP_EVERY: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Folds the recorder's histogram samples into their buckets every
+/// [`UPKEEP_EVERY`] until `shutdown` resolves. The recorder keeps each
+/// observation until a render or an upkeep drains it (the exporter's own
+/// `install` runs this task; `build_recorder` leaves it to the caller), so a
+/// server whose metrics nobody scrapes, or that serves none
+/// (`server.metrics_listen = ""`), grew by every sample it recorded.
+pub async fn upkeep(handle: PrometheusHandle, shutdown: impl std::future::Future<Output = ()>) {
+    let mut tick = tokio::time::interval(UPKEEP_EVERY);
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => handle.run_upkeep(),
+            () = &mut shutdown => return,
+        }
+    }
+}
+
 /// Serves `GET /metrics` until `shutdown` resolves.
 pub async fn serve(
     listener: tokio::net::TcpListener,

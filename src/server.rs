@@ -212,6 +212,12 @@ pub async fn run(
         )),
     };
 
+    {
+        let mut d = draining_rx.clone();
+        tokio::spawn(crate::metrics::upkeep(prometheus.clone(), async move {
+            let _ = d.wait_for(|v| *v).await;
+        }));
+    }
     if let Some(l) = listeners.metrics {
         let mut d = draining_rx.clone();
         tokio::spawn(crate::metrics::serve(l, prometheus, async move {
