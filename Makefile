@@ -8,7 +8,7 @@
 ORT_LIB := .cache/onnxruntime/1.31.1/cpu/libonnxruntime.so.1.31.1
 export ORT_DYLIB_PATH := $(abspath $(ORT_LIB))
 
-.PHONY: run test setup lint check-onnx bench
+.PHONY: run test setup lint check-onnx bench soak
 
 setup: $(ORT_LIB)
 	@bash scripts/setup-nasm.sh
@@ -36,3 +36,12 @@ check-onnx:
 # The benchmark report (release build; several minutes): docs/BENCHMARKS.md.
 bench: setup
 	cargo run --release --example benchmark -- --out docs/BENCHMARKS.md --operations docs/OPERATIONS.md
+
+# The soak test (release server as a child process, SOAK_S seconds at ~60 %
+# of its measured capacity, mixed traffic): docs/soak/soak-$(SOAK_S)s.md, its
+# CSVs and a PNG plot. Exits non-zero when a criterion fails, after the plot.
+SOAK_S ?= 600
+soak: setup
+	cargo build --release --bin dronedar-server --example soak
+	target/release/examples/soak --seconds $(SOAK_S) --out docs/soak; rc=$$?; \
+	  bash scripts/soak-plot.sh docs/soak/soak-$(SOAK_S)s || rc=1; exit $$rc
