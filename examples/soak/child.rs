@@ -31,6 +31,14 @@ pub struct Sample {
     pub window_bytes: u64,
 }
 
+/// `calibration.window_s` of the server under soak (default 600). The
+/// window of answers kept for truth reports fills for `window_s` before
+/// old answers leave it, so at the default a 600 s soak measures it
+/// filling (RSS +14 % with the window gauge at 17.6 MiB and rising:
+/// docs/soak/soak-600s-window-600s.md). At 60 s it turns over inside the
+/// warm-up and every later minute exercises its expiry and byte bounds.
+pub const WINDOW_S: u32 = 60;
+
 pub struct Server {
     proc: tokio::process::Child,
     pub pid: u32,
@@ -56,7 +64,7 @@ pub async fn connect(addr: SocketAddr) -> Result<RangingClient<Channel>, BoxErro
 impl Server {
     /// Starts `binary` on `model` and waits until it answers. The child
     /// gets no `DRONEDAR_*` variable from this environment (each is config),
-    /// only `log.filter = warn`; its output goes to `log`.
+    /// only `log.filter = warn` and [`WINDOW_S`]; its output goes to `log`.
     pub async fn start(binary: &Path, model: &Path, log: &Path) -> Result<Self, BoxError> {
         let (grpc, metrics) = (free_port()?, free_port()?);
         let addr: SocketAddr = ([127, 0, 0, 1], grpc).into();
@@ -73,6 +81,7 @@ impl Server {
             .args(["--listen", &addr.to_string()])
             .args(["--metrics-listen", &metrics.to_string()])
             .env("DRONEDAR_LOG__FILTER", "warn")
+            .env("DRONEDAR_CALIBRATION__WINDOW_S", WINDOW_S.to_string())
             .stdin(Stdio::null())
             .stdout(out.try_clone()?)
             .stderr(out)

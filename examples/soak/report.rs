@@ -73,10 +73,12 @@ pub fn write(
     writeln!(md, "# Soak: {} s under mixed load\n", s.seconds)?;
     writeln!(
         md,
-        "Produced by `{}` on {}. Server: the release binary as a child process on `{}`.\n",
+        "Produced by `{}` on {}. Server: the release binary as a child process on `{}`, \
+         default config but `calibration.window_s = {}` (default 600; see `examples/soak/child.rs`).\n",
         std::env::args().collect::<Vec<_>>().join(" "),
         machine(),
-        s.model
+        s.model,
+        crate::child::WINDOW_S
     )?;
     writeln!(
         md,
