@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use dronedar_server::proto::{
-    self, DetectionStatus, EstimateRequest, ranging_client::RangingClient,
+    DetectionStatus, EstimateRequest, ranging_client::RangingClient,
 };
 use prost::Message as _;
 use prost::bytes::Bytes;
@@ -15,8 +15,12 @@ use tonic::transport::Channel;
 
 use crate::BoxError;
 use crate::child::connect;
-use crate::mix::{Hostile, Kind, Mix};
+use crate::mix::{Hostile, Kind, Mix, OkMeans};
 use crate::record::Recorder;
+
+/// Longest a hostile request without its own deadline may take: a server
+/// that hangs on one must not hang the soak.
+const HOSTILE_WITHIN: Duration = Duration::from_secs(10);
 
 /// One hostile request every `every` until `until`, the shapes in turn.
 /// Tallies "hostile: NAME: CODE"; returns how many were answered wrongly.
@@ -34,21 +38,27 @@ pub async fn hostile_trickle(
             break;
         }
         let mut r = tonic::Request::new(shape.request.clone());
-        if let Some(d) = shape.deadline {
-            r.set_timeout(d);
-        }
+        r.set_timeout(shape.deadline.unwrap_or(HOSTILE_WITHIN));
         let (code, ok) = match c.estimate(r).await {
-            // A bad detection in a good request is refused in its estimate.
             Ok(resp) => {
-                let refused = resp
-                    .get_ref()
-                    .estimates
-                    .iter()
-                    .all(|e| e.status != DetectionStatus::Ok as i32);
-                (
-                    "OK, detection refused".to_owned(),
-                    refused && resp.get_ref().error.is_none(),
-                )
+                let resp = resp.into_inner();
+                let refused = resp.estimates.len() == shape.request.detections.len()
+                    && resp
+                        .estimates
+                        .iter()
+                        .all(|e| e.status != DetectionStatus::Ok as i32);
+                let right = resp.error.is_none()
+                    && match shape.ok {
+                        OkMeans::Wrong => false,
+                        OkMeans::Refused => refused,
+                        OkMeans::Fine => true,
+                    };
+                let what = if refused {
+                    "OK, detection refused"
+                } else {
+                    "OK"
+                };
+                (what.to_owned(), right)
             }
             Err(s) => (format!("{:?}", s.code()), shape.codes.contains(&s.code())),
         };
@@ -71,10 +81,13 @@ type H2 = (
 );
 
 async fn h2_connect(addr: SocketAddr) -> Result<H2, BoxError> {
-    let tcp = tokio::net::TcpStream::connect(addr).await?;
-    let (client, conn) = h2::client::handshake(tcp).await?;
-    let conn = tokio::spawn(conn);
-    Ok((client.ready().await?, conn))
+    tokio::time::timeout(HOSTILE_WITHIN, async {
+        let tcp = tokio::net::TcpStream::connect(addr).await?;
+        let (client, conn) = h2::client::handshake(tcp).await?;
+        let conn = tokio::spawn(conn);
+        Ok((client.ready().await?, conn))
+    })
+    .await?
 }
 
 /// Opens EstimateStream on `client`, sends `frames`, and waits for the
@@ -189,18 +202,14 @@ async fn abandon_unary(addr: SocketAddr, req: EstimateRequest) -> Result<String,
     })
 }
 
-/// Connections opened at the start and left alone: `grpc` that made one
-/// call (their HTTP/2 pings keep them open), `tcp` that never said a
-/// word. At `until`, how many of each the server still holds.
-pub async fn idle(addr: SocketAddr, grpc: usize, tcp: usize, until: Instant) -> String {
-    let mut chans = Vec::new();
-    for _ in 0..grpc {
-        if let Ok(mut c) = connect(addr).await
-            && c.get_model_info(proto::GetModelInfoRequest {})
-                .await
-                .is_ok()
-        {
-            chans.push(c);
+/// Connections opened at the start and left alone: `h2` finished their
+/// HTTP/2 handshake, `tcp` never said a word. At `until`, how many of each
+/// the server has closed (`server.idle_timeout_s`, 300 s by default).
+pub async fn idle(addr: SocketAddr, h2: usize, tcp: usize, until: Instant) -> String {
+    let mut conns = Vec::new();
+    for _ in 0..h2 {
+        if let Ok(c) = h2_connect(addr).await {
+            conns.push(c);
         }
     }
     let mut socks = Vec::new();
@@ -210,23 +219,19 @@ pub async fn idle(addr: SocketAddr, grpc: usize, tcp: usize, until: Instant) -> 
         }
     }
     tokio::time::sleep_until(until.into()).await;
-    let mut alive = 0;
-    for c in &mut chans {
-        let mut r = tonic::Request::new(proto::GetModelInfoRequest {});
-        r.set_timeout(Duration::from_secs(5));
-        if c.get_model_info(r).await.is_ok() {
-            alive += 1;
-        }
-    }
-    let mut closed = 0;
+    let h2_closed = conns.iter().filter(|(_, conn)| conn.is_finished()).count();
+    let mut tcp_closed = 0;
     for s in &socks {
         if closed_by_peer(s).await {
-            closed += 1;
+            tcp_closed += 1;
         }
     }
+    for (_, conn) in &conns {
+        conn.abort();
+    }
     format!(
-        "{alive} of {} idle gRPC connections still answer at the end; {closed} of {} silent TCP connections were closed by the server",
-        chans.len(),
+        "idle connections closed by the server by the end: {h2_closed} of {} after an HTTP/2 handshake, {tcp_closed} of {} silent TCP",
+        conns.len(),
         socks.len()
     )
 }

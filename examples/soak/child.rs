@@ -34,7 +34,7 @@ pub struct Sample {
 /// `calibration.window_s` of the server under soak (default 600). The
 /// window of answers kept for truth reports fills for `window_s` before
 /// old answers leave it, so at the default a 600 s soak measures it
-/// filling (RSS +14 % with the window gauge at 17.6 MiB and rising:
+/// filling (RSS +17.7 %, the window gauge at 19.1 MiB and rising:
 /// docs/soak/soak-600s-window-600s.md). At 60 s it turns over inside the
 /// warm-up and every later minute exercises its expiry and byte bounds.
 pub const WINDOW_S: u32 = 60;
@@ -127,6 +127,10 @@ impl Server {
 
     /// The Prometheus text of /metrics.
     pub async fn metrics_text(&self) -> Result<String, BoxError> {
+        tokio::time::timeout(Duration::from_secs(5), self.scrape()).await?
+    }
+
+    async fn scrape(&self) -> Result<String, BoxError> {
         let mut s = tokio::net::TcpStream::connect(self.metrics).await?;
         s.write_all(b"GET /metrics HTTP/1.0\r\nHost: soak\r\n\r\n")
             .await?;

@@ -42,7 +42,7 @@ struct Args {
     /// Fraction of the measured capacity offered.
     #[arg(long, default_value_t = 0.6)]
     load: f64,
-    /// Minutes before this are warm-up: the criteria start after them.
+    /// Seconds of warm-up (rounded up to whole minutes): the criteria start after it.
     #[arg(long, default_value_t = 60)]
     warmup_s: u64,
     /// Camera streams.
@@ -51,6 +51,27 @@ struct Args {
     /// Where the report and its CSVs go.
     #[arg(long, default_value = "docs/soak")]
     out: PathBuf,
+}
+
+/// `task`'s result, or `None` (and a failure recorded) when it has not
+/// ended by `finish`.
+async fn finish_by<T>(
+    finish: Instant,
+    mut task: tokio::task::JoinHandle<T>,
+    rec: &record::Recorder,
+    what: &str,
+) -> Result<Option<T>, BoxError> {
+    match tokio::time::timeout_at(finish.into(), &mut task).await {
+        Ok(r) => Ok(Some(r?)),
+        Err(_) => {
+            task.abort();
+            rec.failed(
+                Instant::now(),
+                format!("{what} still running a minute after the end"),
+            );
+            Ok(None)
+        }
+    }
 }
 
 /// Seconds between samples of the server process.
@@ -172,13 +193,20 @@ async fn main() -> Result<(), BoxError> {
             format!("the server exited during the soak ({status})"),
         );
     }
-    unary.await?;
+    // Each task ends by itself soon after `until`; one that does not is a
+    // hung call, reported as a failure rather than a soak that never ends.
+    let finish = until + Duration::from_secs(60);
+    finish_by(finish, unary, &rec, "unary callers").await?;
     for c in cameras {
-        c.await?;
+        finish_by(finish, c, &rec, "a camera stream").await?;
     }
-    let hostile_wrong = hostile.await?;
-    droppers.await?;
-    notes.push(idle.await?);
+    let hostile_wrong = finish_by(finish, hostile, &rec, "the hostile trickle")
+        .await?
+        .unwrap_or(1);
+    finish_by(finish, droppers, &rec, "the droppers").await?;
+    if let Some(n) = finish_by(finish, idle, &rec, "the idle connections").await? {
+        notes.push(n);
+    }
     tokio::time::sleep(SAMPLE_EVERY).await;
     if died.is_none()
         && let Ok(q) = server.sample(t0.elapsed().as_secs_f64()).await

@@ -199,13 +199,25 @@ impl Mix {
 }
 
 /// One hostile request of the trickle and the answers it may get: an RPC
-/// status among `codes`, or (for a bad detection inside a good request)
-/// OK with every detection refused. Anything else is mishandled.
+/// status among `codes`, or OK as `ok` allows. Anything else is mishandled.
 pub struct Hostile {
     pub name: &'static str,
     pub request: EstimateRequest,
     pub deadline: Option<std::time::Duration>,
     pub codes: &'static [Code],
+    pub ok: OkMeans,
+}
+
+/// What an OK answer to a hostile request must hold to be right.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub enum OkMeans {
+    /// OK is wrong: the request as a whole is malformed.
+    Wrong,
+    /// A bad detection in a good request: OK, with that detection refused.
+    Refused,
+    /// The hostile part is one the server skips unread (a PNG's iCCP
+    /// chunk): OK is right whatever the detection's status.
+    Fine,
 }
 
 fn with_image(data: Vec<u8>, w: u32, h: u32) -> EstimateRequest {
@@ -272,36 +284,42 @@ pub fn hostile(mix: &Mix) -> Vec<Hostile> {
             request: negative,
             deadline: None,
             codes: BAD,
+            ok: OkMeans::Refused,
         },
         Hostile {
             name: "detection id of 4096 bytes",
             request: long_id,
             deadline: None,
             codes: BAD,
+            ok: OkMeans::Refused,
         },
         Hostile {
             name: "raw frame half its length",
             request: short_raw,
             deadline: None,
             codes: BAD,
+            ok: OkMeans::Wrong,
         },
         Hostile {
             name: "JPEG cut to a third",
             request: with_image(truncated, 1280, 720),
             deadline: None,
             codes: BAD,
+            ok: OkMeans::Wrong,
         },
         Hostile {
             name: "not an image",
             request: with_image(b"GIF89a, or so it says".to_vec(), 64, 64),
             deadline: None,
             codes: BAD,
+            ok: OkMeans::Wrong,
         },
         Hostile {
             name: "8×8 PNG with an iCCP chunk inflating to 166 MB",
             request: with_image(png_with_inflating_iccp(&small_png, 645_000), 8, 8),
             deadline: None,
             codes: BAD,
+            ok: OkMeans::Fine,
         },
         Hostile {
             name: "4072² progressive JPEG, 1000 scans, 300 ms deadline",
@@ -312,6 +330,7 @@ pub fn hostile(mix: &Mix) -> Vec<Hostile> {
                 Code::ResourceExhausted,
                 Code::DeadlineExceeded,
             ],
+            ok: OkMeans::Wrong,
         },
     ]
 }

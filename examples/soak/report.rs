@@ -85,7 +85,7 @@ pub fn write(
         "Capacity, measured first (16 closed-loop callers, the unary mix): {:.1} requests/s. \
          The soak offers {:.0} % of it: {:.1} unary requests/s (open loop: each is due at its \
          tick, and its latency counts from then) and {} camera streams at {:.1} frames/s each; \
-         beside them one hostile request a second, a vanishing client every 5 s, 8 idle gRPC \
+         beside them one hostile request a second, a vanishing client every 5 s, 8 idle HTTP/2 \
          connections and 4 silent TCP ones. Warm-up: {} min; windows compared: minutes \
          {:?} and {:?}.\n",
         s.capacity_rps,
@@ -99,7 +99,7 @@ pub fn write(
     )?;
     writeln!(
         md,
-        "Mix: JPEG 1280×720 25 %, PNG 640×512 15 %, raw RGB 640×480 20 %, pre-cut crops 40 %, 1–3 boxes each; streams alternate JPEG frames and crops, tracks live 5–30 s, one answer in 25 gets a truth report (ReportTruth).\n"
+        "Mix: JPEG 1280×720 25 %, PNG 640×512 15 %, raw RGB 640×480 20 %, pre-cut crops 40 %, 1–3 boxes each; streams alternate JPEG frames and crops, tracks live 5–30 s (1–3 at a time), one answer in 25 gets a truth report (ReportTruth), which must be ACCEPTED.\n"
     )?;
     writeln!(md, "## Verdict: {}\n", if pass { "PASS" } else { "FAIL" })?;
     writeln!(

@@ -21,6 +21,8 @@ use crate::unary::wrong_answer;
 
 /// How long one stream stays open before the tracker reopens it.
 const STREAM_S: u64 = 60;
+/// Longest wait for a stream's next answer or a report's ack.
+const ANSWER_WITHIN: Duration = Duration::from_secs(30);
 /// One answer in this many gets a truth report.
 const REPORT_EVERY: u64 = 25;
 
@@ -35,22 +37,30 @@ struct Tracks {
     camera: String,
     kind: Kind,
     alive: Vec<Track>,
+    /// How many should be alive; drawn again whenever one dies.
+    wanted: usize,
     next_id: u64,
 }
 
 impl Tracks {
-    fn step(&mut self, rng: &mut impl Rng) -> Vec<Target> {
-        let now = Instant::now();
+    /// The targets of the frame due at `at`. A stream's frames are planned
+    /// when it opens, so time is the frame's, not the clock's: tracks die
+    /// and are born inside a stream, as a tracker's do.
+    fn step(&mut self, at: Instant, rng: &mut impl Rng) -> Vec<Target> {
         let (w, _) = frame_size(self.kind);
-        self.alive.retain(|t| t.dies > now);
-        while self.alive.len() < rng.random_range(1..=3) {
+        let before = self.alive.len();
+        self.alive.retain(|t| t.dies > at);
+        if self.alive.len() < before || self.wanted == 0 {
+            self.wanted = rng.random_range(1..=3);
+        }
+        while self.alive.len() < self.wanted {
             let mut target = Mix::targets(self.kind, rng).swap_remove(0);
             self.next_id += 1;
             target.track = Some(format!("{}-t{}", self.camera, self.next_id));
             self.alive.push(Track {
                 target,
                 dx: rng.random_range(-2.0..2.0),
-                dies: now + Duration::from_secs(rng.random_range(5..=30)),
+                dies: at + Duration::from_secs(rng.random_range(5..=30)),
             });
         }
         for t in &mut self.alive {
@@ -80,6 +90,7 @@ pub async fn camera(
         camera: format!("soak-cam-{index}"),
         kind,
         alive: Vec::new(),
+        wanted: 0,
         next_id: 0,
     };
     let mut frame_id = 0u64;
@@ -107,10 +118,9 @@ pub async fn camera(
         let sender = {
             let (sent, mix) = (sent.clone(), mix.clone());
             let mut reqs = Vec::with_capacity(frames.len());
-            for _ in &frames {
+            for &due in &frames {
                 frame_id += 1;
-                let targets = tracks.step(&mut rng);
-                reqs.push((frame_id, targets));
+                reqs.push((frame_id, tracks.step(due, &mut rng)));
             }
             let camera = tracks.camera.clone();
             tokio::spawn(async move {
@@ -126,7 +136,19 @@ pub async fn camera(
                 }
             })
         };
-        while let Some(msg) = answers.next().await {
+        let mut reports = tokio::task::JoinSet::new();
+        loop {
+            let msg = match tokio::time::timeout(ANSWER_WITHIN, answers.next()).await {
+                Ok(Some(msg)) => msg,
+                Ok(None) => break,
+                Err(_) => {
+                    rec.failed(
+                        Instant::now(),
+                        format!("{}: no answer for {ANSWER_WITHIN:?}", tracks.camera),
+                    );
+                    break;
+                }
+            };
             let due_asked = |id| sent.lock().unwrap_or_else(|p| p.into_inner()).remove(&id);
             match msg {
                 Ok(r) => {
@@ -156,7 +178,7 @@ pub async fn camera(
                             source: "radar".into(),
                             ..Default::default()
                         };
-                        tokio::spawn(report_truth(c.clone(), rec.clone(), report));
+                        reports.spawn(report_truth(c.clone(), rec.clone(), report));
                     }
                 }
                 Err(s) => {
@@ -173,7 +195,10 @@ pub async fn camera(
                 }
             }
         }
+        // A broken stream's sender would sleep through the rest of its frames.
+        sender.abort();
         let _ = sender.await;
+        reports.join_all().await;
         // Frames sent but never answered before the stream ended.
         for (_, (due, _)) in sent.lock().unwrap_or_else(|p| p.into_inner()).drain() {
             rec.failed(
@@ -184,16 +209,24 @@ pub async fn camera(
     }
 }
 
+/// A report for an answer just received must be taken: ACCEPTED, or
+/// DUPLICATE. Anything else (NO_MATCH: the window lost the answer) fails
+/// the soak. Its latency is not an answer's and stays out of the p99.
 async fn report_truth(mut c: RangingClient<Channel>, rec: Arc<Recorder>, report: TruthReport) {
     let due = Instant::now();
-    match c.report_truth(report).await {
+    let mut r = tonic::Request::new(report);
+    r.set_timeout(ANSWER_WITHIN);
+    match c.report_truth(r).await {
         Ok(ack) => {
-            let status = TruthStatus::try_from(ack.get_ref().status).map_or_else(
-                |_| ack.get_ref().status.to_string(),
-                |s| s.as_str_name().to_owned(),
-            );
+            let ack = ack.into_inner();
+            let status = TruthStatus::try_from(ack.status)
+                .map_or_else(|_| ack.status.to_string(), |s| s.as_str_name().to_owned());
             rec.tally(format!("truth report: {status}"));
-            rec.ok(due);
+            if ack.status != TruthStatus::Accepted as i32
+                && ack.status != TruthStatus::Duplicate as i32
+            {
+                rec.failed(due, format!("ReportTruth: {status}: {}", ack.message));
+            }
         }
         Err(s) => rec.failed(due, format!("ReportTruth: {:?} {}", s.code(), s.message())),
     }

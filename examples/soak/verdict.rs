@@ -155,7 +155,15 @@ pub fn checks(
             pass: false,
         },
     });
-    out.push(no_growth("open descriptors", samples, w, |s| s.fds, 0.0));
+    // The idle connections opened at the start close at the server's idle
+    // timeout, inside the first window: counted, they would hide a leak.
+    out.push(no_growth(
+        "open descriptors besides connections",
+        samples,
+        w,
+        |s| s.fds.saturating_sub(s.connections),
+        0.0,
+    ));
     out.push(no_growth("threads", samples, w, |s| s.threads, 0.0));
     out.push(no_growth("metrics series", samples, w, |s| s.series, 0.02));
     let (p_first, p_last) = (
@@ -251,7 +259,7 @@ mod tests {
         let p99_creep = run(|_| 300_000, |_| 40, |m| 5.0 + m as f32 * 0.1);
         for ((s, m), failing) in [
             (slow_leak, "RSS growth after warm-up"),
-            (fd_leak, "open descriptors"),
+            (fd_leak, "open descriptors besides connections"),
             (p99_creep, "p99, last window ÷ first window"),
         ] {
             let v = verdict(&s, &m);
