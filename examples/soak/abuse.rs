@@ -6,9 +6,7 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use dronedar_server::proto::{
-    DetectionStatus, EstimateRequest, ranging_client::RangingClient,
-};
+use dronedar_server::proto::{DetectionStatus, EstimateRequest, ranging_client::RangingClient};
 use prost::Message as _;
 use prost::bytes::Bytes;
 use tonic::transport::Channel;
